@@ -1,0 +1,157 @@
+"""Trained models are data: a directory with ``manifest.json`` and ``.npz`` array files.
+
+Layout (format ``lipsync-clone/1``)::
+
+    manifest.json        {"format": "lipsync-clone/1", ..., "files": {"control.npz": {
+                            "sha256": hex, "arrays": {"means": {"shape": [..], "dtype": "float32"}, ...}}}}
+    control.npz          np.savez arrays, loaded with allow_pickle=False
+    shape.npz, appearance.npz, rigs.npz, ...
+
+Each model component (control, shape, appearance, rigs) contributes a top-level manifest section and
+one ``.npz`` file; this module only knows about files, checksums, shapes and dtypes. Writing is atomic:
+the bundle is built in a sibling temporary directory and renamed into place, so a crash never leaves a
+half-written clone.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import tempfile
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import CloneError, FieldError
+
+FORMAT = "lipsync-clone/1"
+MANIFEST = "manifest.json"
+
+Arrays = Mapping[str, np.ndarray]
+
+
+def sha256_file(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def write_bundle(directory: str | os.PathLike[str], manifest: Mapping[str, Any],
+                 files: Mapping[str, Arrays]) -> Path:
+    """Write ``manifest`` plus one ``<stem>.npz`` per entry of ``files`` (stem -> {name: array}).
+
+    The ``format`` and ``files`` keys of the manifest are filled in here. An existing directory is
+    replaced only once the new one is complete.
+    """
+    target = Path(directory)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", dir=target.parent))
+    try:
+        entries: dict[str, Any] = {}
+        for stem, arrays in files.items():
+            for name, arr in arrays.items():
+                if arr.dtype == object:
+                    raise ValueError(f"{stem}/{name}: object arrays cannot be stored without pickle")
+            fname = f"{stem}.npz"
+            np.savez(tmp / fname, **{k: np.ascontiguousarray(v) for k, v in arrays.items()})
+            entries[fname] = {
+                "sha256": sha256_file(tmp / fname),
+                "arrays": {k: {"shape": list(v.shape), "dtype": str(v.dtype)} for k, v in arrays.items()},
+            }
+        full = {"format": FORMAT, **{k: v for k, v in manifest.items() if k not in ("format", "files")},
+                "files": entries}
+        (tmp / MANIFEST).write_text(json.dumps(full, indent=2, sort_keys=False) + "\n")
+        if target.exists():
+            old = target.with_name(f".{target.name}.old")
+            if old.exists():
+                shutil.rmtree(old)
+            target.rename(old)
+            tmp.rename(target)
+            shutil.rmtree(old)
+        else:
+            tmp.rename(target)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return target
+
+
+def read_manifest(directory: str | os.PathLike[str]) -> dict[str, Any]:
+    path = Path(directory) / MANIFEST
+    if not path.is_file():
+        raise CloneError(f"{path}: missing manifest", [FieldError(str(path), "file not found")])
+    try:
+        manifest = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        line = getattr(exc, "lineno", None)
+        raise CloneError(f"{path}: not valid JSON", [FieldError(str(path), str(exc), line)]) from exc
+    if not isinstance(manifest, dict):
+        raise CloneError(f"{path}: the manifest must be a JSON object", [FieldError(str(path), "not an object")])
+    return manifest
+
+
+def check_bundle(directory: str | os.PathLike[str]) -> list[FieldError]:
+    """Every fault of a bundle: manifest, format, missing or extra files, checksums, array names,
+    shapes and dtypes. An empty list means the bundle is sound."""
+    root = Path(directory)
+    try:
+        manifest = read_manifest(root)
+    except CloneError as exc:
+        return list(exc.errors)
+    faults: list[FieldError] = []
+    if manifest.get("format") != FORMAT:
+        faults.append(FieldError("manifest.json/format", f"expected {FORMAT!r}, got {manifest.get('format')!r}"))
+    files = manifest.get("files")
+    if not isinstance(files, dict) or not files:
+        faults.append(FieldError("manifest.json/files", "no array files are listed"))
+        return faults
+    for fname, entry in files.items():
+        path = root / fname
+        if not path.is_file():
+            faults.append(FieldError(fname, "file listed in the manifest is missing"))
+            continue
+        if sha256_file(path) != entry.get("sha256"):
+            faults.append(FieldError(fname, "sha256 does not match the manifest (corrupted or edited)"))
+            continue
+        try:
+            with np.load(path, allow_pickle=False) as npz:
+                names = set(npz.files)
+                for name, spec in entry.get("arrays", {}).items():
+                    if name not in names:
+                        faults.append(FieldError(f"{fname}/{name}", "array listed in the manifest is missing"))
+                        continue
+                    arr = npz[name]
+                    if list(arr.shape) != list(spec.get("shape", [])):
+                        faults.append(FieldError(f"{fname}/{name}",
+                                                 f"shape {list(arr.shape)} differs from manifest {spec.get('shape')}"))
+                    if str(arr.dtype) != spec.get("dtype"):
+                        faults.append(FieldError(f"{fname}/{name}",
+                                                 f"dtype {arr.dtype} differs from manifest {spec.get('dtype')}"))
+                for extra in sorted(names - set(entry.get("arrays", {}))):
+                    faults.append(FieldError(f"{fname}/{extra}", "array not listed in the manifest"))
+        except (OSError, ValueError) as exc:
+            faults.append(FieldError(fname, f"cannot be read as npz without pickle: {exc}"))
+    return faults
+
+
+def read_bundle(directory: str | os.PathLike[str], verify: bool = True
+                ) -> tuple[dict[str, Any], dict[str, dict[str, np.ndarray]]]:
+    """Load a bundle: (manifest, {stem: {name: array}}). With ``verify`` every fault of
+    :func:`check_bundle` raises one :class:`CloneError` that lists them all."""
+    root = Path(directory)
+    if verify:
+        faults = check_bundle(root)
+        if faults:
+            raise CloneError(f"{root}: the clone fails its check ({len(faults)} fault(s))", faults)
+    manifest = read_manifest(root)
+    out: dict[str, dict[str, np.ndarray]] = {}
+    for fname in manifest.get("files", {}):
+        with np.load(root / fname, allow_pickle=False) as npz:
+            out[Path(fname).stem] = {k: npz[k] for k in npz.files}
+    return manifest, out

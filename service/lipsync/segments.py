@@ -1,0 +1,74 @@
+"""The domain object every module shares: a timed phone segment.
+
+Times are seconds from the start of the audio. Phones are symbols of the internal inventory
+(:mod:`lipsync.phones`) once normalised; parsers may hold raw symbols before that.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from .errors import FieldError, InvalidInput
+
+
+@dataclass(frozen=True, slots=True)
+class Segment:
+    phone: str
+    start: float
+    end: float
+
+    @property
+    def duration(self) -> float:
+        return self.end - self.start
+
+
+def validate_segments(
+    segments: Sequence[Segment],
+    *,
+    field: str = "phones",
+    max_duration: float | None = None,
+    max_phones: int | None = None,
+    contiguous: bool = False,
+    tolerance: float = 1e-6,
+) -> None:
+    """Raise :class:`InvalidInput` listing every fault: non-finite, negative or zero-length
+    segments, unordered or overlapping ones, gaps (when ``contiguous``), and the overall limits."""
+    errors: list[FieldError] = []
+    if not segments:
+        raise InvalidInput("no phones were given", [FieldError(field, "at least one phone is required")])
+    if max_phones is not None and len(segments) > max_phones:
+        errors.append(FieldError(field, f"{len(segments)} phones exceed the limit of {max_phones}"))
+    prev_end: float | None = None
+    for i, s in enumerate(segments):
+        where = f"{field}/{i}"
+        if not (math.isfinite(s.start) and math.isfinite(s.end)):
+            errors.append(FieldError(where, "start and end must be finite numbers"))
+            continue
+        if s.start < 0:
+            errors.append(FieldError(f"{where}/start", f"negative start time {s.start}"))
+        if s.end <= s.start:
+            errors.append(FieldError(f"{where}/end", f"end {s.end} is not after start {s.start}"))
+        if prev_end is not None:
+            if s.start < prev_end - tolerance:
+                errors.append(
+                    FieldError(f"{where}/start", f"start {s.start} overlaps the previous phone (ends {prev_end})")
+                )
+            elif contiguous and s.start > prev_end + tolerance:
+                errors.append(FieldError(f"{where}/start", f"gap after the previous phone (ends {prev_end})"))
+        prev_end = s.end
+    if max_duration is not None and prev_end is not None and prev_end > max_duration:
+        errors.append(FieldError(field, f"utterance lasts {prev_end:.3f} s, over the limit of {max_duration} s"))
+    if errors:
+        raise InvalidInput(f"{len(errors)} fault(s) in the phone segments", errors)
+
+
+def from_durations(phones: Sequence[tuple[str, float]], start: float = 0.0) -> list[Segment]:
+    """Contiguous segments from ``(phone, duration)`` pairs in order."""
+    out: list[Segment] = []
+    t = start
+    for phone, dur in phones:
+        out.append(Segment(phone, t, t + dur))
+        t += dur
+    return out
