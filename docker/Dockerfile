@@ -1,0 +1,65 @@
+# syntax=docker/dockerfile:1
+# lipsync service image: REST (8000) + gRPC (50051), headless OSMesa rendering, default clone inside.
+#
+#   docker build -f docker/Dockerfile -t lipsync:0.1.0 .        # from the repository root
+#   docker run --rm -p 8000:8000 -p 50051:50051 lipsync:0.1.0
+#
+# Two stages: the builder makes a virtual environment (pip, wheels, caches stay behind); the runtime
+# stage has only Python, the Mesa libraries pyrender needs and that environment, and runs as a
+# non-root user. ffmpeg is the static binary that the imageio-ffmpeg wheel ships (MP4 + AAC), so no
+# Debian ffmpeg (and its X/codec dependency tree) is installed.
+
+ARG PYTHON_VERSION=3.11
+
+FROM python:${PYTHON_VERSION}-slim-bookworm AS builder
+ENV PIP_NO_CACHE_DIR=1 \
+    PIP_DISABLE_PIP_VERSION_CHECK=1 \
+    PYTHONDONTWRITEBYTECODE=1
+RUN python -m venv /opt/venv
+ENV PATH=/opt/venv/bin:$PATH
+WORKDIR /src
+COPY pyproject.toml README.md ./
+COPY service/ service/
+COPY clients/ clients/
+# A non-editable install: the runtime stage copies /opt/venv only, never /src. pyrender 0.1.45 pins
+# PyOpenGL==3.1.0, which cannot create an OSMesa context: it goes in without its pins (see .ci/install).
+RUN pip install --upgrade "pip>=24" \
+ && pip install . \
+ && pip install --no-deps pyrender==0.1.45 \
+ && python -c "import lipsync, pyrender, imageio_ffmpeg; print(imageio_ffmpeg.get_ffmpeg_exe())"
+
+FROM python:${PYTHON_VERSION}-slim-bookworm AS runtime
+LABEL org.opencontainers.image.title="lipsync" \
+      org.opencontainers.image.description="Lip-sync microservice: timed phonemes in, trajectories, boundaries and talking-face MP4 out" \
+      org.opencontainers.image.licenses="MIT"
+# OSMesa (software GL for pyrender), EGL and the Mesa drivers; nothing else. Versions are not pinned
+# (DL3008): Debian's security archive drops superseded versions, so a pin breaks the build within
+# weeks; the bookworm base tag fixes the release and a rebuild picks up security fixes.
+# hadolint ignore=DL3008
+RUN apt-get update \
+ && apt-get install -y --no-install-recommends \
+      libosmesa6 libegl1 libegl-mesa0 libgl1-mesa-dri libgles2 \
+ && rm -rf /var/lib/apt/lists/*
+RUN groupadd --system --gid 10001 lipsync \
+ && useradd --system --uid 10001 --gid lipsync --home-dir /home/lipsync --create-home \
+      --shell /usr/sbin/nologin lipsync
+COPY --from=builder /opt/venv /opt/venv
+# The default clone; compose and k8s may mount another one read-only over this path.
+COPY --chown=root:root models/jd3 /opt/lipsync/models/jd3
+ENV PATH=/opt/venv/bin:$PATH \
+    PYTHONUNBUFFERED=1 \
+    PYTHONDONTWRITEBYTECODE=1 \
+    PYOPENGL_PLATFORM=osmesa \
+    LIPSYNC_MODELS=/opt/lipsync/models \
+    LIPSYNC_HOST=0.0.0.0 \
+    LIPSYNC_PORT=8000 \
+    LIPSYNC_GRPC_PORT=50051
+WORKDIR /home/lipsync
+USER 10001:10001
+EXPOSE 8000 50051
+# python is in the image and curl is not: a one-line urllib probe, exit 1 on any failure.
+HEALTHCHECK --interval=15s --timeout=5s --start-period=60s --retries=3 \
+  CMD ["python", "-c", "import os, sys, urllib.request; sys.exit(0 if urllib.request.urlopen('http://127.0.0.1:%s/healthz' % os.environ.get('LIPSYNC_PORT', '8000'), timeout=4).status == 200 else 1)"]
+# Settings come from the LIPSYNC_* environment (lipsync.settings); `docker run IMAGE --workers 4` adds
+# `lipsync serve` options.
+ENTRYPOINT ["lipsync", "serve"]
