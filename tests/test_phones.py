@@ -1,0 +1,163 @@
+from __future__ import annotations
+
+import pytest
+from lipsync import phones
+from lipsync.errors import UnknownPhone
+from lipsync.segments import Segment
+
+INTERNAL = (
+    "aa ae ah ao aw ay b ch d dh eh er ey f g hh ih iy jh k l m n ng ow oy p r s sh t th uh uw v w y z zh pau"
+).split()
+
+# VocalTractLab's German-SAMPA inventory (shared/notes/vocaltractlab.md); any other symbol is a pause there.
+VTL = set(
+    "a: e: i: o: u: E: 2: y: a e i o u E 2 y I O U 9 Y @ 6 aI aU OY "
+    "? p b t d k g f v T D s z S Z C j x r R h pf ts tS dZ m n N l".split()
+)
+OCULUS = set("sil PP FF TH DD kk CH SS nn RR aa E ih oh ou".split())
+
+# Symbols seen in real output on this machine (festival 2.5 kal_diphone `utt.save.segs`; espeak-ng 1.51
+# `-x` and `--ipa` for en-us) for "Hello world, the bottle of butter is thirty-one ..." and a word list.
+FESTIVAL_SEEN = "pau hh ax l ow w er d dh b aa t v ah ih z th iy n jh s m eh zh ch".split()
+ESPEAK_SEEN = (
+    "h @ l oU w 3: d D @2 b 0 t# @L V v 3 r- I z T i n dZ s t m E Z tS k aU f g eI O: N j OI aI u: U A: a "
+    "? n- A@ O@ o@ U@ i@3 e@ i@ aI3 p S r"
+).split()
+IPA_SEEN = (
+    "h ə l ˈoʊ w ˈɜː d ð b ˈɑː ɾ əl ʌ ɚ ɹ ɪ z θ i ˌʌ n dʒ s t m ˈɛ ʒ tʃ k ˈaʊ f ɑː ɡ ˈeɪ ˈɔː ŋ j ˈɔɪ ˈaɪ "
+    "ˈuː ˈʊ ˈæ ʔ n̩ ˈɪɹ ˈɛɹ ˈɑːɹ ˈɔːɹ ˈoːɹ ˈʊɹ ˈaɪɚ ˈiə iə ʃ p"
+).split()
+
+
+def test_inventory_is_the_contract() -> None:
+    assert sorted(phones.inventory()) == sorted(INTERNAL)
+    assert phones.PHONE_SETS == ("internal", "arpabet", "festival", "xsampa", "espeak", "ipa")
+
+
+@pytest.mark.parametrize("phone_set", phones.PHONE_SETS)
+def test_every_symbol_of_every_set_maps_to_internal_phones(phone_set: str) -> None:
+    table = phones.symbols(phone_set)
+    assert table, phone_set
+    for sym, expansion in table.items():
+        got = phones.normalize([sym], phone_set)
+        assert got == list(expansion)
+        assert 1 <= len(got) <= 2
+        assert all(p in INTERNAL for p in got), (sym, got)
+
+
+@pytest.mark.parametrize("phone_set", phones.PHONE_SETS)
+def test_round_trip_from_internal(phone_set: str) -> None:
+    written = phones.to_set(INTERNAL, phone_set)
+    assert phones.normalize(written, phone_set) == INTERNAL
+
+
+@pytest.mark.parametrize(
+    ("phone_set", "seen"),
+    [("festival", FESTIVAL_SEEN), ("espeak", ESPEAK_SEEN), ("ipa", IPA_SEEN)],
+)
+def test_symbols_the_real_tools_emit_are_known(phone_set: str, seen: list[str]) -> None:
+    stripped = [s.lstrip("',") for s in seen]
+    assert len(phones.normalize(stripped, phone_set)) >= len(seen)
+
+
+def test_arpabet_case_and_stress() -> None:
+    cmu = ["HH", "AH0", "L", "OW1", "W", "ER1", "L", "D"]
+    assert phones.normalize(cmu, "arpabet") == ["hh", "ah", "l", "ow", "w", "er", "l", "d"]
+    assert phones.normalize(["aa2", "Ae1", "iY0"], "arpabet") == ["aa", "ae", "iy"]
+    assert phones.normalize(["AX0", "AXR1"], "arpabet") == ["ah", "er"]
+    with pytest.raises(UnknownPhone) as e:
+        phones.normalize(["B1", "AA3", "AA"], "arpabet")
+    assert [x.field for x in e.value.errors] == ["phones/0", "phones/1"]
+
+
+def test_case_matters_where_the_set_says_so() -> None:
+    # X-SAMPA and espeak mnemonics are case-sensitive: "T" is theta, "t" is t.
+    assert phones.normalize(["T", "t", "D", "d"], "xsampa") == ["th", "t", "dh", "d"]
+    assert phones.normalize(["S", "s", "Z", "z", "N", "n"], "espeak") == ["sh", "s", "zh", "z", "ng", "n"]
+
+
+def test_stress_and_length_marks_are_stripped() -> None:
+    assert phones.normalize(["'oU", ",aI", "'3:"], "espeak") == ["ow", "ay", "er"]
+    assert phones.normalize(["ˈoʊ", "ˌaɪ", "iː", "t͡ʃ", "d͜ʒ"], "ipa") == ["ow", "ay", "iy", "ch", "jh"]
+    assert phones.normalize(['"aI', "%u:", "i:", "O:"], "xsampa") == ["ay", "uw", "iy", "ao"]
+
+
+@pytest.mark.parametrize("phone_set", phones.PHONE_SETS)
+def test_pause_class(phone_set: str) -> None:
+    assert phones.normalize(["pau", "sil", "sp", "_", "#", "h#", "", "SIL", "SP"], phone_set) == ["pau"] * 9
+
+
+def test_festival_specific_pauses() -> None:
+    assert phones.normalize(["brth", "h#"], "festival") == ["pau", "pau"]
+    assert phones.normalize(["_:", "_!", "||"], "espeak") == ["pau", "pau", "pau"]
+
+
+def test_every_unknown_symbol_is_listed_with_its_index() -> None:
+    with pytest.raises(UnknownPhone) as e:
+        phones.normalize(["aa", "qq", "b", "xx", "zz9"], "arpabet", field="segments")
+    assert [x.field for x in e.value.errors] == ["segments/1", "segments/3", "segments/4"]
+    assert "qq" in e.value.errors[0].reason
+    assert e.value.status == 422
+
+
+def test_unknown_phone_set() -> None:
+    with pytest.raises(UnknownPhone):
+        phones.normalize(["aa"], "sampa-de")
+
+
+def test_fallback_broad_classes() -> None:
+    got = phones.normalize(["ø", "qq", "?!", "ʈ", "bb", "ɑ"], "ipa", fallback=True)
+    assert got == ["ah", "k", "pau", "hh", "b", "aa"]
+    assert phones.fallback_phone("eu") == "ah"
+    assert phones.fallback_phone("ʃʃ") == "sh"
+
+
+def test_multi_phone_expansions() -> None:
+    assert phones.normalize(["b", "ah1", "t", "en"], "arpabet") == ["b", "ah", "t", "ah", "n"]
+    assert phones.normalize(["@L", "A@"], "espeak") == ["ah", "l", "aa", "r"]
+    assert phones.normalize(["n̩", "ɑːɹ"], "ipa") == ["ah", "n", "aa", "r"]
+
+
+def test_normalize_segments_splits_time() -> None:
+    segs = [Segment("b", 0.0, 0.1), Segment("el", 0.1, 0.3), Segment("sil", 0.3, 0.5)]
+    out = phones.normalize_segments(segs, "arpabet")
+    assert [s.phone for s in out] == ["b", "ah", "l", "pau"]
+    assert out[1].start == pytest.approx(0.1) and out[1].end == pytest.approx(0.2)
+    assert out[2].start == pytest.approx(0.2) and out[2].end == 0.3
+    assert out[-1] == Segment("pau", 0.3, 0.5)
+
+
+def test_normalize_segments_lists_unknown_and_falls_back() -> None:
+    segs = [Segment("b", 0.0, 0.1), Segment("??x", 0.1, 0.2), Segment("qq", 0.2, 0.3)]
+    with pytest.raises(UnknownPhone) as e:
+        phones.normalize_segments(segs, "arpabet")
+    assert [x.field for x in e.value.errors] == ["phones/1", "phones/2"]
+    out = phones.normalize_segments(segs, "arpabet", fallback=True)
+    assert [s.phone for s in out] == ["b", "k", "k"]
+
+
+@pytest.mark.parametrize("phone", INTERNAL)
+def test_info_columns(phone: str) -> None:
+    i = phones.info(phone)
+    assert i.phone == phone
+    assert i.kind in ("vowel", "consonant", "pause")
+    assert i.oculus in OCULUS
+    assert 0 <= i.azure <= 21
+    if phone == "pau":
+        assert i.kind == "pause" and i.oculus == "sil" and i.azure == 0 and i.vtl == ()
+    else:
+        # No phone may fall through to a VocalTractLab pause.
+        assert i.vtl and all(v in VTL for v in i.vtl), (phone, i.vtl)
+        assert i.oculus != "sil" and i.azure != 0
+
+
+def test_info_features_spot_checks() -> None:
+    assert phones.info("uw").rounded and phones.info("uw").is_vowel
+    assert not phones.info("iy").rounded
+    assert phones.info("p").place == "bilabial" and not phones.info("p").voiced
+    assert phones.info("b").voiced and phones.info("b").manner == "stop"
+    assert phones.info("w").vtl == ("u",)
+    assert phones.info("ae").vtl == ("E",)
+    assert {phones.info(p).oculus for p in ("p", "b", "m")} == {"PP"}
+    with pytest.raises(UnknownPhone):
+        phones.info("ax")
