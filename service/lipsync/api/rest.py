@@ -1,0 +1,651 @@
+"""REST API, version 1 (FastAPI). Handlers convert wire <-> :mod:`lipsync.core` objects and nothing
+else; :func:`problem_response` is the one place a :class:`lipsync.errors.LipsyncError` becomes HTTP.
+
+``create_app(service)`` serves a built :class:`~lipsync.core.LipsyncService`; ``create_app(settings)``
+builds one first; ``create_app(None)`` gives an app with no service (schema generation only).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import functools
+import hmac
+import json
+import logging
+import time
+from collections.abc import Awaitable, Callable
+from concurrent.futures import ThreadPoolExecutor
+from typing import Any, TypeVar
+
+from fastapi import FastAPI, Query, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.middleware.cors import CORSMiddleware
+from fastapi.responses import JSONResponse, Response
+from pydantic import BaseModel, ValidationError
+from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+from .. import core
+from ..errors import (
+    DeadlineExceeded,
+    FieldError,
+    InvalidInput,
+    LipsyncError,
+    NotAcceptable,
+    Overloaded,
+    PayloadTooLarge,
+    Unauthenticated,
+    Unavailable,
+    UnsupportedMediaType,
+)
+from ..settings import Settings
+from . import schemas
+
+log = logging.getLogger("lipsync.api.rest")
+
+PROBLEM = "application/problem+json"
+T = TypeVar("T")
+M = TypeVar("M", bound=schemas.UtteranceIn)
+
+# ---------------------------------------------------------------------------------------------------
+# errors -> HTTP: the one mapping
+
+
+def problem_response(exc: LipsyncError) -> JSONResponse:
+    headers: dict[str, str] = {}
+    if isinstance(exc, Overloaded):
+        headers["Retry-After"] = str(max(1, round(exc.retry_after)))
+    if isinstance(exc, Unavailable):
+        headers["Retry-After"] = "1"
+    if isinstance(exc, Unauthenticated):
+        headers["WWW-Authenticate"] = "Bearer"
+    return JSONResponse(exc.problem(), status_code=exc.status, media_type=PROBLEM, headers=headers)
+
+
+def _http_problem(
+    status: int, title: str, detail: str, errors: list[FieldError] | None = None
+) -> JSONResponse:
+    slug = title.lower().replace(" ", "-")
+    body = {
+        "type": f"https://lipsync.dev/problems/{slug}",
+        "title": title,
+        "status": status,
+        "detail": detail,
+        "errors": [e.as_dict() for e in errors or []],
+    }
+    return JSONResponse(body, status_code=status, media_type=PROBLEM)
+
+
+def validation_error(errors: list[dict[str, Any]], prefix: str = "") -> InvalidInput:
+    """Pydantic/FastAPI validation errors as :class:`InvalidInput` (one FieldError per fault)."""
+    out = []
+    for e in errors:
+        loc = [str(x) for x in e.get("loc", ())]
+        if loc and loc[0] == "body":
+            loc = loc[1:]
+        elif loc and loc[0] in ("query", "path", "header"):
+            loc = loc[1:]
+        # union members add their class names to the location; they say nothing to a caller
+        loc = [x for x in loc if x not in ("timed", "duration") or len(loc) < 3]
+        out.append(
+            FieldError("/".join([prefix] + loc if prefix else loc) or "body", str(e.get("msg", "invalid")))
+        )
+    return InvalidInput(f"{len(out)} invalid field(s) in the request", out)
+
+
+# ---------------------------------------------------------------------------------------------------
+# middleware: body size limit and metrics (pure ASGI, so it costs little per request)
+
+
+class LimitsAndMetrics:
+    def __init__(
+        self, app: ASGIApp, service_ref: Callable[[], core.LipsyncService | None], max_body: int
+    ) -> None:
+        self.app = app
+        self.service_ref = service_ref
+        self.max_body = max_body
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        for name, value in scope.get("headers", ()):
+            if name == b"content-length":
+                try:
+                    too_big = int(value) > self.max_body
+                except ValueError:
+                    too_big = False
+                if too_big:
+                    resp = problem_response(
+                        PayloadTooLarge(
+                            f"the body exceeds the limit of {self.max_body} bytes",
+                            [FieldError("body", f"at most {self.max_body} bytes")],
+                        )
+                    )
+                    await resp(scope, receive, send)
+                    self._observe(scope, 413, 0.0)
+                    return
+        t0 = time.perf_counter()
+        status = 500
+
+        async def send_wrapper(message: Message) -> None:
+            nonlocal status
+            if message["type"] == "http.response.start":
+                status = message["status"]
+            await send(message)
+
+        try:
+            await self.app(scope, receive, send_wrapper)
+        finally:
+            self._observe(scope, status, time.perf_counter() - t0)
+
+    def _observe(self, scope: Scope, status: int, seconds: float) -> None:
+        service = self.service_ref()
+        if service is None:
+            return
+        route = scope.get("route")
+        endpoint = getattr(route, "path", None) or "other"
+        service.metrics.observe(endpoint, "http", status, seconds)
+
+
+# ---------------------------------------------------------------------------------------------------
+# request parsing
+
+
+async def read_body(request: Request, limit: int) -> bytes:
+    chunks: list[bytes] = []
+    size = 0
+    async for chunk in request.stream():
+        size += len(chunk)
+        if size > limit:
+            raise PayloadTooLarge(
+                f"the body exceeds the limit of {limit} bytes", [FieldError("body", f"at most {limit} bytes")]
+            )
+        chunks.append(chunk)
+    return b"".join(chunks)
+
+
+def _media_type(request: Request) -> str:
+    return request.headers.get("content-type", "application/json").split(";")[0].strip().lower()
+
+
+def parse_json_model(model: type[M], data: bytes | str, prefix: str = "") -> M:
+    try:
+        return model.model_validate_json(data)
+    except ValidationError as exc:
+        raise validation_error(exc.errors(include_url=False, include_context=False), prefix) from None
+
+
+def _raw_labels_model(model: type[M], fmt: str, body: bytes, query: dict[str, Any]) -> M:
+    try:
+        text = body.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise InvalidInput("label text must be UTF-8", [FieldError("body", str(exc))]) from None
+    try:
+        return model.model_validate({**query, "labels": {"format": fmt, "text": text}})
+    except ValidationError as exc:
+        raise validation_error(exc.errors(include_url=False, include_context=False)) from None
+
+
+def _merge_query(obj: M, query: dict[str, Any]) -> M:
+    """Query parameters fill the fields a JSON body leaves unset."""
+    missing = {k: v for k, v in query.items() if v is not None and k not in obj.model_fields_set}
+    return obj.model_copy(update=missing) if missing else obj
+
+
+async def read_utterance(
+    request: Request, model: type[M], query: dict[str, Any], limit: int
+) -> tuple[M, bytes | None]:
+    """The request model from a JSON body, a raw label body, or (render) multipart; plus the
+    uploaded audio bytes of a multipart body."""
+    mtype = _media_type(request)
+    query = {k: v for k, v in query.items() if v is not None}
+    if mtype in ("application/json", "") or mtype.endswith("+json") and mtype not in core.LABEL_CONTENT_TYPES:
+        return _merge_query(parse_json_model(model, await read_body(request, limit)), query), None
+    if mtype in core.LABEL_CONTENT_TYPES:
+        return _raw_labels_model(
+            model, core.LABEL_CONTENT_TYPES[mtype], await read_body(request, limit), query
+        ), None
+    if mtype == "multipart/form-data" and model is schemas.RenderIn:
+        form = await request.form(max_files=1, max_fields=4, max_part_size=limit)
+        try:
+            raw = form.get("request")
+            if raw is None:
+                raise InvalidInput(
+                    "the multipart body lacks its 'request' part",
+                    [FieldError("request", "required: the JSON render request")],
+                )
+            text = raw if isinstance(raw, str) else (await raw.read()).decode("utf-8", "replace")
+            obj = _merge_query(parse_json_model(model, text, "request"), query)
+            audio = form.get("audio")
+            data: bytes | None = None
+            if audio is not None:
+                data = audio.encode() if isinstance(audio, str) else await audio.read()
+            return obj, data
+        finally:
+            await form.close()
+    accepted = ["application/json", *core.LABEL_CONTENT_TYPES]
+    if model is schemas.RenderIn:
+        accepted.append("multipart/form-data")
+    raise UnsupportedMediaType(
+        f"content type {mtype!r} is not accepted here",
+        [FieldError("content-type", f"one of {', '.join(accepted)}")],
+    )
+
+
+def wants_csv(request: Request) -> bool:
+    """Content negotiation for trajectories: JSON unless ``text/csv`` is preferred."""
+    accept = request.headers.get("accept")
+    if not accept:
+        return False
+    best: tuple[float, str] | None = None
+    for part in accept.split(","):
+        bits = [b.strip() for b in part.split(";")]
+        mt = bits[0].lower()
+        q = 1.0
+        for b in bits[1:]:
+            if b.startswith("q="):
+                try:
+                    q = float(b[2:])
+                except ValueError:
+                    q = 0.0
+        if mt in ("text/csv", "application/json", "*/*", "application/*", "text/*") and q > 0:
+            if best is None or q > best[0]:
+                best = (q, mt)
+    if best is None:
+        raise NotAcceptable(
+            "trajectories are available as application/json or text/csv",
+            [FieldError("accept", "application/json or text/csv")],
+        )
+    return best[1] in ("text/csv", "text/*")
+
+
+def trajectory_csv(t: core.Trajectory) -> str:
+    lines = ["time," + ",".join(t.parameters)]
+    for i, row in enumerate(t.frames.round(5).tolist()):
+        lines.append(f"{t.start + i / t.frame_rate:.5f}," + ",".join(repr(v) for v in row))
+    return "\n".join(lines) + "\n"
+
+
+def _json(obj: Any, status: int = 200) -> Response:
+    return Response(
+        json.dumps(obj, separators=(",", ":")).encode(), status_code=status, media_type="application/json"
+    )
+
+
+# ---------------------------------------------------------------------------------------------------
+# OpenAPI documentation of the bodies that handlers parse themselves
+
+_ERRORS = {
+    400: "unparsable labels or JSON",
+    401: "missing or wrong bearer token",
+    404: "unknown speaker",
+    406: "not acceptable",
+    413: "body over the size limit",
+    415: "unsupported content type",
+    422: "invalid input: unknown phones, bad segments, limits, render options, bad audio",
+    503: "overloaded (Retry-After) or not ready",
+    504: "time limit exceeded",
+}
+
+
+def _error_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
+    return {
+        c: {
+            "description": _ERRORS[c],
+            "model": schemas.Problem,
+            "content": {PROBLEM: {"schema": {"$ref": "#/components/schemas/Problem"}}},
+        }
+        for c in codes
+    }
+
+
+_RAW_LABEL_EXAMPLES = {
+    "text/x-htk-label": "0 2200000 pau\n2200000 2570000 dh\n2570000 3300000 ah\n3300000 5000000 pau\n",
+    "text/x-hts-label": "0 2200000 x^x-pau+dh=ah@x_x/A:...\n2200000 2570000 x^pau-dh+ah=pau@x_x/A:...\n",
+    "application/x-mbrola-pho": "_ 220\nD 37\n@ 73\n_ 170\n",
+    "text/x-textgrid": 'File type = "ooTextFile"\nObject class = "TextGrid"\n...',
+    "text/x-festival-segs": "#\n0.2200 100 pau\n0.2570 100 dh\n0.3300 100 ah\n0.5000 100 pau\n",
+    "application/x-espeak-events+json": '[{"phone":"D","start":0.22,"end":0.257},'
+    '{"phone":"_:","start":0.5,"end":0.5}]',
+}
+
+
+def _request_body(schema_name: str, multipart: bool = False) -> dict[str, Any]:
+    content: dict[str, Any] = {
+        "application/json": {"schema": {"$ref": f"#/components/schemas/{schema_name}"}}
+    }
+    for ct, ex in _RAW_LABEL_EXAMPLES.items():
+        content[ct] = {"schema": {"type": "string"}, "example": ex}
+    if multipart:
+        content["multipart/form-data"] = {
+            "schema": {
+                "type": "object",
+                "required": ["request"],
+                "properties": {
+                    "request": {"type": "string", "description": "the RenderRequest as JSON"},
+                    "audio": {"type": "string", "format": "binary", "description": "PCM WAV to mux"},
+                },
+            }
+        }
+    return {"requestBody": {"required": True, "content": content}}
+
+
+# ---------------------------------------------------------------------------------------------------
+# the app
+
+
+def create_app(source: core.LipsyncService | Settings | None = None) -> FastAPI:
+    if isinstance(source, Settings):
+        service: core.LipsyncService | None = core.LipsyncService(source)
+    else:
+        service = source
+    settings = service.settings if service is not None else (Settings())
+    executor = ThreadPoolExecutor(max_workers=8, thread_name_prefix="lipsync-rest")
+    keys = [k.encode() for k in settings.api_keys]
+
+    app = FastAPI(
+        title="lipsync",
+        version="1.0.0",
+        description="Lip-sync from timed phonemes: articulatory trajectories, gestural boundaries and "
+        "talking-face MP4 from a speaker clone (Bailly et al. 2009). See docs/service.md.",
+        docs_url="/docs",
+        redoc_url=None,
+    )
+    app.state.service = service
+    app.state.executor = executor
+    app.add_middleware(
+        LimitsAndMetrics, service_ref=lambda: app.state.service, max_body=settings.max_body_bytes
+    )
+    if settings.cors_origins:
+        app.add_middleware(
+            CORSMiddleware,
+            allow_origins=settings.cors_origins,
+            allow_methods=["GET", "POST"],
+            allow_headers=["*"],
+        )
+
+    @app.exception_handler(LipsyncError)
+    async def _lipsync_error(request: Request, exc: LipsyncError) -> JSONResponse:
+        return problem_response(exc)
+
+    @app.exception_handler(RequestValidationError)
+    async def _validation(request: Request, exc: RequestValidationError) -> JSONResponse:
+        return problem_response(validation_error(list(exc.errors())))
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http(request: Request, exc: StarletteHTTPException) -> JSONResponse:
+        titles = {404: "Not found", 405: "Method not allowed", 400: "Bad request", 413: "Payload too large"}
+        resp = _http_problem(exc.status_code, titles.get(exc.status_code, "HTTP error"), str(exc.detail))
+        if exc.headers:
+            resp.headers.update(exc.headers)
+        return resp
+
+    @app.exception_handler(Exception)
+    async def _internal(request: Request, exc: Exception) -> JSONResponse:
+        log.exception("internal error on %s %s", request.method, request.url.path)
+        return _http_problem(500, "Internal error", "the server failed to answer; the fault is logged")
+
+    def _service() -> core.LipsyncService:
+        s: core.LipsyncService | None = app.state.service
+        if s is None:
+            raise Unavailable("no clone is loaded")
+        return s
+
+    def _auth(request: Request) -> None:
+        if not keys:
+            return
+        header = request.headers.get("authorization", "")
+        scheme, _, token = header.partition(" ")
+        if scheme.lower() != "bearer" or not any(
+            hmac.compare_digest(token.strip().encode(), k) for k in keys
+        ):
+            raise Unauthenticated(
+                "a valid bearer token is required",
+                [FieldError("authorization", "expected 'Bearer <api key>'")],
+            )
+
+    async def _limited(fn: Callable[..., T], *args: Any) -> T:
+        """Run ``fn`` off the event loop under the request time limit."""
+        loop = asyncio.get_running_loop()
+        fut: Awaitable[T] = loop.run_in_executor(executor, functools.partial(fn, *args))
+        try:
+            return await asyncio.wait_for(fut, settings.request_timeout)
+        except (TimeoutError, asyncio.TimeoutError):
+            raise DeadlineExceeded(f"the request took longer than {settings.request_timeout} s") from None
+
+    common_query = {
+        "speaker": Query(None, description="speaker id (raw label bodies; fills an unset JSON field)"),
+        "system": Query(None, description="phmm | hmm | conc | tda"),
+        "phone_set": Query(None, description="phone set of the label symbols"),
+        "frame_rate": Query(None, description="output frame rate (Hz)"),
+    }
+
+    @app.post(
+        "/v1/trajectories",
+        tags=["v1"],
+        summary="Articulatory trajectories for timed phones",
+        response_model=None,
+        responses={
+            200: {
+                "model": schemas.TrajectoryOut,
+                "content": {
+                    "text/csv": {
+                        "schema": {"type": "string"},
+                        "example": "time,jaw,lips1\n0.00000,0.1,-0.2\n",
+                    }
+                },
+            },
+            **_error_responses(400, 401, 404, 406, 413, 415, 422, 503, 504),
+        },
+        openapi_extra=_request_body("TrajectoryIn"),
+    )
+    async def trajectories(
+        request: Request,
+        speaker: str | None = common_query["speaker"],
+        system: schemas.System | None = common_query["system"],
+        phone_set: str | None = common_query["phone_set"],
+        frame_rate: float | None = common_query["frame_rate"],
+    ) -> Response:
+        _auth(request)
+        service = _service()
+        csv = wants_csv(request)
+        body, _ = await read_utterance(
+            request,
+            schemas.TrajectoryIn,
+            {"speaker": speaker, "system": system, "phone_set": phone_set, "frame_rate": frame_rate},
+            settings.max_body_bytes,
+        )
+        t = await _limited(service.trajectories, body.to_domain())
+        if csv:
+            return Response(trajectory_csv(t), media_type="text/csv")
+        return _json(
+            {
+                "speaker": t.speaker,
+                "system": t.system,
+                "frame_rate": t.frame_rate,
+                "parameters": t.parameters,
+                "start": t.start,
+                "frames": t.frames.round(5).tolist(),
+            }
+        )
+
+    @app.post(
+        "/v1/boundaries",
+        tags=["v1"],
+        summary="Acoustic and predicted gestural boundaries per phone",
+        response_model=None,
+        responses={
+            200: {"model": schemas.BoundariesOut},
+            **_error_responses(400, 401, 404, 413, 415, 422, 503, 504),
+        },
+        openapi_extra=_request_body("BoundaryIn"),
+    )
+    async def boundaries(
+        request: Request,
+        speaker: str | None = common_query["speaker"],
+        system: schemas.System | None = common_query["system"],
+        phone_set: str | None = common_query["phone_set"],
+        frame_rate: float | None = common_query["frame_rate"],
+    ) -> Response:
+        _auth(request)
+        service = _service()
+        body, _ = await read_utterance(
+            request,
+            schemas.BoundaryIn,
+            {"speaker": speaker, "system": system, "phone_set": phone_set, "frame_rate": frame_rate},
+            settings.max_body_bytes,
+        )
+        b = await _limited(service.boundaries, body.to_domain())
+        return _json(
+            {
+                "speaker": b.speaker,
+                "system": b.system,
+                "phones": [
+                    {
+                        "phone": p.phone,
+                        "start": round(p.start, 6),
+                        "end": round(p.end, 6),
+                        "gesture_start": round(p.gesture_start, 6),
+                        "gesture_end": round(p.gesture_end, 6),
+                        "lag": round(p.lag, 6),
+                    }
+                    for p in b.phones
+                ],
+            }
+        )
+
+    @app.post(
+        "/v1/render",
+        tags=["v1"],
+        summary="Talking-face MP4",
+        response_class=Response,
+        responses={
+            200: {
+                "description": "the video",
+                "content": {"video/mp4": {"schema": {"type": "string", "format": "binary"}}},
+            },
+            **_error_responses(400, 401, 404, 413, 415, 422, 503, 504),
+        },
+        openapi_extra=_request_body("RenderIn", multipart=True),
+    )
+    async def render(
+        request: Request,
+        speaker: str | None = common_query["speaker"],
+        system: schemas.System | None = common_query["system"],
+        phone_set: str | None = common_query["phone_set"],
+        frame_rate: float | None = common_query["frame_rate"],
+        size: int | None = Query(None, description="pixels, 256-1080 (raw label bodies)"),
+        fps: float | None = Query(None, description="video frame rate (raw label bodies)"),
+    ) -> Response:
+        _auth(request)
+        service = _service()
+        body, audio = await read_utterance(
+            request,
+            schemas.RenderIn,
+            {
+                "speaker": speaker,
+                "system": system,
+                "phone_set": phone_set,
+                "frame_rate": frame_rate,
+                "size": size,
+                "fps": fps,
+            },
+            settings.max_body_bytes,
+        )
+        req = body.to_domain(audio)
+        result = await service.render_async(req, executor)
+        return Response(
+            result.mp4,
+            media_type="video/mp4",
+            headers={"Content-Disposition": 'inline; filename="lipsync.mp4"'},
+        )
+
+    @app.get(
+        "/v1/speakers", tags=["v1"], response_model=schemas.SpeakersOut, responses=_error_responses(401, 503)
+    )
+    async def speakers(request: Request) -> schemas.SpeakersOut:
+        _auth(request)
+        service = _service()
+        return schemas.SpeakersOut(
+            default=service.default_speaker,
+            speakers=[schemas.SpeakerOut.from_domain(s) for s in service.speakers()],
+        )
+
+    @app.get(
+        "/v1/speakers/{speaker_id}",
+        tags=["v1"],
+        response_model=schemas.SpeakerOut,
+        responses=_error_responses(401, 404, 503),
+    )
+    async def speaker(request: Request, speaker_id: str) -> schemas.SpeakerOut:
+        _auth(request)
+        return schemas.SpeakerOut.from_domain(_service().speaker(speaker_id))
+
+    @app.get(
+        "/v1/noop",
+        tags=["ops"],
+        summary="Does nothing: the stack's ceiling for benchmarks",
+        response_model=schemas.Health,
+        responses=_error_responses(401),
+    )
+    async def noop(request: Request) -> Response:
+        _auth(request)
+        return _json({"status": "ok"})
+
+    @app.get("/healthz", tags=["ops"], response_model=schemas.Health)
+    async def healthz() -> Response:
+        return _json({"status": "ok"})
+
+    @app.get(
+        "/readyz",
+        tags=["ops"],
+        response_model=schemas.Ready,
+        responses={503: {"model": schemas.Ready, "description": "not ready"}},
+    )
+    async def readyz() -> Response:
+        s: core.LipsyncService | None = app.state.service
+        if s is None:
+            return _json({"ready": False, "speakers": [], "renderer": "disabled"}, 503)
+        r = s.readiness()
+        return _json(r, 200 if r["ready"] else 503)
+
+    @app.get(
+        "/metrics",
+        tags=["ops"],
+        summary="Prometheus metrics",
+        responses={200: {"content": {"text/plain": {"schema": {"type": "string"}}}}},
+    )
+    async def metrics() -> Response:
+        from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
+
+        s: core.LipsyncService | None = app.state.service
+        data = generate_latest(s.metrics.registry) if s is not None else b""
+        return Response(data, media_type=CONTENT_TYPE_LATEST)
+
+    # request models that only openapi_extra references must still be components
+    base_openapi = app.openapi
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is None:
+            schema = base_openapi()
+            comps = schema.setdefault("components", {}).setdefault("schemas", {})
+            for model in (schemas.TrajectoryIn, schemas.BoundaryIn, schemas.RenderIn, schemas.Problem):
+                _add_component(comps, model)
+            app.openapi_schema = schema
+        return app.openapi_schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
+    return app
+
+
+def _add_component(comps: dict[str, Any], model: type[BaseModel]) -> None:
+    js = model.model_json_schema(ref_template="#/components/schemas/{model}", mode="validation")
+    for name, sub in js.pop("$defs", {}).items():
+        comps.setdefault(name, sub)
+    comps.setdefault(model.__name__, js)
+
+
+def openapi_document() -> dict[str, Any]:
+    """The generated schema of the default app (what ``openapi.yaml`` must equal)."""
+    return create_app(None).openapi()

@@ -1,0 +1,294 @@
+"""REST wire models (pydantic). They carry the examples that the generated OpenAPI schema (and so
+``openapi.yaml``) shows, and convert to and from the domain dataclasses of :mod:`lipsync.core`."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag
+
+from .. import core
+
+System = Literal["phmm", "hmm", "conc", "tda"]
+LabelFormat = Literal["htk", "hts", "mbrola", "textgrid", "festival", "espeak"]
+
+_PHONES_EXAMPLE = [
+    {"phone": "pau", "start": 0.0, "end": 0.22},
+    {"phone": "dh", "start": 0.22, "end": 0.257},
+    {"phone": "ah", "start": 0.257, "end": 0.33},
+    {"phone": "pau", "start": 0.33, "end": 0.5},
+]
+_HTK_EXAMPLE = "0 2200000 pau\n2200000 2570000 dh\n2570000 3300000 ah\n3300000 5000000 pau\n"
+
+
+class TimedPhone(BaseModel):
+    model_config = ConfigDict(
+        extra="forbid", json_schema_extra={"examples": [{"phone": "dh", "start": 0.22, "end": 0.257}]}
+    )
+    phone: str = Field(description="symbol in the request's phone set")
+    start: float = Field(description="seconds from the start of the audio")
+    end: float = Field(description="seconds from the start of the audio")
+
+
+class DurationPhone(BaseModel):
+    model_config = ConfigDict(
+        extra="forbid", json_schema_extra={"examples": [{"phone": "dh", "duration": 0.037}]}
+    )
+    phone: str
+    duration: float = Field(description="seconds; phones given this way follow each other from 0")
+
+
+class Labels(BaseModel):
+    model_config = ConfigDict(
+        extra="forbid", json_schema_extra={"examples": [{"format": "htk", "text": _HTK_EXAMPLE}]}
+    )
+    format: LabelFormat = Field(
+        description="htk (100 ns units), hts (full-context), mbrola (.pho), textgrid "
+        "(MFA phones tier), festival (utt.save.segs), espeak (JSON events)"
+    )
+    text: str
+
+
+def _phone_kind(v: Any) -> str:
+    """Which phone form an entry is: by duration when it has one, else timed (so that a fault is
+    reported against the form the caller meant, not both)."""
+    if isinstance(v, dict):
+        return "duration" if "duration" in v else "timed"
+    return "duration" if isinstance(v, DurationPhone) else "timed"
+
+
+PhoneIn = Annotated[
+    Annotated[TimedPhone, Tag("timed")] | Annotated[DurationPhone, Tag("duration")],
+    Discriminator(_phone_kind),
+]
+
+
+class UtteranceIn(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    speaker: str | None = Field(None, description="speaker id; default: the server's default speaker")
+    system: System = Field("phmm", description="trajectory formation system")
+    phone_set: str | None = Field(
+        None,
+        description="phone set of the symbols (internal, arpabet, festival, "
+        "xsampa, espeak, ipa); default depends on the input",
+    )
+    frame_rate: float | None = Field(None, description="output frame rate (Hz); default: the clone's")
+    phones: list[PhoneIn] | None = Field(None, description="timed phones, or phones with durations, in order")
+    labels: Labels | None = Field(None, description="instead of phones: a TTS front end's label text")
+
+    def utterance_fields(self) -> dict[str, Any]:
+        phones = None
+        if self.phones is not None:
+            phones = [
+                core.PhoneSpec(p.phone, start=p.start, end=p.end)
+                if isinstance(p, TimedPhone)
+                else core.PhoneSpec(p.phone, duration=p.duration)
+                for p in self.phones
+            ]
+        labels = core.LabelText(self.labels.format, self.labels.text) if self.labels is not None else None
+        return {
+            "phones": phones,
+            "labels": labels,
+            "speaker": self.speaker,
+            "system": self.system,
+            "phone_set": self.phone_set,
+            "frame_rate": self.frame_rate,
+        }
+
+
+class TrajectoryIn(UtteranceIn):
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={
+            "examples": [
+                {"speaker": "jd3", "system": "phmm", "phones": _PHONES_EXAMPLE},
+                {"labels": {"format": "htk", "text": _HTK_EXAMPLE}, "frame_rate": 100.0},
+            ]
+        },
+    )
+
+    def to_domain(self) -> core.TrajectoryRequest:
+        return core.TrajectoryRequest(**self.utterance_fields())
+
+
+class BoundaryIn(UtteranceIn):
+    model_config = ConfigDict(
+        extra="forbid", json_schema_extra={"examples": [{"speaker": "jd3", "phones": _PHONES_EXAMPLE}]}
+    )
+
+    def to_domain(self) -> core.BoundaryRequest:
+        return core.BoundaryRequest(**self.utterance_fields())
+
+
+class RenderIn(UtteranceIn):
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={
+            "examples": [{"speaker": "jd3", "phones": _PHONES_EXAMPLE, "size": 512, "fps": 25}]
+        },
+    )
+    size: int | None = Field(None, description="frame width and height in pixels (256-1080, default 512)")
+    fps: float | None = Field(None, description="video frame rate (default 25)")
+    audio: str | None = Field(None, description="base64 of a PCM WAV file to mux")
+
+    def to_domain(self, audio: bytes | None = None) -> core.RenderRequest:
+        if audio is None and self.audio is not None:
+            audio = core.decode_base64_audio(self.audio)
+        return core.RenderRequest(**self.utterance_fields(), size=self.size, fps=self.fps, audio=audio)
+
+
+class TrajectoryOut(BaseModel):
+    model_config = ConfigDict(
+        json_schema_extra={
+            "examples": [
+                {
+                    "speaker": "jd3",
+                    "system": "phmm",
+                    "frame_rate": 50.0,
+                    "parameters": ["jaw", "lips1", "lips2"],
+                    "start": 0.0,
+                    "frames": [[0.1, -0.2, 0.0], [0.12, -0.18, 0.01]],
+                }
+            ]
+        }
+    )
+    speaker: str
+    system: str
+    frame_rate: float
+    parameters: list[str]
+    start: float = Field(description="time (s) of the first frame; frame t is at start + t / frame_rate")
+    frames: list[list[float]] = Field(description="one row per frame, one column per parameter")
+
+
+class PhoneBoundaryOut(BaseModel):
+    phone: str
+    start: float = Field(description="acoustic onset (s)")
+    end: float = Field(description="acoustic offset (s)")
+    gesture_start: float = Field(description="predicted gestural onset (s)")
+    gesture_end: float = Field(description="predicted gestural offset (s)")
+    lag: float = Field(description="gesture_start - start (s)")
+
+
+class BoundariesOut(BaseModel):
+    model_config = ConfigDict(
+        json_schema_extra={
+            "examples": [
+                {
+                    "speaker": "jd3",
+                    "system": "phmm",
+                    "phones": [
+                        {
+                            "phone": "dh",
+                            "start": 0.22,
+                            "end": 0.257,
+                            "gesture_start": 0.24,
+                            "gesture_end": 0.28,
+                            "lag": 0.02,
+                        }
+                    ],
+                }
+            ]
+        }
+    )
+    speaker: str
+    system: str
+    phones: list[PhoneBoundaryOut]
+
+
+class SpeakerOut(BaseModel):
+    model_config = ConfigDict(
+        json_schema_extra={
+            "examples": [
+                {
+                    "id": "jd3",
+                    "name": "jd3",
+                    "frame_rate": 50.0,
+                    "parameters": ["jaw", "lips1"],
+                    "units": ["mm", "mm"],
+                    "phone_set": "arpabet",
+                    "systems": ["phmm", "hmm", "conc", "tda"],
+                    "can_render": True,
+                    "report": {"rmse": 0.8, "correlation": 0.87},
+                }
+            ]
+        }
+    )
+    id: str
+    name: str
+    frame_rate: float
+    parameters: list[str]
+    units: list[str]
+    phone_set: str
+    systems: list[str]
+    can_render: bool
+    report: dict[str, Any] = Field(description="summary of the clone's evaluation report")
+
+    @classmethod
+    def from_domain(cls, s: core.SpeakerInfo) -> SpeakerOut:
+        return cls(
+            id=s.id,
+            name=s.name,
+            frame_rate=s.frame_rate,
+            parameters=s.parameters,
+            units=s.units,
+            phone_set=s.phone_set,
+            systems=s.systems,
+            can_render=s.can_render,
+            report=s.report,
+        )
+
+
+class SpeakersOut(BaseModel):
+    model_config = ConfigDict(
+        json_schema_extra={
+            "examples": [
+                {"default": "jd3", "speakers": [SpeakerOut.model_config["json_schema_extra"]["examples"][0]]}
+            ]
+        }
+    )  # type: ignore[index]
+    default: str
+    speakers: list[SpeakerOut]
+
+
+class FieldErrorOut(BaseModel):
+    field: str
+    reason: str
+    line: int | None = None
+
+
+class Problem(BaseModel):
+    """RFC 7807 problem details."""
+
+    model_config = ConfigDict(
+        json_schema_extra={
+            "examples": [
+                {
+                    "type": "https://lipsync.dev/problems/unknown-phone",
+                    "title": "Unknown phone symbol",
+                    "status": 422,
+                    "detail": "2 unknown phone symbol(s)",
+                    "errors": [{"field": "phones/1/phone", "reason": "unknown symbol 'xx'"}],
+                }
+            ]
+        }
+    )
+    type: str
+    title: str
+    status: int
+    detail: str
+    errors: list[FieldErrorOut] = []
+
+
+class Health(BaseModel):
+    model_config = ConfigDict(json_schema_extra={"examples": [{"status": "ok"}]})
+    status: str
+
+
+class Ready(BaseModel):
+    model_config = ConfigDict(
+        extra="allow",
+        json_schema_extra={"examples": [{"ready": True, "speakers": ["jd3"], "renderer": "ready"}]},
+    )
+    ready: bool
+    speakers: list[str]
+    renderer: str = Field(description="starting | ready | failed | disabled")

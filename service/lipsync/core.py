@@ -1,0 +1,757 @@
+"""The one service object behind REST, gRPC and streaming: :class:`LipsyncService`.
+
+Handlers only convert wire <-> the domain dataclasses below; every check of a request (speaker,
+system, phones or labels, phone set, limits, render size and fps, audio) happens here, and every fault
+is a :mod:`lipsync.errors` class. The clones are loaded once, at construction; renders run in a
+bounded pool of *spawned* worker processes, each of which loads the clones and creates its own GL
+context once (forking after a GL context exists hangs the child: docs/service.md).
+
+Extension points (engineer G): request dataclasses are plain dataclasses with defaults, so new options
+(``target`` on :class:`TrajectoryRequest`, ...) are new fields with a default; :meth:`LipsyncService.prepare`
+is the single normalisation step every operation (and a future bidirectional stream) goes through.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import base64
+import binascii
+import io
+import math
+import multiprocessing
+import tempfile
+import threading
+import wave
+from collections.abc import Iterator, Mapping, Sequence
+from concurrent.futures import Executor, Future, ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram
+
+from .clone import Clone, check_clone, load_clone
+from .errors import (
+    BadAudio,
+    CloneError,
+    DeadlineExceeded,
+    FieldError,
+    InvalidInput,
+    LabelParseError,
+    LipsyncError,
+    NotFound,
+    Overloaded,
+    Unavailable,
+)
+from .segments import Segment, from_durations, validate_segments
+from .settings import Settings
+
+SYSTEMS = ("phmm", "hmm", "conc", "tda")
+
+#: Label formats and the phone set their symbols are read in when the request names none.
+LABEL_FORMATS: dict[str, str] = {
+    "htk": "arpabet",
+    "hts": "arpabet",
+    "mbrola": "xsampa",
+    "textgrid": "arpabet",
+    "festival": "festival",
+    "espeak": "espeak",
+}
+
+#: Raw label bodies: content type -> label format (documented in docs/service.md and openapi.yaml).
+LABEL_CONTENT_TYPES: dict[str, str] = {
+    "text/x-htk-label": "htk",
+    "text/x-hts-label": "hts",
+    "application/x-mbrola-pho": "mbrola",
+    "text/x-textgrid": "textgrid",
+    "text/x-festival-segs": "festival",
+    "application/x-espeak-events+json": "espeak",
+}
+
+
+# ---------------------------------------------------------------------------------------------------
+# domain requests and responses
+
+
+@dataclass(frozen=True)
+class PhoneSpec:
+    """One input phone: timed (``start``, ``end`` in seconds) or, in order, by ``duration``."""
+
+    phone: str
+    start: float | None = None
+    end: float | None = None
+    duration: float | None = None
+
+
+@dataclass(frozen=True)
+class LabelText:
+    format: str
+    text: str
+
+
+@dataclass
+class Utterance:
+    """What every operation takes: exactly one of ``phones`` and ``labels``."""
+
+    phones: Sequence[PhoneSpec] | None = None
+    labels: LabelText | None = None
+    speaker: str | None = None
+    system: str = "phmm"
+    phone_set: str | None = None
+    frame_rate: float | None = None
+
+
+@dataclass
+class TrajectoryRequest(Utterance):
+    """Room for output options (``target``: parameters|arkit|oculus|azure) as defaulted fields."""
+
+
+@dataclass
+class BoundaryRequest(Utterance):
+    pass
+
+
+@dataclass
+class RenderRequest(Utterance):
+    size: int | None = None
+    fps: float | None = None
+    #: WAV bytes to mux, or ``None`` for a silent video.
+    audio: bytes | None = None
+
+
+@dataclass(frozen=True)
+class Prepared:
+    """A request after validation: internal phones, a served speaker, a system it offers."""
+
+    speaker: str
+    clone: Clone
+    system: str
+    segments: tuple[Segment, ...]
+    frame_rate: float
+
+    @property
+    def duration(self) -> float:
+        return self.segments[-1].end
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """``frames`` (T, D): row t is the parameter vector at ``start + t / frame_rate`` seconds."""
+
+    speaker: str
+    system: str
+    frame_rate: float
+    parameters: list[str]
+    start: float
+    frames: np.ndarray
+
+
+@dataclass(frozen=True)
+class TrajectoryChunk:
+    """Frames ``first_frame .. first_frame + len(frames) - 1`` of a trajectory; ``frames`` (n, D)."""
+
+    first_frame: int
+    frames: np.ndarray
+    last: bool
+
+
+@dataclass(frozen=True)
+class PhoneBoundary:
+    phone: str
+    start: float
+    end: float
+    gesture_start: float
+    gesture_end: float
+
+    @property
+    def lag(self) -> float:
+        """Gestural minus acoustic onset (s); positive = the gesture starts after the sound."""
+        return self.gesture_start - self.start
+
+
+@dataclass(frozen=True)
+class Boundaries:
+    speaker: str
+    system: str
+    phones: list[PhoneBoundary]
+
+
+@dataclass(frozen=True)
+class RenderResult:
+    mp4: bytes
+    frames: int
+
+
+@dataclass(frozen=True)
+class SpeakerInfo:
+    id: str
+    name: str
+    frame_rate: float
+    parameters: list[str]
+    units: list[str]
+    phone_set: str
+    systems: list[str]
+    can_render: bool
+    report: dict[str, Any] = field(default_factory=dict)
+
+
+# ---------------------------------------------------------------------------------------------------
+# pure helpers
+
+
+def resample_frames(frames: np.ndarray, rate_in: float, rate_out: float, n_out: int) -> np.ndarray:
+    """Linear resampling of a trajectory: ``frames`` (T, D) sampled at ``t / rate_in`` -> (n_out, D)
+    sampled at ``t / rate_out``; times past the last input frame hold it."""
+    if frames.shape[0] == 0 or n_out == 0:
+        return np.zeros((n_out, frames.shape[1]), dtype=frames.dtype)
+    pos = np.arange(n_out) * (rate_in / rate_out)
+    pos = np.clip(pos, 0.0, frames.shape[0] - 1)
+    i0 = np.floor(pos).astype(np.intp)
+    i1 = np.minimum(i0 + 1, frames.shape[0] - 1)
+    w = (pos - i0)[:, None]
+    out: np.ndarray = frames[i0] * (1.0 - w) + frames[i1] * w
+    return out
+
+
+def decode_base64_audio(text: str, field_name: str = "audio") -> bytes:
+    try:
+        return base64.b64decode(text, validate=True)
+    except (binascii.Error, ValueError) as exc:
+        raise BadAudio("the audio is not valid base64", [FieldError(field_name, str(exc))]) from exc
+
+
+def check_wav(data: bytes, field_name: str = "audio") -> float:
+    """Duration (s) of a PCM WAV given as bytes; anything else raises :class:`BadAudio`."""
+    try:
+        with wave.open(io.BytesIO(data), "rb") as w:
+            rate, n = w.getframerate(), w.getnframes()
+    except (wave.Error, EOFError, ValueError) as exc:
+        raise BadAudio("the audio is not a PCM WAV file", [FieldError(field_name, str(exc))]) from exc
+    if rate <= 0 or n <= 0:
+        raise BadAudio("the audio is empty", [FieldError(field_name, "no samples")])
+    return n / rate
+
+
+def discover_clones(models: Path) -> dict[str, Path]:
+    """Speaker id (directory name) -> clone directory: ``models`` itself when it is a clone, else its
+    sub-directories holding a ``manifest.json``."""
+    if (models / "manifest.json").is_file():
+        return {models.name: models}
+    if not models.is_dir():
+        raise CloneError(f"{models}: no such models directory", [FieldError(str(models), "not a directory")])
+    found = {p.name: p for p in sorted(models.iterdir()) if (p / "manifest.json").is_file()}
+    if not found:
+        raise CloneError(
+            f"{models}: no clone (no */manifest.json)", [FieldError(str(models), "no clone found")]
+        )
+    return found
+
+
+def load_checked_clones(models: Path) -> dict[str, Clone]:
+    """Every clone under ``models``, refusing (one :class:`CloneError` listing all faults) any that
+    fails ``lipsync clone check``."""
+    dirs = discover_clones(models)
+    faults: list[FieldError] = []
+    for sid, path in dirs.items():
+        faults += [FieldError(f"{sid}/{f.field}", f.reason, f.line) for f in check_clone(path)]
+    if faults:
+        raise CloneError(f"{models}: {len(faults)} fault(s) in the clones; refusing to serve them", faults)
+    return {sid: load_clone(path, verify=False) for sid, path in dirs.items()}
+
+
+def _can_render(clone: Clone) -> bool:
+    return clone.shape is not None and clone.appearance is not None
+
+
+# ---------------------------------------------------------------------------------------------------
+# metrics
+
+
+class Metrics:
+    """Prometheus metrics of one service (its own registry, so several services can live in a test)."""
+
+    def __init__(self) -> None:
+        self.registry = CollectorRegistry()
+        self.requests = Counter(
+            "lipsync_requests_total",
+            "Requests by endpoint, protocol and status",
+            ["endpoint", "protocol", "status"],
+            registry=self.registry,
+        )
+        self.latency = Histogram(
+            "lipsync_request_seconds",
+            "Request latency by endpoint and protocol",
+            ["endpoint", "protocol"],
+            registry=self.registry,
+            buckets=(0.001, 0.0025, 0.005, 0.01, 0.02, 0.05, 0.1, 0.25, 0.5, 1, 2.5, 5, 10, 30, 60),
+        )
+        self.render_queue = Gauge(
+            "lipsync_render_queue_length", "Renders waiting or running", registry=self.registry
+        )
+        self.frames_rendered = Counter(
+            "lipsync_frames_rendered_total", "Video frames rendered", registry=self.registry
+        )
+
+    def observe(self, endpoint: str, protocol: str, status: int | str, seconds: float) -> None:
+        self.requests.labels(endpoint, protocol, str(status)).inc()
+        self.latency.labels(endpoint, protocol).observe(seconds)
+
+
+# ---------------------------------------------------------------------------------------------------
+# render worker processes (spawned: nothing here runs in the parent)
+
+_WORKER: dict[str, Any] = {}
+
+
+def _worker_init(clone_dirs: dict[str, str], options: dict[str, Any]) -> None:
+    """Runs once per spawned worker: load the clones, create this process's renderer (GL context)."""
+    _WORKER["clones"] = {sid: load_clone(p, verify=False) for sid, p in clone_dirs.items()}
+    _WORKER["options"] = options
+    try:
+        from . import render as render_mod
+
+        warm = getattr(render_mod, "warm_up", None)
+        if callable(warm):
+            warm(**{k: v for k, v in options.items() if k in ("size", "framing", "background")})
+        _WORKER["error"] = None
+    except Exception as exc:  # the parent reports it through /readyz
+        _WORKER["error"] = f"{type(exc).__name__}: {exc}"
+
+
+def _worker_ping() -> str | None:
+    """None when this worker can render, else why not."""
+    return _WORKER.get("error")
+
+
+def _worker_render(speaker: str, synthesis: Any, size: int, fps: float, audio: bytes | None) -> RenderResult:
+    from .render import render_mp4
+
+    clone = _WORKER["clones"][speaker]
+    opts = {k: v for k, v in _WORKER["options"].items() if k in ("framing", "background") and v is not None}
+    with tempfile.TemporaryDirectory(prefix="lipsync-render-") as tmp:
+        out = Path(tmp) / "out.mp4"
+        wav: Path | None = None
+        if audio is not None:
+            wav = Path(tmp) / "audio.wav"
+            wav.write_bytes(audio)
+        render_mp4(clone, synthesis, out, size=size, fps=fps, audio_wav=wav, **opts)
+        data = out.read_bytes()
+    duration = synthesis.frames.shape[0] / synthesis.frame_rate
+    return RenderResult(mp4=data, frames=int(round(duration * fps)))
+
+
+class RenderPool:
+    """A bounded pool of spawned render processes. At most ``workers + queue`` renders are admitted;
+    one more raises :class:`Overloaded` at once instead of queueing without bound."""
+
+    def __init__(
+        self,
+        clone_dirs: Mapping[str, Path],
+        workers: int,
+        queue: int,
+        metrics: Metrics,
+        options: dict[str, Any],
+        retry_after: float,
+    ) -> None:
+        self.clone_dirs = {k: str(v) for k, v in clone_dirs.items()}
+        self.workers = workers
+        self.capacity = workers + queue
+        self.metrics = metrics
+        self.options = options
+        self.retry_after = retry_after
+        self._lock = threading.Lock()
+        self._admitted = 0
+        self._executor: ProcessPoolExecutor | None = None
+        self.state = "disabled" if workers == 0 else "starting"
+        self.error: str | None = None
+
+    def start(self) -> None:
+        if self.workers == 0:
+            return
+        self._executor = ProcessPoolExecutor(
+            max_workers=self.workers,
+            mp_context=multiprocessing.get_context("spawn"),
+            initializer=_worker_init,
+            initargs=(self.clone_dirs, self.options),
+        )
+        # One ping per worker makes every worker start and create its GL context now, not on the
+        # first render; readiness waits for them.
+        pings = [self._executor.submit(_worker_ping) for _ in range(self.workers)]
+        threading.Thread(target=self._await_ready, args=(pings,), daemon=True, name="render-warmup").start()
+
+    def _await_ready(self, pings: list[Future[str | None]]) -> None:
+        try:
+            errors = [e for e in (p.result() for p in pings) if e]
+        except Exception as exc:
+            errors = [f"{type(exc).__name__}: {exc}"]
+        self.error = errors[0] if errors else None
+        self.state = "failed" if errors else "ready"
+
+    @property
+    def in_flight(self) -> int:
+        return self._admitted
+
+    def submit(
+        self, speaker: str, synthesis: Any, size: int, fps: float, audio: bytes | None
+    ) -> Future[RenderResult]:
+        if self._executor is None:
+            raise Unavailable("rendering is disabled on this server (workers = 0)")
+        if self.state == "failed":
+            raise Unavailable(f"the renderer failed to start: {self.error}")
+        with self._lock:
+            if self._admitted >= self.capacity:
+                raise Overloaded(
+                    f"{self._admitted} renders are running or queued; retry later",
+                    retry_after=self.retry_after,
+                )
+            self._admitted += 1
+            self.metrics.render_queue.set(self._admitted)
+        try:
+            fut = self._executor.submit(_worker_render, speaker, synthesis, size, fps, audio)
+        except (BrokenProcessPool, RuntimeError) as exc:
+            self._release(None)
+            self.restart()
+            raise Unavailable(f"the render pool is restarting: {exc}") from exc
+        fut.add_done_callback(self._release)
+        return fut
+
+    def _release(self, fut: Future[RenderResult] | None) -> None:
+        with self._lock:
+            self._admitted -= 1
+            self.metrics.render_queue.set(self._admitted)
+        if fut is not None and not fut.cancelled() and fut.exception() is None:
+            self.metrics.frames_rendered.inc(fut.result().frames)
+
+    def restart(self) -> None:
+        old = self._executor
+        self.state = "starting"
+        if old is not None:
+            old.shutdown(wait=False, cancel_futures=True)
+        self.start()
+
+    def close(self, wait: bool = True) -> None:
+        if self._executor is not None:
+            self._executor.shutdown(wait=wait, cancel_futures=not wait)
+            self._executor = None
+
+
+# ---------------------------------------------------------------------------------------------------
+# the service
+
+
+class LipsyncService:
+    """The one core object. ``clones`` (speaker id -> :class:`Clone`) replaces loading from
+    ``settings.models`` (tests); a clone without ``path`` cannot be rendered by the worker pool."""
+
+    def __init__(
+        self,
+        settings: Settings | None = None,
+        *,
+        clones: Mapping[str, Clone] | None = None,
+        start_renderer: bool = True,
+    ) -> None:
+        self.settings = settings or Settings()
+        self.metrics = Metrics()
+        self.clones: dict[str, Clone] = (
+            dict(clones) if clones is not None else load_checked_clones(Path(self.settings.models))
+        )
+        if not self.clones:
+            raise CloneError("no clone to serve")
+        s = self.settings.speaker
+        if s is not None and s not in self.clones:
+            raise CloneError(
+                f"default speaker {s!r} is not among the clones {sorted(self.clones)}",
+                [FieldError("speaker", "not served")],
+            )
+        self.default_speaker = s or ("jd3" if "jd3" in self.clones else sorted(self.clones)[0])
+        render_dirs = {sid: c.path for sid, c in self.clones.items() if c.path is not None and _can_render(c)}
+        options = {
+            "size": self.settings.default_size,
+            "framing": self.settings.framing,
+            "background": self.settings.background,
+        }
+        workers = self.settings.workers if render_dirs else 0
+        self.pool = RenderPool(
+            render_dirs, workers, self.settings.render_queue, self.metrics, options, self.settings.retry_after
+        )
+        self.draining = False
+        if start_renderer:
+            self.pool.start()
+
+    # -- lifecycle ---------------------------------------------------------------------------------
+
+    def readiness(self) -> dict[str, Any]:
+        """``ready`` is true once the clones are loaded and the renderer is ready (or disabled)."""
+        renderer = self.pool.state
+        ok = not self.draining and renderer in ("ready", "disabled")
+        out: dict[str, Any] = {"ready": ok, "speakers": sorted(self.clones), "renderer": renderer}
+        if self.pool.error:
+            out["renderer_error"] = self.pool.error
+        if self.draining:
+            out["draining"] = True
+        return out
+
+    def close(self, wait: bool = True) -> None:
+        self.draining = True
+        self.pool.close(wait=wait)
+
+    # -- speakers ----------------------------------------------------------------------------------
+
+    def speakers(self) -> list[SpeakerInfo]:
+        return [self.speaker(sid) for sid in sorted(self.clones)]
+
+    def speaker(self, speaker_id: str) -> SpeakerInfo:
+        clone = self._clone(speaker_id, "id")
+        meta = clone.meta
+        report = meta.get("report") or {}
+        return SpeakerInfo(
+            id=speaker_id,
+            name=clone.name,
+            frame_rate=clone.frame_rate,
+            parameters=clone.parameters,
+            units=[str(u) for u in meta.get("units", [""] * len(clone.parameters))],
+            phone_set=str(meta.get("phone_set", "arpabet")),
+            systems=self._systems(clone),
+            can_render=_can_render(clone) and self.pool.workers > 0,
+            report=dict(report) if isinstance(report, Mapping) else {"summary": str(report)},
+        )
+
+    def _clone(self, speaker: str | None, field_name: str = "speaker") -> Clone:
+        sid = speaker or self.default_speaker
+        try:
+            return self.clones[sid]
+        except KeyError:
+            raise NotFound(
+                f"speaker {sid!r} does not exist; served: {', '.join(sorted(self.clones))}",
+                [FieldError(field_name, f"unknown speaker {sid!r}")],
+            ) from None
+
+    @staticmethod
+    def _systems(clone: Clone) -> list[str]:
+        systems = getattr(clone.control, "systems", SYSTEMS)
+        return list(systems)
+
+    # -- normalisation -----------------------------------------------------------------------------
+
+    def prepare(self, req: Utterance) -> Prepared:
+        """Validate and normalise a request; every fault raises a :mod:`lipsync.errors` class."""
+        s = self.settings
+        speaker = req.speaker or self.default_speaker
+        clone = self._clone(speaker)
+        systems = self._systems(clone)
+        if req.system not in systems:
+            raise InvalidInput(
+                f"system {req.system!r} is not offered by speaker {speaker!r}",
+                [FieldError("system", f"must be one of {', '.join(systems)}")],
+            )
+        rate = clone.frame_rate if req.frame_rate is None else float(req.frame_rate)
+        if not (math.isfinite(rate) and s.min_frame_rate <= rate <= s.max_frame_rate):
+            raise InvalidInput(
+                f"frame rate {req.frame_rate} is out of range",
+                [FieldError("frame_rate", f"must lie in [{s.min_frame_rate}, {s.max_frame_rate}] Hz")],
+            )
+        if (req.phones is None) == (req.labels is None):
+            raise InvalidInput(
+                "give exactly one of 'phones' and 'labels'",
+                [FieldError("phones", "exactly one of phones and labels is required")],
+            )
+        if req.phones is not None:
+            raw = self._from_phones(req.phones)
+            phone_set = req.phone_set or str(clone.meta.get("phone_set", "arpabet"))
+            where = "phones"
+        else:
+            assert req.labels is not None
+            raw = self._from_labels(req.labels)
+            phone_set = req.phone_set or LABEL_FORMATS[req.labels.format]
+            where = "labels"
+        segments = self._normalize(raw, phone_set, where)
+        if req.labels is not None:
+            # Front ends end with a zero-length pause event (espeak); it carries no time.
+            segments = [g for g in segments if not (g.phone == "pau" and g.end == g.start)]
+        validate_segments(segments, field=where, max_duration=s.max_duration, max_phones=s.max_phones)
+        return Prepared(speaker, clone, req.system, tuple(segments), rate)
+
+    def _from_phones(self, phones: Sequence[PhoneSpec]) -> list[Segment]:
+        s = self.settings
+        if len(phones) > s.max_phones:
+            raise InvalidInput(
+                f"{len(phones)} phones exceed the limit of {s.max_phones}",
+                [FieldError("phones", f"at most {s.max_phones} phones")],
+            )
+        timed = [p.start is not None or p.end is not None for p in phones]
+        if all(timed):
+            errors = [
+                FieldError(f"phones/{i}/{k}", "required")
+                for i, p in enumerate(phones)
+                for k in ("start", "end")
+                if getattr(p, k) is None
+            ]
+            if errors:
+                raise InvalidInput("timed phones need both start and end", errors)
+            return [Segment(p.phone, float(p.start), float(p.end)) for p in phones]  # type: ignore[arg-type]
+        errors = []
+        for i, p in enumerate(phones):
+            if timed[i]:
+                errors.append(FieldError(f"phones/{i}", "timed phone among phones given by duration"))
+            elif p.duration is None:
+                errors.append(FieldError(f"phones/{i}/duration", "required (or give start and end)"))
+            elif not (math.isfinite(p.duration) and p.duration > 0):
+                errors.append(
+                    FieldError(f"phones/{i}/duration", f"must be a positive number, got {p.duration}")
+                )
+        if errors:
+            raise InvalidInput(f"{len(errors)} fault(s) in the phones", errors)
+        return from_durations([(p.phone, float(p.duration)) for p in phones])  # type: ignore[arg-type]
+
+    def _from_labels(self, labels: LabelText) -> list[Segment]:
+        if labels.format not in LABEL_FORMATS:
+            raise InvalidInput(
+                f"unknown label format {labels.format!r}",
+                [FieldError("labels/format", f"must be one of {', '.join(LABEL_FORMATS)}")],
+            )
+        from .labels import parse_labels
+
+        try:
+            return list(parse_labels(labels.text, labels.format))
+        except LipsyncError:
+            raise
+        except (ValueError, KeyError, IndexError, TypeError) as exc:
+            # A parser fault the parser did not classify is still the caller's label text.
+            raise LabelParseError(
+                f"the {labels.format} labels cannot be parsed: {exc}", [FieldError("labels/text", str(exc))]
+            ) from exc
+
+    @staticmethod
+    def _normalize(raw: list[Segment], phone_set: str, where: str) -> list[Segment]:
+        """Internal phones; a symbol standing for two phones splits its segment (lipsync.phones)."""
+        from .phones import normalize_segments
+
+        return normalize_segments(raw, phone_set, field=where)
+
+    # -- operations --------------------------------------------------------------------------------
+
+    def _synthesize(self, p: Prepared) -> Any:
+        return p.clone.control.synthesize(list(p.segments), system=p.system)
+
+    def trajectories(self, req: TrajectoryRequest) -> Trajectory:
+        p = self.prepare(req)
+        syn = self._synthesize(p)
+        frames = np.asarray(syn.frames, dtype=np.float64)
+        rate_in = float(syn.frame_rate)
+        if abs(p.frame_rate - rate_in) > 1e-9:
+            frames = resample_frames(frames, rate_in, p.frame_rate, int(round(p.duration * p.frame_rate)))
+        return Trajectory(p.speaker, p.system, p.frame_rate, p.clone.parameters, 0.0, frames)
+
+    def trajectory_chunks(self, req: TrajectoryRequest, chunk_frames: int = 0) -> Iterator[TrajectoryChunk]:
+        """The trajectory in chunks of ``chunk_frames`` (0: 50). The control models in use are
+        utterance-global (MLPG), so chunks follow the whole synthesis; validation faults raise before
+        the first chunk."""
+        traj = self.trajectories(req)
+        n = chunk_frames if chunk_frames > 0 else 50
+        total = traj.frames.shape[0]
+        for i in range(0, max(total, 1), n):
+            yield TrajectoryChunk(i, traj.frames[i : i + n], last=i + n >= total)
+
+    def boundaries(self, req: BoundaryRequest) -> Boundaries:
+        p = self.prepare(req)
+        syn = self._synthesize(p)
+        gestures = list(syn.gestures)
+        if len(gestures) != len(p.segments):
+            raise RuntimeError(
+                f"control model returned {len(gestures)} gestures for {len(p.segments)} phones"
+            )
+        phones = [
+            PhoneBoundary(a.phone, a.start, a.end, g.start, g.end)
+            for a, g in zip(p.segments, gestures, strict=True)
+        ]
+        return Boundaries(p.speaker, p.system, phones)
+
+    def _render_args(self, req: RenderRequest) -> tuple[Prepared, int, float]:
+        s = self.settings
+        size = s.default_size if req.size is None else req.size
+        fps = s.default_fps if req.fps is None else float(req.fps)
+        errors = []
+        if not (isinstance(size, int) and s.min_size <= size <= s.max_size):
+            errors.append(FieldError("size", f"must be an integer in [{s.min_size}, {s.max_size}] pixels"))
+        if not (math.isfinite(fps) and s.min_fps <= fps <= s.max_fps):
+            errors.append(FieldError("fps", f"must lie in [{s.min_fps}, {s.max_fps}]"))
+        if errors:
+            raise InvalidInput("render options out of range", errors)
+        p = self.prepare(req)
+        if req.audio is not None:
+            check_wav(req.audio)
+        if not _can_render(p.clone):
+            raise InvalidInput(
+                f"speaker {p.speaker!r} has no shape and appearance model to render with",
+                [FieldError("speaker", "cannot be rendered")],
+            )
+        return p, size, fps
+
+    def submit_render(self, req: RenderRequest) -> Future[RenderResult]:
+        """Validate, synthesize here (cheap), render in the pool; ``Overloaded`` when it is full."""
+        if self.draining:
+            raise Unavailable("the server is shutting down")
+        p, size, fps = self._render_args(req)
+        syn = self._synthesize(p)
+        return self.pool.submit(p.speaker, syn, size, fps, req.audio)
+
+    def render(self, req: RenderRequest, timeout: float | None = None) -> RenderResult:
+        fut = self.submit_render(req)
+        limit = (
+            self.settings.render_timeout if timeout is None else min(timeout, self.settings.render_timeout)
+        )
+        try:
+            return fut.result(timeout=limit)
+        except TimeoutError:
+            fut.cancel()
+            raise DeadlineExceeded(f"the render took longer than {limit:.1f} s") from None
+        except BrokenProcessPool as exc:
+            self.pool.restart()
+            raise Unavailable("a render worker died; the pool is restarting") from exc
+
+    async def render_async(self, req: RenderRequest, executor: Executor | None = None) -> RenderResult:
+        """:meth:`render` for an event loop: validation and synthesis run on ``executor``, then the
+        loop awaits the pool without blocking."""
+        loop = asyncio.get_running_loop()
+        fut = await loop.run_in_executor(executor, self.submit_render, req)
+        limit = self.settings.render_timeout
+        try:
+            return await asyncio.wait_for(asyncio.wrap_future(fut), limit)
+        except (TimeoutError, asyncio.TimeoutError):
+            fut.cancel()
+            raise DeadlineExceeded(f"the render took longer than {limit:.1f} s") from None
+        except BrokenProcessPool as exc:
+            self.pool.restart()
+            raise Unavailable("a render worker died; the pool is restarting") from exc
+
+    def render_chunks(
+        self, req: RenderRequest, chunk_bytes: int = 64 * 1024, timeout: float | None = None
+    ) -> Iterator[bytes]:
+        result = self.render(req, timeout)
+        for i in range(0, len(result.mp4), chunk_bytes):
+            yield result.mp4[i : i + chunk_bytes]
+
+
+__all__ = [
+    "Boundaries",
+    "BoundaryRequest",
+    "LabelText",
+    "LipsyncService",
+    "PhoneBoundary",
+    "PhoneSpec",
+    "Prepared",
+    "RenderRequest",
+    "RenderResult",
+    "SpeakerInfo",
+    "Trajectory",
+    "TrajectoryChunk",
+    "TrajectoryRequest",
+    "Utterance",
+    "check_wav",
+    "decode_base64_audio",
+    "resample_frames",
+    "LABEL_CONTENT_TYPES",
+    "LABEL_FORMATS",
+]
