@@ -1,0 +1,286 @@
+"""Incremental trajectory synthesis: phones in as the TTS front end produces them, frames out as soon
+as they are fixed (MLPG over a sliding window with bounded look-ahead).
+
+Why a sliding window is enough. MLPG solves ``R c = r`` with ``R = Wᵀ U⁻¹ W`` banded (Tokuda et al.
+2000, eq. (16)); the inverse of a banded positive-definite matrix decays exponentially away from its
+diagonal (Demko, Moss & Smith 1984), so frame ``t`` of the full solution depends on the statistics of
+frame ``t + n`` only through a weight that shrinks geometrically in ``n``. Solving over the frames
+received so far and keeping only the frames at least ``lookahead`` frames before the end of the
+window gives the offline trajectory to within that weight; this is the low-latency HMM synthesis of
+Astrinaki et al. 2012 (pHTS: a window of phones with a look-ahead) and the time-recursive generation of
+Tokuda et al. 1995 (ICASSP, "Speech parameter generation from HMM using dynamic features", section 4,
+a fixed-lag approximation). Frames already emitted are never changed: the next window starts at the
+first free frame and is *conditioned* on the last ``u = 2L`` emitted frames (their values move to the
+right-hand side), so the trajectory stays continuous and the left edge adds no error of its own.
+
+Why a phone look-ahead too. The per-frame statistics (means, precisions) of a context-dependent
+phone model depend on the next phone, and in PHMM (Bailly et al. 2009, section 4.3) a phone's
+gestural boundaries are its acoustic boundaries shifted by the lag of its (context-dependent) model;
+so the statistics of a frame are final only once the phone whose gesture covers it *and its right
+context* have arrived. The engine treats frames before ``min(acoustic start, gestural start)`` of the
+``lookahead_phones``-th last phone received as final, and fixes frames up to ``lookahead`` frames
+before that limit. Latency = ``lookahead_phones`` phones + ``lookahead`` frames; docs/avatars.md
+gives the measured trade-off.
+
+Pure math (:func:`mlpg_conditioned`) is separate from the engine (:class:`StreamingSynthesizer`),
+which takes any ``statistics(segments) -> Statistics`` callable; :func:`control_statistics` adapts
+the control model's.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.linalg import solveh_banded
+
+from .control.features import WINDOWS, half_width
+from .control.mlpg import build_band
+from .errors import FieldError, InvalidInput
+from .segments import Segment, validate_segments
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Statistics:
+    """Per-frame observation statistics of a segment list: ``mean``, ``precision`` (T, K*D) (static,
+    Δ, ΔΔ blocks, :mod:`lipsync.control.features` layout) at ``frame_rate``, and the gestural segments
+    (one per phone, PHMM: acoustic boundaries shifted by the lags; may equal the acoustic ones)."""
+
+    mean: FloatArray
+    precision: FloatArray
+    frame_rate: float
+    gestures: Sequence[Segment] = ()
+
+
+@dataclass(frozen=True)
+class FrameChunk:
+    """Frames fixed by one call: frame indices ``start .. start + len(frames) - 1`` at
+    ``frame_rate``; ``times`` (n,) seconds on the audio clock (``index / frame_rate``); ``frames``
+    (n, D). ``final`` marks the last chunk of the utterance."""
+
+    start: int
+    times: FloatArray
+    frames: FloatArray
+    final: bool = False
+
+    def __len__(self) -> int:
+        return int(self.frames.shape[0])
+
+
+# --- math ---------------------------------------------------------------------------------------------
+
+def mlpg_conditioned(mean: FloatArray, precision: FloatArray, known: FloatArray,
+                     windows: Sequence[FloatArray] = WINDOWS) -> FloatArray:
+    """MLPG over a window whose first ``m = len(known)`` frames are fixed.
+
+    ``mean``, ``precision``: (n, K*D) statistics of window frames ``0..n-1``; ``known``: (m, D) the
+    values of frames ``0..m-1`` (at least ``u = 2L`` of them unless the window starts at the
+    utterance's first frame, or the result is not the conditional optimum).
+    Minimises Tokuda et al. 2000 eq. (14) over frames ``m..n-1`` with the known frames held, i.e.
+    solves ``R_ff c_f = r_f - R_fk c_k`` with ``R``, ``r`` of eq. (16) built by
+    :func:`lipsync.control.mlpg.build_band` (same boundary rule: rows reaching outside the window are
+    dropped, which at ``m >= 2L`` drops only rows that touch no free frame). Returns (n - m, D).
+    """
+    mean = np.asarray(mean, dtype=np.float64)
+    precision = np.asarray(precision, dtype=np.float64)
+    known = np.asarray(known, dtype=np.float64).reshape(-1, mean.shape[1] // len(windows))
+    u = 2 * max(half_width(w) for w in windows)
+    m = known.shape[0]
+    band, rhs = build_band(precision, mean, windows)
+    u1, n, D = band.shape
+    if m >= n:
+        return np.zeros((0, D))
+    # Move the known frames' couplings to the right-hand side: R[i, j] (i < m <= j) sits at
+    # band[u + i - j, j] in solveh_banded's upper layout.
+    for j in range(m, min(m + u, n)):
+        for i in range(max(0, j - u), m):
+            rhs[j] -= band[u + i - j, j] * known[i]
+    free = band[:, m:, :]
+    nf = n - m
+    flat_band = free.transpose(0, 2, 1).reshape(u1, D * nf)
+    # Zero the couplings between the end of one dimension's block and the start of the next.
+    for d in range(1, D):
+        for k in range(1, u1):
+            flat_band[u1 - 1 - k, d * nf: d * nf + k] = 0.0
+    flat_rhs = rhs[m:].T.reshape(D * nf)
+    c = solveh_banded(flat_band, flat_rhs, lower=False, check_finite=False)
+    return np.asarray(c.reshape(D, nf).T)
+
+
+def sliding_mlpg(mean: FloatArray, precision: FloatArray, arrivals: Sequence[int], lookahead: int,
+                 windows: Sequence[FloatArray] = WINDOWS) -> tuple[FloatArray, list[int]]:
+    """Sliding-window MLPG on statistics that arrive in pieces (the math of the engine, for tests).
+
+    ``mean``, ``precision`` (T, K*D); ``arrivals``: increasing frame counts available after each
+    step (the last one ``T``). After each step frames up to ``available - lookahead`` are fixed,
+    each window conditioned on the last ``2L`` fixed frames; the last step fixes everything.
+    Returns the trajectory (T, D) and the number of frames fixed after each step."""
+    T = mean.shape[0]
+    u = 2 * max(half_width(w) for w in windows)
+    D = mean.shape[1] // len(windows)
+    out = np.zeros((T, D))
+    n_fixed = 0
+    fixed_after: list[int] = []
+    for k, avail in enumerate(arrivals):
+        final = k == len(arrivals) - 1
+        target = T if final else max(0, min(avail, T) - lookahead)
+        if target > n_fixed:
+            a = n_fixed - u if n_fixed >= u else 0
+            end = T if final else min(avail, T)
+            c = mlpg_conditioned(mean[a:end], precision[a:end], out[a:n_fixed] if a < n_fixed else out[:0],
+                                 windows)
+            out[n_fixed:target] = c[: target - n_fixed]
+            n_fixed = target
+        fixed_after.append(n_fixed)
+    return out, fixed_after
+
+
+# --- the engine ---------------------------------------------------------------------------------------
+
+StatisticsFn = Callable[[Sequence[Segment]], Statistics]
+
+
+@dataclass
+class StreamingSynthesizer:
+    """Incremental synthesis of one utterance (a pure engine: no threads, no I/O).
+
+    ``statistics(segments) -> Statistics`` gives the per-frame statistics of a segment list (the
+    control model's, :func:`control_statistics`); ``lookahead_phones`` (>= 1) and ``lookahead_s``
+    (seconds of frames kept unfixed at the end of each window) bound the latency. Call :meth:`feed`
+    with each new batch of phones (acoustic times, in order), then :meth:`finish`; each returns a
+    :class:`FrameChunk` of the frames fixed by that call (possibly empty). The concatenated chunks
+    have ``round(end_of_last_phone * frame_rate)`` frames, like ``ControlModel.synthesize``.
+    """
+
+    statistics: StatisticsFn
+    frame_rate: float
+    lookahead_phones: int = 1
+    lookahead_s: float = 0.15
+    windows: Sequence[FloatArray] = WINDOWS
+    segments: list[Segment] = field(default_factory=list)
+    _fixed: list[FloatArray] = field(default_factory=list)
+    _n_fixed: int = 0
+    _finished: bool = False
+    _last: Statistics | None = None
+
+    def __post_init__(self) -> None:
+        if self.lookahead_phones < 1:
+            raise ValueError("lookahead_phones must be at least 1 (a phone's model depends on the next)")
+        self._u = 2 * max(half_width(w) for w in self.windows)
+
+    @property
+    def lookahead_frames(self) -> int:
+        return int(math.ceil(self.lookahead_s * self.frame_rate))
+
+    @property
+    def n_fixed(self) -> int:
+        return self._n_fixed
+
+    @property
+    def gestures(self) -> Sequence[Segment]:
+        """Gestural segments of the last statistics computed (final ones after :meth:`finish`)."""
+        return self._last.gestures if self._last is not None else ()
+
+    def feed(self, new: Iterable[Segment]) -> FrameChunk:
+        """Add phones (continuing the previous ones in time) and return the frames now fixed."""
+        if self._finished:
+            raise InvalidInput("the utterance is already finished",
+                               [FieldError("phones", "sent after the end")])
+        new = list(new)
+        if not new:
+            return self._chunk(self._n_fixed, np.zeros((0, self._dim())), final=False)
+        offset = len(self.segments)
+        everything = self.segments + new
+        try:
+            validate_segments(everything)
+        except InvalidInput as exc:
+            # Re-raise naming only the faults of the new phones, indexed in the whole stream.
+            mine = [e for e in exc.errors if (_index(e.field) or offset) >= offset] or list(exc.errors)
+            raise InvalidInput(exc.detail, mine) from None
+        self.segments = everything
+        return self._advance(final=False)
+
+    def finish(self) -> FrameChunk:
+        """Fix every remaining frame (the end of the utterance is known now)."""
+        if self._finished:
+            raise InvalidInput("the utterance is already finished",
+                               [FieldError("phones", "finished twice")])
+        if not self.segments:
+            raise InvalidInput("no phones were given",
+                               [FieldError("phones", "at least one phone is required")])
+        self._finished = True
+        return self._advance(final=True)
+
+    # -- internals
+
+    def _dim(self) -> int:
+        if self._last is not None:
+            return self._last.mean.shape[1] // len(self.windows)
+        return 0
+
+    def _chunk(self, start: int, frames: FloatArray, final: bool) -> FrameChunk:
+        times = (start + np.arange(frames.shape[0], dtype=np.float64)) / self.frame_rate
+        return FrameChunk(start=start, times=times, frames=frames, final=final)
+
+    def stable_frames(self, stats: Statistics) -> int:
+        """Frames whose statistics no later phone can change: those before the acoustic and the
+        gestural start of the ``lookahead_phones``-th last phone received (0 if too few)."""
+        n = len(self.segments)
+        k = n - self.lookahead_phones
+        if k <= 0:
+            return 0
+        t = self.segments[k].start
+        if len(stats.gestures) > k:
+            t = min(t, stats.gestures[k].start)
+        return max(0, int(math.floor(t * self.frame_rate + 1e-9)))
+
+    def _advance(self, final: bool) -> FrameChunk:
+        stats = self.statistics(self.segments)
+        if abs(stats.frame_rate - self.frame_rate) > 1e-9:
+            raise ValueError(f"statistics at {stats.frame_rate} fps, engine at {self.frame_rate}")
+        self._last = stats
+        T = stats.mean.shape[0]
+        D = stats.mean.shape[1] // len(self.windows)
+        if final:
+            target, end = T, T
+        else:
+            stable = min(self.stable_frames(stats), T)
+            target = max(0, stable - self.lookahead_frames)
+            # The provisional statistics after the stable limit are the best guess of what follows:
+            # keep them in the window so the look-ahead frames are not truncated at `stable`.
+            end = T
+        start = self._n_fixed
+        if target <= start:
+            return self._chunk(start, np.zeros((0, D)), final)
+        a = start - self._u if start >= self._u else 0
+        known = self._tail(start - a, D)
+        c = mlpg_conditioned(stats.mean[a:end], stats.precision[a:end], known, self.windows)
+        frames = np.ascontiguousarray(c[: target - start])
+        self._fixed.append(frames)
+        self._n_fixed = target
+        return self._chunk(start, frames, final)
+
+    def _tail(self, m: int, D: int) -> FloatArray:
+        if m == 0 or not self._fixed:
+            return np.zeros((0, D))
+        if len(self._fixed) > 1:
+            self._fixed = [np.concatenate(self._fixed, axis=0)]
+        return self._fixed[0][-m:]
+
+    def trajectory(self) -> FloatArray:
+        """All frames fixed so far (n_fixed, D)."""
+        if not self._fixed:
+            return np.zeros((0, self._dim()))
+        return np.concatenate(self._fixed, axis=0)
+
+
+def _index(field_path: str) -> int | None:
+    parts = field_path.split("/")
+    if len(parts) >= 2 and parts[1].isdigit():
+        return int(parts[1])
+    return None

@@ -1,0 +1,142 @@
+"""Incremental synthesis: sliding-window MLPG (lipsync.streaming) against the full solve."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import pytest
+from lipsync.control.mlpg import mlpg, mlpg_dense
+from lipsync.errors import InvalidInput
+from lipsync.segments import Segment, from_durations
+from lipsync.streaming import Statistics, StreamingSynthesizer, mlpg_conditioned, sliding_mlpg
+
+RATE = 100.0
+
+
+def _h(s: str) -> int:
+    return sum(map(ord, s))
+
+
+def _synthetic(T: int, D: int, seed: int,
+               dyn: tuple[float, float] = (5.0, 10.0)) -> tuple[np.ndarray, np.ndarray]:
+    """HMM-like statistics: piecewise-constant static means/precisions, zero-mean dynamics."""
+    rng = np.random.default_rng(seed)
+    bounds = np.sort(rng.choice(np.arange(5, T - 5), T // 10, replace=False))
+    seg = np.searchsorted(bounds, np.arange(T), side="right")
+    levels = rng.normal(size=(len(bounds) + 1, D))
+    prec = rng.uniform(0.5, 2.0, size=(len(bounds) + 1, D))
+    mean = np.concatenate([levels[seg], np.zeros((T, 2 * D))], axis=1)
+    precision = np.concatenate([prec[seg], np.full((T, D), dyn[0]), np.full((T, D), dyn[1])], axis=1)
+    return mean, precision
+
+
+def test_conditioned_solve_with_exact_past_is_exact() -> None:
+    mean, prec = _synthetic(200, 3, 0)
+    full = mlpg_dense(mean, prec)
+    for a in (2, 4, 37, 150):
+        c = mlpg_conditioned(mean[a - 2:], prec[a - 2:], full[a - 2:a])
+        np.testing.assert_allclose(c, full[a:], atol=1e-10)
+    np.testing.assert_allclose(mlpg_conditioned(mean, prec, full[:0]), full, atol=1e-10)
+
+
+@pytest.mark.parametrize("dyn,lookahead,tol", [((5.0, 10.0), 20, 1e-3), ((5.0, 10.0), 30, 1e-5),
+                                               ((20.0, 50.0), 40, 1e-2)])
+def test_sliding_window_matches_full_solve(dyn: tuple[float, float], lookahead: int, tol: float) -> None:
+    mean, prec = _synthetic(400, 4, 1, dyn)
+    full = mlpg(mean, prec)
+    arrivals = list(range(12, 400, 9)) + [400]
+    out, fixed = sliding_mlpg(mean, prec, arrivals, lookahead)
+    assert np.abs(out - full).max() < tol
+    # frames are fixed incrementally, `lookahead` behind what has arrived
+    assert fixed[5] == arrivals[5] - lookahead and fixed == sorted(fixed) and fixed[-1] == 400
+
+
+def test_error_shrinks_with_lookahead() -> None:
+    mean, prec = _synthetic(300, 2, 2, (20.0, 50.0))
+    full = mlpg(mean, prec)
+    arrivals = list(range(10, 300, 7)) + [300]
+    errs = [np.abs(sliding_mlpg(mean, prec, arrivals, la)[0] - full).max() for la in (5, 15, 30)]
+    assert errs[0] > errs[1] > errs[2]
+
+
+class _Toy:
+    """A context-dependent toy model: each phone's frames have a static mean set by the phone and by
+    the next phone (right context), and the gesture starts ``lag`` s after the acoustic start."""
+
+    def __init__(self, lag: float = 0.02) -> None:
+        self.lag = lag
+        self.calls = 0
+
+    def __call__(self, segments: Sequence[Segment]) -> Statistics:
+        self.calls += 1
+        T = int(round(segments[-1].end * RATE))
+        D = 2
+        gest = [Segment(s.phone, s.start + (self.lag if i else 0.0), s.end + self.lag)
+                for i, s in enumerate(segments)]
+        gest[-1] = Segment(gest[-1].phone, gest[-1].start, segments[-1].end)
+        mean = np.zeros((T, 3 * D))
+        prec = np.zeros((T, 3 * D))
+        prec[:, D:2 * D] = 8.0
+        prec[:, 2 * D:] = 16.0
+        for i, g in enumerate(gest):
+            a, b = int(round(g.start * RATE)), min(T, int(round(g.end * RATE)))
+            nxt = segments[i + 1].phone if i + 1 < len(segments) else "#"
+            mean[a:b, 0] = (_h(g.phone) % 7) - 3 + 0.3 * ((_h(nxt) % 5) - 2)
+            mean[a:b, 1] = len(g.phone) + 0.1 * len(nxt)
+            prec[a:b, :D] = 1.0 + (_h(g.phone) % 3)
+        return Statistics(mean=mean, precision=prec, frame_rate=RATE, gestures=gest)
+
+
+def _phones() -> list[Segment]:
+    names = ["pau", "dh", "ah", "l", "ae", "k", "ah", "v", "eh", "m", "p", "l", "oy", "pau"]
+    durs = [0.2, 0.05, 0.08, 0.07, 0.12, 0.09, 0.06, 0.07, 0.1, 0.08, 0.09, 0.06, 0.2, 0.25]
+    return from_durations(list(zip(names, durs, strict=True)))
+
+
+def test_engine_matches_offline_and_emits_early() -> None:
+    toy = _Toy()
+    segs = _phones()
+    stats = toy(segs)
+    offline = mlpg(stats.mean, stats.precision)
+    eng = StreamingSynthesizer(toy, RATE, lookahead_phones=1, lookahead_s=0.3)
+    chunks = [eng.feed([s]) for s in segs]
+    chunks.append(eng.finish())
+    frames = np.concatenate([c.frames for c in chunks])
+    times = np.concatenate([c.times for c in chunks])
+    assert frames.shape == offline.shape
+    np.testing.assert_allclose(times, np.arange(len(frames)) / RATE)
+    assert chunks[-1].final and not chunks[0].final
+    assert np.abs(frames - offline).max() < 1e-3
+    # most frames were fixed before the end of the input
+    assert sum(len(c) for c in chunks[:-1]) > 0.5 * len(frames)
+    # and no frame is fixed before its own phone's right context has arrived
+    for k, c in enumerate(chunks[:-1]):
+        if len(c):
+            last_t = c.times[-1]
+            assert last_t < segs[k].start
+
+
+def test_engine_without_phone_lookahead_context_would_differ() -> None:
+    """The phone look-ahead matters: fixing frames up to the last received phone's end (what a
+    look-ahead of 0 phones would do) gives frames that the next phone changes."""
+    toy = _Toy()
+    segs = _phones()
+    partial = toy(segs[:5])
+    whole = toy(segs)
+    n = partial.mean.shape[0]
+    assert not np.allclose(partial.mean[:n], whole.mean[:n])
+
+
+def test_engine_rejects_out_of_order_and_late_phones() -> None:
+    eng = StreamingSynthesizer(_Toy(), RATE)
+    eng.feed([Segment("pau", 0.0, 0.2)])
+    with pytest.raises(InvalidInput) as exc:
+        eng.feed([Segment("ah", 0.1, 0.3)])
+    assert exc.value.errors[0].field.startswith("phones/1")
+    eng.feed([Segment("ah", 0.2, 0.3)])
+    eng.finish()
+    with pytest.raises(InvalidInput):
+        eng.feed([Segment("b", 0.3, 0.4)])
+    with pytest.raises(ValueError):
+        StreamingSynthesizer(_Toy(), RATE, lookahead_phones=0)
