@@ -23,8 +23,9 @@ from .segments import Segment
 #: Names accepted by :func:`parse_labels`.
 FORMATS: tuple[str, ...] = ("htk", "hts", "mbrola", "textgrid", "festival", "espeak")
 
-#: HTK time unit: 100 ns.
-HTK_UNIT = 1e-7
+#: HTK time units per second (one unit is 100 ns). Divide by it, not multiply by 1e-7: 2200000 / 1e7
+#: is exactly 0.22, 2200000 * 1e-7 is not.
+HTK_PER_SECOND = 10_000_000
 
 _FIELD = "labels"
 
@@ -78,7 +79,7 @@ def _htk_lines(
                 continue
             label = centre
         # Extra columns (HVite scores, word labels) are tolerated and ignored.
-        out.append(LabelLine(lineno, Segment(label, start * HTK_UNIT, end * HTK_UNIT)))
+        out.append(LabelLine(lineno, Segment(label, start / HTK_PER_SECOND, end / HTK_PER_SECOND)))
     return out, errors
 
 
@@ -297,7 +298,9 @@ def _parse_textgrid(text: str) -> list[Segment]:
 
 def write_htk(segments: Sequence[Segment]) -> str:
     """HTK mono label text, ``start end phone`` per line, times rounded to 100 ns units."""
-    return "".join(f"{round(s.start / HTK_UNIT)} {round(s.end / HTK_UNIT)} {s.phone}\n" for s in segments)
+    return "".join(
+        f"{round(s.start * HTK_PER_SECOND)} {round(s.end * HTK_PER_SECOND)} {s.phone}\n" for s in segments
+    )
 
 
 def read_htk_file(path: str | os.PathLike[str]) -> list[Segment]:
