@@ -149,9 +149,19 @@ class Trajectory:
 
 
 @dataclass(frozen=True)
+class TrajectoryHeader:
+    speaker: str
+    system: str
+    frame_rate: float
+    parameters: list[str]
+    start: float
+
+
+@dataclass(frozen=True)
 class TrajectoryChunk:
     """Frames ``first_frame .. first_frame + len(frames) - 1`` of a trajectory; ``frames`` (n, D)."""
 
+    header: TrajectoryHeader
     first_frame: int
     frames: np.ndarray
     last: bool
@@ -651,8 +661,9 @@ class LipsyncService:
         traj = self.trajectories(req)
         n = chunk_frames if chunk_frames > 0 else 50
         total = traj.frames.shape[0]
+        header = TrajectoryHeader(traj.speaker, traj.system, traj.frame_rate, traj.parameters, traj.start)
         for i in range(0, max(total, 1), n):
-            yield TrajectoryChunk(i, traj.frames[i : i + n], last=i + n >= total)
+            yield TrajectoryChunk(header, i, traj.frames[i : i + n], last=i + n >= total)
 
     def boundaries(self, req: BoundaryRequest) -> Boundaries:
         p = self.prepare(req)

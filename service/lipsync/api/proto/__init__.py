@@ -1,0 +1,1 @@
+"""Generated gRPC code (python -m lipsync.api.gen_proto)."""
