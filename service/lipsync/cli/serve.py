@@ -1,9 +1,116 @@
-"""`lipsync` commands of the serve group."""
+"""`lipsync serve`: REST (uvicorn) and gRPC over one loaded set of clones.
+
+Options override the ``LIPSYNC_*`` environment (:class:`lipsync.settings.Settings`). SIGTERM or SIGINT
+stops accepting, lets the requests in flight finish (``drain_timeout``), stops the render workers and
+exits 0.
+"""
 
 from __future__ import annotations
+
+import signal
+import sys
+import threading
+from pathlib import Path
+from typing import Annotated, Any
 
 import typer
 
 
 def register(app: typer.Typer) -> None:
     """Add this group's commands to ``app``."""
+    app.command("serve")(serve)
+
+
+def serve(
+    models: Annotated[
+        Path | None,
+        typer.Option(
+            "--models",
+            help="clone directory, or a directory of clones "
+            "[env LIPSYNC_MODELS; default: models/ of the repository]",
+        ),
+    ] = None,
+    speaker: Annotated[
+        str | None, typer.Option("--speaker", help="default speaker id [LIPSYNC_SPEAKER]")
+    ] = None,
+    host: Annotated[str | None, typer.Option("--host", help="bind address [LIPSYNC_HOST; 127.0.0.1]")] = None,
+    port: Annotated[int | None, typer.Option("--port", help="REST port [LIPSYNC_PORT; 8000]")] = None,
+    grpc_port: Annotated[
+        int | None, typer.Option("--grpc-port", help="gRPC port, -1 = off [LIPSYNC_GRPC_PORT; 50051]")
+    ] = None,
+    workers: Annotated[
+        int | None, typer.Option("--workers", help="render worker processes [LIPSYNC_WORKERS; 1]")
+    ] = None,
+    log_level: Annotated[str, typer.Option("--log-level", help="uvicorn log level")] = "info",
+) -> None:
+    """Serve the clones over REST and gRPC (docs/service.md)."""
+    from ..errors import LipsyncError
+    from ..settings import Settings
+
+    given = {
+        "models": models,
+        "speaker": speaker,
+        "host": host,
+        "port": port,
+        "grpc_port": grpc_port,
+        "workers": workers,
+    }
+    settings = Settings(**{k: v for k, v in given.items() if v is not None})
+    try:
+        run(settings, log_level=log_level)
+    except LipsyncError as exc:
+        typer.echo(f"lipsync serve: {exc}", err=True)
+        raise typer.Exit(2) from None
+
+
+def run(settings: Any, log_level: str = "info") -> None:
+    """Build the service (refusing clones that fail their check), start gRPC, run uvicorn until a
+    signal, then drain both and stop the render pool."""
+    import uvicorn
+
+    from ..api.grpc_server import GrpcServer
+    from ..api.rest import create_app
+    from ..core import LipsyncService
+
+    service = LipsyncService(settings)
+    grpc_server = None
+    if settings.grpc_port >= 0:
+        grpc_server = GrpcServer(service, settings.host, settings.grpc_port).start()
+        print(f"lipsync: gRPC on {settings.host}:{grpc_server.port}", file=sys.stderr, flush=True)
+    config = uvicorn.Config(
+        create_app(service),
+        host=settings.host,
+        port=settings.port,
+        log_level=log_level,
+        timeout_graceful_shutdown=max(1, int(settings.drain_timeout)),
+        access_log=False,
+    )
+    server = uvicorn.Server(config)
+
+    # uvicorn replays a captured signal after it stops; these handlers absorb that replay so the
+    # process can still drain gRPC and the render pool and exit 0.
+    stopping = threading.Event()
+
+    def _absorb(sig: int, frame: object) -> None:
+        stopping.set()
+
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, _absorb)
+
+    def _watch() -> None:
+        # Drain gRPC at the same time as uvicorn drains HTTP.
+        while not (server.should_exit or stopping.is_set()):
+            stopping.wait(0.2)
+        service.draining = True
+        if grpc_server is not None:
+            grpc_server.stop(settings.drain_timeout)
+
+    watcher = threading.Thread(target=_watch, name="lipsync-drain", daemon=True)
+    watcher.start()
+    try:
+        server.run()
+    finally:
+        stopping.set()
+        watcher.join(settings.drain_timeout + 5)
+        service.close(wait=True)
+    print("lipsync: stopped", file=sys.stderr, flush=True)
