@@ -1,5 +1,7 @@
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 from lipsync import phones
 from lipsync.errors import UnknownPhone
@@ -9,9 +11,11 @@ INTERNAL = (
     "aa ae ah ao aw ay b ch d dh eh er ey f g hh ih iy jh k l m n ng ow oy p r s sh t th uh uw v w y z zh pau"
 ).split()
 
-# VocalTractLab's German-SAMPA inventory (shared/notes/vocaltractlab.md); any other symbol is a pause there.
+# VocalTractLab's German-SAMPA inventory (shared/notes/vocaltractlab.md) plus the r-diphthongs that
+# vocaltractlab-cython 0.0.17 turned into a 6_low vowel gesture here; any other symbol is a pause there.
 VTL = set(
     "a: e: i: o: u: E: 2: y: a e i o u E 2 y I O U 9 Y @ 6 aI aU OY "
+    "a:6 e:6 o:6 E:6 2:6 a6 e6 o6 E6 26 O6 96 "
     "? p b t d k g f v T D s z S Z C j x r R h pf ts tS dZ m n N l".split()
 )
 OCULUS = set("sil PP FF TH DD kk CH SS nn RR aa E ih oh ou".split())
@@ -161,3 +165,23 @@ def test_info_features_spot_checks() -> None:
     assert {phones.info(p).oculus for p in ("p", "b", "m")} == {"PP"}
     with pytest.raises(UnknownPhone):
         phones.info("ax")
+
+
+def _vtl_gestures(tmp_path: Path, symbol: str) -> int:
+    vtl = pytest.importorskip("vocaltractlab_cython")
+    seg, ges = tmp_path / "x.seg", tmp_path / "x.ges"
+    seg.write_text(
+        f"name = ; duration_s = 0.1;\nname = {symbol}; duration_s = 0.15;\nname = ; duration_s = 0.1;\n"
+    )
+    vtl.phoneme_file_to_gesture_file(str(seg), str(ges))
+    return ges.read_text().count('neutral="0"')
+
+
+def test_no_phone_becomes_a_vocaltractlab_pause(tmp_path: Path) -> None:
+    """Runs VTL itself where the optional `record` extra is installed: a symbol VTL does not know
+    yields the gestural score of a pause."""
+    pause = _vtl_gestures(tmp_path, "")
+    assert _vtl_gestures(tmp_path, "@6") == pause  # the control: a symbol VTL does not know
+    for p in INTERNAL:
+        for sym in phones.info(p).vtl:
+            assert _vtl_gestures(tmp_path, sym) > pause, (p, sym)
