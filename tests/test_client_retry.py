@@ -5,6 +5,8 @@ that records them: nothing here is timed."""
 from __future__ import annotations
 
 import asyncio
+import email
+import email.message
 import json
 from collections.abc import Callable
 from datetime import datetime, timedelta, timezone
@@ -165,22 +167,44 @@ def test_timeouts_reach_the_transport() -> None:
     assert video.data.startswith(b"\x00\x00\x00\x18ftyp")
 
 
+def _parts(request: httpx.Request) -> dict[str, tuple[str, bytes]]:
+    """name -> (content type, payload) of a multipart/form-data request."""
+    raw = b"Content-Type: " + request.headers["content-type"].encode() + b"\r\n\r\n" + request.content
+    msg = email.message_from_bytes(raw)
+    assert msg.is_multipart()
+    out = {}
+    for part in msg.get_payload():  # type: ignore[union-attr]
+        assert isinstance(part, email.message.Message)
+        payload = part.get_payload(decode=True)
+        assert isinstance(payload, bytes)
+        out[str(part.get_param("name", header="content-disposition"))] = (part.get_content_type(), payload)
+    return out
+
+
 def test_request_bodies_follow_the_contract() -> None:
-    bodies: list[dict[str, object]] = []
+    requests: list[httpx.Request] = []
 
     def record(request: httpx.Request) -> httpx.Response:
-        bodies.append(json.loads(request.content))
+        requests.append(request)
         if request.url.path == "/v1/render":
             return httpx.Response(200, content=b"mp4")
         return httpx.Response(200, json=TRAJ)
 
     c = client(record, [], api_key="k1")
     c.trajectories(labels=Labels("htk", "0 1000000 pau\n"), frame_rate=100.0, system="hmm")
-    c.render([("pau", 0.2), ("m", 0.1)], audio=b"WAV", size=300, speaker="jd3")
-    assert bodies[0] == {"system": "hmm", "labels": {"format": "htk", "text": "0 1000000 pau\n"},
-                         "frame_rate": 100.0}
-    assert bodies[1] == {"system": "phmm", "speaker": "jd3", "size": 300, "audio": "V0FW",
-                         "phones": [{"phone": "pau", "duration": 0.2}, {"phone": "m", "duration": 0.1}]}
+    c.render([("pau", 0.2), ("m", 0.1)], audio=b"WAV", size=300, speaker="jd3", multipart=False)
+    c.render([Phone("pau", 0.0, 0.3)], audio=b"RIFFWAV", fps=30)
+    assert json.loads(requests[0].content) == {
+        "system": "hmm", "labels": {"format": "htk", "text": "0 1000000 pau\n"}, "frame_rate": 100.0}
+    assert json.loads(requests[1].content) == {
+        "system": "phmm", "speaker": "jd3", "size": 300, "audio": "V0FW",
+        "phones": [{"phone": "pau", "duration": 0.2}, {"phone": "m", "duration": 0.1}]}
+    parts = _parts(requests[2])
+    assert parts["audio"] == ("audio/wav", b"RIFFWAV")
+    assert json.loads(parts["request"][1]) == {"system": "phmm", "fps": 30.0,
+                                               "phones": [{"phone": "pau", "start": 0.0, "end": 0.3}]}
+    assert all(r.headers["authorization"] == "Bearer k1" for r in requests)
+    assert requests[2].headers["accept"] == "video/mp4"
 
 
 def test_async_client_retries_with_its_awaited_sleep() -> None:

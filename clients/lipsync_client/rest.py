@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import base64
+import json
 import os
 import time
 from collections.abc import Awaitable, Callable, Mapping, Sequence
@@ -58,8 +59,12 @@ def _problem(response: httpx.Response, attempts: int) -> ProblemError:
         if err.status != response.status_code:  # a body that lies about its status: trust the wire
             err.status = response.status_code
     else:
-        err = ProblemError(response.status_code, response.reason_phrase or "Error", response.text[:500],
-                           retry_after=retry_after)
+        err = ProblemError(
+            response.status_code,
+            response.reason_phrase or "Error",
+            response.text[:500],
+            retry_after=retry_after,
+        )
     err.attempts = attempts
     return err
 
@@ -67,8 +72,16 @@ def _problem(response: httpx.Response, attempts: int) -> ProblemError:
 class _Base:
     """What the sync and async clients share: URL, headers, timeouts, request bodies, result parsing."""
 
-    def __init__(self, url: str | None, *, timeout: float, render_timeout: float, retry: RetryPolicy | None,
-                 api_key: str | None, headers: Mapping[str, str] | None) -> None:
+    def __init__(
+        self,
+        url: str | None,
+        *,
+        timeout: float,
+        render_timeout: float,
+        retry: RetryPolicy | None,
+        api_key: str | None,
+        headers: Mapping[str, str] | None,
+    ) -> None:
         self.url = (url or os.environ.get("LIPSYNC_URL") or DEFAULT_URL).rstrip("/")
         self.timeout = timeout
         self.render_timeout = render_timeout
@@ -90,22 +103,45 @@ class _Base:
         return self.retry.delay(retry, parse_retry_after(response.headers.get("retry-after")))
 
     @staticmethod
-    def _render_body(phones: Sequence[PhoneLike] | None, labels: Labels | None, audio: bytes | None,
-                     size: int | None, fps: float | None, **kw: Any) -> dict[str, Any]:
+    def _render_kwargs(
+        phones: Sequence[PhoneLike] | None,
+        labels: Labels | None,
+        audio: bytes | None,
+        size: int | None,
+        fps: float | None,
+        multipart: bool,
+        **kw: Any,
+    ) -> dict[str, Any]:
+        """httpx arguments of a render: multipart (a ``request`` JSON part and the ``audio`` WAV part,
+        no base64 inflation) when there is audio and ``multipart``, else one JSON body with the audio
+        in base64."""
         body = utterance_body(phones, labels, **kw)
         if size is not None:
             body["size"] = int(size)
         if fps is not None:
             body["fps"] = float(fps)
+        headers = {"Accept": "video/mp4"}
+        if audio is not None and multipart:
+            return {
+                "data": {"request": json.dumps(body)},
+                "files": {"audio": ("audio.wav", audio, "audio/wav")},
+                "headers": headers,
+            }
         if audio is not None:
             body["audio"] = base64.b64encode(audio).decode("ascii")
-        return body
+        return {"json": body, "headers": headers}
 
 
 # Transport faults worth retrying: the request did not reach a server or the connection broke.
 # A read timeout is not among them (the server may still be rendering).
-_RETRIED_TRANSPORT = (httpx.ConnectError, httpx.ConnectTimeout, httpx.RemoteProtocolError, httpx.ReadError,
-                      httpx.WriteError, httpx.PoolTimeout)
+_RETRIED_TRANSPORT = (
+    httpx.ConnectError,
+    httpx.ConnectTimeout,
+    httpx.RemoteProtocolError,
+    httpx.ReadError,
+    httpx.WriteError,
+    httpx.PoolTimeout,
+)
 
 
 class LipsyncClient(_Base):
@@ -115,15 +151,25 @@ class LipsyncClient(_Base):
     (tests inject a recorder); ``transport`` is an ``httpx`` transport (``httpx.MockTransport`` in tests).
     """
 
-    def __init__(self, url: str | None = None, *, timeout: float = 30.0, render_timeout: float = 300.0,
-                 retry: RetryPolicy | None = None, api_key: str | None = None,
-                 headers: Mapping[str, str] | None = None, sleep: Callable[[float], None] = time.sleep,
-                 transport: httpx.BaseTransport | None = None) -> None:
-        super().__init__(url, timeout=timeout, render_timeout=render_timeout, retry=retry, api_key=api_key,
-                         headers=headers)
+    def __init__(
+        self,
+        url: str | None = None,
+        *,
+        timeout: float = 30.0,
+        render_timeout: float = 300.0,
+        retry: RetryPolicy | None = None,
+        api_key: str | None = None,
+        headers: Mapping[str, str] | None = None,
+        sleep: Callable[[float], None] = time.sleep,
+        transport: httpx.BaseTransport | None = None,
+    ) -> None:
+        super().__init__(
+            url, timeout=timeout, render_timeout=render_timeout, retry=retry, api_key=api_key, headers=headers
+        )
         self.sleep = sleep
-        self._http = httpx.Client(base_url=self.url, headers=self.headers, timeout=timeout,
-                                  transport=transport)
+        self._http = httpx.Client(
+            base_url=self.url, headers=self.headers, timeout=timeout, transport=transport
+        )
 
     def close(self) -> None:
         self._http.close()
@@ -171,35 +217,76 @@ class LipsyncClient(_Base):
     def speaker(self, speaker_id: str) -> Speaker:
         return Speaker.from_json(self.request("GET", f"/v1/speakers/{speaker_id}").json())
 
-    def trajectories(self, phones: Sequence[PhoneLike] | None = None, *, labels: Labels | None = None,
-                     speaker: str | None = None, system: str = "phmm", phone_set: str | None = None,
-                     frame_rate: float | None = None) -> Trajectories:
-        body = utterance_body(phones, labels, speaker=speaker, system=system, phone_set=phone_set,
-                              frame_rate=frame_rate)
+    def trajectories(
+        self,
+        phones: Sequence[PhoneLike] | None = None,
+        *,
+        labels: Labels | None = None,
+        speaker: str | None = None,
+        system: str = "phmm",
+        phone_set: str | None = None,
+        frame_rate: float | None = None,
+    ) -> Trajectories:
+        body = utterance_body(
+            phones, labels, speaker=speaker, system=system, phone_set=phone_set, frame_rate=frame_rate
+        )
         return Trajectories.from_json(self.request("POST", "/v1/trajectories", json=body).json())
 
-    def trajectories_csv(self, phones: Sequence[PhoneLike] | None = None, *, labels: Labels | None = None,
-                         speaker: str | None = None, system: str = "phmm", phone_set: str | None = None,
-                         frame_rate: float | None = None) -> str:
+    def trajectories_csv(
+        self,
+        phones: Sequence[PhoneLike] | None = None,
+        *,
+        labels: Labels | None = None,
+        speaker: str | None = None,
+        system: str = "phmm",
+        phone_set: str | None = None,
+        frame_rate: float | None = None,
+    ) -> str:
         """The trajectories as the server writes them in CSV (``Accept: text/csv``)."""
-        body = utterance_body(phones, labels, speaker=speaker, system=system, phone_set=phone_set,
-                              frame_rate=frame_rate)
+        body = utterance_body(
+            phones, labels, speaker=speaker, system=system, phone_set=phone_set, frame_rate=frame_rate
+        )
         return self.request("POST", "/v1/trajectories", json=body, headers={"Accept": "text/csv"}).text
 
-    def boundaries(self, phones: Sequence[PhoneLike] | None = None, *, labels: Labels | None = None,
-                   speaker: str | None = None, system: str = "phmm",
-                   phone_set: str | None = None) -> Boundaries:
+    def boundaries(
+        self,
+        phones: Sequence[PhoneLike] | None = None,
+        *,
+        labels: Labels | None = None,
+        speaker: str | None = None,
+        system: str = "phmm",
+        phone_set: str | None = None,
+    ) -> Boundaries:
         body = utterance_body(phones, labels, speaker=speaker, system=system, phone_set=phone_set)
         return Boundaries.from_json(self.request("POST", "/v1/boundaries", json=body).json())
 
-    def render(self, phones: Sequence[PhoneLike] | None = None, *, labels: Labels | None = None,
-               audio: AudioLike = None, size: int | None = None, fps: float | None = None,
-               speaker: str | None = None, system: str = "phmm", phone_set: str | None = None) -> Video:
-        """An MP4 of the speaker articulating the phones; ``audio`` (WAV bytes or a path) is muxed in."""
-        body = self._render_body(phones, labels, _audio_bytes(audio), size, fps, speaker=speaker,
-                                 system=system, phone_set=phone_set)
-        r = self.request("POST", "/v1/render", json=body, headers={"Accept": "video/mp4"},
-                         timeout=self.render_timeout)
+    def render(
+        self,
+        phones: Sequence[PhoneLike] | None = None,
+        *,
+        labels: Labels | None = None,
+        audio: AudioLike = None,
+        size: int | None = None,
+        fps: float | None = None,
+        speaker: str | None = None,
+        system: str = "phmm",
+        phone_set: str | None = None,
+        multipart: bool = True,
+    ) -> Video:
+        """An MP4 of the speaker articulating the phones; ``audio`` (WAV bytes or a path) is muxed in,
+        sent as a multipart part (or in base64 inside the JSON body when not ``multipart``)."""
+        kw = self._render_kwargs(
+            phones,
+            labels,
+            _audio_bytes(audio),
+            size,
+            fps,
+            multipart,
+            speaker=speaker,
+            system=system,
+            phone_set=phone_set,
+        )
+        r = self.request("POST", "/v1/render", timeout=self.render_timeout, **kw)
         return Video(r.content, r.headers.get("content-type", "video/mp4"))
 
 
@@ -207,16 +294,25 @@ class AsyncLipsyncClient(_Base):
     """Asynchronous REST client; the same arguments and methods as :class:`LipsyncClient`, awaited.
     ``sleep`` is awaited between tries (default :func:`asyncio.sleep`)."""
 
-    def __init__(self, url: str | None = None, *, timeout: float = 30.0, render_timeout: float = 300.0,
-                 retry: RetryPolicy | None = None, api_key: str | None = None,
-                 headers: Mapping[str, str] | None = None,
-                 sleep: Callable[[float], Awaitable[None]] = asyncio.sleep,
-                 transport: httpx.AsyncBaseTransport | None = None) -> None:
-        super().__init__(url, timeout=timeout, render_timeout=render_timeout, retry=retry, api_key=api_key,
-                         headers=headers)
+    def __init__(
+        self,
+        url: str | None = None,
+        *,
+        timeout: float = 30.0,
+        render_timeout: float = 300.0,
+        retry: RetryPolicy | None = None,
+        api_key: str | None = None,
+        headers: Mapping[str, str] | None = None,
+        sleep: Callable[[float], Awaitable[None]] = asyncio.sleep,
+        transport: httpx.AsyncBaseTransport | None = None,
+    ) -> None:
+        super().__init__(
+            url, timeout=timeout, render_timeout=render_timeout, retry=retry, api_key=api_key, headers=headers
+        )
         self.sleep = sleep
-        self._http = httpx.AsyncClient(base_url=self.url, headers=self.headers, timeout=timeout,
-                                       transport=transport)
+        self._http = httpx.AsyncClient(
+            base_url=self.url, headers=self.headers, timeout=timeout, transport=transport
+        )
 
     async def close(self) -> None:
         await self._http.aclose()
@@ -227,8 +323,9 @@ class AsyncLipsyncClient(_Base):
     async def __aexit__(self, *exc: object) -> None:
         await self.close()
 
-    async def request(self, method: str, path: str, *, timeout: float | None = None,
-                      **kw: Any) -> httpx.Response:
+    async def request(
+        self, method: str, path: str, *, timeout: float | None = None, **kw: Any
+    ) -> httpx.Response:
         retry = 0
         while True:
             response: httpx.Response | None = None
@@ -261,33 +358,72 @@ class AsyncLipsyncClient(_Base):
     async def speaker(self, speaker_id: str) -> Speaker:
         return Speaker.from_json((await self.request("GET", f"/v1/speakers/{speaker_id}")).json())
 
-    async def trajectories(self, phones: Sequence[PhoneLike] | None = None, *, labels: Labels | None = None,
-                           speaker: str | None = None, system: str = "phmm", phone_set: str | None = None,
-                           frame_rate: float | None = None) -> Trajectories:
-        body = utterance_body(phones, labels, speaker=speaker, system=system, phone_set=phone_set,
-                              frame_rate=frame_rate)
+    async def trajectories(
+        self,
+        phones: Sequence[PhoneLike] | None = None,
+        *,
+        labels: Labels | None = None,
+        speaker: str | None = None,
+        system: str = "phmm",
+        phone_set: str | None = None,
+        frame_rate: float | None = None,
+    ) -> Trajectories:
+        body = utterance_body(
+            phones, labels, speaker=speaker, system=system, phone_set=phone_set, frame_rate=frame_rate
+        )
         return Trajectories.from_json((await self.request("POST", "/v1/trajectories", json=body)).json())
 
-    async def trajectories_csv(self, phones: Sequence[PhoneLike] | None = None, *,
-                               labels: Labels | None = None, speaker: str | None = None,
-                               system: str = "phmm", phone_set: str | None = None,
-                               frame_rate: float | None = None) -> str:
-        body = utterance_body(phones, labels, speaker=speaker, system=system, phone_set=phone_set,
-                              frame_rate=frame_rate)
+    async def trajectories_csv(
+        self,
+        phones: Sequence[PhoneLike] | None = None,
+        *,
+        labels: Labels | None = None,
+        speaker: str | None = None,
+        system: str = "phmm",
+        phone_set: str | None = None,
+        frame_rate: float | None = None,
+    ) -> str:
+        body = utterance_body(
+            phones, labels, speaker=speaker, system=system, phone_set=phone_set, frame_rate=frame_rate
+        )
         r = await self.request("POST", "/v1/trajectories", json=body, headers={"Accept": "text/csv"})
         return r.text
 
-    async def boundaries(self, phones: Sequence[PhoneLike] | None = None, *, labels: Labels | None = None,
-                         speaker: str | None = None, system: str = "phmm",
-                         phone_set: str | None = None) -> Boundaries:
+    async def boundaries(
+        self,
+        phones: Sequence[PhoneLike] | None = None,
+        *,
+        labels: Labels | None = None,
+        speaker: str | None = None,
+        system: str = "phmm",
+        phone_set: str | None = None,
+    ) -> Boundaries:
         body = utterance_body(phones, labels, speaker=speaker, system=system, phone_set=phone_set)
         return Boundaries.from_json((await self.request("POST", "/v1/boundaries", json=body)).json())
 
-    async def render(self, phones: Sequence[PhoneLike] | None = None, *, labels: Labels | None = None,
-                     audio: AudioLike = None, size: int | None = None, fps: float | None = None,
-                     speaker: str | None = None, system: str = "phmm", phone_set: str | None = None) -> Video:
-        body = self._render_body(phones, labels, _audio_bytes(audio), size, fps, speaker=speaker,
-                                 system=system, phone_set=phone_set)
-        r = await self.request("POST", "/v1/render", json=body, headers={"Accept": "video/mp4"},
-                               timeout=self.render_timeout)
+    async def render(
+        self,
+        phones: Sequence[PhoneLike] | None = None,
+        *,
+        labels: Labels | None = None,
+        audio: AudioLike = None,
+        size: int | None = None,
+        fps: float | None = None,
+        speaker: str | None = None,
+        system: str = "phmm",
+        phone_set: str | None = None,
+        multipart: bool = True,
+    ) -> Video:
+        kw = self._render_kwargs(
+            phones,
+            labels,
+            _audio_bytes(audio),
+            size,
+            fps,
+            multipart,
+            speaker=speaker,
+            system=system,
+            phone_set=phone_set,
+        )
+        r = await self.request("POST", "/v1/render", timeout=self.render_timeout, **kw)
         return Video(r.content, r.headers.get("content-type", "video/mp4"))

@@ -1,0 +1,454 @@
+"""gRPC client (``lipsync.v1.Lipsync``), synchronous :class:`GrpcClient` and asynchronous
+:class:`AsyncGrpcClient` (``grpc.aio``), with the methods of the REST clients and the same results.
+
+Faults arrive as :class:`~lipsync_client.models.ProblemError`, built from the RFC 7807 problem the
+server puts in the trailing metadata ``lipsync-problem-bin``; ``RESOURCE_EXHAUSTED`` (render queue
+full) and ``UNAVAILABLE`` are retried, waiting the ``retry-after`` trailing metadata when present.
+
+A ``dns:///host:port`` target is balanced per call over every address (``round_robin``), which is
+how to reach all pods of a headless Kubernetes Service (docs/deploy.md).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import time
+from collections.abc import Awaitable, Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any, TypeVar
+
+import grpc
+from grpc_health.v1 import health_pb2, health_pb2_grpc
+from lipsync.api.proto.lipsync.v1 import lipsync_pb2 as pb
+from lipsync.api.proto.lipsync.v1 import lipsync_pb2_grpc as pb_grpc
+
+from .models import (
+    Boundaries,
+    Labels,
+    PhoneBoundary,
+    PhoneDuration,
+    PhoneLike,
+    ProblemError,
+    Speaker,
+    Speakers,
+    Trajectories,
+    TransportError,
+    Video,
+    to_phone,
+)
+from .retry import RetryPolicy, parse_retry_after
+
+DEFAULT_TARGET = "127.0.0.1:50051"
+PROBLEM_KEY = "lipsync-problem-bin"
+SERVICE = "lipsync.v1.Lipsync"
+
+#: HTTP status that a gRPC code stands for when the server sent no problem details.
+HTTP_STATUS: dict[str, int] = {
+    "INVALID_ARGUMENT": 400,
+    "UNAUTHENTICATED": 401,
+    "PERMISSION_DENIED": 403,
+    "NOT_FOUND": 404,
+    "RESOURCE_EXHAUSTED": 503,
+    "UNAVAILABLE": 503,
+    "DEADLINE_EXCEEDED": 504,
+    "UNIMPLEMENTED": 501,
+    "INTERNAL": 500,
+    "UNKNOWN": 500,
+    "CANCELLED": 499,
+    "FAILED_PRECONDITION": 400,
+    "OUT_OF_RANGE": 400,
+}
+
+T = TypeVar("T")
+AudioLike = bytes | str | os.PathLike[str] | None
+
+
+def _channel_options(target: str, options: Sequence[tuple[str, Any]]) -> list[tuple[str, Any]]:
+    opts: list[tuple[str, Any]] = [
+        # An MP4 of a long utterance exceeds grpc's default 4 MiB receive limit.
+        ("grpc.max_receive_message_length", 512 * 1024 * 1024),
+        ("grpc.max_send_message_length", 64 * 1024 * 1024),
+        ("grpc.keepalive_time_ms", 30_000),
+    ]
+    if target.startswith("dns:"):
+        opts.append(("grpc.service_config", json.dumps({"loadBalancingConfig": [{"round_robin": {}}]})))
+    names = {k for k, _ in options}
+    return [o for o in opts if o[0] not in names] + list(options)
+
+
+def _utterance(
+    phones: Sequence[PhoneLike] | None,
+    labels: Labels | None,
+    speaker: str | None,
+    system: str,
+    phone_set: str | None,
+    frame_rate: float | None,
+) -> pb.Utterance:
+    if (phones is None) == (labels is None):
+        raise ValueError("give exactly one of phones and labels")
+    u = pb.Utterance(
+        speaker=speaker or "", system=system, phone_set=phone_set or "", frame_rate=float(frame_rate or 0.0)
+    )
+    if phones is not None:
+        items = []
+        for p in map(to_phone, phones):
+            if isinstance(p, PhoneDuration):
+                items.append(pb.Phone(phone=p.phone, duration=p.duration))
+            else:
+                items.append(pb.Phone(phone=p.phone, start=p.start, end=p.end))
+        u.phones.CopyFrom(pb.PhoneList(phones=items))
+    else:
+        assert labels is not None
+        u.labels.CopyFrom(pb.Labels(format=labels.format, text=labels.text))
+    return u
+
+
+def _trajectories(t: pb.Trajectory) -> Trajectories:
+    d = len(t.parameters)
+    values = list(t.values)
+    frames = (
+        [values[i * d : (i + 1) * d] for i in range(t.num_frames)] if d else [[] for _ in range(t.num_frames)]
+    )
+    return Trajectories(t.speaker, t.system, t.frame_rate, list(t.parameters), t.start, frames)
+
+
+def _boundaries(b: pb.BoundaryResponse) -> Boundaries:
+    return Boundaries(
+        b.speaker,
+        b.system,
+        [PhoneBoundary(p.phone, p.start, p.end, p.gesture_start, p.gesture_end) for p in b.phones],
+    )
+
+
+def _speaker(s: pb.Speaker) -> Speaker:
+    report = json.loads(s.report_json) if s.report_json else {}
+    return Speaker(
+        s.id,
+        s.name,
+        s.frame_rate,
+        list(s.parameters),
+        list(s.units),
+        s.phone_set,
+        list(s.systems),
+        s.can_render,
+        report if isinstance(report, dict) else {"summary": report},
+    )
+
+
+def _audio(audio: AudioLike) -> bytes:
+    if audio is None:
+        return b""
+    return audio if isinstance(audio, bytes) else Path(audio).read_bytes()
+
+
+def _metadata_map(md: Any) -> dict[str, str | bytes]:
+    return {k: v for k, v in (md or ())}
+
+
+def problem_from_rpc(exc: grpc.RpcError, attempts: int = 1) -> ProblemError:
+    """The :class:`ProblemError` that a failed call stands for."""
+    code_obj = exc.code() if hasattr(exc, "code") else grpc.StatusCode.UNKNOWN
+    code = code_obj.name if code_obj is not None else "UNKNOWN"
+    trailing = _metadata_map(exc.trailing_metadata() if hasattr(exc, "trailing_metadata") else None)
+    ra = trailing.get("retry-after")
+    retry_after = parse_retry_after(ra.decode() if isinstance(ra, bytes) else ra)
+    raw = trailing.get(PROBLEM_KEY)
+    details = exc.details() if hasattr(exc, "details") else str(exc)
+    err: ProblemError | None = None
+    if raw is not None:
+        try:
+            data = json.loads(raw if isinstance(raw, (bytes, str)) else bytes(raw))
+        except ValueError:
+            data = None
+        if isinstance(data, Mapping):
+            err = ProblemError.from_problem(
+                data, status=HTTP_STATUS.get(code, 500), code=code, retry_after=retry_after
+            )
+    if err is None:
+        err = ProblemError(
+            HTTP_STATUS.get(code, 500),
+            code.replace("_", " ").capitalize(),
+            details or code,
+            code=code,
+            retry_after=retry_after,
+        )
+    err.attempts = attempts
+    return err
+
+
+class _Base:
+    def __init__(
+        self,
+        target: str | None,
+        *,
+        timeout: float,
+        render_timeout: float,
+        retry: RetryPolicy | None,
+        api_key: str | None,
+    ) -> None:
+        self.target = target or os.environ.get("LIPSYNC_GRPC") or DEFAULT_TARGET
+        self.timeout = timeout
+        self.render_timeout = render_timeout
+        self.retry = retry or RetryPolicy()
+        key = api_key if api_key is not None else os.environ.get("LIPSYNC_API_KEY")
+        self.metadata: tuple[tuple[str, str], ...] = (("authorization", f"Bearer {key}"),) if key else ()
+
+    def _delay(self, retry: int, exc: grpc.RpcError) -> float | None:
+        code = exc.code().name if hasattr(exc, "code") and exc.code() is not None else "UNKNOWN"
+        if code not in self.retry.codes:
+            return None
+        trailing = _metadata_map(exc.trailing_metadata() if hasattr(exc, "trailing_metadata") else None)
+        if code == "UNAVAILABLE" and PROBLEM_KEY not in trailing and not self.retry.retry_transport_errors:
+            return None
+        ra = trailing.get("retry-after")
+        return self.retry.delay(retry, parse_retry_after(ra.decode() if isinstance(ra, bytes) else ra))
+
+    def _fail(self, exc: grpc.RpcError, attempts: int, method: str) -> Exception:
+        code = exc.code() if hasattr(exc, "code") else None
+        trailing = _metadata_map(exc.trailing_metadata() if hasattr(exc, "trailing_metadata") else None)
+        if code == grpc.StatusCode.UNAVAILABLE and PROBLEM_KEY not in trailing:
+            # No problem details: the server was never reached (refused, DNS, TLS).
+            return TransportError(
+                f"{method} {self.target}: {exc.details() if hasattr(exc, 'details') else exc}"
+            )
+        if code == grpc.StatusCode.DEADLINE_EXCEEDED and PROBLEM_KEY not in trailing:
+            return TransportError(f"{method} {self.target}: no answer within the time limit")
+        return problem_from_rpc(exc, attempts)
+
+    @staticmethod
+    def _render_request(
+        phones: Sequence[PhoneLike] | None,
+        labels: Labels | None,
+        audio: AudioLike,
+        size: int | None,
+        fps: float | None,
+        speaker: str | None,
+        system: str,
+        phone_set: str | None,
+    ) -> pb.RenderRequest:
+        return pb.RenderRequest(
+            utterance=_utterance(phones, labels, speaker, system, phone_set, None),
+            size=int(size or 0),
+            fps=float(fps or 0.0),
+            audio_wav=_audio(audio),
+        )
+
+
+class GrpcClient(_Base):
+    """Synchronous gRPC client. ``target`` is ``host:port`` (default ``$LIPSYNC_GRPC`` or
+    ``127.0.0.1:50051``) or ``dns:///host:port``; ``timeout`` (s) is each call's deadline but
+    ``render``'s (``render_timeout``); ``credentials`` makes a TLS channel; ``sleep`` waits between
+    tries (tests inject a recorder)."""
+
+    def __init__(
+        self,
+        target: str | None = None,
+        *,
+        timeout: float = 30.0,
+        render_timeout: float = 300.0,
+        retry: RetryPolicy | None = None,
+        api_key: str | None = None,
+        credentials: grpc.ChannelCredentials | None = None,
+        options: Sequence[tuple[str, Any]] = (),
+        sleep: Callable[[float], None] = time.sleep,
+    ) -> None:
+        super().__init__(target, timeout=timeout, render_timeout=render_timeout, retry=retry, api_key=api_key)
+        self.sleep = sleep
+        opts = _channel_options(self.target, options)
+        self._channel = (
+            grpc.secure_channel(self.target, credentials, options=opts)
+            if credentials
+            else grpc.insecure_channel(self.target, options=opts)
+        )
+        self._stub = pb_grpc.LipsyncStub(self._channel)
+        self._health = health_pb2_grpc.HealthStub(self._channel)
+
+    def close(self) -> None:
+        self._channel.close()
+
+    def __enter__(self) -> GrpcClient:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def call(self, method: str, request: Any, timeout: float | None = None) -> Any:
+        """One unary call of ``lipsync.v1.Lipsync/<method>`` with retries."""
+        fn = getattr(self._stub, method)
+        retry = 0
+        while True:
+            try:
+                return fn(request, timeout=timeout or self.timeout, metadata=self.metadata)
+            except grpc.RpcError as exc:
+                wait = self._delay(retry, exc)
+                if wait is None:
+                    raise self._fail(exc, retry + 1, method) from exc
+            self.sleep(wait)
+            retry += 1
+
+    def health(self) -> dict[str, Any]:
+        r = self._health.Check(health_pb2.HealthCheckRequest(service=""), timeout=self.timeout)
+        return {"status": "ok" if r.status == health_pb2.HealthCheckResponse.SERVING else "down"}
+
+    def ready(self) -> dict[str, Any]:
+        """``{"ready": bool}`` from the health service's status of ``lipsync.v1.Lipsync``."""
+        r = self._health.Check(health_pb2.HealthCheckRequest(service=SERVICE), timeout=self.timeout)
+        return {"ready": r.status == health_pb2.HealthCheckResponse.SERVING}
+
+    def speakers(self) -> Speakers:
+        r = self.call("ListSpeakers", pb.ListSpeakersRequest())
+        return Speakers(r.default_speaker, [_speaker(s) for s in r.speakers])
+
+    def speaker(self, speaker_id: str) -> Speaker:
+        return _speaker(self.call("GetSpeaker", pb.GetSpeakerRequest(id=speaker_id)))
+
+    def trajectories(
+        self,
+        phones: Sequence[PhoneLike] | None = None,
+        *,
+        labels: Labels | None = None,
+        speaker: str | None = None,
+        system: str = "phmm",
+        phone_set: str | None = None,
+        frame_rate: float | None = None,
+    ) -> Trajectories:
+        req = pb.TrajectoryRequest(
+            utterance=_utterance(phones, labels, speaker, system, phone_set, frame_rate)
+        )
+        return _trajectories(self.call("Trajectories", req))
+
+    def boundaries(
+        self,
+        phones: Sequence[PhoneLike] | None = None,
+        *,
+        labels: Labels | None = None,
+        speaker: str | None = None,
+        system: str = "phmm",
+        phone_set: str | None = None,
+    ) -> Boundaries:
+        req = pb.BoundaryRequest(utterance=_utterance(phones, labels, speaker, system, phone_set, None))
+        return _boundaries(self.call("Boundaries", req))
+
+    def render(
+        self,
+        phones: Sequence[PhoneLike] | None = None,
+        *,
+        labels: Labels | None = None,
+        audio: AudioLike = None,
+        size: int | None = None,
+        fps: float | None = None,
+        speaker: str | None = None,
+        system: str = "phmm",
+        phone_set: str | None = None,
+    ) -> Video:
+        req = self._render_request(phones, labels, audio, size, fps, speaker, system, phone_set)
+        return Video(self.call("Render", req, timeout=self.render_timeout).mp4)
+
+
+class AsyncGrpcClient(_Base):
+    """Asynchronous gRPC client (``grpc.aio``); the arguments and methods of :class:`GrpcClient`,
+    awaited. Create it inside the running event loop."""
+
+    def __init__(
+        self,
+        target: str | None = None,
+        *,
+        timeout: float = 30.0,
+        render_timeout: float = 300.0,
+        retry: RetryPolicy | None = None,
+        api_key: str | None = None,
+        credentials: grpc.ChannelCredentials | None = None,
+        options: Sequence[tuple[str, Any]] = (),
+        sleep: Callable[[float], Awaitable[None]] = asyncio.sleep,
+    ) -> None:
+        super().__init__(target, timeout=timeout, render_timeout=render_timeout, retry=retry, api_key=api_key)
+        self.sleep = sleep
+        opts = _channel_options(self.target, options)
+        self._channel = (
+            grpc.aio.secure_channel(self.target, credentials, options=opts)
+            if credentials
+            else grpc.aio.insecure_channel(self.target, options=opts)
+        )
+        self._stub = pb_grpc.LipsyncStub(self._channel)
+        self._health = health_pb2_grpc.HealthStub(self._channel)
+
+    async def close(self) -> None:
+        await self._channel.close()
+
+    async def __aenter__(self) -> AsyncGrpcClient:
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.close()
+
+    async def call(self, method: str, request: Any, timeout: float | None = None) -> Any:
+        fn = getattr(self._stub, method)
+        retry = 0
+        while True:
+            try:
+                return await fn(request, timeout=timeout or self.timeout, metadata=self.metadata)
+            except grpc.RpcError as exc:
+                wait = self._delay(retry, exc)
+                if wait is None:
+                    raise self._fail(exc, retry + 1, method) from exc
+            await self.sleep(wait)
+            retry += 1
+
+    async def health(self) -> dict[str, Any]:
+        r = await self._health.Check(health_pb2.HealthCheckRequest(service=""), timeout=self.timeout)
+        return {"status": "ok" if r.status == health_pb2.HealthCheckResponse.SERVING else "down"}
+
+    async def ready(self) -> dict[str, Any]:
+        r = await self._health.Check(health_pb2.HealthCheckRequest(service=SERVICE), timeout=self.timeout)
+        return {"ready": r.status == health_pb2.HealthCheckResponse.SERVING}
+
+    async def speakers(self) -> Speakers:
+        r = await self.call("ListSpeakers", pb.ListSpeakersRequest())
+        return Speakers(r.default_speaker, [_speaker(s) for s in r.speakers])
+
+    async def speaker(self, speaker_id: str) -> Speaker:
+        return _speaker(await self.call("GetSpeaker", pb.GetSpeakerRequest(id=speaker_id)))
+
+    async def trajectories(
+        self,
+        phones: Sequence[PhoneLike] | None = None,
+        *,
+        labels: Labels | None = None,
+        speaker: str | None = None,
+        system: str = "phmm",
+        phone_set: str | None = None,
+        frame_rate: float | None = None,
+    ) -> Trajectories:
+        req = pb.TrajectoryRequest(
+            utterance=_utterance(phones, labels, speaker, system, phone_set, frame_rate)
+        )
+        return _trajectories(await self.call("Trajectories", req))
+
+    async def boundaries(
+        self,
+        phones: Sequence[PhoneLike] | None = None,
+        *,
+        labels: Labels | None = None,
+        speaker: str | None = None,
+        system: str = "phmm",
+        phone_set: str | None = None,
+    ) -> Boundaries:
+        req = pb.BoundaryRequest(utterance=_utterance(phones, labels, speaker, system, phone_set, None))
+        return _boundaries(await self.call("Boundaries", req))
+
+    async def render(
+        self,
+        phones: Sequence[PhoneLike] | None = None,
+        *,
+        labels: Labels | None = None,
+        audio: AudioLike = None,
+        size: int | None = None,
+        fps: float | None = None,
+        speaker: str | None = None,
+        system: str = "phmm",
+        phone_set: str | None = None,
+    ) -> Video:
+        req = self._render_request(phones, labels, audio, size, fps, speaker, system, phone_set)
+        return Video((await self.call("Render", req, timeout=self.render_timeout)).mp4)
