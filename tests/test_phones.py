@@ -1,5 +1,7 @@
 from __future__ import annotations
 
+import shutil
+import subprocess
 from pathlib import Path
 
 import pytest
@@ -185,3 +187,44 @@ def test_no_phone_becomes_a_vocaltractlab_pause(tmp_path: Path) -> None:
     for p in INTERNAL:
         for sym in phones.info(p).vtl:
             assert _vtl_gestures(tmp_path, sym) > pause, (p, sym)
+
+
+RADIO_PHONES = Path("/usr/share/festival/radio_phones.scm")
+
+
+@pytest.mark.skipif(not RADIO_PHONES.is_file(), reason="Festival is not installed")
+def test_festival_column_covers_festivals_own_phoneset() -> None:
+    import re
+
+    text = RADIO_PHONES.read_text()
+    # Phone definitions are the lines "(aa  +   l   3 ..." from the first phone on (feature
+    # declarations before it look alike).
+    body = text[text.index("(aa ") :]
+    defined = set(re.findall(r"^\s*\(([a-z#]+)\s+[+-]\s", body, re.M))
+    assert len(defined) >= 45
+    assert len(phones.normalize(sorted(defined), "festival")) >= len(defined)
+
+
+SENTENCES = (
+    "Hello world, the bottle of butter is thirty-one. Just measure the church. The quick brown fox jumps "
+    "over the lazy dog. Azure thought, ring, yellow, beige, boy, house, bite, bait, boat, boot, book, bird, "
+    "father, cat, cot, caught, sing, vision, chin, judge, happy, button, little, rhythm, nurse, near, "
+    "square, start, north, force, cure, letter, better, hour, fire, player, lawyer, idea, onion, oil, year, "
+    "worse, "
+    "shoe, huge, loch, what, when, bathroom, tomato, pneumonia, photography."
+)
+
+
+@pytest.mark.skipif(shutil.which("espeak-ng") is None, reason="espeak-ng is not installed")
+@pytest.mark.parametrize(("flag", "phone_set"), [("-x", "espeak"), ("--ipa", "ipa")])
+def test_what_espeak_ng_writes_is_known(flag: str, phone_set: str) -> None:
+    out = subprocess.run(
+        ["espeak-ng", "-v", "en-us", "-q", flag, "--sep= ", SENTENCES],
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=60,
+    ).stdout
+    symbols = out.split()
+    assert len(symbols) > 200
+    assert len(phones.normalize(symbols, phone_set)) >= len(symbols)
