@@ -1,0 +1,190 @@
+"""Rig maps (lipsync.rigs): ARKit / Oculus / Azure outputs fitted from a shape model."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+import pytest
+from lipsync.rigs import (
+    ARKIT_NAMES,
+    ARKIT_RULES,
+    OCULUS_NAMES,
+    RigMaps,
+    azure_events,
+    fit_rig_maps,
+    viseme_activation,
+)
+from lipsync.segments import Segment, from_durations
+from lipsync.shape.facemesh import build_face_mesh
+
+PARAMS = ["jaw1", "lips1", "lips2", "lips3", "jaw2", "lar1"]
+
+
+def _linear_shape_model() -> Any:
+    """A test double of the guided-PCA shape model on the default mesh: each component a
+    hand-made displacement field with the paper's meaning (Bailly et al. 2009, section 3.2)."""
+    mesh = build_face_mesh()
+    v = mesh.vertices
+    x, y, z = v[:, 0], v[:, 1], v[:, 2]
+    reg = mesh.regions
+    V = len(v)
+    jaw_w = np.zeros(V)
+    jaw_w[np.concatenate([reg["jaw"], reg["chin"], reg["lower_lip"]])] = 1.0
+    jaw_w = np.maximum(jaw_w, np.clip((-y - 2.0) / 20.0, 0, 1) * (np.abs(x) < 60))
+    lips_w = np.zeros(V)
+    lips_w[reg["lips"]] = 1.0
+    upper_w = np.zeros(V)
+    upper_w[reg["upper_lip"]] = 1.0
+    lower_w = np.zeros(V)
+    lower_w[reg["lower_lip"]] = 1.0
+    basis = np.zeros((6, V, 3))
+    theta = 0.05  # rad per unit of jaw1: rotation about the condyles at (y, z) = (20, -80)
+    basis[0, :, 1] = -theta * (z + 80.0) * jaw_w
+    basis[0, :, 2] = theta * (y - 20.0) * jaw_w
+    basis[1, :, 2] = 2.5 * lips_w  # lips1: protrusion with rounding (corners in)
+    basis[1, :, 0] = -0.12 * x * lips_w
+    basis[2, :, 1] = 1.5 * upper_w  # lips2: upper lip up
+    basis[3, :, 1] = -1.5 * lower_w  # lips3: lower lip down
+    basis[4, :, 2] = 1.5 * jaw_w  # jaw2: forward
+    lar = np.zeros(V)
+    lar[reg["larynx"]] = 1.0
+    basis[5, :, 1] = 3.0 * lar
+
+    def reconstruct(p: np.ndarray) -> np.ndarray:
+        return v[None] + np.einsum("tk,kvc->tvc", np.asarray(p, dtype=np.float64), basis)
+
+    return SimpleNamespace(parameters=PARAMS, mean=v, basis=basis, triangles=mesh.triangles, uv=mesh.uv,
+                           regions=reg, reconstruct=reconstruct)
+
+
+@pytest.fixture(scope="module")
+def shape() -> Any:
+    return _linear_shape_model()
+
+
+@pytest.fixture(scope="module")
+def rigs(shape: Any) -> RigMaps:
+    return fit_rig_maps(shape)
+
+
+def _frames(**kw: float) -> np.ndarray:
+    p = np.zeros((1, len(PARAMS)))
+    for k, val in kw.items():
+        p[0, PARAMS.index(k)] = val
+    return p
+
+
+def _closing_lips3(rigs: RigMaps, jaw1: float) -> float:
+    """The lips3 value that brings the inner lips together at this jaw opening (fitted measure)."""
+    ap = rigs.measure_names.index("aperture")
+    a0 = rigs.measures(_frames(jaw1=jaw1))[0, ap]
+    slope = rigs.measure_matrix[ap, PARAMS.index("lips3")]
+    return float(-a0 / slope)
+
+
+def test_fit_is_exact_for_a_linear_model(rigs: RigMaps) -> None:
+    assert min(rigs.report["r2"].values()) > 0.999999 or all(
+        v > 0.999999 or v == 0 for v in rigs.report["r2"].values())
+    assert rigs.arkit_matrix.shape == (52, 6) and len(ARKIT_NAMES) == 52 and len(set(ARKIT_NAMES)) == 52
+
+
+def test_arkit_shapes_and_ranges(rigs: RigMaps) -> None:
+    rng = np.random.default_rng(0)
+    p = rng.uniform(-4, 4, size=(200, 6))
+    w = rigs.arkit(p)
+    assert w.shape == (200, 52) and w.min() >= 0.0 and w.max() <= 1.0
+    # the neutral face is the zero of every shape
+    np.testing.assert_allclose(rigs.arkit(np.zeros((1, 6))), 0.0, atol=1e-9)
+    # shapes the lips and jaw do not drive stay 0
+    for name in ARKIT_NAMES:
+        if name not in ARKIT_RULES:
+            assert np.all(w[:, ARKIT_NAMES.index(name)] == 0.0), name
+    # the range's extremes reach 1 for the jaw
+    assert rigs.arkit(_frames(jaw1=2.5))[0, ARKIT_NAMES.index("jawOpen")] == pytest.approx(1.0, abs=1e-6)
+
+
+def test_arkit_directions(rigs: RigMaps) -> None:
+    def w(name: str, **kw: float) -> float:
+        return float(rigs.arkit(_frames(**kw))[0, ARKIT_NAMES.index(name)])
+
+    assert w("jawOpen", jaw1=2.0) > 0.5 and w("jawOpen", jaw1=-2.0) == 0.0
+    assert w("mouthPucker", lips1=2.0) > 0.5 and w("mouthStretchLeft", lips1=2.0) == 0.0
+    assert w("mouthStretchLeft", lips1=-2.0) > 0.5 and w("mouthStretchRight", lips1=-2.0) > 0.5
+    assert w("mouthFunnel", lips1=2.0) > 0.3 and w("mouthFunnel", lips1=-2.0) == 0.0
+    assert w("mouthUpperUpLeft", lips2=2.0) > 0.5 and w("mouthUpperUpRight", lips2=2.0) > 0.5
+    assert w("mouthLowerDownLeft", lips3=2.0) > 0.5
+    assert w("jawForward", jaw2=2.0) > 0.5 and w("jawForward", jaw2=-2.0) == 0.0
+    # a bilabial closure (jaw a little open, lower lip raised to meet the upper) closes and presses
+    bilabial = {"jaw1": 0.3, "lips3": _closing_lips3(rigs, 0.3)}
+    vowel = {"jaw1": 2.0, "lips3": 0.3}
+    assert w("mouthClose", **bilabial) > 0.15 and w("mouthClose", **vowel) < 0.1
+    assert w("mouthPressLeft", **bilabial) > 0.3 and w("mouthPressLeft", **vowel) == 0.0
+    assert w("jawOpen", **vowel) > 2 * w("jawOpen", **bilabial)
+
+
+def test_bundle_round_trip_and_faults(rigs: RigMaps) -> None:
+    section, arrays = rigs.to_bundle()
+    back = RigMaps.from_bundle(section, arrays)
+    p = np.random.default_rng(1).normal(size=(10, 6))
+    np.testing.assert_array_equal(back.arkit(p), rigs.arkit(p))
+    np.testing.assert_array_equal(back.oculus(p, np.arange(10) / 100, [Segment("b", 0, 0.1)]),
+                                  rigs.oculus(p, np.arange(10) / 100, [Segment("b", 0, 0.1)]))
+    bad = dict(arrays)
+    bad["arkit_matrix"] = arrays["arkit_matrix"][:, :5]
+    with pytest.raises(ValueError, match="arkit_matrix"):
+        RigMaps.from_bundle(section, bad)
+    with pytest.raises(ValueError, match="format"):
+        RigMaps.from_bundle({**section, "format": "x"}, arrays)
+    with pytest.raises(KeyError):
+        RigMaps.from_bundle(section, {k: v for k, v in arrays.items() if k != "arkit_bias"})
+
+
+def test_clone_saves_and_loads_rigs(tmp_path: Any, rigs: RigMaps) -> None:
+    from lipsync.bundle import read_bundle, write_bundle
+
+    section, arrays = rigs.to_bundle()
+    write_bundle(tmp_path / "c", {"rigs": section}, {"rigs": arrays})
+    manifest, files = read_bundle(tmp_path / "c")
+    back = RigMaps.from_bundle(manifest["rigs"], files["rigs"])
+    np.testing.assert_array_equal(back.arkit_matrix, rigs.arkit_matrix)
+
+
+def test_viseme_activation_sums_to_one_and_crossfades() -> None:
+    segs = from_durations([("pau", 0.2), ("m", 0.08), ("aa", 0.15), ("pau", 0.2)])
+    t = np.arange(0, 0.7, 0.01)
+    a = viseme_activation(t, segs, crossfade_s=0.06)
+    assert a.shape == (len(t), 15)
+    np.testing.assert_allclose(a.sum(axis=1), 1.0)
+    pp, aa = OCULUS_NAMES.index("PP"), OCULUS_NAMES.index("aa")
+    assert a[np.searchsorted(t, 0.24), pp] == pytest.approx(1.0)
+    assert a[np.searchsorted(t, 0.35), aa] == pytest.approx(1.0)
+    # half-way through the boundary at 0.28 s the two visemes share the frame
+    mid = viseme_activation(np.array([0.28]), segs, 0.06)[0]
+    assert mid[pp] == pytest.approx(0.5) and mid[aa] == pytest.approx(0.5)
+
+
+def test_oculus_bilabial_and_open_vowel(rigs: RigMaps) -> None:
+    segs = from_durations([("pau", 0.1), ("b", 0.1), ("aa", 0.1), ("m", 0.1), ("pau", 0.1)])
+    t = np.array([0.15, 0.25, 0.35])
+    closed = _frames(jaw1=0.3, lips3=_closing_lips3(rigs, 0.3))[0]
+    open_ = _frames(jaw1=2.0)[0]
+    p = np.stack([closed, open_, closed])
+    w = rigs.oculus(p, t, segs)
+    assert w.shape == (3, 15) and w.min() >= 0 and w.max() <= 1
+    np.testing.assert_allclose(w.sum(axis=1), 1.0)
+    pp, aa, sil = (OCULUS_NAMES.index(n) for n in ("PP", "aa", "sil"))
+    assert w[0, pp] > 0.8 and w[2, pp] > 0.8 and w[1, pp] == 0
+    assert w[1, aa] > 0.8 and w[0, aa] == 0
+    # a /b/ whose lips do not close is a weak PP: the rest goes to sil
+    w_open_b = rigs.oculus(open_[None], t[:1], segs)
+    assert w_open_b[0, pp] < 0.2 and w_open_b[0, sil] > 0.8
+
+
+def test_azure_events() -> None:
+    segs = from_durations([("pau", 0.1), ("m", 0.05), ("b", 0.05), ("aa", 0.1), ("pau", 0.1)])
+    ev = azure_events(segs)
+    assert [e.viseme_id for e in ev] == [0, 21, 2, 0]
+    assert [round(e.offset, 3) for e in ev] == [0.0, 0.1, 0.2, 0.3]
+    assert all(0 <= e.viseme_id <= 21 for e in ev) and ev[1].audio_offset_ticks == 1_000_000
