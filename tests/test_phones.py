@@ -5,9 +5,11 @@ import subprocess
 from pathlib import Path
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from lipsync import phones
 from lipsync.errors import UnknownPhone
-from lipsync.segments import Segment
+from lipsync.segments import Segment, from_durations
 
 INTERNAL = (
     "aa ae ah ao aw ay b ch d dh eh er ey f g hh ih iy jh k l m n ng ow oy p r s sh t th uh uw v w y z zh pau"
@@ -228,3 +230,23 @@ def test_what_espeak_ng_writes_is_known(flag: str, phone_set: str) -> None:
     symbols = out.split()
     assert len(symbols) > 200
     assert len(phones.normalize(symbols, phone_set)) >= len(symbols)
+
+
+_ALL_ARPABET = sorted(phones.symbols("arpabet"))
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.lists(
+        st.tuples(st.sampled_from(_ALL_ARPABET), st.floats(min_value=0.001, max_value=1.0)),
+        min_size=1,
+        max_size=30,
+    )
+)
+def test_normalize_segments_keeps_the_time_line(items: list[tuple[str, float]]) -> None:
+    segs = from_durations(items)
+    out = phones.normalize_segments(segs, "arpabet")
+    assert out[0].start == segs[0].start and out[-1].end == segs[-1].end
+    assert all(b.start == a.end for a, b in zip(out, out[1:], strict=False))
+    assert all(s.end > s.start for s in out)
+    assert [s.phone for s in out] == phones.normalize([p for p, _ in items], "arpabet")
