@@ -1,0 +1,311 @@
+"""REST API through FastAPI's TestClient over a real tiny clone (tests/service_support.py)."""
+
+from __future__ import annotations
+
+import base64
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+from lipsync.api.rest import create_app
+from lipsync.core import LipsyncService
+from lipsync.settings import Settings
+from service_support import BAD_INPUTS, BAD_RENDERS, HTK, PHONES, BadInput, segments, write_wav
+
+PROBLEM = "application/problem+json"
+
+
+@pytest.fixture(scope="module")
+def client(service: LipsyncService) -> TestClient:
+    return TestClient(create_app(service))
+
+
+def assert_problem(r, status: int, field: str | None = None) -> dict:
+    assert r.status_code == status, r.text
+    assert r.headers["content-type"].startswith(PROBLEM)
+    body = r.json()
+    assert {"type", "title", "status", "detail", "errors"} <= set(body)
+    assert body["status"] == status
+    assert "Traceback" not in r.text
+    if field is not None:
+        assert any(field in e["field"] for e in body["errors"]), body
+    return body
+
+
+def test_trajectories_json(client: TestClient, service: LipsyncService) -> None:
+    r = client.post("/v1/trajectories", json={"phones": PHONES})
+    assert r.status_code == 200, r.text
+    body = r.json()
+    clone = service.clones["tiny"]
+    assert body["speaker"] == "tiny" and body["system"] == "phmm"
+    assert body["parameters"] == clone.parameters
+    assert body["frame_rate"] == clone.frame_rate and body["start"] == 0.0
+    frames = np.array(body["frames"])
+    assert frames.shape == (round(0.5 * clone.frame_rate), len(clone.parameters))
+    direct = clone.control.synthesize(segments(PHONES), system="phmm").frames
+    np.testing.assert_allclose(frames, direct, atol=1e-5)
+
+
+def test_trajectories_frame_rate_and_systems(client: TestClient) -> None:
+    r = client.post("/v1/trajectories", json={"phones": PHONES, "frame_rate": 100.0, "system": "hmm"})
+    assert r.status_code == 200
+    assert np.array(r.json()["frames"]).shape[0] == 50
+    a = np.array(client.post("/v1/trajectories", json={"phones": PHONES, "system": "tda"}).json()["frames"])
+    b = np.array(client.post("/v1/trajectories", json={"phones": PHONES, "system": "conc"}).json()["frames"])
+    assert a.shape == b.shape and not np.allclose(a, b)
+
+
+def test_trajectories_csv(client: TestClient) -> None:
+    js = client.post("/v1/trajectories", json={"phones": PHONES}).json()
+    r = client.post("/v1/trajectories", json={"phones": PHONES}, headers={"Accept": "text/csv"})
+    assert r.status_code == 200 and r.headers["content-type"].startswith("text/csv")
+    lines = r.text.strip().splitlines()
+    assert lines[0] == "time," + ",".join(js["parameters"])
+    rows = np.array([[float(v) for v in line.split(",")] for line in lines[1:]])
+    np.testing.assert_allclose(rows[:, 1:], np.array(js["frames"]), atol=1e-5)
+    np.testing.assert_allclose(rows[:, 0], np.arange(len(rows)) / js["frame_rate"], atol=1e-5)
+    assert_problem(
+        client.post("/v1/trajectories", json={"phones": PHONES}, headers={"Accept": "image/png"}), 406
+    )
+
+
+def test_durations_equal_timed(client: TestClient) -> None:
+    durs = [{"phone": p["phone"], "duration": p["end"] - p["start"]} for p in PHONES]
+    a = client.post("/v1/trajectories", json={"phones": PHONES}).json()["frames"]
+    b = client.post("/v1/trajectories", json={"phones": durs}).json()["frames"]
+    np.testing.assert_allclose(a, b, atol=1e-5)
+
+
+LABELS = {
+    "htk": HTK,
+    "hts": "0 2200000 x^x-pau+dh=ah@1_1/A:0\n2200000 2570000 x^pau-dh+ah=pau@1_1/A:0\n"
+    "2570000 3300000 pau^dh-ah+pau=x@1_1/A:0\n3300000 5000000 dh^ah-pau+x=x@1_1/A:0\n",
+    "mbrola": "_ 220\nD 37\n@ 73\n_ 170\n",
+    "festival": "#\n0.2200 100 pau\n0.2570 100 dh\n0.3300 100 ah\n0.5000 100 pau\n",
+    "espeak": json.dumps(
+        [
+            {"phone": "_", "start": 0.0, "end": 0.22},
+            {"phone": "D", "start": 0.22, "end": 0.257},
+            {"phone": "@", "start": 0.257, "end": 0.33},
+            {"phone": "_", "start": 0.33, "end": 0.5},
+            {"phone": "_:", "start": 0.5, "end": 0.5},
+        ]
+    ),
+    "textgrid": """File type = "ooTextFile"
+Object class = "TextGrid"
+
+xmin = 0
+xmax = 0.5
+tiers? <exists>
+size = 1
+item []:
+    item [1]:
+        class = "IntervalTier"
+        name = "phones"
+        xmin = 0
+        xmax = 0.5
+        intervals: size = 4
+        intervals [1]:
+            xmin = 0
+            xmax = 0.22
+            text = ""
+        intervals [2]:
+            xmin = 0.22
+            xmax = 0.257
+            text = "DH"
+        intervals [3]:
+            xmin = 0.257
+            xmax = 0.33
+            text = "AH0"
+        intervals [4]:
+            xmin = 0.33
+            xmax = 0.5
+            text = ""
+""",
+}
+CONTENT_TYPES = {
+    "htk": "text/x-htk-label",
+    "hts": "text/x-hts-label",
+    "mbrola": "application/x-mbrola-pho",
+    "festival": "text/x-festival-segs",
+    "espeak": "application/x-espeak-events+json",
+    "textgrid": "text/x-textgrid",
+}
+
+
+@pytest.mark.parametrize("fmt", sorted(LABELS))
+def test_every_label_format(client: TestClient, fmt: str) -> None:
+    expected = client.post("/v1/boundaries", json={"phones": PHONES}).json()
+    r = client.post("/v1/boundaries", json={"labels": {"format": fmt, "text": LABELS[fmt]}})
+    assert r.status_code == 200, r.text
+    got = r.json()
+    assert [p["phone"] for p in got["phones"]] == [p["phone"] for p in expected["phones"]]
+    for a, b in zip(got["phones"], expected["phones"], strict=True):
+        assert a["start"] == pytest.approx(b["start"], abs=2e-3) and a["end"] == pytest.approx(
+            b["end"], abs=2e-3
+        )
+    raw = client.post(
+        "/v1/boundaries", content=LABELS[fmt].encode(), headers={"content-type": CONTENT_TYPES[fmt]}
+    )
+    assert raw.status_code == 200 and raw.json() == got
+
+
+def test_boundaries(client: TestClient, service: LipsyncService) -> None:
+    r = client.post("/v1/boundaries", json={"phones": PHONES, "speaker": "tiny"})
+    assert r.status_code == 200
+    phones = r.json()["phones"]
+    assert [p["phone"] for p in phones] == [p["phone"] for p in PHONES]
+    syn = service.clones["tiny"].control.synthesize(segments(PHONES), system="phmm")
+    for p, g in zip(phones, syn.gestures, strict=True):
+        assert p["gesture_start"] == pytest.approx(g.start, abs=1e-6)
+        assert p["lag"] == pytest.approx(p["gesture_start"] - p["start"], abs=1e-6)
+    # PHMM predicts the lag the synthetic corpus was built with (positive: gestures after sounds)
+    inner = [p["lag"] for p in phones[1:-1]]
+    assert all(lag > 0 for lag in inner)
+
+
+@pytest.mark.parametrize("case", BAD_INPUTS, ids=lambda c: c.id)
+@pytest.mark.parametrize("endpoint", ["/v1/trajectories", "/v1/boundaries"])
+def test_bad_inputs(client: TestClient, case: BadInput, endpoint: str) -> None:
+    assert_problem(client.post(endpoint, json=case.body), case.status, case.field)
+
+
+def test_unknown_phones_all_listed(client: TestClient) -> None:
+    body = assert_problem(client.post("/v1/trajectories", json=BAD_INPUTS[0].body), 422)
+    assert [e["field"] for e in body["errors"]] == ["phones/0", "phones/2"]
+
+
+@pytest.mark.parametrize("case", BAD_RENDERS + BAD_INPUTS[:3], ids=lambda c: c.id)
+def test_bad_renders(client: TestClient, case: BadInput) -> None:
+    assert_problem(client.post("/v1/render", json=case.body), case.status, case.field)
+
+
+def test_bad_multipart_audio(client: TestClient) -> None:
+    r = client.post(
+        "/v1/render",
+        files={
+            "request": (None, json.dumps({"phones": PHONES})),
+            "audio": ("a.wav", b"RIFF....not a wave", "audio/wav"),
+        },
+    )
+    assert_problem(r, 422, "audio")
+
+
+def test_pydantic_errors_are_problems(client: TestClient) -> None:
+    body = assert_problem(
+        client.post("/v1/trajectories", json={"phones": [{"phone": "aa", "start": "x", "end": 1}]}), 422
+    )
+    assert body["errors"][0]["field"] == "phones/0/start"
+    assert_problem(client.post("/v1/trajectories", json={"phones": PHONES, "system": "nope"}), 422, "system")
+    assert_problem(client.post("/v1/trajectories", json={"phones": PHONES, "bogus": 1}), 422, "bogus")
+    assert_problem(
+        client.post("/v1/trajectories", content=b"{not json", headers={"content-type": "application/json"}),
+        422,
+    )
+    assert_problem(client.post("/v1/trajectories?frame_rate=abc", json={"phones": PHONES}), 422, "frame_rate")
+    assert_problem(
+        client.post("/v1/trajectories", json={"phones": PHONES, "labels": {"format": "htk", "text": HTK}}),
+        422,
+        "phones",
+    )
+
+
+def test_media_types_and_methods(client: TestClient) -> None:
+    assert_problem(client.post("/v1/trajectories", content=b"x", headers={"content-type": "image/png"}), 415)
+    assert_problem(client.get("/v1/trajectories"), 405)
+    assert_problem(client.get("/v1/nothing-here"), 404)
+    bad = client.post(
+        "/v1/trajectories", content=b"zero 100 aa\n", headers={"content-type": "text/x-htk-label"}
+    )
+    body = assert_problem(bad, 400)
+    assert body["errors"][0]["line"] == 1
+
+
+def test_body_limit(service_models: Path) -> None:
+    svc = LipsyncService(
+        Settings(models=service_models, workers=0, max_body_bytes=2000), start_renderer=False
+    )
+    c = TestClient(create_app(svc))
+    big = {"phones": [{"phone": "aa", "duration": 0.01}] * 200}
+    assert_problem(c.post("/v1/trajectories", json=big), 413)
+
+    def chunks():  # no Content-Length: the streamed body is counted
+        for _ in range(10):
+            yield b" " * 500
+
+    assert_problem(
+        c.post("/v1/trajectories", content=chunks(), headers={"content-type": "application/json"}), 413
+    )
+
+
+def test_speakers_health_metrics(client: TestClient) -> None:
+    r = client.get("/v1/speakers")
+    assert r.status_code == 200 and r.json()["default"] == "tiny"
+    s = client.get("/v1/speakers/tiny").json()
+    assert (
+        s["parameters"] and s["phone_set"] == "arpabet" and "phmm" in s["systems"] and s["frame_rate"] == 50.0
+    )
+    assert_problem(client.get("/v1/speakers/nobody"), 404)
+    assert client.get("/healthz").json() == {"status": "ok"}
+    ready = client.get("/readyz")
+    assert ready.status_code == 200 and ready.json()["ready"] is True
+    client.post("/v1/trajectories", json={"phones": PHONES})
+    text = client.get("/metrics").text
+    assert 'lipsync_requests_total{endpoint="/v1/trajectories",protocol="http",status="200"}' in text
+    assert "lipsync_request_seconds_bucket" in text and "lipsync_render_queue_length" in text
+    assert "lipsync_frames_rendered_total" in text
+
+
+def test_auth_and_cors(service_models: Path) -> None:
+    svc = LipsyncService(
+        Settings(models=service_models, workers=0, api_keys=["s3cret"], cors_origins=["https://app.example"]),
+        start_renderer=False,
+    )
+    c = TestClient(create_app(svc))
+    r = c.post("/v1/trajectories", json={"phones": PHONES})
+    assert_problem(r, 401)
+    assert r.headers["www-authenticate"] == "Bearer"
+    assert_problem(
+        c.post("/v1/trajectories", json={"phones": PHONES}, headers={"Authorization": "Bearer nope"}), 401
+    )
+    ok = c.post("/v1/trajectories", json={"phones": PHONES}, headers={"Authorization": "Bearer s3cret"})
+    assert ok.status_code == 200
+    assert c.get("/healthz").status_code == 200  # probes stay open
+    pre = c.options(
+        "/v1/trajectories", headers={"Origin": "https://app.example", "Access-Control-Request-Method": "POST"}
+    )
+    assert pre.headers.get("access-control-allow-origin") == "https://app.example"
+
+
+def test_auth_and_cors_off_by_default(client: TestClient) -> None:
+    pre = client.options(
+        "/v1/trajectories", headers={"Origin": "https://x.example", "Access-Control-Request-Method": "POST"}
+    )
+    assert "access-control-allow-origin" not in pre.headers
+    assert (
+        client.post(
+            "/v1/trajectories", json={"phones": PHONES}, headers={"Authorization": "Bearer x"}
+        ).status_code
+        == 200
+    )
+
+
+def test_catch_all_hides_traceback(service: LipsyncService, monkeypatch: pytest.MonkeyPatch) -> None:
+    c = TestClient(create_app(service), raise_server_exceptions=False)
+
+    def boom(*a: object, **k: object) -> None:
+        raise RuntimeError("secret internals")
+
+    monkeypatch.setattr(service, "trajectories", boom)
+    r = c.post("/v1/trajectories", json={"phones": PHONES})
+    body = assert_problem(r, 500)
+    assert "secret" not in r.text and body["title"] == "Internal error"
+
+
+def test_render_without_renderer(client: TestClient) -> None:
+    wav = base64.b64encode(write_wav(0.5)).decode()
+    r = client.post("/v1/render", json={"phones": PHONES, "audio": wav})
+    assert r.status_code in (422, 503)  # the tiny clone has no face, or no workers: never a 500
+    assert_problem(r, r.status_code)
