@@ -1,0 +1,348 @@
+"""The client against a real server: ``lipsync.api.rest.create_app`` under uvicorn on a free port in a
+thread, and ``lipsync.api.grpc_server.GrpcServer`` on port 0, both over one ``LipsyncService``.
+
+The service serves a stub clone whose control model is a known function of the phones (frame t of
+phone k is ``[t, 10 k]``; gestures lead the acoustics by 20 ms), so every value that crosses the wire
+can be checked. Rendering is replaced at ``LipsyncService.submit_render`` (after the service's own
+validation) by a fake that answers ``Overloaded`` a set number of times, then an "MP4" naming what it
+got, so that the real 503 + Retry-After and RESOURCE_EXHAUSTED paths are exercised without a GL
+context. The same tests run on the four clients: REST / gRPC, sync / async.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import io
+import json
+import socket
+import threading
+import time
+import wave
+from collections.abc import Callable, Iterator
+from concurrent.futures import Future
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pytest
+from lipsync import core
+from lipsync.clone import Clone
+from lipsync.errors import Overloaded
+from lipsync.segments import Segment
+from lipsync.settings import Settings
+from lipsync_client import (
+    AsyncGrpcClient,
+    AsyncLipsyncClient,
+    GrpcClient,
+    Labels,
+    LipsyncClient,
+    Phone,
+    ProblemError,
+    RetryPolicy,
+    TransportError,
+)
+
+RATE = 100.0
+PARAMS = ["jaw", "lips"]
+LEAD = 0.02
+
+
+@dataclass
+class StubSynthesis:
+    frames: np.ndarray
+    frame_rate: float
+    gestures: list[Segment]
+    system: str = "phmm"
+
+
+class StubControl:
+    """frames (T, 2): row t = [t, 10 * index of the phone sounding at t / RATE]."""
+
+    systems = ("phmm", "hmm")
+
+    def synthesize(self, segments: list[Segment], system: str = "phmm") -> StubSynthesis:
+        n = int(round(segments[-1].end * RATE))
+        ends = np.array([s.end for s in segments])
+        k = np.minimum(np.searchsorted(ends, np.arange(n) / RATE, side="right"), len(segments) - 1)
+        frames = np.stack([np.arange(n, dtype=float), 10.0 * k], axis=1)
+        gestures = [Segment(s.phone, max(0.0, s.start - LEAD), s.end - LEAD) for s in segments]
+        return StubSynthesis(frames, RATE, gestures, system)
+
+
+def expected_frames(phones: list[tuple[str, float, float]]) -> list[list[float]]:
+    """What StubControl gives, computed independently, loop by loop."""
+    out = []
+    for t in range(int(round(phones[-1][2] * RATE))):
+        k = next((i for i, p in enumerate(phones) if t / RATE < p[2]), len(phones) - 1)
+        out.append([float(t), 10.0 * k])
+    return out
+
+
+@dataclass
+class FakeRenderer:
+    """Stands in for the render pool: ``busy`` Overloaded answers first, then an 'MP4'."""
+
+    busy: int = 0
+    calls: int = 0
+    seen: list[dict[str, Any]] = field(default_factory=list)
+
+    def __call__(self, service: core.LipsyncService, req: core.RenderRequest) -> Future[core.RenderResult]:
+        self.calls += 1
+        p, _, _ = service._render_args(req)  # the service's own validation, unchanged
+        if self.calls <= self.busy:
+            raise Overloaded("all render workers are busy", retry_after=service.settings.retry_after)
+        info = {"phones": [s.phone for s in p.segments], "size": req.size, "fps": req.fps,
+                "audio": len(req.audio or b"")}
+        self.seen.append(info)
+        fut: Future[core.RenderResult] = Future()
+        mp4 = b"\x00\x00\x00\x18ftypisom" + json.dumps(info).encode()
+        fut.set_result(core.RenderResult(mp4=mp4, frames=1))
+        return fut
+
+
+@dataclass
+class Servers:
+    service: core.LipsyncService
+    url: str
+    grpc_target: str
+    renderer: FakeRenderer
+
+
+def _stub_clone() -> Clone:
+    meta = {"name": "stub", "frame_rate": RATE, "parameters": PARAMS, "units": ["mm", "mm"],
+            "phone_set": "arpabet", "report": {"rmse": 0.5}}
+    return Clone(meta=meta, control=StubControl(), shape=object(), appearance=object())
+
+
+@pytest.fixture(scope="module")
+def servers() -> Iterator[Servers]:
+    import uvicorn
+    from lipsync.api.grpc_server import GrpcServer
+    from lipsync.api.rest import create_app
+
+    settings = Settings(workers=0, retry_after=3.0, grpc_port=0)
+    service = core.LipsyncService(settings, clones={"stub": _stub_clone()}, start_renderer=False)
+    service.pool.state = "ready"  # no process pool in these tests: the fake below renders
+    renderer = FakeRenderer()
+    service.submit_render = lambda req: renderer(service, req)  # type: ignore[method-assign]
+
+    sock = socket.socket()
+    sock.bind(("127.0.0.1", 0))
+    port = sock.getsockname()[1]
+    server = uvicorn.Server(uvicorn.Config(create_app(service), log_level="warning", access_log=False))
+    thread = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, daemon=True)
+    thread.start()
+    grpc_server = GrpcServer(service, "127.0.0.1", 0).start()
+    deadline = time.monotonic() + 30
+    while not server.started:
+        if time.monotonic() > deadline or not thread.is_alive():
+            raise RuntimeError("uvicorn did not start")
+        time.sleep(0.02)
+    try:
+        yield Servers(service, f"http://127.0.0.1:{port}", f"127.0.0.1:{grpc_server.port}", renderer)
+    finally:
+        server.should_exit = True
+        thread.join(10)
+        grpc_server.stop(0)
+        sock.close()
+
+
+class Recorder:
+    """Injected sleep: records the waits, returns at once."""
+
+    def __init__(self) -> None:
+        self.waits: list[float] = []
+
+    def __call__(self, seconds: float) -> None:
+        self.waits.append(seconds)
+
+
+class AsyncRecorder(Recorder):
+    async def __call__(self, seconds: float) -> None:  # type: ignore[override]
+        self.waits.append(seconds)
+
+
+class Sync:
+    """Run an async client's methods synchronously, so that one test body covers all four clients."""
+
+    def __init__(self, make: Callable[[], Any]) -> None:
+        self.loop = asyncio.new_event_loop()
+        self.client = self.loop.run_until_complete(self._make(make))
+
+    @staticmethod
+    async def _make(make: Callable[[], Any]) -> Any:
+        return make()
+
+    def __getattr__(self, name: str) -> Any:
+        fn = getattr(self.client, name)
+        return lambda *a, **k: self.loop.run_until_complete(fn(*a, **k))
+
+    def close(self) -> None:
+        self.loop.run_until_complete(self.client.close())
+        self.loop.close()
+
+
+KINDS = ["rest", "rest-async", "grpc", "grpc-async"]
+
+
+@pytest.fixture(params=KINDS)
+def make_client(request: pytest.FixtureRequest, servers: Servers) -> Iterator[Callable[..., Any]]:
+    made: list[Any] = []
+
+    def make(**kw: Any) -> Any:
+        kind = request.param
+        if kind.endswith("async"):
+            kw.setdefault("sleep", AsyncRecorder())
+        else:
+            kw.setdefault("sleep", Recorder())
+        c: Any
+        if kind == "rest":
+            c = LipsyncClient(servers.url, **kw)
+        elif kind == "grpc":
+            c = GrpcClient(servers.grpc_target, **kw)
+        elif kind == "rest-async":
+            c = Sync(lambda: AsyncLipsyncClient(servers.url, **kw))
+        else:
+            c = Sync(lambda: AsyncGrpcClient(servers.grpc_target, **kw))
+        c.recorder = kw["sleep"]
+        made.append(c)
+        return c
+
+    yield make
+    for c in made:
+        c.close()
+
+
+PHONES = [("pau", 0.0, 0.12), ("m", 0.12, 0.2), ("aa", 0.2, 0.35), ("pau", 0.35, 0.5)]
+
+
+def wav_bytes(seconds: float = 0.5, rate: int = 16000) -> bytes:
+    buf = io.BytesIO()
+    with wave.open(buf, "wb") as w:
+        w.setnchannels(1)
+        w.setsampwidth(2)
+        w.setframerate(rate)
+        w.writeframes(b"\x00\x00" * int(seconds * rate))
+    return buf.getvalue()
+
+
+def test_speakers(make_client: Callable[..., Any]) -> None:
+    c = make_client()
+    speakers = c.speakers()
+    assert speakers.default == "stub"
+    (s,) = speakers.speakers
+    assert (s.id, s.parameters, s.units, s.frame_rate) == ("stub", PARAMS, ["mm", "mm"], RATE)
+    assert s.systems == ["phmm", "hmm"] and s.report == {"rmse": 0.5}
+    assert c.speaker("stub") == s
+
+
+def test_trajectories_carry_every_frame(make_client: Callable[..., Any]) -> None:
+    traj = make_client().trajectories([Phone(*p) for p in PHONES], system="hmm")
+    assert (traj.speaker, traj.system, traj.parameters, traj.frame_rate) == ("stub", "hmm", PARAMS, RATE)
+    assert traj.frames == expected_frames(PHONES)
+    assert traj.as_array().shape == (50, 2)
+
+
+def test_trajectories_from_labels_and_durations(make_client: Callable[..., Any]) -> None:
+    c = make_client()
+    htk = "".join(f"{round(s * 1e7)} {round(e * 1e7)} {p}\n" for p, s, e in PHONES)
+    by_labels = c.trajectories(labels=Labels("htk", htk))
+    by_durations = c.trajectories([(p, e - s) for p, s, e in PHONES])
+    assert by_labels.frames == by_durations.frames == expected_frames(PHONES)
+
+
+def test_boundaries(make_client: Callable[..., Any]) -> None:
+    b = make_client().boundaries(PHONES)
+    assert [p.phone for p in b.phones] == [p for p, _, _ in PHONES]
+    for got, (_, start, end) in zip(b.phones, PHONES, strict=True):
+        assert (got.start, got.end) == pytest.approx((start, end))
+        assert got.gesture_end == pytest.approx(end - LEAD)
+    assert b.phones[2].lag == pytest.approx(-LEAD)
+
+
+def test_render_sends_the_audio(make_client: Callable[..., Any], servers: Servers) -> None:
+    audio = wav_bytes()
+    video = make_client().render(PHONES, audio=audio, size=256, fps=30)
+    info = json.loads(video.data[len(b"\x00\x00\x00\x18ftypisom"):])
+    assert info == {"phones": ["pau", "m", "aa", "pau"], "size": 256, "fps": 30.0, "audio": len(audio)}
+
+
+def test_render_retries_while_overloaded(make_client: Callable[..., Any], servers: Servers) -> None:
+    c = make_client()
+    servers.renderer.busy, servers.renderer.calls = 2, 0
+    try:
+        video = c.render(PHONES)
+    finally:
+        servers.renderer.busy = 0
+    assert servers.renderer.calls == 3
+    assert c.recorder.waits == [3.0, 3.0], "waits the Retry-After the server sent"
+    assert video.data.startswith(b"\x00\x00\x00\x18ftyp")
+
+
+def test_render_gives_up_with_the_servers_problem(make_client: Callable[..., Any], servers: Servers) -> None:
+    c = make_client(retry=RetryPolicy(attempts=2))
+    servers.renderer.busy, servers.renderer.calls = 10, 0
+    try:
+        with pytest.raises(ProblemError) as info:
+            c.render(PHONES)
+    finally:
+        servers.renderer.busy = 0
+    err = info.value
+    assert servers.renderer.calls == 2 and c.recorder.waits == [3.0]
+    assert (err.status, err.retry_after, err.attempts) == (503, 3.0, 2)
+    assert "overloaded" in err.type and "busy" in err.detail
+
+
+def test_faults_name_every_field(make_client: Callable[..., Any]) -> None:
+    c = make_client()
+    with pytest.raises(ProblemError) as info:
+        c.trajectories([("pau", 0.0, 0.1), ("qq", 0.1, 0.2), ("zz", 0.2, 0.3)])
+    err = info.value
+    assert err.status == 422 and "unknown-phone" in err.type
+    fields = " ".join(f"{e.field} {e.reason}" for e in err.errors)
+    assert "qq" in fields and "zz" in fields
+    assert c.recorder.waits == [], "a client fault is not retried"
+    with pytest.raises(ProblemError) as info:
+        c.speaker("nobody")
+    assert info.value.status == 404
+    with pytest.raises(ProblemError) as info:
+        c.trajectories(labels=Labels("htk", "0 100 pau\nnot a label line at all\n"))
+    assert info.value.status == 400 and any(e.line == 2 for e in info.value.errors)
+
+
+def test_render_size_out_of_range(make_client: Callable[..., Any]) -> None:
+    with pytest.raises(ProblemError) as info:
+        make_client().render(PHONES, size=100)
+    assert info.value.status == 422 and [e.field for e in info.value.errors] == ["size"]
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_unreachable_server_is_a_transport_error(kind: str) -> None:
+    sock = socket.socket()
+    sock.bind(("127.0.0.1", 0))
+    port = sock.getsockname()[1]
+    sock.close()  # nothing listens here now
+    recorder: Any = AsyncRecorder() if kind.endswith("async") else Recorder()
+    policy = RetryPolicy(attempts=2, backoff=0.01, jitter=0.0)
+    c: Any
+    if kind == "rest":
+        c = LipsyncClient(f"http://127.0.0.1:{port}", retry=policy, sleep=recorder, timeout=5)
+    elif kind == "grpc":
+        c = GrpcClient(f"127.0.0.1:{port}", retry=policy, sleep=recorder, timeout=5)
+    elif kind == "rest-async":
+        c = Sync(lambda: AsyncLipsyncClient(f"http://127.0.0.1:{port}", retry=policy, sleep=recorder,
+                                            timeout=5))
+    else:
+        c = Sync(lambda: AsyncGrpcClient(f"127.0.0.1:{port}", retry=policy, sleep=recorder, timeout=5))
+    try:
+        with pytest.raises(TransportError):
+            c.speakers()
+        assert recorder.waits == [0.01]
+    finally:
+        c.close()
+
+
+def test_health_and_readiness(make_client: Callable[..., Any]) -> None:
+    c = make_client()
+    assert c.health()["status"] == "ok"
+    assert c.ready()["ready"] is True
