@@ -61,7 +61,8 @@ def test_round_trip_with_pygltflib(model: dict[str, Any]) -> None:
     np.testing.assert_array_equal(tri, mesh.triangles)
     assert len(prim.targets) == 2 * len(PARAMS)
     assert gltf.meshes[0].extras["targetNames"][:2] == ["jaw1+", "jaw1-"]
-    np.testing.assert_allclose(_read(gltf, prim.targets[2]["POSITION"]), basis[1] * 1e-3, rtol=1e-5, atol=1e-8)
+    np.testing.assert_allclose(_read(gltf, prim.targets[2]["POSITION"]), basis[1] * 1e-3,
+                               rtol=1e-5, atol=1e-8)
     # the animation: one weights channel, duration (T-1)/fps, weights that give the parameters back
     assert len(gltf.animations) == 1
     anim = gltf.animations[0]
@@ -92,7 +93,8 @@ def test_loads_with_trimesh(model: dict[str, Any]) -> None:
     m = geoms[0]
     assert m.vertices.shape == model["mesh"].vertices.shape
     assert len(m.faces) == len(model["mesh"].triangles)
-    np.testing.assert_allclose(np.sort(m.vertices[:, 1]), np.sort(model["mesh"].vertices[:, 1] * 1e-3), atol=1e-6)
+    np.testing.assert_allclose(np.sort(m.vertices[:, 1]), np.sort(model["mesh"].vertices[:, 1] * 1e-3),
+                               atol=1e-6)
 
 
 def test_morph_weights_split_signs() -> None:
@@ -104,6 +106,8 @@ def test_morph_weights_split_signs() -> None:
 def test_rejects_mismatched_shapes(model: dict[str, Any]) -> None:
     mesh = model["mesh"]
     with pytest.raises(ValueError):
-        export_glb(mesh.vertices, model["basis"][:5], mesh.triangles, mesh.uv, PARAMS, model["params"], FPS)
+        export_glb(mesh.vertices, model["basis"][:5], mesh.triangles, mesh.uv, PARAMS, model["params"],
+                   FPS)
     with pytest.raises(ValueError):
-        export_glb(mesh.vertices, model["basis"], mesh.triangles, mesh.uv, PARAMS, model["params"][:, :3], FPS)
+        export_glb(mesh.vertices, model["basis"], mesh.triangles, mesh.uv, PARAMS, model["params"][:, :3],
+                   FPS)

@@ -41,7 +41,8 @@ class _Blob:
     def add(self, raw: bytes, target: int | None = None) -> int:
         while len(self.data) % 4:
             self.data.append(0)
-        self.views.append(g.BufferView(buffer=0, byteOffset=len(self.data), byteLength=len(raw), target=target))
+        self.views.append(g.BufferView(buffer=0, byteOffset=len(self.data), byteLength=len(raw),
+                                       target=target))
         self.data.extend(raw)
         return len(self.views) - 1
 
@@ -122,7 +123,8 @@ def export_glb(mean: FloatArray, basis: FloatArray, triangles: np.ndarray, uv: F
     if uv is not None:
         tex_uv = np.asarray(uv, dtype=np.float64).copy()
         tex_uv[:, 1] = 1.0 - tex_uv[:, 1]
-        attrs.TEXCOORD_0 = _accessor(blob, accessors, tex_uv.astype(np.float32), g.VEC2, target=g.ARRAY_BUFFER)
+        attrs.TEXCOORD_0 = _accessor(blob, accessors, tex_uv.astype(np.float32), g.VEC2,
+                                     target=g.ARRAY_BUFFER)
     tri = np.asarray(triangles).reshape(-1)
     idx_dtype = np.uint16 if V < 65535 else np.uint32
     indices = _accessor(blob, accessors, tri.astype(idx_dtype), g.SCALAR, target=g.ELEMENT_ARRAY_BUFFER)
