@@ -140,3 +140,42 @@ def test_engine_rejects_out_of_order_and_late_phones() -> None:
         eng.feed([Segment("b", 0.3, 0.4)])
     with pytest.raises(ValueError):
         StreamingSynthesizer(_Toy(), RATE, lookahead_phones=0)
+
+
+@pytest.fixture(scope="module")
+def control() -> object:
+    from lipsync.control import train
+    from lipsync.control.synthetic import make_corpus
+
+    return train(make_corpus(30, seed=1), progress=False)
+
+
+@pytest.mark.parametrize("lookahead_phones,lookahead_s,tol", [(1, 0.2, 5e-3), (1, 0.3, 5e-4), (2, 0.3, 5e-5)])
+def test_streaming_equals_offline_phmm(control: object, lookahead_phones: int, lookahead_s: float,
+                                       tol: float) -> None:
+    from lipsync.control.synthetic import make_corpus
+    from lipsync.streaming import control_statistics
+
+    model: object = control
+    worst = 0.0
+    for utt in make_corpus(4, seed=99).utterances:
+        offline = model.synthesize(utt.segments, "phmm")  # type: ignore[attr-defined]
+        eng = StreamingSynthesizer(control_statistics(model), offline.frame_rate,
+                                   lookahead_phones=lookahead_phones, lookahead_s=lookahead_s)
+        chunks = [eng.feed([s]) for s in utt.segments] + [eng.finish()]
+        frames = np.concatenate([c.frames for c in chunks])
+        assert frames.shape == offline.frames.shape
+        assert sum(len(c) for c in chunks[:-1]) > 0.4 * len(frames)
+        worst = max(worst, float(np.abs(frames - offline.frames).max()))
+        assert [g.start for g in eng.gestures] == [g.start for g in offline.gestures]
+    assert worst < tol
+
+
+def test_gesture_index_with_gaps() -> None:
+    from lipsync.streaming import gesture_index
+
+    segs = [Segment("ah", 0.1, 0.2), Segment("b", 0.2, 0.3), Segment("aa", 0.4, 0.5)]
+    # the control model completes this to pau ah b pau aa
+    assert [gesture_index(segs, k, 5) for k in range(3)] == [1, 2, 4]
+    assert [gesture_index(segs, k, 3) for k in range(3)] == [0, 1, 2]
+    assert gesture_index(segs, 0, 7) is None

@@ -32,6 +32,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -160,7 +161,7 @@ class StreamingSynthesizer:
     statistics: StatisticsFn
     frame_rate: float
     lookahead_phones: int = 1
-    lookahead_s: float = 0.15
+    lookahead_s: float = 0.2
     windows: Sequence[FloatArray] = WINDOWS
     segments: list[Segment] = field(default_factory=list)
     _fixed: list[FloatArray] = field(default_factory=list)
@@ -235,8 +236,9 @@ class StreamingSynthesizer:
         if k <= 0:
             return 0
         t = self.segments[k].start
-        if len(stats.gestures) > k:
-            t = min(t, stats.gestures[k].start)
+        j = gesture_index(self.segments, k, len(stats.gestures))
+        if j is not None:
+            t = min(t, stats.gestures[j].start)
         return max(0, int(math.floor(t * self.frame_rate + 1e-9)))
 
     def _advance(self, final: bool) -> FrameChunk:
@@ -277,6 +279,40 @@ class StreamingSynthesizer:
         if not self._fixed:
             return np.zeros((0, self._dim()))
         return np.concatenate(self._fixed, axis=0)
+
+
+def gesture_index(segments: Sequence[Segment], k: int, n_gestures: int) -> int | None:
+    """Index of segment ``k``'s gesture in a gesture list of ``n_gestures``: the same index when
+    there is one gesture per segment, shifted by the pauses that fill the gaps before it when the
+    control model completed the list (``lipsync.control.model.complete_segments``); ``None`` when
+    the list matches neither."""
+    if n_gestures == len(segments):
+        return k
+    gaps_before = 0
+    total_gaps = 0
+    prev = 0.0
+    for i, s in enumerate(segments):
+        if s.start > prev + 1e-6:
+            total_gaps += 1
+            if i <= k:
+                gaps_before += 1
+        prev = max(prev, s.end)
+    if n_gestures == len(segments) + total_gaps:
+        return k + gaps_before
+    return None
+
+
+def control_statistics(model: Any, system: str = "phmm") -> StatisticsFn:
+    """The control model's per-frame statistics (``ControlModel.frame_statistics``) as a
+    :data:`StatisticsFn` for :class:`StreamingSynthesizer`."""
+    rate = float(model.frame_rate)
+
+    def stats(segments: Sequence[Segment]) -> Statistics:
+        mean, precision, gestures = model.frame_statistics(segments, system)
+        return Statistics(mean=np.asarray(mean, np.float64), precision=np.asarray(precision, np.float64),
+                          frame_rate=rate, gestures=list(gestures))
+
+    return stats
 
 
 def _index(field_path: str) -> int | None:
