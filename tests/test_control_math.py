@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from scipy.optimize import minimize
-
 from lipsync.control.durations import fit_real, fit_state_durations, round_preserving_sum
 from lipsync.control.features import WINDOWS, dynamic_features
 from lipsync.control.hmm import (
@@ -15,6 +13,7 @@ from lipsync.control.hmm import (
     viterbi,
 )
 from lipsync.control.mlpg import mlpg, mlpg_dense
+from scipy.optimize import minimize
 
 # Toy HMM worked out by hand (see the comments for each number).
 PI = np.array([0.6, 0.4])

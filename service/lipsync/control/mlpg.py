@@ -87,7 +87,8 @@ def dense_window_matrix(T: int, windows: Sequence[FloatArray] = WINDOWS) -> Floa
     return W
 
 
-def mlpg_dense(mean: FloatArray, precision: FloatArray, windows: Sequence[FloatArray] = WINDOWS) -> FloatArray:
+def mlpg_dense(mean: FloatArray, precision: FloatArray,
+               windows: Sequence[FloatArray] = WINDOWS) -> FloatArray:
     """Reference MLPG by a dense solve of ``Wᵀ U⁻¹ W c = Wᵀ U⁻¹ M`` per dimension (Tokuda et al. 2000,
     eq. (16)); ``mean``/``precision`` (T, K*D) -> (T, D). ``O(T³)``: tests only."""
     T, KD = mean.shape

@@ -1,0 +1,527 @@
+"""The control model: training of every system and synthesis from timed phones.
+
+Systems (Bailly et al. 2009, sec. 4 and 6.1): ``hmm`` (context-dependent HMMs anchored on acoustic
+boundaries = PHMM iteration 0), ``phmm`` (after the last phasing iteration) and ``phmm_iter<k>``,
+``conc`` (multi-represented diphones), ``tda`` (gestural units selected by distance to PHMM), and the
+reference ``baseline`` / ``baseline_cd`` (smoothed per-phone / per-context means).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..errors import FieldError, InvalidInput
+from ..segments import Segment, validate_segments
+from . import baseline as _baseline
+from .conc import UnitDictionary, Weights, build_units, render, select
+from .durations import fit_state_durations
+from .features import dynamic_features
+from .mlpg import mlpg
+from .phmm import align_utterances, estimate_lags, shift_boundaries
+from .tda import prediction_cost
+from .training import END, ModelSet, assign_models, context_key, frame_to_time, segment_frames, train_models
+
+if TYPE_CHECKING:
+    from ..corpus import Corpus
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+PAUSE = "pau"
+ALL_SYSTEMS = ("hmm", "phmm", "conc", "tda", "baseline")
+FORMAT = "lipsync-control/1"
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Training options. ``systems``: which to build (``phmm`` implies ``hmm``; ``tda`` needs ``phmm``);
+    ``n_iterations``: at most this many phasing iterations; ``min_context_count``: samples needed for a
+    context-dependent model (the paper: 10); ``min_phone_s``: shortest gestural phone (30 ms);
+    ``max_shift_s``: how far forced alignment may move a boundary from the acoustic one;
+    ``tolerance_frames``: stop once the training boundaries move less than this on average."""
+
+    systems: tuple[str, ...] = ALL_SYSTEMS
+    n_iterations: int = 4
+    min_context_count: int = 10
+    n_states: int = 3
+    kmeans_iterations: int = 3
+    min_phone_s: float = 0.030
+    max_shift_s: float = 0.3
+    var_floor: float = 0.01
+    dur_var_floor: float = 0.5
+    align_skip: float = 0.02
+    tolerance_frames: float = 1.0
+    align_passes: int = 2
+
+    def __post_init__(self) -> None:
+        bad = [s for s in self.systems if s not in ALL_SYSTEMS]
+        if bad:
+            raise InvalidInput(f"unknown system(s) {bad}",
+                               [FieldError("systems", f"choose from {ALL_SYSTEMS}")])
+        if self.n_iterations < 0 or self.min_context_count < 1 or self.n_states < 1:
+            raise InvalidInput("bad training options", [FieldError("config", "n_iterations >= 0, "
+                                                                   "min_context_count >= 1, n_states >= 1")])
+
+
+@dataclass
+class Synthesis:
+    """Generated trajectories ``frames`` (T, D) at ``frame_rate`` with the gestural boundaries used
+    (``gestures``; for systems anchored on acoustics, the acoustic ones)."""
+
+    frames: np.ndarray
+    frame_rate: float
+    gestures: list[Segment]
+    system: str = "phmm"
+
+
+def phone_key(phones: Sequence[str]) -> int:
+    """A stable 56-bit key of a phone string (pauses included), to recognise training utterances."""
+    h = hashlib.blake2b(" ".join(phones).encode(), digest_size=7).digest()
+    return int.from_bytes(h, "big")
+
+
+def complete_segments(segments: Sequence[Segment]) -> tuple[list[str], FloatArray]:
+    """Phones and boundaries (N+1,) in seconds from validated segments, starting at 0: a gap (before the
+    first phone or between two) becomes a pause, so the prephonatory interval is modelled too."""
+    validate_segments(segments)
+    phones: list[str] = []
+    bounds: list[float] = [0.0]
+    for s in segments:
+        if s.start > bounds[-1] + 1e-6:
+            phones.append(PAUSE)
+            bounds.append(s.start)
+        phones.append(s.phone)
+        bounds.append(max(s.end, bounds[-1]))
+    return phones, np.array(bounds)
+
+
+@dataclass
+class ControlModel:
+    """A trained control model; see the module docstring for the systems. Arrays: ``iterations[k]`` the
+    models of PHMM iteration ``k`` (0 = HMM), ``lags`` (K+1, M) their phasing models in seconds,
+    ``store`` (F, D) float32 training frames for the unit systems, ``scale`` (D,), ``base_means`` (M, D).
+    Model ids ``0..P-1`` are the phones' context-independent models, ``P+i`` the context ``contexts[i]``.
+    """
+
+    parameters: list[str]
+    frame_rate: float
+    phones: list[str]
+    contexts: list[str]
+    iterations: list[ModelSet]
+    lags: FloatArray
+    min_phone_s: float = 0.030
+    store: np.ndarray | None = None
+    scale: FloatArray | None = None
+    conc: UnitDictionary | None = None
+    tda: UnitDictionary | None = None
+    base_means: FloatArray | None = None
+    base_sigma: FloatArray | None = None  # (2,) seconds: context-independent, context-dependent
+    train_keys: IntArray | None = None
+    report: dict[str, Any] = field(default_factory=dict)
+    config: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.phone_ids = {p: i for i, p in enumerate(self.phones)}
+        self.context_ids = {c: len(self.phones) + i for i, c in enumerate(self.contexts)}
+        S = self.n_states
+        self._flat_mean = [m.means.reshape(-1, m.means.shape[2]) for m in self.iterations]
+        self._flat_prec = [1.0 / m.variances.reshape(-1, m.variances.shape[2]) for m in self.iterations]
+        self._backoff: dict[str, int] = {}
+        self._S = S
+        self._store64 = None if self.store is None else np.asarray(self.store, dtype=np.float64)
+
+    # ---- introspection -------------------------------------------------------------------------
+    @property
+    def n_states(self) -> int:
+        return self.iterations[0].n_states
+
+    @property
+    def n_phmm_iterations(self) -> int:
+        return len(self.iterations) - 1
+
+    @property
+    def systems(self) -> list[str]:
+        out = ["hmm"]
+        if self.n_phmm_iterations:
+            out += ["phmm"] + [f"phmm_iter{k}" for k in range(1, self.n_phmm_iterations + 1)]
+        if self.conc is not None:
+            out.append("conc")
+        if self.tda is not None:
+            out.append("tda")
+        if self.base_means is not None:
+            out += ["baseline", "baseline_cd"]
+        return out
+
+    # ---- phone and model look-up -----------------------------------------------------------------
+    def phone_id(self, phone: str) -> int:
+        """Id of ``phone``; a phone never seen in training backs off to the trained phone sharing most
+        articulatory features (``lipsync.phones.info``), else to the pause."""
+        i = self.phone_ids.get(phone)
+        if i is not None:
+            return i
+        if phone not in self._backoff:
+            self._backoff[phone] = self._closest_phone(phone)
+        return self._backoff[phone]
+
+    def _closest_phone(self, phone: str) -> int:
+        fallback = self.phone_ids.get(PAUSE, 0)
+        try:
+            from .. import phones as _phones
+
+            target = _phones.info(phone)
+        except Exception:  # an unknown symbol: no features to compare
+            return fallback
+        best, best_score = fallback, -1.0
+        for p, i in self.phone_ids.items():
+            try:
+                f = _phones.info(p)
+            except Exception:
+                continue
+            score = (3.0 * (f.kind == target.kind) + 2.0 * (f.place == target.place)
+                     + 2.0 * (f.manner == target.manner) + (f.rounded == target.rounded)
+                     + 0.5 * (f.voiced == target.voiced) + 0.5 * (f.oculus == target.oculus))
+            if score > best_score:
+                best, best_score = i, score
+        return best
+
+    def model_ids(self, phones: Sequence[str]) -> IntArray:
+        """Model id (N,) of each phone in its context (figure 6: the phone and its following phone),
+        backing off to the context-independent model, then to the closest phone."""
+        out = np.empty(len(phones), dtype=np.int64)
+        for i, p in enumerate(phones):
+            q = phones[i + 1] if i + 1 < len(phones) else END
+            cd = self.context_ids.get(f"{p}+{q}")
+            out[i] = cd if cd is not None else self.phone_id(p)
+        return out
+
+    def _iteration(self, system: str) -> int:
+        if system == "hmm":
+            return 0
+        if system == "phmm":
+            return self.n_phmm_iterations
+        if system.startswith("phmm_iter"):
+            k = int(system[len("phmm_iter"):])
+            if 1 <= k <= self.n_phmm_iterations:
+                return k
+        raise InvalidInput(f"unknown system {system!r}",
+                           [FieldError("system", f"choose from {self.systems}")])
+
+    # ---- synthesis -------------------------------------------------------------------------------
+    def gestural_boundaries(self, phones: Sequence[str], bounds: FloatArray, system: str = "phmm"
+                            ) -> tuple[IntArray, FloatArray]:
+        """Model ids (N,) and gestural boundaries (N+1,) in seconds: the acoustic ``bounds`` shifted by
+        the lags of the models (sec. 4.3), each phone kept at least ``min_phone_s``."""
+        k = self._iteration(system)
+        ids = self.model_ids(phones)
+        if k == 0 or len(ids) < 2:
+            return ids, np.asarray(bounds, dtype=np.float64)
+        return ids, shift_boundaries(bounds, self.lags[k][ids[:-1]], self.min_phone_s)
+
+    def frame_statistics(self, segments: Sequence[Segment], system: str = "phmm"
+                         ) -> tuple[FloatArray, FloatArray, list[Segment]]:
+        """Per-frame means and precisions (T, 3*D) of the observation vectors for ``segments`` under an
+        HMM system, and the gestural segments: state durations fitted by ML to each gestural phone
+        (sec. 4.1), means/precisions of the states repeated over their frames. The input of
+        :func:`lipsync.control.mlpg.mlpg` (or of a sliding-window MLPG)."""
+        phones, bounds = complete_segments(segments)
+        k = self._iteration(system)
+        ids, g = self.gestural_boundaries(phones, bounds, system)
+        T = int(math.floor(bounds[-1] * self.frame_rate + 0.5))
+        f = segment_frames(g, self.frame_rate, T)
+        ms = self.iterations[k]
+        dur = fit_state_durations(ms.dur_mean[ids], ms.dur_var[ids], np.diff(f))
+        keys = (ids[:, None] * self._S + np.arange(self._S)[None, :]).ravel()
+        idx = np.repeat(keys, dur.ravel())
+        gestures = [Segment(p, float(a), float(b)) for p, a, b in zip(phones, g[:-1], g[1:], strict=True)]
+        return self._flat_mean[k][idx], self._flat_prec[k][idx], gestures
+
+    def synthesize(self, segments: Sequence[Segment], system: str = "phmm") -> Synthesis:
+        """Trajectories for timed phones ``segments`` (acoustic boundaries, seconds) with ``system``:
+        ``frames`` (T, D), ``T = round(end * frame_rate)``. A training utterance given to ``conc`` or
+        ``tda`` is synthesized without its own units (sec. 4.4)."""
+        if system not in self.systems:
+            raise InvalidInput(f"unknown system {system!r}",
+                               [FieldError("system", f"choose from {self.systems}")])
+        if system == "hmm" or system.startswith("phmm"):
+            mean, prec, gestures = self.frame_statistics(segments, system)
+            frames = mlpg(mean, prec) if len(mean) else np.zeros((0, len(self.parameters)))
+            return Synthesis(frames, self.frame_rate, gestures, system)
+        phones, bounds = complete_segments(segments)
+        T = int(math.floor(bounds[-1] * self.frame_rate + 0.5))
+        acoustic = [Segment(p, float(a), float(b))
+                    for p, a, b in zip(phones, bounds[:-1], bounds[1:], strict=True)]
+        if system.startswith("baseline"):
+            assert self.base_means is not None and self.base_sigma is not None
+            ids = self.model_ids(phones) if system == "baseline_cd" else np.array(
+                [self.phone_id(p) for p in phones], dtype=np.int64)
+            f = segment_frames(bounds, self.frame_rate, T)
+            sig = float(self.base_sigma[1 if system == "baseline_cd" else 0]) * self.frame_rate
+            return Synthesis(_baseline.smooth(_baseline.step_trajectory(self.base_means, ids, f), sig),
+                             self.frame_rate, acoustic, system)
+        assert self._store64 is not None and self.scale is not None
+        pid = np.array([self.phone_id(p) for p in phones], dtype=np.int64)
+        if len(phones) < 2:
+            return Synthesis(self.synthesize(segments, "hmm").frames, self.frame_rate, acoustic, system)
+        key = phone_key(phones)
+        if system == "conc":
+            assert self.conc is not None
+            fb = bounds * self.frame_rate
+            units = select(self.conc, pid, fb, exclude_key=key)
+            frames = render(self.conc, self._store64, units, fb, T)
+            return Synthesis(frames, self.frame_rate, acoustic, system)
+        assert self.tda is not None
+        ph = self.synthesize(segments, "phmm")
+        gb = np.array([ph.gestures[0].start] + [s.end for s in ph.gestures]) * self.frame_rate
+        extra = prediction_cost(self.tda, self._store64, ph.frames, gb, self.scale)
+        units = select(self.tda, pid, gb, exclude_key=key, extra=extra, use_phonetic=False,
+                       weights=Weights(extra=4.0))
+        return Synthesis(render(self.tda, self._store64, units, gb, T), self.frame_rate, ph.gestures, system)
+
+    # ---- bundle ----------------------------------------------------------------------------------
+    def to_bundle(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+        """``(manifest section, arrays)`` for :func:`lipsync.clone.save_clone`: JSON for names and
+        options, arrays for every number (no pickle)."""
+        section: dict[str, Any] = {
+            "format": FORMAT, "parameters": list(self.parameters), "frame_rate": self.frame_rate,
+            "phones": list(self.phones), "contexts": list(self.contexts), "n_states": self.n_states,
+            "n_phmm_iterations": self.n_phmm_iterations, "min_phone_s": self.min_phone_s,
+            "systems": self.systems, "config": self.config, "report": self.report,
+        }
+        arrays: dict[str, np.ndarray] = {
+            "means": np.stack([m.means for m in self.iterations]),
+            "variances": np.stack([m.variances for m in self.iterations]),
+            "dur_mean": np.stack([m.dur_mean for m in self.iterations]),
+            "dur_var": np.stack([m.dur_var for m in self.iterations]),
+            "lags": np.asarray(self.lags, dtype=np.float64),
+        }
+        for name in ("store", "scale", "base_means", "base_sigma", "train_keys"):
+            v = getattr(self, name)
+            if v is not None:
+                arrays[name] = np.asarray(v)
+        if self.conc is not None:
+            arrays.update(self.conc.arrays("conc_"))
+        if self.tda is not None:
+            arrays.update(self.tda.arrays("tda_"))
+        return section, arrays
+
+    @classmethod
+    def from_bundle(cls, section: dict[str, Any], arrays: dict[str, np.ndarray]) -> ControlModel:
+        """Inverse of :meth:`to_bundle`; a missing or inconsistent array raises ``KeyError`` or
+        ``ValueError``."""
+        if section.get("format") != FORMAT:
+            raise ValueError(f"control section format {section.get('format')!r}, expected {FORMAT!r}")
+        means = arrays["means"]
+        n_models = len(section["phones"]) + len(section["contexts"])
+        if means.ndim != 4 or means.shape[1] != n_models or means.shape[3] != 3 * len(section["parameters"]):
+            raise ValueError(f"means of shape {means.shape} do not fit {n_models} models and "
+                             f"{len(section['parameters'])} parameters")
+        iters = [ModelSet(means[k], arrays["variances"][k], arrays["dur_mean"][k], arrays["dur_var"][k])
+                 for k in range(means.shape[0])]
+        conc = UnitDictionary.from_arrays(arrays, "conc_") if "conc_a" in arrays else None
+        tda = UnitDictionary.from_arrays(arrays, "tda_") if "tda_a" in arrays else None
+        return cls(parameters=list(section["parameters"]), frame_rate=float(section["frame_rate"]),
+                   phones=list(section["phones"]), contexts=list(section["contexts"]), iterations=iters,
+                   lags=arrays["lags"], min_phone_s=float(section.get("min_phone_s", 0.03)),
+                   store=arrays.get("store"), scale=arrays.get("scale"), conc=conc, tda=tda,
+                   base_means=arrays.get("base_means"), base_sigma=arrays.get("base_sigma"),
+                   train_keys=arrays.get("train_keys"), report=dict(section.get("report", {})),
+                   config=dict(section.get("config", {})))
+
+
+# ---- training ----------------------------------------------------------------------------------------
+
+@dataclass
+class _Data:
+    """The training corpus as flat arrays: ``obs`` (F, 3D), ``static`` (F, D), ``utt_offset`` (U+1,),
+    ``occ_offset`` (U+1,); per occurrence (O,): ``phone``, ``model``, ``is_last``; per utterance the
+    acoustic boundaries (N_u+1,) in seconds and the phone strings."""
+
+    obs: FloatArray
+    static: FloatArray
+    utt_offset: IntArray
+    occ_offset: IntArray
+    phone: IntArray
+    model: IntArray
+    is_last: NDArray[np.bool_]
+    acoustic: list[FloatArray]
+    phones: list[list[str]]
+
+
+def _segments_of(data: _Data, bounds: list[FloatArray], frame_rate: float, n_phones: int
+                 ) -> tuple[IntArray, IntArray, IntArray, list[IntArray]]:
+    """Training segments (global start, length, model) for boundaries in seconds: every occurrence once
+    for its context-independent model and once more for its context-dependent one where it has one."""
+    starts, lens, frames = [], [], []
+    for u, b in enumerate(bounds):
+        T = int(data.utt_offset[u + 1] - data.utt_offset[u])
+        f = segment_frames(b, frame_rate, T)
+        frames.append(f)
+        starts.append(f[:-1] + data.utt_offset[u])
+        lens.append(np.diff(f))
+    st, ln = np.concatenate(starts), np.concatenate(lens)
+    cd = data.model >= n_phones
+    seg_start = np.concatenate([st, st[cd]])
+    seg_len = np.concatenate([ln, ln[cd]])
+    seg_model = np.concatenate([data.phone, data.model[cd]])
+    return seg_start, seg_len, seg_model, frames
+
+
+def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: bool = True) -> ControlModel:
+    """Train every system of ``config.systems`` on ``corpus`` (sec. 4.1, 4.3, 4.4, 6.1)."""
+    from tqdm import tqdm
+
+    if not corpus.utterances:
+        raise InvalidInput("the training corpus is empty", [FieldError("corpus", "no utterances")])
+    fr = float(corpus.frame_rate)
+    want_phmm = "phmm" in config.systems or "tda" in config.systems
+    n_iter = config.n_iterations if want_phmm else 0
+    steps = 2 + n_iter + sum(s in config.systems for s in ("conc", "tda", "baseline"))
+    bar = tqdm(total=steps, disable=not progress, desc="train", unit="step")
+
+    # -- inventory and contexts
+    phones_u: list[list[str]] = []
+    acoustic: list[FloatArray] = []
+    for utt in corpus.utterances:
+        u_phones, u_bounds = complete_segments(utt.segments)
+        phones_u.append(u_phones)
+        acoustic.append(u_bounds)
+    inventory = sorted({p for ps in phones_u for p in ps})
+    phone_ids = {p: i for i, p in enumerate(inventory)}
+    counts: dict[str, int] = {}
+    for ps in phones_u:
+        for i, ph in enumerate(ps):
+            key = context_key(ph, ps[i + 1] if i + 1 < len(ps) else None)
+            counts[key] = counts.get(key, 0) + 1
+    contexts = sorted(k for k, c in counts.items() if c >= config.min_context_count)
+    context_ids = {c: len(inventory) + i for i, c in enumerate(contexts)}
+    P, M, S = len(inventory), len(inventory) + len(contexts), config.n_states
+
+    # -- observation vectors (sec. 4.1)
+    statics = [np.asarray(u.frames, dtype=np.float64) for u in corpus.utterances]
+    obs = np.concatenate([dynamic_features(x) for x in statics])
+    static = np.concatenate(statics)
+    utt_offset = np.concatenate([[0], np.cumsum([len(x) for x in statics])]).astype(np.int64)
+    occ_phone = np.array([phone_ids[p] for ps in phones_u for p in ps], dtype=np.int64)
+    occ_model = np.concatenate([assign_models(ps, [*ps[1:], None], phone_ids, context_ids)
+                                for ps in phones_u])
+    occ_offset = np.concatenate([[0], np.cumsum([len(ps) for ps in phones_u])]).astype(np.int64)
+    is_last = np.zeros(len(occ_phone), dtype=bool)
+    is_last[occ_offset[1:] - 1] = True
+    data = _Data(obs, static, utt_offset, occ_offset, occ_phone, occ_model, is_last, acoustic, phones_u)
+    var_floor = config.var_floor * np.maximum(obs.var(0), 1e-12)
+    bar.update(1)
+
+    def fit(bounds: list[FloatArray]) -> tuple[ModelSet, list[IntArray]]:
+        st, ln, md, frames = _segments_of(data, bounds, fr, P)
+        return train_models(obs, st, ln, md, M, S, var_floor, config.dur_var_floor,
+                            config.kmeans_iterations), frames
+
+    # -- HMM: iteration 0, acoustic boundaries
+    bar.set_postfix_str("hmm")
+    models, acoustic_frames = fit(acoustic)
+    iterations = [models]
+    lags = [np.zeros(M)]
+    bar.update(1)
+    acoustic_first = np.concatenate([f[:-1] for f in acoustic_frames])
+    acoustic_end_s = np.concatenate([b[1:] for b in acoustic])
+    max_shift = int(round(config.max_shift_s * fr))
+    current = acoustic
+    movements: list[float] = []
+    mean_lag: list[float] = []
+
+    def align(ms: ModelSet) -> IntArray:
+        return align_utterances(obs, utt_offset, occ_offset, occ_model, acoustic_first, ms, max_shift,
+                                config.align_skip)
+
+    # -- PHMM: the analysis-synthesis loop (sec. 4.3, figure 5)
+    for it in range(1, n_iter + 1):
+        bar.set_postfix_str(f"phmm iteration {it}")
+        n_u = np.diff(utt_offset)
+        ms = iterations[-1]
+        for r in range(config.align_passes):
+            first = align(ms)
+            nxt = np.concatenate([first[1:], [0]])
+            ends = np.where(is_last, np.repeat(n_u, np.diff(occ_offset)), nxt)
+            if r + 1 < config.align_passes:  # embedded re-estimation on the aligned segmentation
+                ms, _ = fit([np.concatenate([[0.0], frame_to_time(ends[occ_offset[u]:occ_offset[u + 1]], fr)])
+                             for u in range(len(acoustic))])
+        lag = estimate_lags(frame_to_time(ends, fr), acoustic_end_s, occ_model, occ_phone, is_last, M, P)
+        new = [shift_boundaries(acoustic[u], lag[occ_model[occ_offset[u]:occ_offset[u + 1] - 1]],
+                                config.min_phone_s) for u in range(len(acoustic))]
+        move = float(np.mean(np.abs(np.concatenate([a[1:-1] - b[1:-1] for a, b in zip(new, current,
+                                                                                       strict=True)]))))
+        models, _ = fit(new)
+        iterations.append(models)
+        lags.append(lag)
+        movements.append(move)
+        mean_lag.append(float(np.mean(lag[occ_model[~is_last]])))
+        current = new
+        bar.update(1)
+        if move < config.tolerance_frames / fr:
+            bar.update(n_iter - it)
+            break
+
+    # -- frame store and unit dictionaries (sec. 4.4, 6.1)
+    scale = np.maximum(static.std(0), 1e-9)
+    keys = np.array([phone_key(ps) for ps in phones_u], dtype=np.int64)
+    pids = [occ_phone[occ_offset[u]:occ_offset[u + 1]] for u in range(len(phones_u))]
+    store = static.astype(np.float32)
+    store64 = store.astype(np.float64)
+    conc = tda = None
+    if "conc" in config.systems:
+        bar.set_postfix_str("conc")
+        conc = build_units(store64, utt_offset, acoustic_frames, pids, keys, scale)
+        bar.update(1)
+    if "tda" in config.systems and len(iterations) > 1:
+        bar.set_postfix_str("tda")
+        first = align(iterations[-1])
+        n_u = np.diff(utt_offset)
+        gbounds = [np.concatenate([first[occ_offset[u]:occ_offset[u + 1]], [n_u[u]]])
+                   for u in range(len(phones_u))]
+        tda = build_units(store64, utt_offset, gbounds, pids, keys, scale)
+        bar.update(1)
+
+    # -- baseline: smoothed per-model means, kernel width chosen on (part of) the training data
+    base_means = base_sigma = None
+    if "baseline" in config.systems:
+        bar.set_postfix_str("baseline")
+        st, ln, md, _ = _segments_of(data, acoustic, fr, P)
+        rows = np.repeat(np.arange(len(st)), ln)
+        fidx = np.repeat(st, ln) + (np.arange(int(ln.sum())) - np.repeat(np.cumsum(ln) - ln, ln))
+        cnt = np.bincount(md[rows], minlength=M).astype(float)
+        sums = np.stack([np.bincount(md[rows], weights=static[fidx, d], minlength=M)
+                         for d in range(static.shape[1])], 1)
+        base_means = np.where(cnt[:, None] > 0, sums / np.maximum(cnt, 1)[:, None], static.mean(0))
+        sig = []
+        pick = np.linspace(0, len(phones_u) - 1, min(len(phones_u), 60)).astype(int)
+        for use_cd in (False, True):
+            scores = []
+            for s_sec in _baseline.SIGMAS_S:
+                c = []
+                for u in pick:
+                    ids = (occ_model if use_cd else occ_phone)[occ_offset[u]:occ_offset[u + 1]]
+                    step = _baseline.step_trajectory(base_means, ids, acoustic_frames[u])
+                    x = _baseline.smooth(step, s_sec * fr)
+                    c.append(_baseline.mean_correlation(x, statics[u]))
+                scores.append(np.nanmean(c))
+            sig.append(_baseline.SIGMAS_S[int(np.nanargmax(scores))])
+        base_sigma = np.array(sig)
+        bar.update(1)
+    bar.close()
+
+    report = {"utterances": len(corpus.utterances), "frames": int(len(obs)), "phones": P,
+              "context_models": len(contexts), "phmm_iterations": len(iterations) - 1,
+              "boundary_movement_s": movements, "mean_lag_s": mean_lag}
+    cfg = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(config).items()}
+    return ControlModel(parameters=list(corpus.parameters), frame_rate=fr, phones=inventory,
+                        contexts=contexts, iterations=iterations, lags=np.stack(lags),
+                        min_phone_s=config.min_phone_s, store=store, scale=scale, conc=conc, tda=tda,
+                        base_means=base_means, base_sigma=base_sigma, train_keys=keys, report=report,
+                        config=cfg)

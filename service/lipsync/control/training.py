@@ -1,0 +1,214 @@
+"""Training of context-dependent phone HMMs within fixed segment boundaries (Bailly et al. 2009, sec. 4.1).
+
+One 3-state left-to-right model per context-dependent phone (the phone and its following phone,
+written ``"p+q"``; ``"p+#"`` at the end of an utterance) with one diagonal Gaussian per state over
+``[c, Δc, ΔΔc]`` and a Gaussian duration density per state. A context-dependent model exists only where
+the training data holds at least ``min_context_count`` samples; otherwise the context-independent model
+of the phone serves (model ids ``0..P-1`` are the context-independent models, ``P..`` the others).
+
+Estimation is segmental k-means (Viterbi training, Juang & Rabiner 1990) inside each segment: uniform
+initial state split, Gaussian re-estimation, Viterbi re-segmentation of all segments at once.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .hmm import left_to_right_viterbi
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+END = "#"  # the "following phone" of an utterance's last phone
+
+
+def context_key(phone: str, following: str | None) -> str:
+    """The key of a context-dependent model: ``"phone+following"`` (figure 6 of the paper)."""
+    return f"{phone}+{following if following is not None else END}"
+
+
+@dataclass
+class ModelSet:
+    """The Gaussians of all ``M`` models: ``means``/``variances`` (M, S, F) over observation vectors of
+    ``F = 3*D`` features, ``dur_mean``/``dur_var`` (M, S) state durations in frames."""
+
+    means: FloatArray
+    variances: FloatArray
+    dur_mean: FloatArray
+    dur_var: FloatArray
+
+    @property
+    def n_models(self) -> int:
+        return int(self.means.shape[0])
+
+    @property
+    def n_states(self) -> int:
+        return int(self.means.shape[1])
+
+
+def segment_frames(boundaries: FloatArray, frame_rate: float, n_frames: int) -> IntArray:
+    """Frame indices (N+1,) of segment boundaries given in seconds (N+1,). Frame ``k`` samples time
+    ``k / fr``, so segment ``[b_i, b_{i+1})`` owns frames ``[ceil(b_i fr), ceil(b_{i+1} fr))``; clipped to
+    ``[0, n_frames]`` with the last one at ``n_frames``. Inversely, a boundary found before frame ``k`` is
+    best estimated at ``(k - 1/2) / fr`` (:func:`frame_to_time`)."""
+    f = np.ceil(np.asarray(boundaries, dtype=np.float64) * frame_rate - 1e-6).astype(np.int64)
+    f = np.clip(f, 0, n_frames)
+    f[0] = 0
+    f[-1] = n_frames
+    return np.maximum.accumulate(f)
+
+
+def frame_to_time(first_frame: IntArray, frame_rate: float) -> FloatArray:
+    """Time (s) of a boundary whose next segment starts at frame ``first_frame``: midway between the
+    last frame before it and the first after it, ``(k - 1/2) / fr`` (the inverse of
+    :func:`segment_frames`, unbiased for boundaries uniform between frames)."""
+    return (np.asarray(first_frame, dtype=np.float64) - 0.5) / frame_rate
+
+
+def _initial_states(lengths: IntArray, n_states: int) -> tuple[IntArray, IntArray, IntArray]:
+    """Uniform split: for segments of ``lengths`` (G,), returns per-frame (segment, offset, state)."""
+    seg = np.repeat(np.arange(len(lengths)), lengths)
+    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+    k = np.arange(int(lengths.sum())) - np.repeat(starts, lengths)
+    n = np.repeat(lengths, lengths)
+    state = np.where(n >= n_states, (k * n_states) // np.maximum(n, 1),
+                     ((2 * k + 1) * n_states) // np.maximum(2 * n, 1))
+    return seg, k, np.minimum(state, n_states - 1)
+
+
+def _stats(key: IntArray, x: FloatArray, size: int) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Counts (size,), sums and sums of squares (size, F) of the rows of ``x`` (n, F) grouped by ``key``."""
+    cnt = np.bincount(key, minlength=size).astype(np.float64)
+    F = x.shape[1]
+    s = np.empty((size, F))
+    ss = np.empty((size, F))
+    for f in range(F):
+        s[:, f] = np.bincount(key, weights=x[:, f], minlength=size)
+        ss[:, f] = np.bincount(key, weights=x[:, f] * x[:, f], minlength=size)
+    return cnt, s, ss
+
+
+def estimate(obs: FloatArray, frame_idx: IntArray, model_of_frame: IntArray, state_of_frame: IntArray,
+             seg_of_frame: IntArray, seg_model: IntArray, n_models: int, n_states: int,
+             var_floor: FloatArray, dur_var_floor: float) -> ModelSet:
+    """ML Gaussians from a hard state assignment (segmental k-means M-step).
+
+    ``obs`` (F_total, F) observation vectors; ``frame_idx``, ``model_of_frame``, ``state_of_frame``,
+    ``seg_of_frame`` (n,) one entry per assigned frame; ``seg_model`` (G,) the model of each segment.
+    Variances are floored at ``var_floor`` (F,). A state that saw no frame takes its model's pooled
+    Gaussian, a model that saw none the global one.
+    """
+    x = obs[frame_idx]
+    MS = n_models * n_states
+    cnt, s, ss = _stats(model_of_frame * n_states + state_of_frame, x, MS)
+    mcnt, ms, mss = _stats(model_of_frame, x, n_models)
+    g_mean = x.mean(0)
+    g_var = x.var(0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        m_mean = np.where(mcnt[:, None] > 0, ms / mcnt[:, None], g_mean)
+        m_var = np.where(mcnt[:, None] > 1, mss / np.maximum(mcnt, 1)[:, None] - m_mean**2, g_var)
+        s_mean = s / cnt[:, None]
+        s_var = ss / cnt[:, None] - s_mean**2
+    model_rep = np.repeat(np.arange(n_models), n_states)
+    use = cnt >= 2
+    means = np.where(use[:, None], s_mean, m_mean[model_rep])
+    var = np.where(use[:, None], s_var, m_var[model_rep])
+    var = np.maximum(var, var_floor[None, :])
+    # state durations: frames of each state in each segment
+    G = len(seg_model)
+    occ = np.bincount(seg_of_frame * n_states + state_of_frame, minlength=G * n_states).reshape(G, n_states)
+    occ = occ.astype(np.float64)
+    dcnt = np.bincount(seg_model, minlength=n_models).astype(np.float64)
+    dsum = np.stack([np.bincount(seg_model, weights=occ[:, j], minlength=n_models)
+                     for j in range(n_states)], 1)
+    dss = np.stack([np.bincount(seg_model, weights=occ[:, j] ** 2, minlength=n_models)
+                    for j in range(n_states)], 1)
+    safe = np.maximum(dcnt, 1)[:, None]
+    dmean = np.where(dcnt[:, None] > 0, dsum / safe, 1.0)
+    dvar = np.maximum(np.where(dcnt[:, None] > 1, dss / safe - dmean**2, 1.0), dur_var_floor)
+    F = obs.shape[1]
+    return ModelSet(means.reshape(n_models, n_states, F), var.reshape(n_models, n_states, F), dmean, dvar)
+
+
+def transition_logprobs(dur_mean: FloatArray, skip: float = 0.0) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Log stay / next / skip probabilities of states whose mean duration is ``dur_mean`` frames (any
+    shape): a geometric duration of mean ``μ`` stays with probability ``1 - 1/μ`` (Rabiner 1989, eq.
+    (38)); ``skip`` is the share of leaving transitions that jump one state."""
+    mu = np.maximum(dur_mean, 1.05)
+    stay = 1.0 - 1.0 / mu
+    leave = 1.0 - stay
+    with np.errstate(divide="ignore"):
+        return np.log(stay), np.log(leave * (1.0 - skip)), np.log(leave * skip) if skip > 0 else np.full_like(
+            stay, -np.inf)
+
+
+def realign_segments(obs: FloatArray, seg_start: IntArray, seg_len: IntArray, seg_model: IntArray,
+                     models: ModelSet) -> IntArray:
+    """Viterbi state segmentation inside every segment at once (E-step of segmental k-means).
+
+    ``seg_start``, ``seg_len``, ``seg_model`` (G,): global first frame, length and model of each segment.
+    Returns the state of every frame (Σ seg_len,), in segment order. Segments shorter than the number of
+    states keep the uniform split.
+    """
+    S = models.n_states
+    seg, k, state = _initial_states(seg_len, S)
+    offsets = np.concatenate([[0], np.cumsum(seg_len)[:-1]])
+    log_stay, log_next, _ = transition_logprobs(models.dur_mean)
+    prec = 1.0 / models.variances
+    lognorm = -0.5 * np.log(2 * np.pi * models.variances).sum(2)  # (M, S)
+    # bucket segments by length so that padding stays small
+    edges = [S, 8, 16, 32, 64, 128, 256, 1 << 30]
+    for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+        sel = np.nonzero((seg_len >= lo) & (seg_len < hi))[0]
+        if len(sel) == 0:
+            continue
+        Lmax = int(seg_len[sel].max())
+        G = len(sel)
+        emit = np.full((G, Lmax, S), -np.inf)
+        rows = np.repeat(np.arange(G), seg_len[sel])
+        cols = np.concatenate([np.arange(n) for n in seg_len[sel]])
+        fidx = np.repeat(seg_start[sel], seg_len[sel]) + cols
+        m = np.repeat(seg_model[sel], seg_len[sel])
+        x = obs[fidx]  # (n, F)
+        d = x[:, None, :] - models.means[m]
+        emit[rows, cols] = -0.5 * (d * d * prec[m]).sum(2) + lognorm[m]
+        _, path = left_to_right_viterbi(emit, seg_len[sel], np.full(G, S), log_stay[seg_model[sel]],
+                                        log_next[seg_model[sel]])
+        good = path[rows, cols] >= 0
+        pos = np.repeat(offsets[sel], seg_len[sel]) + cols
+        state[pos[good]] = path[rows, cols][good]
+    return state
+
+
+def train_models(obs: FloatArray, seg_start: IntArray, seg_len: IntArray, seg_model: IntArray,
+                 n_models: int, n_states: int, var_floor: FloatArray, dur_var_floor: float = 0.5,
+                 iterations: int = 3) -> ModelSet:
+    """Segmental k-means within fixed segments: ``obs`` (F_total, F); ``seg_start``, ``seg_len``,
+    ``seg_model`` (G,) as in :func:`realign_segments`. Returns ``n_models`` models of ``n_states``."""
+    keep = seg_len > 0
+    seg_start, seg_len, seg_model = seg_start[keep], seg_len[keep], seg_model[keep]
+    seg, k, state = _initial_states(seg_len, n_states)
+    frame_idx = np.repeat(seg_start, seg_len) + k
+    model_of_frame = seg_model[seg]
+    models = estimate(obs, frame_idx, model_of_frame, state, seg, seg_model, n_models, n_states, var_floor,
+                      dur_var_floor)
+    for _ in range(iterations):
+        state = realign_segments(obs, seg_start, seg_len, seg_model, models)
+        models = estimate(obs, frame_idx, model_of_frame, state, seg, seg_model, n_models, n_states,
+                          var_floor, dur_var_floor)
+    return models
+
+
+def assign_models(phones: Sequence[str], following: Sequence[str | None], phone_ids: dict[str, int],
+                  context_ids: dict[str, int]) -> IntArray:
+    """Model id of each phone in context: its context-dependent model where one exists, else the
+    context-independent one (ids from ``context_ids`` / ``phone_ids``)."""
+    out = np.empty(len(phones), dtype=np.int64)
+    for i, (p, q) in enumerate(zip(phones, following, strict=True)):
+        cd = context_ids.get(context_key(p, q))
+        out[i] = cd if cd is not None else phone_ids[p]
+    return out
