@@ -346,3 +346,94 @@ def test_health_and_readiness(make_client: Callable[..., Any]) -> None:
     c = make_client()
     assert c.health()["status"] == "ok"
     assert c.ready()["ready"] is True
+
+
+# --- the command line, in-process, against the same servers -------------------------------------------
+
+
+def _where(kind: str, servers: Servers) -> list[str]:
+    return ["--url", servers.url] if kind == "rest" else ["--grpc", servers.grpc_target]
+
+
+@pytest.mark.parametrize("kind", ["rest", "grpc"])
+def test_cli_say_sends_the_tts_phones_and_audio(kind: str, servers: Servers, tmp_path: Any,
+                                                capsys: pytest.CaptureFixture[str]) -> None:
+    from lipsync import tts
+    from lipsync_client.cli import main
+
+    if not any(tts.available().values()):
+        pytest.skip("neither festival nor espeak-ng is installed")
+    out, wav = tmp_path / "hello.mp4", tmp_path / "hello.wav"
+    servers.renderer.seen.clear()
+    rc = main([*_where(kind, servers), "say", "Hello there.", "-o", str(out), "--wav", str(wav),
+               "--size", "256"])
+    assert rc == 0, capsys.readouterr().err
+    (info,) = servers.renderer.seen
+    assert info["audio"] == wav.stat().st_size > 1000, "the TTS WAV went to the service whole"
+    assert info["size"] == 256
+    assert info["phones"][0] == "pau" and {"hh", "dh"} & set(info["phones"])
+    assert out.read_bytes() == b"\x00\x00\x00\x18ftypisom" + json.dumps(info).encode()
+
+
+@pytest.mark.parametrize("kind", ["rest", "grpc"])
+def test_cli_say_writes_trajectories_csv(kind: str, servers: Servers, tmp_path: Any) -> None:
+    from lipsync import tts
+    from lipsync_client.cli import main
+
+    if not any(tts.available().values()):
+        pytest.skip("neither festival nor espeak-ng is installed")
+    out = tmp_path / "hello.csv"
+    assert main([*_where(kind, servers), "say", "Hello.", "--tts", "espeak" if not tts.available()["festival"]
+                 else "festival", "-o", str(out)]) == 0
+    rows = out.read_text().splitlines()
+    assert rows[0] == "time," + ",".join(PARAMS)
+    values = [[float(v) for v in r.split(",")] for r in rows[1:]]
+    assert [v[1] for v in values] == [float(t) for t in range(len(values))], "frame index column of the stub"
+    assert values[-1][0] == pytest.approx((len(values) - 1) / RATE)
+
+
+XSAMPA = {"pau": "_", "m": "m", "aa": "A"}
+
+
+@pytest.mark.parametrize("suffix,fmt,text", [
+    (".lab", "htk", "".join(f"{round(s * 1e7)} {round(e * 1e7)} {p}\n" for p, s, e in PHONES)),
+    (".pho", "mbrola", "".join(f"{XSAMPA[p]} {round((e - s) * 1000)}\n" for p, s, e in PHONES)),
+    (".json", "espeak", json.dumps([{"phone": p, "start": s, "end": e} for p, s, e in PHONES])),
+])
+def test_cli_trajectories_from_label_files(suffix: str, fmt: str, text: str, servers: Servers, tmp_path: Any,
+                                           capsys: pytest.CaptureFixture[str]) -> None:
+    from lipsync_client.cli import main
+
+    labels = tmp_path / f"utt{suffix}"
+    labels.write_text(text)
+    phone_set = "xsampa" if fmt == "mbrola" else "arpabet"
+    rc = main(["--url", servers.url, "trajectories", str(labels), "--phone-set", phone_set])
+    assert rc == 0, capsys.readouterr().err
+    got = json.loads(capsys.readouterr().out)
+    assert got["frames"] == expected_frames(PHONES)
+
+
+def test_cli_reports_problems_and_unreachable_servers(servers: Servers, tmp_path: Any,
+                                                      capsys: pytest.CaptureFixture[str]) -> None:
+    from lipsync_client.cli import main
+
+    assert main(["--url", servers.url, "boundaries", "--phones", "pau:0.1 qq:0.1"]) == 1
+    err = capsys.readouterr().err
+    assert "422" in err and "qq" in err
+    assert main(["--url", servers.url, "render", "--phones", "pau:0.1", "-o", str(tmp_path / "x.mp4"),
+                 "--size", "5000"]) == 1
+    assert "size" in capsys.readouterr().err
+    assert main(["--url", "http://127.0.0.1:9", "--retries", "0", "speakers"]) == 3
+    assert main(["--url", servers.url, "trajectories"]) == 2
+    assert main(["--url", servers.url, "say", "hi", "-o", str(tmp_path / "x.gif")]) == 2
+
+
+def test_cli_speakers_and_boundaries(servers: Servers, capsys: pytest.CaptureFixture[str]) -> None:
+    from lipsync_client.cli import main
+
+    assert main(["--grpc", servers.grpc_target, "speakers"]) == 0
+    assert json.loads(capsys.readouterr().out)["default"] == "stub"
+    assert main(["--url", servers.url, "boundaries", "--phones", "pau:0.1 m:0.1 aa:0.2"]) == 0
+    phones = json.loads(capsys.readouterr().out)["phones"]
+    assert [p["phone"] for p in phones] == ["pau", "m", "aa"]
+    assert phones[2]["gesture_start"] == pytest.approx(0.2 - LEAD)

@@ -1,0 +1,310 @@
+"""``lipsync-client``: the lipsync service from the command line, over REST (``--url``) or gRPC
+(``--grpc``).
+
+    lipsync-client --url http://localhost:8000 say "Hello, I am your talking head." -o out.mp4
+    lipsync-client --grpc localhost:50051 say "Hello." -o hello.csv        # trajectories as CSV
+    lipsync-client render labels.lab --audio speech.wav -o out.mp4
+    lipsync-client trajectories labels.TextGrid -o traj.json
+    lipsync-client boundaries labels.pho
+    lipsync-client speakers [ID]
+
+``say`` runs the local TTS front end (Festival, or espeak-ng: ``--tts``) for timed phonemes and audio,
+then asks the service for an MP4 with that audio (``.mp4``), or the trajectories (``.csv`` / ``.json``),
+or the gestural boundaries (``--boundaries``, JSON). Exit status: 0 done, 1 the service refused (its
+problem details on stderr), 2 bad usage or input, 3 service unreachable.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+from collections.abc import Sequence
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+from . import __version__
+from .models import (
+    LABEL_FORMATS,
+    SYSTEMS,
+    Labels,
+    LipsyncClientError,
+    PhoneDuration,
+    ProblemError,
+    TransportError,
+)
+from .retry import RetryPolicy
+
+OUTPUT_KINDS = {".mp4": "video", ".csv": "trajectories", ".json": "trajectories"}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="lipsync-client",
+        description="Client of the lipsync service: timed phonemes or text in, trajectories, boundaries or "
+        "a talking-face MP4 out.",
+    )
+    p.add_argument("--version", action="version", version=f"lipsync-client {__version__}")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--url", help="REST base URL [$LIPSYNC_URL; http://127.0.0.1:8000]")
+    where.add_argument(
+        "--grpc",
+        metavar="HOST:PORT",
+        help="use gRPC at this target (dns:///host:port balances over every address) "
+        "[$LIPSYNC_GRPC when --url is not given]",
+    )
+    p.add_argument("--api-key", help="bearer token [$LIPSYNC_API_KEY]")
+    p.add_argument("--timeout", type=float, default=30.0, help="seconds per call (default 30)")
+    p.add_argument("--render-timeout", type=float, default=300.0, help="seconds per render (default 300)")
+    p.add_argument(
+        "--retries",
+        type=int,
+        default=3,
+        help="retries on 503 / RESOURCE_EXHAUSTED and unreachable servers (default 3)",
+    )
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    def utterance_options(sp: argparse.ArgumentParser, labels: bool = True) -> None:
+        sp.add_argument("--speaker", help="speaker id (default: the server's)")
+        sp.add_argument("--system", choices=SYSTEMS, default="phmm", help="trajectory formation system")
+        if labels:
+            sp.add_argument(
+                "labels",
+                nargs="?",
+                help="label file (htk .lab, hts, mbrola .pho, .TextGrid, "
+                "festival .segs, espeak .json); '-' reads stdin",
+            )
+            sp.add_argument("--format", choices=LABEL_FORMATS, help="label format (default: from the name)")
+            sp.add_argument(
+                "--phones", help='instead of a file: "phone:duration ..." e.g. "pau:0.2 m:0.08 aa:0.15"'
+            )
+            sp.add_argument("--phone-set", help="phone set of the symbols (default: by input)")
+
+    s = sub.add_parser("speakers", help="list the speakers, or show one")
+    s.add_argument("id", nargs="?")
+
+    sub.add_parser("health", help="liveness and readiness of the server")
+
+    t = sub.add_parser("trajectories", help="articulatory trajectories of timed phones (JSON or CSV)")
+    utterance_options(t)
+    t.add_argument("--frame-rate", type=float, help="output frame rate (Hz; default: the clone's)")
+    t.add_argument("-o", "--output", help="file (.csv or .json); default: JSON on stdout")
+
+    b = sub.add_parser("boundaries", help="acoustic and gestural boundaries of timed phones (JSON)")
+    utterance_options(b)
+    b.add_argument("-o", "--output", help="JSON file; default: stdout")
+
+    r = sub.add_parser("render", help="an MP4 of the speaker articulating timed phones")
+    utterance_options(r)
+    r.add_argument("--audio", help="PCM WAV file to put in the video")
+    r.add_argument("--size", type=int, help="pixels, 256-1080 (default 512)")
+    r.add_argument("--fps", type=float, help="video frame rate (default 25)")
+    r.add_argument("-o", "--output", required=True, help="the .mp4 to write")
+
+    y = sub.add_parser("say", help="text -> local TTS (phones + audio) -> the service -> MP4 / CSV / JSON")
+    utterance_options(y, labels=False)
+    y.add_argument("text", help="what to say")
+    y.add_argument(
+        "--tts",
+        choices=("auto", "festival", "espeak"),
+        default="auto",
+        help="TTS front end (auto: Festival if installed, else espeak-ng)",
+    )
+    y.add_argument("--voice", help="TTS voice (festival: kal_diphone; espeak: en-us)")
+    y.add_argument("--size", type=int, help="pixels, 256-1080 (default 512)")
+    y.add_argument("--fps", type=float, help="video frame rate (default 25)")
+    y.add_argument("--frame-rate", type=float, help="trajectory frame rate (Hz; .csv / .json only)")
+    y.add_argument("--boundaries", action="store_true", help="write the gestural boundaries (JSON) instead")
+    y.add_argument("--wav", help="also keep the TTS audio in this WAV file")
+    y.add_argument("-o", "--output", required=True, help="out.mp4 (video with the audio), .csv or .json")
+    return p
+
+
+def make_client(args: argparse.Namespace) -> Any:
+    retry = RetryPolicy(attempts=max(1, args.retries + 1))
+    common = {
+        "timeout": args.timeout,
+        "render_timeout": args.render_timeout,
+        "retry": retry,
+        "api_key": args.api_key,
+    }
+    if args.grpc or (
+        args.url is None and os.environ.get("LIPSYNC_GRPC") and not os.environ.get("LIPSYNC_URL")
+    ):
+        from .grpc import GrpcClient
+
+        return GrpcClient(args.grpc, **common)
+    from .rest import LipsyncClient
+
+    return LipsyncClient(args.url, **common)
+
+
+def _input(args: argparse.Namespace) -> dict[str, Any]:
+    """``phones`` or ``labels`` keyword arguments from the label file / --phones."""
+    if args.phones and args.labels:
+        raise UsageError("give a label file or --phones, not both")
+    if args.phones:
+        phones = []
+        for item in args.phones.split():
+            sym, sep, dur = item.rpartition(":")
+            if not sep or not sym:
+                raise UsageError(f"--phones: {item!r} is not phone:duration")
+            try:
+                phones.append(PhoneDuration(sym, float(dur)))
+            except ValueError:
+                raise UsageError(f"--phones: {dur!r} is not a duration in seconds") from None
+        return {"phones": phones}
+    if not args.labels:
+        raise UsageError("give a label file (or '-' for stdin) or --phones")
+    if args.labels == "-":
+        if not args.format:
+            raise UsageError("--format is required when the labels come from stdin")
+        return {"labels": Labels(args.format, sys.stdin.read())}
+    try:
+        return {"labels": Labels.from_file(args.labels, args.format)}
+    except (OSError, ValueError) as exc:
+        raise UsageError(str(exc)) from None
+
+
+class UsageError(Exception):
+    pass
+
+
+def _emit(text: str, output: str | None) -> None:
+    if output:
+        Path(output).write_text(text if text.endswith("\n") else text + "\n", encoding="utf-8")
+        print(f"wrote {output}", file=sys.stderr)
+    else:
+        sys.stdout.write(text if text.endswith("\n") else text + "\n")
+
+
+def speak(
+    text: str, engine: str = "auto", voice: str | None = None, wav: str | os.PathLike[str] | None = None
+) -> Any:
+    """Run the local TTS front end: a ``lipsync.tts.Speech`` (internal phones, times, WAV file)."""
+    from lipsync import tts
+
+    if engine == "auto":
+        have = tts.available()
+        engine = "festival" if have.get("festival") else "espeak" if have.get("espeak") else ""
+        if not engine:
+            raise UsageError(
+                "no TTS front end: install festival (apt-get install festival festvox-kallpc16k) or espeak-ng"
+            )
+    if engine == "festival":
+        return tts.festival(text, wav, **({"voice": voice} if voice else {}))
+    return tts.espeak(text, wav, **({"voice": voice} if voice else {}))
+
+
+def cmd_say(client: Any, args: argparse.Namespace) -> None:
+    kind = "boundaries" if args.boundaries else OUTPUT_KINDS.get(Path(args.output).suffix.lower())
+    if kind is None:
+        raise UsageError(f"-o {args.output}: the output is .mp4, .csv or .json")
+    with tempfile.TemporaryDirectory(prefix="lipsync-say-") as tmp:
+        wav = Path(args.wav) if args.wav else Path(tmp) / "say.wav"
+        speech = speak(args.text, args.tts, args.voice, wav)
+        print(f"{speech.engine}: {len(speech.segments)} phones, {speech.duration:.2f} s", file=sys.stderr)
+        # The front end's phones are already internal symbols (lipsync.tts normalises them).
+        common = {
+            "phones": speech.segments,
+            "speaker": args.speaker,
+            "system": args.system,
+            "phone_set": "internal",
+        }
+        if kind == "video":
+            video = client.render(audio=wav.read_bytes(), size=args.size, fps=args.fps, **common)
+            video.save(args.output)
+            print(f"wrote {args.output} ({len(video)} bytes)", file=sys.stderr)
+        elif kind == "boundaries":
+            _emit(client.boundaries(**common).to_json(), args.output)
+        else:
+            traj = client.trajectories(frame_rate=args.frame_rate, **common)
+            traj.save(args.output)
+            print(
+                f"wrote {args.output} ({len(traj.frames)} frames x {len(traj.parameters)})", file=sys.stderr
+            )
+
+
+def run(args: argparse.Namespace) -> None:
+    client = make_client(args)
+    try:
+        if args.command == "speakers":
+            if args.id:
+                _emit(json.dumps(asdict(client.speaker(args.id)), indent=2), None)
+            else:
+                got = client.speakers()
+                _emit(
+                    json.dumps({"default": got.default, "speakers": [asdict(s) for s in got]}, indent=2), None
+                )
+        elif args.command == "health":
+            _emit(json.dumps({**client.health(), **client.ready()}), None)
+        elif args.command == "trajectories":
+            traj = client.trajectories(
+                speaker=args.speaker,
+                system=args.system,
+                phone_set=args.phone_set,
+                frame_rate=args.frame_rate,
+                **_input(args),
+            )
+            if args.output:
+                traj.save(args.output)
+                print(f"wrote {args.output}", file=sys.stderr)
+            else:
+                _emit(traj.to_json(), None)
+        elif args.command == "boundaries":
+            b = client.boundaries(
+                speaker=args.speaker, system=args.system, phone_set=args.phone_set, **_input(args)
+            )
+            _emit(b.to_json(), args.output)
+        elif args.command == "render":
+            audio = Path(args.audio).read_bytes() if args.audio else None
+            video = client.render(
+                speaker=args.speaker,
+                system=args.system,
+                phone_set=args.phone_set,
+                audio=audio,
+                size=args.size,
+                fps=args.fps,
+                **_input(args),
+            )
+            video.save(args.output)
+            print(f"wrote {args.output} ({len(video)} bytes)", file=sys.stderr)
+        elif args.command == "say":
+            cmd_say(client, args)
+    finally:
+        client.close()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        run(args)
+    except UsageError as exc:
+        print(f"lipsync-client: {exc}", file=sys.stderr)
+        return 2
+    except ProblemError as exc:
+        print(f"lipsync-client: the service refused: {exc}", file=sys.stderr)
+        return 1
+    except TransportError as exc:
+        print(f"lipsync-client: {exc}", file=sys.stderr)
+        return 3
+    except LipsyncClientError as exc:
+        print(f"lipsync-client: {exc}", file=sys.stderr)
+        return 1
+    except Exception as exc:
+        # The local TTS front end raises lipsync.errors classes (no text, no festival...).
+        from lipsync.errors import LipsyncError
+
+        if isinstance(exc, LipsyncError):
+            print(f"lipsync-client: {exc}", file=sys.stderr)
+            return 2
+        raise
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
