@@ -437,3 +437,51 @@ def test_cli_speakers_and_boundaries(servers: Servers, capsys: pytest.CaptureFix
     phones = json.loads(capsys.readouterr().out)["phones"]
     assert [p["phone"] for p in phones] == ["pau", "m", "aa"]
     assert phones[2]["gesture_start"] == pytest.approx(0.2 - LEAD)
+
+
+# --- the dialog-manager example ------------------------------------------------------------------------
+
+
+def _dialog_module() -> Any:
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "clients" / "examples" / "dialog_loop.py"
+    spec = importlib.util.spec_from_file_location("dialog_loop", path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses look their module up there
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.parametrize("kind", ["rest", "grpc"])
+def test_dialog_loop_gives_audio_and_face_per_turn(kind: str, servers: Servers, tmp_path: Any) -> None:
+    from lipsync import tts
+
+    if not any(tts.available().values()):
+        pytest.skip("neither festival nor espeak-ng is installed")
+    dialog_loop = _dialog_module()
+    frames: list[tuple[float, list[float]]] = []
+
+    async def go(mode: str) -> list[Any]:
+        target = servers.grpc_target
+        client: Any = AsyncLipsyncClient(servers.url) if kind == "rest" else AsyncGrpcClient(target)
+        lines = ["hello", "", "what is the weather?"]
+        try:
+            return list(await dialog_loop.dialog(client, lines, tmp_path / mode, mode=mode, realtime=False,
+                                                 on_frame=lambda t, names, v: frames.append((t, v))))
+        finally:
+            await client.close()
+
+    servers.renderer.seen.clear()
+    videos = asyncio.run(go("video"))
+    assert [v.name for v in videos] == ["turn-001.mp4", "turn-003.mp4"]
+    assert [s["audio"] for s in servers.renderer.seen] == [
+        (tmp_path / "video" / f"turn-00{i}.wav").stat().st_size for i in (1, 3)]
+    trajs = asyncio.run(go("trajectories"))
+    assert len(trajs) == 2
+    n = [len(json.loads(p.read_text())["frames"]) for p in trajs]
+    assert len(frames) == sum(n) and n[0] > 10
+    assert [t for t, _ in frames[: n[0]]] == pytest.approx([i / RATE for i in range(n[0])])
