@@ -95,8 +95,12 @@ def test_arkit_shapes_and_ranges(rigs: RigMaps) -> None:
     p = rng.uniform(-4, 4, size=(200, 6))
     w = rigs.arkit(p)
     assert w.shape == (200, 52) and w.min() >= 0.0 and w.max() <= 1.0
-    # the neutral face is the zero of every shape
-    np.testing.assert_allclose(rigs.arkit(np.zeros((1, 6))), 0.0, atol=1e-9)
+    # the neutral face is the zero of every shape but jawOpen, whose zero is the most closed jaw
+    at_rest = rigs.arkit(np.zeros((1, 6)))[0]
+    jaw = ARKIT_NAMES.index("jawOpen")
+    np.testing.assert_allclose(np.delete(at_rest, jaw), 0.0, atol=1e-9)
+    assert 0.2 < at_rest[jaw] < 0.8
+    assert rigs.arkit(_frames(jaw1=-2.5))[0, jaw] == pytest.approx(0.0, abs=1e-9)
     # shapes the lips and jaw do not drive stay 0
     for name in ARKIT_NAMES:
         if name not in ARKIT_RULES:
@@ -109,7 +113,7 @@ def test_arkit_directions(rigs: RigMaps) -> None:
     def w(name: str, **kw: float) -> float:
         return float(rigs.arkit(_frames(**kw))[0, ARKIT_NAMES.index(name)])
 
-    assert w("jawOpen", jaw1=2.0) > 0.5 and w("jawOpen", jaw1=-2.0) == 0.0
+    assert w("jawOpen", jaw1=2.0) > 0.8 and w("jawOpen", jaw1=-2.0) < 0.2
     assert w("mouthPucker", lips1=2.0) > 0.5 and w("mouthStretchLeft", lips1=2.0) == 0.0
     assert w("mouthStretchLeft", lips1=-2.0) > 0.5 and w("mouthStretchRight", lips1=-2.0) > 0.5
     assert w("mouthFunnel", lips1=2.0) > 0.3 and w("mouthFunnel", lips1=-2.0) == 0.0
@@ -121,7 +125,7 @@ def test_arkit_directions(rigs: RigMaps) -> None:
     vowel = {"jaw1": 2.0, "lips3": 0.3}
     assert w("mouthClose", **bilabial) > 0.15 and w("mouthClose", **vowel) < 0.1
     assert w("mouthPressLeft", **bilabial) > 0.3 and w("mouthPressLeft", **vowel) == 0.0
-    assert w("jawOpen", **vowel) > 2 * w("jawOpen", **bilabial)
+    assert w("jawOpen", **vowel) > w("jawOpen", **bilabial) + 0.25
 
 
 def test_bundle_round_trip_and_faults(rigs: RigMaps) -> None:
@@ -188,3 +192,33 @@ def test_azure_events() -> None:
     assert [e.viseme_id for e in ev] == [0, 21, 2, 0]
     assert [round(e.offset, 3) for e in ev] == [0.0, 0.1, 0.2, 0.3]
     assert all(0 <= e.viseme_id <= 21 for e in ev) and ev[1].audio_offset_ticks == 1_000_000
+
+
+def test_fit_on_a_guided_pca_shape_model() -> None:
+    """The real ShapeModel (guided PCA fitted on frames of the test double plus noise): its ranges
+    (1st-99th percentiles) set the box, and the directions survive the refit."""
+    from lipsync.shape.model import fit_guided_pca
+
+    double = _linear_shape_model()
+    rng = np.random.default_rng(3)
+    p_true = rng.normal(size=(120, 6))
+    frames = double.reconstruct(p_true) + rng.normal(scale=0.05, size=(120, double.mean.shape[0], 3))
+    model, _ = fit_guided_pca(frames)
+    rigs = fit_rig_maps(model)
+    assert rigs.parameters == model.parameters
+    box = np.array([model.ranges[n] for n in model.parameters])
+    np.testing.assert_allclose(rigs.report["box"], box)
+    assert rigs.report["r2"]["jaw_drop"] > 0.999
+
+    def w(name: str, **kw: float) -> float:
+        p = np.zeros((1, 6))
+        for k, v in kw.items():
+            p[0, model.parameters.index(k)] = v
+        return float(rigs.arkit(p)[0, ARKIT_NAMES.index(name)])
+
+    hi = {n: float(model.ranges[n][1]) for n in model.parameters}
+    assert w("jawOpen", jaw1=hi["jaw1"]) == pytest.approx(1.0, abs=0.05)
+    assert w("mouthPucker", lips1=hi["lips1"]) > 0.5
+    assert w("mouthUpperUpLeft", lips2=hi["lips2"]) > 0.5
+    assert w("mouthLowerDownRight", lips3=hi["lips3"]) > 0.5
+    assert w("jawForward", jaw2=hi["jaw2"]) > 0.5

@@ -182,6 +182,10 @@ ARKIT_RULES: dict[str, tuple[str, float]] = {
 }
 
 
+#: Shapes whose weight 0 is the measure's lowest value in range rather than the mean face: the jaw
+#: at rest is the most closed jaw, and avatars expect jawOpen = 0 with the teeth together.
+CLOSED_AT_RANGE_END: frozenset[str] = frozenset({"jawOpen"})
+
 #: Shapes whose weight 1 is the measure's *neutral* value rather than its range: the lips are
 #: pressed (weight 1) once the neutral gap is closed; beyond that the mesh would interpenetrate.
 NEUTRAL_SCALED: frozenset[str] = frozenset({"mouthPressLeft", "mouthPressRight"})
@@ -318,21 +322,28 @@ class RigMaps:
 
 # --- fitting ------------------------------------------------------------------------------------------
 
-def parameter_box(shape_model: Any, ranges: FloatArray | None = None, n_sd: float = 2.5) -> FloatArray:
-    """(K, 2) lower/upper parameter bounds: ``ranges`` if given, else the model's own ``ranges``
-    attribute, else ``±n_sd`` times its ``std`` (or ``±n_sd`` when it has none: unit-variance
+def parameter_box(shape_model: Any, ranges: Any = None, n_sd: float = 2.5) -> FloatArray:
+    """(K, 2) lower/upper parameter bounds: ``ranges`` ((K, 2) or name -> [lo, hi]) if given, else
+    the model's own ``ranges`` (``ShapeModel.ranges``: 1st-99th percentiles), else ``±n_sd`` times its ``std`` (or ``±n_sd`` when it has none: unit-variance
     guided-PCA scores)."""
-    K = len(shape_model.parameters)
+    names = [str(p) for p in shape_model.parameters]
+    K = len(names)
     for cand in (ranges, getattr(shape_model, "ranges", None)):
+        if isinstance(cand, Mapping):
+            # lipsync.shape.ShapeModel.ranges: name -> [1st, 99th percentile] of the training data
+            if not cand or any(n not in cand for n in names):
+                continue
+            cand = [cand[n] for n in names]
         if cand is not None:
-            box = np.asarray(cand, dtype=np.float64).reshape(K, 2)
-            return box
+            box = np.sort(np.asarray(cand, dtype=np.float64).reshape(K, 2), axis=1)
+            if np.all(box[:, 1] > box[:, 0]):
+                return box
     std = getattr(shape_model, "std", None)
     s = np.ones(K) if std is None else np.asarray(std, dtype=np.float64).reshape(K)
     return np.stack([-n_sd * s, n_sd * s], axis=1)
 
 
-def fit_rig_maps(shape_model: Any, ranges: FloatArray | None = None, *,
+def fit_rig_maps(shape_model: Any, ranges: Any = None, *,
                  regions: Mapping[str, Any] | None = None, n_samples: int = 400, seed: int = 0) -> RigMaps:
     """Fit :class:`RigMaps` from a shape model (``parameters``, ``mean`` (V, 3),
     ``reconstruct(params (N, K)) -> (N, V, 3)``, ``regions``).
@@ -341,8 +352,9 @@ def fit_rig_maps(shape_model: Any, ranges: FloatArray | None = None, *,
     its 2**K corners when K <= 8 and the neutral), measures :data:`MEASURES` on the reconstructed
     meshes, fits each measure as ``m ≈ m0 + g·p`` by least squares (R² in ``report``) and builds
     each ARKit row of :data:`ARKIT_RULES` as ``sign (g·p + m0 - m_neutral) / scale`` where
-    ``scale`` is the row's largest positive value over the box corners (linear functions peak at
-    corners). Rows of shapes no measure drives stay 0."""
+    ``scale`` is the largest value one parameter gives it at an end of its range (see
+    :data:`NEUTRAL_SCALED` and :data:`CLOSED_AT_RANGE_END` for the exceptions). The neutral is the
+    shape model's mean (``p = 0``). Rows of shapes no measure drives stay 0."""
     params = [str(p) for p in shape_model.parameters]
     K = len(params)
     box = parameter_box(shape_model, ranges)
@@ -379,8 +391,12 @@ def fit_rig_maps(shape_model: Any, ranges: FloatArray | None = None, *,
         f = names.index(mname)
         row = sign * G[f]
         bias = sign * (m0[f] - neutral[f])
-        # Largest value of bias + row·p over the box: each parameter at the end its slope favours.
-        peak = bias + float(np.sum(np.maximum(row * box[:, 0], row * box[:, 1])))
+        ends = np.stack([row * box[:, 0], row * box[:, 1]], axis=1)  # (K, 2) one parameter at an end
+        if shape in CLOSED_AT_RANGE_END:
+            bias -= bias + float(ends.min())
+        # Weight 1 = the largest value one parameter reaches at an end of its range, the others at
+        # rest (guided-PCA components are single articulations); combined moves clip at 1.
+        peak = bias + float(ends.max())
         if shape in NEUTRAL_SCALED:
             peak = min(peak, abs(float(neutral[f]))) if abs(float(neutral[f])) > 1e-3 else peak
         if peak <= 1e-6 or not math.isfinite(peak):
