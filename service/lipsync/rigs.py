@@ -324,8 +324,8 @@ class RigMaps:
 
 def parameter_box(shape_model: Any, ranges: Any = None, n_sd: float = 2.5) -> FloatArray:
     """(K, 2) lower/upper parameter bounds: ``ranges`` ((K, 2) or name -> [lo, hi]) if given, else
-    the model's own ``ranges`` (``ShapeModel.ranges``: 1st-99th percentiles), else ``±n_sd`` times its ``std`` (or ``±n_sd`` when it has none: unit-variance
-    guided-PCA scores)."""
+    the model's own ``ranges`` (``ShapeModel.ranges``: 1st-99th percentiles), else ``±n_sd``
+    times its ``std`` (or ``±n_sd`` when it has none: unit-variance guided-PCA scores)."""
     names = [str(p) for p in shape_model.parameters]
     K = len(names)
     for cand in (ranges, getattr(shape_model, "ranges", None)):
