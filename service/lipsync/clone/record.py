@@ -1,0 +1,720 @@
+"""Recording a virtual speaker: the recipe behind ``lipsync clone record`` (models/README.md).
+
+No facial motion-capture corpus can be downloaded here, so VocalTractLab's JD3 speaker (Birkholz;
+GPL-3.0, imported lazily and only by this module) stands in for the speaker: its articulation follows
+VTL's own rules (target approximation of gestures), not measured human movement. Steps, each cached
+under the output directory so that a rerun resumes:
+
+1. **Script.** A pool of several thousand generated sentences (:mod:`.sentences`) is transcribed by
+   Festival's front end; a greedy set cover picks ``n`` sentences maximizing diphone and triphone
+   coverage (Bailly et al. 2009, section 3.2). ``script.tsv``.
+2. **Audio and acoustic segments.** Festival (``kal_diphone``) synthesizes each sentence: 16 kHz WAV
+   and phone durations (``audio/``).
+3. **Articulation.** The internal phones are mapped to VTL's German SAMPA through the reviewed table
+   (``lipsync/data/phones.tsv``, column ``vtl``), with Festival's durations; VTL builds the gestural
+   score, the tract-parameter sequence (19 parameters every 110 samples at 44.1 kHz) and the virtual
+   EMA points (``vtlGesturalScoreToEma``, through ctypes on ``libVocalTractLabApi.so``; 200 Hz).
+   VTL's audio synthesis is skipped: the corpus uses Festival's audio. ``vtl/<id>.npz`` + ``.ges.xml``.
+4. **Fleshpoints.** :class:`FleshpointRig` turns EMA points and tract parameters into 3D trajectories
+   of every vertex of the default face mesh at 50 Hz, in mm; see its docstring.
+5. **Corpus.** The guided-PCA shape model (:mod:`lipsync.shape.model`) is fitted on the training
+   sentences' markers; inverting it gives the parameter trajectories (``jaw1 lips1 lips2 lips3 jaw2
+   lar1``) written with :func:`lipsync.corpus.write_corpus`, plus ``<id>.markers.npy``, Festival's WAV
+   and ``<id>.gestures.lab`` (onsets of VTL's gestures, the reference gestural boundaries). The held-out
+   sentences (10 %, with the paper's Figure-7 sentence) go to a second corpus, ``<out>-test``.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import json
+import os
+import tempfile
+import time
+import xml.etree.ElementTree as ET
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..segments import Segment
+
+FRAME_RATE = 50.0
+#: VTL's 19 vocal-tract parameters, in the order of its tract-sequence files.
+TRACT_PARAMS = [
+    "HX",
+    "HY",
+    "JX",
+    "JA",
+    "LP",
+    "LD",
+    "VS",
+    "VO",
+    "TCX",
+    "TCY",
+    "TTX",
+    "TTY",
+    "TBX",
+    "TBY",
+    "TRX",
+    "TRY",
+    "TS1",
+    "TS2",
+    "TS3",
+]
+#: The EMA points ``vtlGesturalScoreToEma`` writes (x forward, y up, z lateral; cm).
+EMA_POINTS = ["TB", "TM", "TT", "UL", "LL", "JAW"]
+VTL_STATE_STEP = 110 / 44100.0
+
+#: Which gesture tier carries each VTL consonant's constriction (measured with VTL 2.4.2: a single
+#: consonant between two /a:/ gets its gesture on this tier only; affricates get two gestures).
+CONSONANT_TIER = {
+    **{c: "lip-gestures" for c in ("p", "b", "m", "f", "v", "pf")},
+    **{
+        c: "tongue-tip-gestures" for c in ("t", "d", "n", "l", "s", "z", "S", "Z", "T", "D", "ts", "tS", "dZ")
+    },
+    **{c: "tongue-body-gestures" for c in ("k", "g", "N", "C", "j", "x", "r", "R")},
+    **{c: "glottal-shape-gestures" for c in ("h", "?")},
+}
+AFFRICATES = {"pf", "ts", "tS", "dZ"}
+
+
+# --- VocalTractLab through ctypes ---------------------------------------------------------------------
+
+
+class Vtl:
+    """One initialised VocalTractLab API (one per process: the library keeps global state)."""
+
+    def __init__(self) -> None:
+        import vocaltractlab_cython as vtc  # GPL-3.0: the recording recipe only
+
+        root = Path(vtc.__file__).parent
+        self.lib = ctypes.CDLL(str(root / "libVocalTractLabApi.so"))
+        for name in (
+            "vtlInitialize",
+            "vtlSegmentSequenceToGesturalScore",
+            "vtlGesturalScoreToTractSequence",
+            "vtlGesturalScoreToEma",
+        ):
+            getattr(self.lib, name).restype = ctypes.c_int
+        self.lib.vtlSegmentSequenceToGesturalScore.argtypes = [
+            ctypes.c_char_p,
+            ctypes.c_char_p,
+            ctypes.c_bool,
+        ]
+        self.lib.vtlGesturalScoreToTractSequence.argtypes = [ctypes.c_char_p, ctypes.c_char_p]
+        self.lib.vtlGesturalScoreToEma.argtypes = [ctypes.c_char_p, ctypes.c_char_p]
+        speaker = root / "resources" / "JD3.speaker"
+        rc = self.lib.vtlInitialize(str(speaker).encode())
+        if rc != 0:
+            raise RuntimeError(f"vtlInitialize({speaker}) failed with {rc}")
+
+    def articulate(
+        self, vtl_segments: Sequence[tuple[str, float]], workdir: Path
+    ) -> tuple[str, np.ndarray, np.ndarray, np.ndarray]:
+        """Run VTL on ``(symbol, duration_s)`` pairs: (gestural score XML, tract states (N, 19) every
+        110/44100 s, EMA times (M,), EMA points (M, 18) in cm)."""
+        workdir.mkdir(parents=True, exist_ok=True)
+        seg, ges, tract, ema = (workdir / n for n in ("seg.txt", "ges.xml", "tract.txt", "ema.txt"))
+        seg.write_text(vtl_segment_file(vtl_segments))
+        for f in (ges, tract, ema):
+            if f.exists():
+                f.unlink()
+        for fn, args in (
+            (self.lib.vtlSegmentSequenceToGesturalScore, (seg, ges, False)),
+            (self.lib.vtlGesturalScoreToTractSequence, (ges, tract)),
+            (self.lib.vtlGesturalScoreToEma, (ges, ema)),
+        ):
+            rc = fn(*[str(a).encode() if isinstance(a, Path) else a for a in args])
+            if rc != 0:
+                raise RuntimeError(f"{fn.__name__} failed with {rc}")
+        t, pts = parse_ema(ema.read_text())
+        return ges.read_text(), parse_tract_sequence(tract.read_text()), t, pts
+
+
+def vtl_segment_file(segments: Sequence[tuple[str, float]]) -> str:
+    """VTL segment-sequence text: one ``name = X; duration_s = D;`` line per segment; an empty name
+    is a pause."""
+    return "".join(f"name = {s}; duration_s = {d:.6f};\n" for s, d in segments)
+
+
+def to_vtl(segments: Sequence[Segment]) -> list[tuple[str, float]]:
+    """Internal-phone segments -> VTL ``(symbol, duration)``: the ``vtl`` column of the phone table
+    (several symbols join into one VTL segment, e.g. ``er`` -> ``96``, an r-diphthong); ``pau`` -> ''."""
+    from ..phones import info
+
+    return [("".join(info(s.phone).vtl), s.duration) for s in segments]
+
+
+def parse_tract_sequence(text: str) -> np.ndarray:
+    """Tract states (N, 19) from a VTL tract-sequence file (comment lines, the glottis model's name,
+    the state count, then a glottis line and a tract line per state)."""
+    rows = [ln for ln in text.splitlines() if ln.strip() and not ln.startswith("#")]
+    n = int(rows[1])
+    out = np.array([[float(x) for x in rows[3 + 2 * i].split()] for i in range(n)], dtype=np.float64)
+    if out.shape[1] != len(TRACT_PARAMS):
+        raise ValueError(f"tract sequence has {out.shape[1]} parameters, expected {len(TRACT_PARAMS)}")
+    return out
+
+
+def parse_ema(text: str) -> tuple[np.ndarray, np.ndarray]:
+    """(times (M,) s, points (M, 18) cm) from VTL's EMA file (``#comment``, a header, rows of
+    ``time TB-x TB-y TB-z ... JAW-z``)."""
+    rows = [ln for ln in text.splitlines()[2:] if ln.strip()]
+    arr = np.array([[float(x) for x in ln.split()] for ln in rows], dtype=np.float64)
+    return arr[:, 0], arr[:, 1:]
+
+
+@dataclass
+class Gesture:
+    tier: str
+    value: str
+    start: float
+    end: float
+
+
+def parse_gestural_score(xml: str) -> list[Gesture]:
+    """Non-neutral gestures of a VTL gestural score (tier, value, start, end in seconds)."""
+    root = ET.fromstring(xml)
+    out: list[Gesture] = []
+    for seq in root.iter("gesture_sequence"):
+        t = 0.0
+        tier = seq.get("type", "")
+        for g in seq.iter("gesture"):
+            d = float(g.get("duration_s", "0"))
+            if g.get("neutral", "0") == "0":
+                out.append(Gesture(tier, g.get("value", ""), t, t + d))
+            t += d
+    return out
+
+
+def gestural_boundaries(
+    segments: Sequence[Segment],
+    vtl_symbols: Sequence[str],
+    gestures: Sequence[Gesture],
+    min_duration: float = 0.02,
+) -> list[Segment]:
+    """The reference gestural segmentation: the same phones as ``segments`` (P), each starting at
+    the onset of its VTL gesture. A consonant's onset is that of the next unused gesture on its
+    constriction tier (:data:`CONSONANT_TIER`); a vowel after a consonant starts when that
+    consonant's constriction gesture ends (its release), otherwise at its own vowel-gesture onset;
+    a pause starts at its acoustic onset. Onsets are then made increasing (``min_duration`` apart)
+    and the last segment ends with the utterance."""
+    by_tier: dict[str, list[Gesture]] = {}
+    for g in gestures:
+        by_tier.setdefault(g.tier, []).append(g)
+    ptr: dict[str, int] = {}
+
+    def next_on(tier: str, not_before: float) -> Gesture | None:
+        lst = by_tier.get(tier, [])
+        i = ptr.get(tier, 0)
+        # Skip gestures that ended well before this phone (they belong to earlier phones).
+        while i < len(lst) and lst[i].end < not_before:
+            i += 1
+        if i >= len(lst):
+            return None
+        ptr[tier] = i + 1
+        return lst[i]
+
+    onsets: list[float] = []
+    last_release: float | None = None
+    for seg, sym in zip(segments, vtl_symbols, strict=True):
+        if not sym:
+            onsets.append(seg.start)
+            last_release = None
+            continue
+        tier = CONSONANT_TIER.get(sym)
+        if tier is not None:
+            gc = next_on(tier, seg.start - 0.05)
+            if gc is None:
+                onsets.append(seg.start)
+                last_release = None
+                continue
+            if sym in AFFRICATES:
+                g2 = next_on(tier, seg.start - 0.05)
+                end = g2.end if g2 is not None else gc.end
+            else:
+                end = gc.end
+            onsets.append(gc.start)
+            last_release = end
+        else:
+            gv = next_on("vowel-gestures", seg.start - 0.05)
+            # diphthongs and r-diphthongs have a second vowel gesture: consume it too.
+            while (
+                ptr.get("vowel-gestures", 0) < len(by_tier.get("vowel-gestures", []))
+                and by_tier["vowel-gestures"][ptr["vowel-gestures"]].start < seg.end - 0.03
+            ):
+                ptr["vowel-gestures"] += 1
+            if last_release is not None:
+                onsets.append(min(last_release, seg.start))
+            elif gv is not None:
+                onsets.append(gv.start)
+            else:
+                onsets.append(seg.start)
+            last_release = None
+    end = segments[-1].end
+    fixed: list[float] = []
+    for i, t in enumerate(onsets):
+        lo = fixed[-1] + min_duration if fixed else 0.0
+        hi = end - min_duration * (len(onsets) - i)
+        fixed.append(min(max(t, lo), hi))
+    fixed[0] = 0.0
+    return [
+        Segment(s.phone, fixed[i], fixed[i + 1] if i + 1 < len(fixed) else end)
+        for i, s in enumerate(segments)
+    ]
+
+
+def resample(
+    times: np.ndarray, values: np.ndarray, n_frames: int, frame_rate: float = FRAME_RATE
+) -> np.ndarray:
+    """Linear interpolation of ``values`` (M, D) sampled at ``times`` (M,) onto frames k / frame_rate,
+    k = 0..n_frames-1 (the corpus convention); held constant beyond the ends. Returns (n_frames, D)."""
+    t = np.arange(n_frames) / frame_rate
+    return np.stack([np.interp(t, times, values[:, j]) for j in range(values.shape[1])], axis=1)
+
+
+# --- fleshpoints -------------------------------------------------------------------------------------
+
+#: Condyle axis of the mandible (parallel to x) in the face-mesh frame, mm: behind and above the mouth.
+CONDYLE = np.array([0.0, 20.0, -100.0])
+#: Fraction of the hyoid's vertical travel (VTL's HY) seen on the skin over the larynx.
+LARYNX_GAIN = 0.5
+#: Lateral movement of each mouth corner per mm of protrusion (rounding narrows the mouth) and per
+#: mm of aperture (opening draws the corners in a little). VTL has no spreading parameter.
+CORNER_PER_PROTRUSION = 0.8
+CORNER_PER_APERTURE = 0.15
+
+
+@dataclass
+class ArticulatoryFrames:
+    """VTL's outputs at 50 Hz for one utterance: tract (T, 19) (cm / degrees) and EMA (T, 18) (cm)."""
+
+    tract: np.ndarray
+    ema: np.ndarray
+
+    def param(self, name: str) -> np.ndarray:
+        return self.tract[:, TRACT_PARAMS.index(name)]
+
+    def point(self, name: str) -> np.ndarray:
+        """(T, 2): forward (x) and up (y) coordinates of an EMA point, mm."""
+        j = EMA_POINTS.index(name)
+        return 10.0 * self.ema[:, 3 * j : 3 * j + 2]
+
+
+class FleshpointRig:
+    """Fleshpoint trajectories of the face mesh from VTL's articulation (section 2, point (b) of
+    Bailly et al. 2009: poorly contrasted fleshpoints follow the robust ones by interpolation).
+
+    *Control* fleshpoints move by an explicit kinematic model, relative to a reference posture
+    (``reference``: the corpus mean of the tract parameters and EMA points):
+
+    - **Jaw** (chin and jaw-line vertices): a rigid rotation about the condyle axis
+      :data:`CONDYLE` by ``-(JA - JA_ref)`` degrees (VTL's jaw angle) and a forward translation by
+      ``JX`` (jaw advance).
+    - **Lips** (inner and outer contour rings): the midline of the upper (lower) lip moves like the
+      UL (LL) EMA point, vertically (y) and forwards (z, protrusion); the movement tapers toward the
+      corners, which take 0.15 UL + 0.4 LL vertically and 0.3 of the protrusion; the mouth width
+      changes by ``-2 (0.8 dLP + 0.15 dLD)`` (spreading derived from protrusion and aperture). The
+      inner contour keeps a midline gap ``max(0, g0 + dLD)``: compressed lips meet, never cross.
+    - **Larynx** skin: vertical translation by :data:`LARYNX_GAIN` x ``dHY``.
+    - **Anchors** (nose, upper face, the outline above the jaw, the base of the neck) stay put.
+
+    Every other vertex follows by a thin-plate-spline interpolation of the control displacements
+    (``scipy.interpolate.RBFInterpolator``), precomputed as a linear operator ``W`` (V, N) so that
+    ``markers = neutral + W @ displacements``. All in mm in the mesh frame (x right, y up, z to the
+    camera)."""
+
+    def __init__(self, reference: dict[str, Any], mesh: Any = None) -> None:
+        from scipy.interpolate import RBFInterpolator
+
+        from ..shape.facemesh import N_ANGLES, build_face_mesh, jaw_line_y
+
+        self.mesh = mesh if mesh is not None else build_face_mesh()
+        self.ref = reference
+        v = self.mesh.vertices
+        self.n_angles = N_ANGLES
+        reg = self.mesh.regions
+        n_ang = N_ANGLES
+        self.inner = np.arange(0, n_ang)
+        self.outer = np.arange(3 * n_ang, 4 * n_ang)
+        self.jaw = np.union1d(reg["chin"], reg["jaw_line"])
+        self.larynx = reg["larynx"]
+        last_ring = np.arange(len(v) - n_ang, len(v))
+        x, y = v[:, 0], v[:, 1]
+        anchor_mask = np.zeros(len(v), bool)
+        anchor_mask[reg["nose"]] = True
+        anchor_mask[reg["upper_face"]] = True
+        anchor_mask[last_ring[(y[last_ring] > jaw_line_y(x[last_ring]) + 8) | (y[last_ring] < -112)]] = True
+        anchor_mask[self.jaw] = False
+        anchor_mask[self.larynx] = False
+        self.anchors = np.flatnonzero(anchor_mask)
+        self.control = np.concatenate([self.inner, self.outer, self.jaw, self.larynx, self.anchors])
+        if len(np.unique(self.control)) != len(self.control):
+            raise AssertionError("control fleshpoint groups overlap")
+        interp = RBFInterpolator(v[self.control], np.eye(len(self.control)), kernel="thin_plate_spline")
+        self.W = interp(v)  # (V, N)
+        self.W[self.control] = np.eye(len(self.control))
+
+    def _lip_ring(self, ring: np.ndarray, art: ArticulatoryFrames, inner: bool) -> np.ndarray:
+        """Displacements (T, len(ring), 3) of one lip contour ring."""
+        v = self.mesh.vertices[ring]
+        x, y = v[:, 0], v[:, 1]
+        half = np.abs(x).max()
+        ul = art.point("UL") - self.ref["UL"]
+        ll = art.point("LL") - self.ref["LL"]
+        d_lp = 10.0 * (art.param("LP") - self.ref["LP"])
+        d_ld = 10.0 * (art.param("LD") - self.ref["LD"])
+        upper = (np.arange(len(ring)) > 0) & (np.arange(len(ring)) < len(ring) // 2)
+        lower = np.arange(len(ring)) > len(ring) // 2
+        xn = np.clip(np.abs(x) / half, 0, 1)
+        taper = np.sqrt(1.0 - xn**2)  # 1 on the midline, 0 at the corners
+        corner_dy = 0.15 * ul[:, 1] + 0.4 * ll[:, 1]  # (T,)
+        mid_dy = np.where(
+            upper[None, :], ul[:, 1:2], np.where(lower[None, :], ll[:, 1:2], corner_dy[:, None])
+        )
+        if inner:
+            # Keep the inner midline gap at max(0, g0 + dLD): split any overlap equally.
+            g0 = float(self.ref["inner_gap"])
+            want = np.maximum(0.0, g0 + d_ld)
+            have = g0 + (ul[:, 1] - ll[:, 1])
+            a = 0.5 * (want - have)
+            mid_dy = mid_dy + np.where(upper[None, :], a[:, None], np.where(lower[None, :], -a[:, None], 0.0))
+        dy = corner_dy[:, None] + (mid_dy - corner_dy[:, None]) * taper[None, :]
+        prot = np.where(
+            upper[None, :], ul[:, 0:1], np.where(lower[None, :], ll[:, 0:1], 0.5 * (ul[:, 0:1] + ll[:, 0:1]))
+        )
+        dz = prot * (0.3 + 0.7 * taper[None, :])
+        spread = -(CORNER_PER_PROTRUSION * d_lp + CORNER_PER_APERTURE * d_ld)  # (T,) mm per corner
+        dx = spread[:, None] * (x / half)[None, :]
+        del y
+        return np.stack([dx, dy, dz], axis=2)
+
+    def _jaw(self, art: ArticulatoryFrames) -> np.ndarray:
+        """Displacements (T, len(jaw), 3) of the jaw vertices: rotation about the condyle + advance."""
+        p = self.mesh.vertices[self.jaw] - CONDYLE
+        alpha = np.deg2rad(-(art.param("JA") - self.ref["JA"]))  # (T,), > 0 opens
+        jx = 10.0 * (art.param("JX") - self.ref["JX"])
+        c, s = np.cos(alpha)[:, None], np.sin(alpha)[:, None]
+        # Rotation about the x axis: opening moves points in front of the condyle down and back.
+        y = p[None, :, 1] * c - p[None, :, 2] * s
+        z = p[None, :, 1] * s + p[None, :, 2] * c
+        d = np.zeros((len(alpha), len(self.jaw), 3))
+        d[:, :, 1] = y - p[None, :, 1]
+        d[:, :, 2] = z - p[None, :, 2] + jx[:, None]
+        return d
+
+    def displacements(self, art: ArticulatoryFrames) -> np.ndarray:
+        """Control displacements (T, N, 3), in the order of ``self.control``."""
+        t = art.tract.shape[0]
+        lar = np.zeros((t, len(self.larynx), 3))
+        lar[:, :, 1] = LARYNX_GAIN * 10.0 * (art.param("HY") - self.ref["HY"])[:, None]
+        anchors = np.zeros((t, len(self.anchors), 3))
+        return np.concatenate(
+            [
+                self._lip_ring(self.inner, art, True),
+                self._lip_ring(self.outer, art, False),
+                self._jaw(art),
+                lar,
+                anchors,
+            ],
+            axis=1,
+        )
+
+    def markers(self, art: ArticulatoryFrames) -> np.ndarray:
+        """Fleshpoint positions (T, V, 3) in mm."""
+        d = self.displacements(art)
+        return self.mesh.vertices[None] + np.einsum("vn,tnd->tvd", self.W, d)
+
+
+def reference_posture(arts: Sequence[ArticulatoryFrames], mesh: Any = None) -> dict[str, Any]:
+    """The rig's reference: corpus means of JA, JX, LP, LD, HY and of the UL / LL EMA points (mm),
+    plus the neutral mesh's inner-lip midline gap (mm)."""
+    from ..shape.facemesh import N_ANGLES, build_face_mesh
+
+    m = mesh if mesh is not None else build_face_mesh()
+    tract = np.concatenate([a.tract for a in arts])
+    ema = np.concatenate([a.ema for a in arts])
+    all_art = ArticulatoryFrames(tract, ema)
+    ref: dict[str, Any] = {k: float(all_art.param(k).mean()) for k in ("JA", "JX", "LP", "LD", "HY")}
+    for p in ("UL", "LL", "JAW"):
+        ref[p] = all_art.point(p).mean(axis=0)
+    inner = m.vertices[:N_ANGLES]
+    ref["inner_gap"] = float(inner[N_ANGLES // 4, 1] - inner[3 * N_ANGLES // 4, 1])
+    return ref
+
+
+# --- the recipe --------------------------------------------------------------------------------------
+
+
+def _log(msg: str) -> None:
+    print(time.strftime("%H:%M:%S"), msg, flush=True)
+
+
+def make_script(out: Path, n: int, pool_size: int = 6000, seed: int = 2009) -> list[tuple[str, str]]:
+    """Step 1: ``[(id, text)]`` of the selected sentences, cached in ``script.tsv`` with the
+    selection's coverage in ``script.json``."""
+    from .sentences import candidate_pool, festival_phones, greedy_select
+
+    path = out / "script.tsv"
+    if path.is_file():
+        rows = [ln.split("\t", 1) for ln in path.read_text().splitlines() if ln.strip()]
+        if len(rows) == n:
+            return [(a, b) for a, b in rows]
+    pool = candidate_pool(pool_size, seed)
+    _log(f"transcribing {len(pool)} candidate sentences with Festival")
+    with tempfile.TemporaryDirectory() as tmp:
+        phones = festival_phones(pool, tmp)
+    sel = greedy_select(phones, n)
+    script = [(f"jd3_{k:04d}", pool[i]) for k, i in enumerate(sel.indices)]
+    path.write_text("".join(f"{a}\t{b}\n" for a, b in script))
+    (out / "script.json").write_text(
+        json.dumps(
+            {
+                "pool_size": len(pool),
+                "seed": seed,
+                "selected": len(script),
+                "diphones_selected": sel.diphones,
+                "diphones_pool": sel.pool_diphones,
+                "triphones_selected": sel.triphones,
+                "triphones_pool": sel.pool_triphones,
+            },
+            indent=2,
+        )
+        + "\n"
+    )
+    _log(
+        f"selected {len(script)} sentences: {sel.diphones}/{sel.pool_diphones} diphones, "
+        f"{sel.triphones}/{sel.pool_triphones} triphones of the pool"
+    )
+    return script
+
+
+def synthesize_audio(out: Path, script: Sequence[tuple[str, str]]) -> None:
+    """Step 2: Festival WAV + segments per sentence under ``audio/`` (skips those present)."""
+    from ..tts import festival_batch
+
+    audio = out / "audio"
+    todo = [
+        (i, t) for i, t in script if not ((audio / f"{i}.wav").is_file() and (audio / f"{i}.segs").is_file())
+    ]
+    for c in range(0, len(todo), 100):
+        part = todo[c : c + 100]
+        festival_batch([t for _, t in part], audio, [i for i, _ in part])
+        _log(f"festival: {c + len(part)}/{len(todo)}")
+
+
+def festival_segments(out: Path, uid: str) -> list[Segment]:
+    """Internal-phone segments of one recorded sentence (pauses merged)."""
+    from ..phones import normalize_segments
+    from ..tts import merge_pauses, parse_festival_segs
+
+    f = out / "audio" / f"{uid}.segs"
+    return merge_pauses(normalize_segments(parse_festival_segs(f.read_text(), str(f)), "festival"))
+
+
+_WORKER: dict[str, Vtl] = {}
+
+
+def _articulate_one(out: str, uid: str) -> tuple[str, float]:
+    """Step 3 for one sentence, in a worker process: VTL gestural score, tract sequence and EMA,
+    saved as ``vtl/<id>.npz`` (+ ``<id>.ges.xml``). Returns (id, seconds)."""
+    t0 = time.time()
+    root = Path(out)
+    if "vtl" not in _WORKER:
+        _WORKER["vtl"] = Vtl()
+    segs = festival_segments(root, uid)
+    vseg = to_vtl(segs)
+    with tempfile.TemporaryDirectory(prefix=f"vtl-{uid}-") as tmp:
+        xml, tract, ema_t, ema = _WORKER["vtl"].articulate(vseg, Path(tmp))
+    dur = segs[-1].end
+    n = int(round(dur * FRAME_RATE))
+    tract50 = resample(np.arange(len(tract)) * VTL_STATE_STEP, tract, n)
+    ema50 = resample(ema_t, ema, n)
+    gest = gestural_boundaries(segs, [s for s, _ in vseg], parse_gestural_score(xml))
+    d = root / "vtl"
+    (d / f"{uid}.ges.xml").write_text(xml)
+    tmpf = d / f".{uid}.tmp.npz"
+    np.savez(
+        tmpf,
+        tract=tract50,
+        ema=ema50,
+        gesture_starts=np.array([g.start for g in gest]),
+        gesture_ends=np.array([g.end for g in gest]),
+    )
+    os.replace(tmpf, d / f"{uid}.npz")
+    return uid, time.time() - t0
+
+
+def articulate_all(out: Path, ids: Sequence[str], jobs: int) -> None:
+    """Step 3 for every sentence not yet cached, in ``jobs`` processes."""
+    (out / "vtl").mkdir(parents=True, exist_ok=True)
+    todo = [i for i in ids if not (out / "vtl" / f"{i}.npz").is_file()]
+    if not todo:
+        return
+    _log(f"VocalTractLab: {len(todo)} sentences in {jobs} process(es)")
+    t0 = time.time()
+    import multiprocessing as mp
+
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as ex:
+        futs = [ex.submit(_articulate_one, str(out), i) for i in todo]
+        for k, f in enumerate(as_completed(futs), 1):
+            uid, sec = f.result()
+            if k % 10 == 0 or k == len(todo):
+                _log(f"vtl {k}/{len(todo)} ({uid}: {sec:.1f} s; {time.time() - t0:.0f} s so far)")
+
+
+def load_articulation(out: Path, uid: str) -> tuple[ArticulatoryFrames, np.ndarray]:
+    """(frames, gestural onsets (P,)) of one cached sentence."""
+    with np.load(out / "vtl" / f"{uid}.npz", allow_pickle=False) as z:
+        return ArticulatoryFrames(z["tract"], z["ema"]), z["gesture_starts"]
+
+
+def held_out_ids(ids: Sequence[str]) -> list[str]:
+    """Every tenth sentence of the script, starting with the first (the Figure-7 sentence)."""
+    return [u for k, u in enumerate(ids) if k % 10 == 0]
+
+
+def assemble(
+    out: Path,
+    script: Sequence[tuple[str, str]],
+    test_dir: Path | None = None,
+    spec: list[dict[str, Any]] | None = None,
+) -> dict[str, Any]:
+    """Steps 4-5: markers, shape model, parameter trajectories, and the two corpora (``out`` =
+    training sentences, ``test_dir`` = held-out). Returns the recording summary (also written to
+    ``recording.json``)."""
+    from ..bundle import write_bundle
+    from ..corpus import Corpus, Utterance, write_corpus
+    from ..shape.model import DEFAULT_SPEC, fit_guided_pca
+    from .sentences import coverage
+
+    test_dir = test_dir if test_dir is not None else out.with_name(out.name + "-test")
+    ids = [i for i, _ in script]
+    test_ids = set(held_out_ids(ids))
+    arts = {u: load_articulation(out, u) for u in ids}
+    segs = {u: festival_segments(out, u) for u in ids}
+    ref = reference_posture([a for a, _ in arts.values()])
+    rig = FleshpointRig(ref)
+    test_dir.mkdir(parents=True, exist_ok=True)
+
+    def marker_path(u: str) -> Path:
+        # Written where the corpus keeps it, so write_corpus has nothing to copy.
+        return (test_dir if u in test_ids else out) / f"{u}.markers.npy"
+
+    for u in ids:
+        np.save(marker_path(u), rig.markers(arts[u][0]).astype(np.float32))
+    _log("markers written; fitting the guided PCA")
+    train_ids = [u for u in ids if u not in test_ids]
+    train_markers = np.concatenate([np.load(marker_path(u)) for u in train_ids]).astype(np.float64)
+    # Every other frame is enough for the fit (50 Hz frames are strongly correlated).
+    model, fit_report = fit_guided_pca(train_markers[::2], spec or DEFAULT_SPEC, mesh=rig.mesh)
+    del train_markers
+    test_markers = np.concatenate([np.load(marker_path(u)) for u in sorted(test_ids)]).astype(np.float64)
+    held = model.evaluate(test_markers)
+    _log(
+        f"shape model: {fit_report['variance_explained_total']:.4f} of the variance, "
+        f"held-out RMSE {held['rmse_mm']:.3f} mm"
+    )
+    section, arrays = model.to_bundle()
+    write_bundle(out / "shape_model", {"name": "jd3-shape", "shape": section}, {"shape": arrays})
+    utts: dict[str, list[Utterance]] = {"train": [], "test": []}
+    for u in ids:
+        art, onsets = arts[u]
+        m = np.load(marker_path(u)).astype(np.float64)
+        params = model.invert(m)
+        s = segs[u]
+        ends = list(onsets[1:]) + [s[-1].end]
+        gest = [Segment(x.phone, float(a), float(b)) for x, a, b in zip(s, onsets, ends, strict=True)]
+        utts["test" if u in test_ids else "train"].append(
+            Utterance(
+                id=u,
+                segments=s,
+                frames=params,
+                gestures=gest,
+                wav=out / "audio" / f"{u}.wav",
+                markers=marker_path(u),
+            )
+        )
+    units = {p: "sd" for p in model.parameters}
+    for key, d in (("train", out), ("test", test_dir)):
+        corpus = Corpus(
+            name="jd3" if key == "train" else "jd3-test",
+            frame_rate=FRAME_RATE,
+            parameters=list(model.parameters),
+            units=units,
+            phone_set="internal",
+            utterances=utts[key],
+            marker_names=[f"v{i:03d}" for i in range(rig.mesh.n_vertices)],
+        )
+        write_corpus(d, corpus)
+    texts = dict(script)
+    (test_dir / "script.tsv").write_text("".join(f"{u}\t{texts[u]}\n" for u in ids if u in test_ids))
+    all_phones = [[x.phone for x in segs[u]] for u in ids]
+    summary = {
+        "speaker": "VocalTractLab JD3 (virtual), Festival kal_diphone audio",
+        "sentences": len(ids),
+        "train": len(utts["train"]),
+        "test": len(utts["test"]),
+        "duration_s": float(sum(segs[u][-1].end for u in ids)),
+        "coverage": coverage(all_phones),
+        "script": json.loads((out / "script.json").read_text()) if (out / "script.json").is_file() else {},
+        "shape_model": {**fit_report, "held_out": held},
+        "reference_posture": {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in ref.items()},
+    }
+    (out / "recording.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def record(
+    out: str | os.PathLike[str],
+    n_sentences: int = 350,
+    jobs: int = 2,
+    *,
+    test_dir: str | None = None,
+    pool_size: int = 6000,
+    log: Callable[[str], None] = _log,
+) -> dict[str, Any]:
+    """The whole recipe (resumable): script, Festival audio, VTL articulation, corpora."""
+    root = Path(out)
+    root.mkdir(parents=True, exist_ok=True)
+    t0 = time.time()
+    script = make_script(root, n_sentences, pool_size)
+    synthesize_audio(root, script)
+    articulate_all(root, [i for i, _ in script], jobs)
+    summary = assemble(root, script, Path(test_dir) if test_dir else None)
+    log(
+        f"recording done in {time.time() - t0:.0f} s: {summary['sentences']} sentences, "
+        f"{summary['duration_s']:.0f} s of speech"
+    )
+    return summary
+
+
+def check_vtl_inventory() -> dict[str, list[str]]:
+    """Which VTL symbols of the phone table VTL turns into a gesture and which fall through to a
+    pause: ``{"ok": [...], "pause": [...]}`` (each phone between two /a:/)."""
+    from ..phones import info, inventory
+
+    vtl = Vtl()
+    res: dict[str, list[str]] = {"ok": [], "pause": []}
+    with tempfile.TemporaryDirectory() as tmp:
+        for p in inventory():
+            sym = "".join(info(p).vtl)
+            if not sym:
+                continue
+            xml, *_ = vtl.articulate(
+                [("", 0.1), ("a:", 0.15), (sym, 0.1), ("a:", 0.15), ("", 0.1)], Path(tmp)
+            )
+            g = parse_gestural_score(xml)
+            n_vowel = len([x for x in g if x.tier == "vowel-gestures"])
+            consonant = [
+                x
+                for x in g
+                if x.tier in set(CONSONANT_TIER.values()) - {"glottal-shape-gestures"}
+                or (x.tier == "glottal-shape-gestures" and x.value not in ("modal",))
+            ]
+            (res["ok"] if consonant or n_vowel > 3 else res["pause"]).append(f"{p}:{sym}")
+    return res
