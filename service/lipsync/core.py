@@ -225,6 +225,24 @@ def resample_frames(frames: np.ndarray, rate_in: float, rate_out: float, n_out: 
     return out
 
 
+def phone_gestures(segments: Sequence[Segment], gestures: Sequence[Segment]) -> list[Segment]:
+    """The gesture of each input phone. Control models fill a gap (before the first phone or between
+    two) with a pause of their own, so ``gestures`` may hold more entries than ``segments``."""
+    if len(gestures) == len(segments):
+        return list(gestures)
+    keep: list[int] = []
+    end = 0.0
+    for s in segments:
+        if s.start > end + 1e-6:
+            keep.append(-1)  # the model's gap pause
+        keep.append(len(keep))
+        end = max(s.end, end)
+    index = [i for i in keep if i >= 0]
+    if len(keep) != len(gestures):
+        raise RuntimeError(f"control model returned {len(gestures)} gestures for {len(segments)} phones")
+    return [gestures[i] for i in index]
+
+
 def decode_base64_audio(text: str, field_name: str = "audio") -> bytes:
     try:
         return base64.b64decode(text, validate=True)
@@ -643,7 +661,15 @@ class LipsyncService:
     # -- operations --------------------------------------------------------------------------------
 
     def _synthesize(self, p: Prepared) -> Any:
-        return p.clone.control.synthesize(list(p.segments), system=p.system)
+        try:
+            return p.clone.control.synthesize(list(p.segments), system=p.system)
+        except np.linalg.LinAlgError as exc:
+            # MLPG has no solution for an utterance of a frame or two: the input, not the server.
+            frames = round(p.duration * p.clone.frame_rate)
+            raise InvalidInput(
+                f"the utterance ({p.duration:.3f} s, {frames} frames) is too short to synthesize",
+                [FieldError("phones", f"too short for the control model: {exc}")],
+            ) from exc
 
     def trajectories(self, req: TrajectoryRequest) -> Trajectory:
         p = self.prepare(req)
@@ -668,11 +694,7 @@ class LipsyncService:
     def boundaries(self, req: BoundaryRequest) -> Boundaries:
         p = self.prepare(req)
         syn = self._synthesize(p)
-        gestures = list(syn.gestures)
-        if len(gestures) != len(p.segments):
-            raise RuntimeError(
-                f"control model returned {len(gestures)} gestures for {len(p.segments)} phones"
-            )
+        gestures = phone_gestures(p.segments, list(syn.gestures))
         phones = [
             PhoneBoundary(a.phone, a.start, a.end, g.start, g.end)
             for a, g in zip(p.segments, gestures, strict=True)

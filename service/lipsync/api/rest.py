@@ -632,6 +632,7 @@ def create_app(source: core.LipsyncService | Settings | None = None) -> FastAPI:
             comps = schema.setdefault("components", {}).setdefault("schemas", {})
             for model in (schemas.TrajectoryIn, schemas.BoundaryIn, schemas.RenderIn, schemas.Problem):
                 _add_component(comps, model)
+            _problems_only(schema)
             app.openapi_schema = schema
         return app.openapi_schema
 
@@ -649,3 +650,21 @@ def _add_component(comps: dict[str, Any], model: type[BaseModel]) -> None:
 def openapi_document() -> dict[str, Any]:
     """The generated schema of the default app (what ``openapi.yaml`` must equal)."""
     return create_app(None).openapi()
+
+
+def _problems_only(schema: dict[str, Any]) -> None:
+    """Error responses are problem+json only: drop the application/json twin FastAPI adds for a
+    response model, and its default 422 (HTTPValidationError), which our handler never sends."""
+    problem = {"$ref": "#/components/schemas/Problem"}
+    for ops in schema.get("paths", {}).values():
+        for op in ops.values():
+            for code, resp in op.get("responses", {}).items():
+                refs = {c.get("schema", {}).get("$ref", "") for c in resp.get("content", {}).values()}
+                if not str(code).startswith(("4", "5")) or any(r.endswith("/Ready") for r in refs):
+                    continue
+                resp["content"] = {PROBLEM: {"schema": problem}}
+                if code == "422" and resp.get("description") == "Validation Error":
+                    resp["description"] = "invalid input"
+    comps = schema.get("components", {}).get("schemas", {})
+    comps.pop("HTTPValidationError", None)
+    comps.pop("ValidationError", None)
