@@ -1,9 +1,151 @@
-"""`lipsync` commands of the control group."""
+"""`lipsync` commands of the control group: ``train``, ``synthesize``, ``evaluate``."""
 
 from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Annotated, Any
 
 import typer
 
 
+def _fail(exc: Exception) -> typer.Exit:
+    typer.echo(f"error: {exc}", err=True)
+    return typer.Exit(code=1)
+
+
+def _dir_size(path: Path) -> int:
+    return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
+
+
+def train_cmd(
+    corpus: Annotated[Path, typer.Option("--corpus", help="lipsync-corpus/1 directory to train on.")],
+    out: Annotated[Path, typer.Option("--out", help="MODEL_DIR: the clone bundle to write.")],
+    system: Annotated[list[str] | None, typer.Option(
+        "--system", "-s", help="System(s) to build (repeatable): all, hmm, phmm, conc, tda, baseline.")
+    ] = None,
+    iterations: Annotated[int, typer.Option("--iterations", "-n", help="Most PHMM phasing iterations.")] = 4,
+    min_context_count: Annotated[int, typer.Option(
+        "--min-context-count", help="Samples needed for a context-dependent model.")] = 10,
+    name: Annotated[str, typer.Option("--name", help="Clone name (default: the corpus name).")] = "",
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+) -> None:
+    """Train the control model (every system by default) and write it as a clone bundle."""
+    from ..clone import Clone, save_clone
+    from ..control import ALL_SYSTEMS, TrainConfig, train
+    from ..corpus import load_corpus
+    from ..errors import LipsyncError
+
+    try:
+        systems = ALL_SYSTEMS if not system or "all" in system else tuple(system)
+        config = TrainConfig(systems=systems, n_iterations=iterations, min_context_count=min_context_count)
+        data = load_corpus(corpus)
+        t0 = time.perf_counter()
+        model = train(data, config, progress=not quiet)
+        elapsed = time.perf_counter() - t0
+        meta: dict[str, Any] = {"name": name or data.name, "frame_rate": data.frame_rate,
+                                "parameters": list(data.parameters), "units": dict(data.units),
+                                "phone_set": data.phone_set,
+                                "report": {"control": {**model.report, "train_seconds": round(elapsed, 2)}}}
+        save_clone(out, Clone(meta=meta, control=model))
+    except LipsyncError as exc:
+        raise _fail(exc) from exc
+    r = model.report
+    typer.echo(f"trained {', '.join(model.systems)} on {r['utterances']} utterances in {elapsed:.1f} s: "
+               f"{r['phones']} phones, {r['context_models']} context models, "
+               f"{r['phmm_iterations']} PHMM iteration(s), mean lag "
+               f"{[round(1000 * x, 1) for x in r['mean_lag_s']]} ms")
+    typer.echo(f"wrote {out} ({_dir_size(out) / 1e6:.1f} MB)")
+
+
+def synthesize_cmd(
+    labels: Annotated[Path, typer.Argument(help="HTK label file of timed phones (acoustic boundaries).")],
+    model: Annotated[Path, typer.Option("--model", help="MODEL_DIR written by `lipsync train`.")],
+    system: Annotated[str, typer.Option(
+        "--system", "-s", help="hmm, phmm, phmm_iter<k>, conc, tda, baseline, baseline_cd.")] = "phmm",
+    as_json: Annotated[bool, typer.Option("--json", help="Write JSON instead of CSV.")] = False,
+    out: Annotated[Path | None, typer.Option(
+        "--out", "-o", help="Trajectory file (default: standard output).")] = None,
+    gestures: Annotated[Path | None, typer.Option(
+        "--gestures", help="HTK file for the predicted gestural boundaries (default: <out stem>"
+        ".gestures.lab, or <labels stem>.<system>.gestures.lab in the current directory).")] = None,
+    phone_set: Annotated[str, typer.Option(
+        "--phone-set", help="Phone set of the labels (default: the clone's).")] = "",
+    fallback: Annotated[bool, typer.Option(
+        "--fallback", help="Map unknown symbols to a broad class.")] = False,
+) -> None:
+    """Trajectories (CSV with a header of parameter names, or JSON) and gestural boundaries (HTK)."""
+    from .. import labels as _labels
+    from .. import phones as _phones
+    from ..clone import load_clone
+    from ..errors import LipsyncError
+
+    try:
+        clone = load_clone(model)
+        segs = _labels.read_htk_file(labels)
+        segs = _phones.normalize_segments(segs, phone_set or str(clone.meta.get("phone_set", "internal")),
+                                          fallback)
+        syn = clone.control.synthesize(segs, system)
+    except (LipsyncError, OSError) as exc:
+        raise _fail(exc) from exc
+    params = list(clone.control.parameters)
+    if as_json:
+        text = json.dumps({"system": system, "frame_rate": syn.frame_rate, "parameters": params,
+                           "frames": [[round(float(v), 6) for v in row] for row in syn.frames],
+                           "gestures": [{"phone": g.phone, "start": g.start, "end": g.end}
+                                        for g in syn.gestures]}) + "\n"
+    else:
+        rows = [",".join(params)] + [",".join(f"{v:.6g}" for v in row) for row in syn.frames]
+        text = "\n".join(rows) + "\n"
+    if out is None:
+        sys.stdout.write(text)
+    else:
+        out.write_text(text)
+    gpath = gestures or (out.with_name(out.stem + ".gestures.lab") if out is not None
+                         else Path.cwd() / f"{labels.stem}.{system}.gestures.lab")
+    gpath.write_text(_labels.write_htk(syn.gestures))
+    typer.echo(f"{len(syn.frames)} frames at {syn.frame_rate:g} Hz; gestural boundaries in {gpath}", err=True)
+
+
+def evaluate_cmd(
+    model: Annotated[Path, typer.Option("--model", help="MODEL_DIR written by `lipsync train`.")],
+    corpus: Annotated[Path, typer.Option("--corpus", help="Test corpus (lipsync-corpus/1).")],
+    json_path: Annotated[Path | None, typer.Option("--json", help="Write the report as JSON here.")] = None,
+    plot: Annotated[Path | None, typer.Option("--plot", help="PNG of one utterance, like figure 7.")] = None,
+    utterance: Annotated[str, typer.Option(
+        "--utterance", help="Utterance id to plot (default: the first).")] = "",
+    system: Annotated[list[str] | None, typer.Option(
+        "--system", "-s", help="Systems to evaluate (repeatable; default: all).")] = None,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+) -> None:
+    """Correlation and RMSE of every system on a test corpus; gestural boundary errors where known."""
+    from ..clone import load_clone
+    from ..control.evaluate import evaluate, format_table
+    from ..corpus import load_corpus
+    from ..errors import LipsyncError
+
+    try:
+        ctrl = load_clone(model).control
+        data = load_corpus(corpus)
+        report = evaluate(ctrl, data, system or None, progress=not quiet)
+    except LipsyncError as exc:
+        raise _fail(exc) from exc
+    typer.echo(format_table(report))
+    if json_path is not None:
+        json_path.write_text(json.dumps(report, indent=2) + "\n")
+        typer.echo(f"wrote {json_path}")
+    if plot is not None:
+        from ..control.plot import plot_utterance
+
+        utt = data.utterance(utterance) if utterance else data.utterances[0]
+        plot_utterance(ctrl, utt, plot)
+        typer.echo(f"wrote {plot}")
+
+
 def register(app: typer.Typer) -> None:
     """Add this group's commands to ``app``."""
+    app.command("train")(train_cmd)
+    app.command("synthesize")(synthesize_cmd)
+    app.command("evaluate")(evaluate_cmd)
