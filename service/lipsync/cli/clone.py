@@ -1,9 +1,146 @@
-"""`lipsync` commands of the clone group."""
+"""`lipsync clone ...`: record a virtual speaker, import motion capture, build and check a clone.
+
+Heavy modules are imported inside the commands so that ``lipsync --help`` stays fast.
+"""
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+from typing import Annotated
+
 import typer
+
+clone_app = typer.Typer(
+    no_args_is_help=True,
+    add_completion=False,
+    help="Build a speaker clone: record (VocalTractLab), import-mocap, build, check.",
+)
+
+
+@clone_app.command("record")
+def record_cmd(
+    out: Annotated[
+        Path, typer.Option(help="training corpus directory (also the cache; rerun resumes)")
+    ] = Path("corpora/jd3"),
+    sentences: Annotated[int, typer.Option(help="sentences to select from the candidate pool")] = 350,
+    jobs: Annotated[int, typer.Option(help="VocalTractLab worker processes")] = 2,
+    test_out: Annotated[Path | None, typer.Option(help="held-out corpus (default: <out>-test)")] = None,
+    pool: Annotated[int, typer.Option(help="candidate sentences generated")] = 6000,
+) -> None:
+    """Record the default virtual speaker: greedy sentence selection, Festival audio and timings,
+    VocalTractLab JD3 articulation, face-mesh fleshpoints, guided-PCA shape model, corpora."""
+    try:
+        from ..clone.record import record
+    except ImportError as exc:  # pragma: no cover - depends on the optional extra
+        typer.echo(f"the recording recipe needs the record extra (pip install '.[record]'): {exc}", err=True)
+        raise typer.Exit(2) from exc
+    summary = record(out, sentences, jobs, test_dir=str(test_out) if test_out else None, pool_size=pool)
+    sm = summary["shape_model"]
+    typer.echo(
+        json.dumps(
+            {
+                "sentences": summary["sentences"],
+                "duration_s": round(summary["duration_s"], 1),
+                "coverage": summary["coverage"],
+                "variance_explained": round(sm["variance_explained_total"], 4),
+                "held_out_rmse_mm": round(sm["held_out"]["rmse_mm"], 3),
+            },
+            indent=2,
+        )
+    )
+
+
+@clone_app.command("import-mocap")
+def import_mocap_cmd(
+    inputs: Annotated[
+        Path, typer.Argument(help="directory of <id>.c3d|<id>.csv with <id>.lab|<id>.TextGrid")
+    ],
+    out: Annotated[Path, typer.Option(help="corpus directory to write")],
+    regions: Annotated[
+        Path,
+        typer.Option(
+            help="JSON: group name -> marker names (chin, jaw_line, lips, "
+            "upper_lip, lower_lip, larynx, optional head)"
+        ),
+    ],
+    phone_set: Annotated[str, typer.Option(help="phone set of the labels")] = "arpabet",
+    name: Annotated[str, typer.Option(help="corpus name")] = "mocap",
+    rate: Annotated[
+        float | None, typer.Option(help="marker rate (Hz) for CSV files without a time column")
+    ] = None,
+    spec: Annotated[Path | None, typer.Option(help="guided-PCA spec JSON (default: the paper's six)")] = None,
+    test: Annotated[list[str] | None, typer.Option(help="utterance id to hold out of the shape fit")] = None,
+) -> None:
+    """Import real motion capture (C3D or CSV markers + HTK/TextGrid phone labels) as a corpus."""
+    from ..clone.mocap import import_mocap, pair_inputs
+    from ..errors import LipsyncError
+
+    pairs = pair_inputs(inputs)
+    if not pairs:
+        typer.echo(f"{inputs}: no <id>.c3d/.csv with a matching .lab/.TextGrid", err=True)
+        raise typer.Exit(1)
+    try:
+        report = import_mocap(
+            pairs,
+            out,
+            json.loads(regions.read_text()),
+            phone_set=phone_set,
+            name=name,
+            rate=rate,
+            spec=json.loads(spec.read_text()) if spec else None,
+            test_ids=test or (),
+        )
+    except LipsyncError as exc:
+        typer.echo(str(exc), err=True)
+        raise typer.Exit(1) from exc
+    typer.echo(
+        json.dumps(
+            {
+                "utterances": len(pairs),
+                "variance_explained": report["variance_explained_total"],
+                "held_out": report.get("held_out"),
+            },
+            indent=2,
+        )
+    )
+
+
+@clone_app.command("build")
+def build_cmd(
+    corpus: Annotated[
+        Path, typer.Option(help="training corpus (with shape_model/ from the recording)")
+    ] = Path("corpora/jd3"),
+    out: Annotated[Path, typer.Option(help="clone directory to write")] = Path("models/jd3"),
+    name: Annotated[str, typer.Option(help="speaker id")] = "jd3",
+    appearance: Annotated[bool, typer.Option(help="add the appearance model")] = True,
+    rigs: Annotated[bool, typer.Option(help="add rig maps when lipsync.rigs is available")] = True,
+    iterations: Annotated[int, typer.Option(help="PHMM phasing iterations")] = 4,
+) -> None:
+    """Train the control model (PHMM) on the corpus and write the clone with its shape model,
+    appearance model and rig maps."""
+    from ..clone.build import build_clone
+
+    path = build_clone(corpus, out, name=name, appearance=appearance, rigs=rigs, iterations=iterations)
+    typer.echo(f"wrote {path}")
+
+
+@clone_app.command("check")
+def check_cmd(directory: Annotated[Path, typer.Argument(help="clone directory")]) -> None:
+    """Check a clone: manifest, checksums, array shapes and dtypes, and that every component builds.
+    Prints each fault; exit status 1 when there is any."""
+    from ..clone import check_clone
+
+    faults = check_clone(directory)
+    if faults:
+        typer.echo(f"{directory}: {len(faults)} fault(s)", err=True)
+        for f in faults:
+            where = f"{f.field}:{f.line}" if f.line is not None else f.field
+            typer.echo(f"  {where}: {f.reason}", err=True)
+        raise typer.Exit(1)
+    typer.echo(f"{directory}: ok")
 
 
 def register(app: typer.Typer) -> None:
     """Add this group's commands to ``app``."""
+    app.add_typer(clone_app, name="clone")
