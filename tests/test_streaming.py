@@ -179,3 +179,34 @@ def test_gesture_index_with_gaps() -> None:
     assert [gesture_index(segs, k, 5) for k in range(3)] == [1, 2, 4]
     assert [gesture_index(segs, k, 3) for k in range(3)] == [0, 1, 2]
     assert gesture_index(segs, 0, 7) is None
+
+
+@pytest.mark.parametrize("target,fps", [("parameters", None), ("arkit", 60.0), ("oculus", 24.0),
+                                        ("azure", 120.0)])
+def test_session_targets_stream_like_offline(control: object, target: str, fps: float | None) -> None:
+    from lipsync.control.synthetic import make_corpus
+    from lipsync.resample import resample
+    from lipsync.rigs import fit_rig_maps, target_output
+    from lipsync.streaming import StreamSession
+    from test_rigs import _linear_shape_model
+
+    model: object = control
+    rigs = fit_rig_maps(_linear_shape_model())
+    utt = make_corpus(1, seed=7).utterances[0]
+    offline = model.synthesize(utt.segments, "phmm")  # type: ignore[attr-defined]
+    rate = offline.frame_rate
+    if fps is None:
+        times, frames = np.arange(len(offline.frames)) / rate, offline.frames
+    else:
+        times, frames = resample(offline.frames, rate, fps, utt.segments[-1].end)
+    ref = target_output(target, frames, times, offline.gestures, model.parameters, rigs)  # type: ignore[attr-defined]
+    sess = StreamSession(model, target=target, fps=fps, rigs=rigs, lookahead_s=0.3)
+    chunks = [sess.feed([s]) for s in utt.segments] + [sess.finish()]
+    got = np.concatenate([c.output.frames for c in chunks])
+    np.testing.assert_allclose(np.concatenate([c.output.times for c in chunks]), ref.times)
+    assert got.shape == ref.frames.shape and [c.first_frame for c in chunks][-1] <= len(got)
+    if got.size:
+        assert np.abs(got - ref.frames).max() < 2e-3
+    assert sum((c.output.events for c in chunks), []) == ref.events
+    if target == "azure":
+        assert len(ref.events) >= 3 and sum(len(c.output.events) for c in chunks[:-1]) > 0

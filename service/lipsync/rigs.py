@@ -517,3 +517,72 @@ def azure_events(segments: Sequence[Segment]) -> list[VisemeEvent]:
             continue
         out.append(VisemeEvent(vid, t))
     return out
+
+
+# --- one entry point for the service ------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class TargetOutput:
+    """One request's output for a ``target`` (:data:`TARGETS`): ``names`` the columns of ``frames``
+    (T, C) (the clone's parameters, the 52 ARKit shapes or the 15 Oculus visemes; C = 0 for
+    ``azure``), ``times`` (T,) s on the audio clock, and the Azure viseme ``events`` (``azure``)."""
+
+    target: str
+    names: list[str]
+    times: FloatArray
+    frames: FloatArray
+    events: list[VisemeEvent] = field(default_factory=list)
+
+
+def check_target(target: str | None, field_name: str = "target") -> str:
+    """``target`` (default ``parameters``) or :class:`lipsync.errors.InvalidInput` naming the field."""
+    from .errors import FieldError, InvalidInput
+
+    t = "parameters" if target in (None, "") else str(target)
+    if t not in TARGETS:
+        raise InvalidInput(f"unknown target {t!r}",
+                           [FieldError(field_name, f"must be one of {', '.join(TARGETS)}")])
+    return t
+
+
+def target_output(target: str, params: FloatArray, times: FloatArray, gestures: Sequence[Segment],
+                  parameters: Sequence[str], rigs: RigMaps | None) -> TargetOutput:
+    """Convert parameter frames ``params`` (T, K) at audio ``times`` (T,) to ``target``, using the
+    (gestural) phone segments ``gestures`` for the phone-dependent rigs. ``arkit`` needs ``rigs``
+    (:class:`lipsync.errors.InvalidInput` without); ``oculus`` without ``rigs`` is the phone
+    activation alone (no articulatory modulation)."""
+    from .errors import FieldError, InvalidInput
+
+    t = check_target(target)
+    p = np.asarray(params, dtype=np.float64)
+    tm = np.asarray(times, dtype=np.float64)
+    if t == "parameters":
+        return TargetOutput(t, list(parameters), tm, p)
+    if t == "azure":
+        return TargetOutput(t, [], tm, np.zeros((len(tm), 0)), azure_events(gestures))
+    if t == "arkit":
+        if rigs is None:
+            raise InvalidInput("this speaker's clone has no rig maps (and no shape model to fit them from)",
+                               [FieldError("target", "arkit needs a clone with a shape model or rigs")])
+        return TargetOutput(t, list(ARKIT_NAMES), tm, rigs.arkit(p))
+    if rigs is None:
+        return TargetOutput(t, list(OCULUS_NAMES), tm, viseme_activation(tm, gestures))
+    return TargetOutput(t, list(OCULUS_NAMES), tm, rigs.oculus(p, tm, gestures))
+
+
+def rigs_for(clone: Any) -> RigMaps | None:
+    """The clone's rig maps: its ``rigs`` component, else fitted once from its ``shape`` component
+    (kept in ``clone.extra["rigs"]``), else ``None``."""
+    rigs = getattr(clone, "rigs", None)
+    if isinstance(rigs, RigMaps):
+        return rigs
+    shape = getattr(clone, "shape", None)
+    if shape is None:
+        return None
+    extra = getattr(clone, "extra", None)
+    if isinstance(extra, dict) and isinstance(extra.get("rigs"), RigMaps):
+        return extra["rigs"]  # type: ignore[no-any-return]
+    fitted = fit_rig_maps(shape)
+    if isinstance(extra, dict):
+        extra["rigs"] = fitted
+    return fitted

@@ -320,3 +320,84 @@ def _index(field_path: str) -> int | None:
     if len(parts) >= 2 and parts[1].isdigit():
         return int(parts[1])
     return None
+
+
+# --- a session: engine + resampling + rig target ------------------------------------------------------
+
+@dataclass(frozen=True)
+class StreamChunk:
+    """What one :meth:`StreamSession.feed` / :meth:`StreamSession.finish` call fixed: output frames
+    ``first_frame ..`` at ``fps`` (``output.times`` on the audio clock, ``output.frames`` (n, C) in
+    the session's target), the Azure events now known, and ``final`` on the last chunk."""
+
+    first_frame: int
+    output: Any  # lipsync.rigs.TargetOutput
+    final: bool
+
+    def __len__(self) -> int:
+        return int(self.output.frames.shape[0])
+
+
+class StreamSession:
+    """Incremental synthesis of one utterance into a rig target at ``fps``: a
+    :class:`StreamingSynthesizer` over ``control``'s ``system`` statistics, a
+    :class:`lipsync.resample.Resampler` from the model's rate to ``fps`` (default: the model's
+    rate) and :func:`lipsync.rigs.target_output`. Frames come out in order, each once."""
+
+    def __init__(self, control: Any, system: str = "phmm", *, target: str = "parameters",
+                 fps: float | None = None, rigs: Any = None, lookahead_phones: int = 1,
+                 lookahead_s: float = 0.2) -> None:
+        from .resample import Resampler
+        from .rigs import check_target
+
+        self.target = check_target(target)
+        self.parameters = list(control.parameters)
+        self.rigs = rigs
+        rate = float(control.frame_rate)
+        self.fps = rate if fps is None else float(fps)
+        self.engine = StreamingSynthesizer(control_statistics(control, system), rate,
+                                           lookahead_phones=lookahead_phones, lookahead_s=lookahead_s)
+        self._resampler = None if abs(self.fps - rate) < 1e-9 else Resampler(rate, self.fps)
+        self._n_out = 0
+        self._events_sent = 0
+
+    @property
+    def segments(self) -> list[Segment]:
+        return self.engine.segments
+
+    def feed(self, segments: Iterable[Segment]) -> StreamChunk:
+        """Add phones (in order, audio-clock seconds); returns the frames they fix."""
+        return self._convert(self.engine.feed(segments), final=False)
+
+    def finish(self) -> StreamChunk:
+        """End of the utterance: every remaining frame and event."""
+        return self._convert(self.engine.finish(), final=True)
+
+    def _convert(self, chunk: FrameChunk, final: bool) -> StreamChunk:
+        from .rigs import azure_events, target_output
+
+        if self._resampler is None:
+            times, frames = chunk.times, chunk.frames
+        else:
+            times, frames = self._resampler.push(chunk.frames) if len(chunk) else (np.zeros(0), np.zeros(
+                (0, len(self.parameters))))
+            if final:
+                t2, f2 = self._resampler.finish(self.engine.segments[-1].end)
+                times, frames = np.concatenate([times, t2]), np.concatenate([frames.reshape(-1, len(
+                    self.parameters)), f2], axis=0)
+        frames = np.asarray(frames, dtype=np.float64).reshape(-1, len(self.parameters))
+        gestures = list(self.engine.gestures)
+        out = target_output(self.target, frames, times, gestures, self.parameters, self.rigs)
+        if self.target == "azure":
+            events = azure_events(gestures)
+            if not final:
+                horizon = float(times[-1]) if len(times) else -1.0
+                ready = [e for e in events if e.offset <= horizon]
+                # A later phone may still merge with the last ready event: hold it until one follows.
+                events = events[: max(len(ready), self._events_sent)]
+            new = events[self._events_sent:]
+            self._events_sent = len(events)
+            out = type(out)(out.target, out.names, out.times, out.frames, new)
+        first = self._n_out
+        self._n_out += len(times)
+        return StreamChunk(first, out, final)
