@@ -73,3 +73,104 @@ def test_mouth_opening_is_a_hole(mesh: FaceMesh) -> None:
     assert not any(_point_in_polygon(cents[i], loop) for i in near)
     assert set(mesh.mouth_opening) <= set(mesh.regions["upper_lip_inner"]) | set(
         mesh.regions["lower_lip_inner"]) | set(mesh.regions["lip_corners"])
+
+
+# --- guided PCA ------------------------------------------------------------------------------------
+
+def _synthetic_markers(mesh: FaceMesh, t: int = 400, seed: int = 0, noise: float = 0.0) -> np.ndarray:
+    """Frames (T, V, 3): the neutral mesh moved by three independent known factors (jaw drop of the
+    chin/jaw region, protrusion of the lips, larynx up/down), plus optional noise."""
+    rng = np.random.default_rng(seed)
+    v = mesh.vertices
+    jaw = np.zeros_like(v)
+    jaw[mesh.regions["chin"], 1] = -1.0
+    jaw[mesh.regions["jaw_line"], 1] = -0.8
+    jaw[mesh.regions["lower_lip"], 1] = -0.6
+    lips = np.zeros_like(v)
+    lips[mesh.regions["lips"], 2] = 1.0
+    lar = np.zeros_like(v)
+    lar[mesh.regions["larynx"], 1] = 1.0
+    f = rng.normal(size=(t, 3)) * np.array([4.0, 2.0, 3.0])
+    out = v[None] + f[:, 0, None, None] * jaw + f[:, 1, None, None] * lips + f[:, 2, None, None] * lar
+    return out + noise * rng.normal(size=out.shape)
+
+
+SPEC3 = [
+    {"name": "jaw1", "regions": ["chin", "jaw_line"], "axes": "xyz", "sign": {"axis": "y", "direction": -1}},
+    {"name": "lips1", "regions": ["lips"], "axes": "xyz", "sign": {"axis": "z", "direction": 1}},
+    {"name": "lar1", "regions": ["larynx"], "axes": "xyz", "sign": {"axis": "y", "direction": 1}},
+]
+
+
+def test_guided_pca_recovers_known_factors(mesh: FaceMesh) -> None:
+    from lipsync.shape.model import fit_guided_pca
+
+    x = _synthetic_markers(mesh)
+    model, report = fit_guided_pca(x, SPEC3, mesh=mesh)
+    assert model.parameters == ["jaw1", "lips1", "lar1"]
+    assert report["variance_explained_total"] > 0.999
+    p = model.invert(x)
+    assert np.allclose(p.std(axis=0), 1.0, atol=1e-6)  # standardised on the training data
+    # signs follow the spec: jaw1 > 0 opens (chin down), lips1 > 0 protrudes, lar1 > 0 raises
+    chin = mesh.regions["chin"]
+    assert model.basis[0, chin, 1].mean() < 0
+    assert model.basis[1, mesh.regions["lips"], 2].mean() > 0
+    assert model.basis[2, mesh.regions["larynx"], 1].mean() > 0
+    # held-out frames of the same process are reconstructed almost exactly
+    held = _synthetic_markers(mesh, 100, seed=1)
+    ev = model.evaluate(held)
+    assert ev["rmse_mm"] < 1e-6
+    # the ranges are the 1st/99th percentiles of the training parameters
+    lo, hi = model.ranges["jaw1"]
+    assert -3.0 < lo < -1.5 and 1.5 < hi < 3.0
+
+
+def test_guided_pca_order_matters_and_noise_shows(mesh: FaceMesh) -> None:
+    from lipsync.shape.model import fit_guided_pca
+
+    x = _synthetic_markers(mesh, noise=0.2)
+    model, report = fit_guided_pca(x, SPEC3[:2], mesh=mesh)
+    # without the larynx component the model misses its variance, and noise keeps RMSE above 0
+    assert report["variance_explained_total"] < 0.99
+    assert model.evaluate(x)["rmse_mm"] > 0.1
+
+
+def test_reconstruct_invert_round_trip_and_subset(mesh: FaceMesh) -> None:
+    from lipsync.shape.model import fit_guided_pca
+
+    model, _ = fit_guided_pca(_synthetic_markers(mesh), SPEC3, mesh=mesh)
+    p = np.array([[1.0, -0.5, 2.0], [0.0, 0.0, 0.0]])
+    verts = model.reconstruct(p)
+    assert verts.shape == (2, mesh.vertices.shape[0], 3)
+    assert np.allclose(model.invert(verts), p, atol=1e-8)
+    idx = np.concatenate([mesh.regions["chin"], mesh.regions["lips"], mesh.regions["larynx"]])
+    assert np.allclose(model.invert(verts[:, idx], indices=idx), p, atol=1e-8)
+    assert model.reconstruct(p[0]).shape == (mesh.vertices.shape[0], 3)
+    with pytest.raises(ValueError):
+        model.reconstruct(np.zeros((1, 2)))
+
+
+def test_bundle_round_trip(mesh: FaceMesh, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    from lipsync.bundle import read_bundle, write_bundle
+    from lipsync.shape.model import ShapeModel, fit_guided_pca
+
+    model, _ = fit_guided_pca(_synthetic_markers(mesh), SPEC3, mesh=mesh)
+    section, arrays = model.to_bundle()
+    write_bundle(tmp_path / "b", {"shape": section}, {"shape": arrays})
+    manifest, files = read_bundle(tmp_path / "b")
+    back = ShapeModel.from_bundle(manifest["shape"], files["shape"])
+    assert back.parameters == model.parameters and back.spec == model.spec
+    assert np.allclose(back.basis, model.basis, atol=1e-4)
+    assert np.array_equal(back.regions["chin"], model.regions["chin"])
+    assert np.array_equal(back.mouth_opening, mesh.mouth_opening)
+    bad = dict(arrays)
+    bad["basis"] = arrays["basis"][:, :-1]
+    with pytest.raises(ValueError, match="basis"):
+        ShapeModel.from_bundle(section, bad)
+
+
+def test_unknown_region_in_spec(mesh: FaceMesh) -> None:
+    from lipsync.shape.model import fit_guided_pca
+
+    with pytest.raises(ValueError, match="unknown regions"):
+        fit_guided_pca(_synthetic_markers(mesh, 20), [{"name": "x", "regions": ["eyebrows"]}], mesh=mesh)
