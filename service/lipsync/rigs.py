@@ -586,3 +586,62 @@ def rigs_for(clone: Any) -> RigMaps | None:
     if isinstance(extra, dict):
         extra["rigs"] = fitted
     return fitted
+
+
+#: One-line definitions of :data:`MEASURES` for the docs table (mm on the reconstructed mesh).
+MEASURE_DOCS: dict[str, str] = {
+    "aperture": "inner-lip opening at the midline (upper inner lip y - lower inner lip y)",
+    "jaw_drop": "chin lowering (-y of the chin region)",
+    "jaw_forward": "chin advance (z), minus the part explained by jaw_drop",
+    "protrusion": "lip advance: mean of upper-lip z and lower-lip z relative to the chin",
+    "upper_forward": "upper-lip advance (z, midline)",
+    "lower_forward_rel": "lower-lip advance relative to the chin (z)",
+    "width": "lip-corner distance (x)",
+    "corner_left_out": "left corner outward (x)",
+    "corner_right_out": "right corner outward (-x)",
+    "upper_left_up": "upper lip raise, left half (y)",
+    "upper_right_up": "upper lip raise, right half (y)",
+    "lower_left_down_rel": "lower lip lowering relative to the chin, left half (-y)",
+    "lower_right_down_rel": "lower lip lowering relative to the chin, right half (-y)",
+    "lower_up_rel": "lower lip raise relative to the chin (y)",
+    "lip_gap_vs_jaw": "jaw drop not matched by lip opening (jaw_drop - aperture)",
+}
+
+
+def describe(rigs: RigMaps) -> str:
+    """The ARKit map as a Markdown table: shape, measure, sign, scale (mm for weight 1), R² of the
+    measure's fit, and the row's coefficients per parameter (weight per unit parameter)."""
+    head = "| ARKit shape | measure | sign | 1.0 = (mm) | R² | " + " | ".join(rigs.parameters) + " |"
+    lines = [head, "|" + "---|" * (5 + len(rigs.parameters))]
+    for shape, (mname, sign) in ARKIT_RULES.items():
+        i = ARKIT_NAMES.index(shape)
+        scale = rigs.report.get("arkit_scale_mm", {}).get(shape)
+        r2 = rigs.report.get("r2", {}).get(mname)
+        coefs = " | ".join(f"{c:+.3f}" for c in rigs.arkit_matrix[i])
+        scale_s = "-" if scale is None else f"{scale:.2f}"
+        r2_s = "-" if r2 is None else f"{r2:.4f}"
+        lines.append(f"| {shape} | {mname} | {'+' if sign > 0 else '-'} | {scale_s} | {r2_s} | {coefs} |")
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """``python -m lipsync.rigs CLONE_DIR``: print the clone's ARKit table (rigs fitted from its
+    shape model when it stores none)."""
+    import sys
+
+    from .clone import load_clone
+
+    args = list(sys.argv[1:] if argv is None else argv)
+    if len(args) != 1:
+        raise SystemExit("usage: python -m lipsync.rigs CLONE_DIR")
+    clone = load_clone(args[0])
+    rigs = rigs_for(clone)
+    if rigs is None:
+        raise SystemExit(f"{args[0]}: no rigs and no shape model")
+    print(describe(rigs))
+    print(f"\nopen_ref = {rigs.open_ref:.2f} mm, close_ref = {rigs.close_ref:.2f} mm, "
+          f"box = {rigs.report.get('box')}")
+
+
+if __name__ == "__main__":
+    main()
