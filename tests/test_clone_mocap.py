@@ -76,7 +76,8 @@ def _labels(duration: float) -> str:
     phones = ["pau", "m", "aa", "p", "uw", "l", "iy", "pau"]
     edges = np.linspace(0, duration, len(phones) + 1)
     return "".join(
-        f"{round(a * 1e7)} {round(b * 1e7)} {p}\n" for p, a, b in zip(phones, edges[:-1], edges[1:])
+        f"{round(a * 1e7)} {round(b * 1e7)} {p}\n"
+        for p, a, b in zip(phones, edges[:-1], edges[1:], strict=True)
     )
 
 
@@ -127,7 +128,10 @@ def test_import_c3d_and_textgrid(tmp_path: Path) -> None:
         dur = n / 100.0
         if k == 3:  # one utterance labelled as a TextGrid
             edges = np.linspace(0, dur, 5)
-            entries = [(float(a), float(b), p) for a, b, p in zip(edges[:-1], edges[1:], ["", "m", "aa", ""])]
+            entries = [
+                (float(a), float(b), p)
+                for a, b, p in zip(edges[:-1], edges[1:], ["", "m", "aa", ""], strict=True)
+            ]
             tg = textgrid.Textgrid()
             tg.addTier(textgrid.IntervalTier("phones", entries, 0, dur))
             tg.save(str(src / f"u{k}.TextGrid"), format="long_textgrid", includeBlankSpaces=True)
