@@ -194,7 +194,10 @@ def export_clone_glb(clone: object, params: FloatArray, frame_rate: float) -> by
     appearance = getattr(clone, "appearance", None)
     texture = None
     if appearance is not None:
-        texture = appearance.texture(np.zeros(len(shape.parameters)))
+        # The texture at the training mean: glTF has no per-frame textures (the mouth's appearance
+        # changes are baked at rest).
+        static = getattr(appearance, "static_texture", None)
+        texture = static() if callable(static) else appearance.texture(np.zeros(len(shape.parameters)))
     return export_glb(shape.mean, shape.basis, shape.triangles, getattr(shape, "uv", None),
                       list(shape.parameters), params, frame_rate, texture=texture,
                       name=str(getattr(clone, "name", "clone")))
