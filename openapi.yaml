@@ -1326,7 +1326,7 @@ components:
           - type: number
           - type: 'null'
           default: null
-          description: video frame rate (default 25)
+          description: 'video frame rate: 25, 30, 50 or 60 (default 25)'
           title: Fps
         audio:
           anyOf:

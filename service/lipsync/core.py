@@ -333,16 +333,47 @@ class Metrics:
 _WORKER: dict[str, Any] = {}
 
 
+@dataclass(frozen=True)
+class _Frames:
+    """The part of a synthesis the renderer reads: ``frames`` (T, K) at ``frame_rate`` Hz."""
+
+    frames: np.ndarray
+    frame_rate: float
+
+
+@dataclass(frozen=True)
+class _Failure:
+    """A :class:`LipsyncError` raised in a worker, in a form that survives pickling (the error
+    classes' constructors take more than ``args``)."""
+
+    cls: str
+    detail: str
+    errors: tuple[tuple[str, str, int | None], ...]
+
+    def error(self) -> LipsyncError:
+        from . import errors as errors_mod
+
+        cls = getattr(errors_mod, self.cls, LipsyncError)
+        return cls(self.detail, errors=[FieldError(f, r, line) for f, r, line in self.errors])
+
+
+def _render_options(options: Mapping[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in options.items() if k in ("framing", "background") and v is not None}
+
+
 def _worker_init(clone_dirs: dict[str, str], options: dict[str, Any]) -> None:
-    """Runs once per spawned worker: load the clones, create this process's renderer (GL context)."""
+    """Runs once per spawned worker: load the clones, then render two frames so that this process's
+    GL context (lipsync.render.shared_renderer, reused by every later request) and the encoder are
+    known to work before the parent reports the renderer ready."""
     _WORKER["clones"] = {sid: load_clone(p, verify=False) for sid, p in clone_dirs.items()}
     _WORKER["options"] = options
     try:
-        from . import render as render_mod
+        from .render import render_mp4
 
-        warm = getattr(render_mod, "warm_up", None)
-        if callable(warm):
-            warm(**{k: v for k, v in options.items() if k in ("size", "framing", "background")})
+        sid, clone = next(iter(_WORKER["clones"].items()))
+        warm = _Frames(np.zeros((2, len(clone.parameters))), clone.frame_rate)
+        with tempfile.TemporaryDirectory(prefix="lipsync-warmup-") as tmp:
+            render_mp4(clone, warm, Path(tmp) / "warm.mp4", size=256, fps=25, **_render_options(options))
         _WORKER["error"] = None
     except Exception as exc:  # the parent reports it through /readyz
         _WORKER["error"] = f"{type(exc).__name__}: {exc}"
@@ -353,21 +384,30 @@ def _worker_ping() -> str | None:
     return _WORKER.get("error")
 
 
-def _worker_render(speaker: str, synthesis: Any, size: int, fps: float, audio: bytes | None) -> RenderResult:
+def _worker_render(
+    speaker: str, synthesis: _Frames, size: int, fps: int, audio: bytes | None
+) -> RenderResult | _Failure:
     from .render import render_mp4
 
     clone = _WORKER["clones"][speaker]
-    opts = {k: v for k, v in _WORKER["options"].items() if k in ("framing", "background") and v is not None}
-    with tempfile.TemporaryDirectory(prefix="lipsync-render-") as tmp:
-        out = Path(tmp) / "out.mp4"
-        wav: Path | None = None
-        if audio is not None:
-            wav = Path(tmp) / "audio.wav"
-            wav.write_bytes(audio)
-        render_mp4(clone, synthesis, out, size=size, fps=fps, audio_wav=wav, **opts)
-        data = out.read_bytes()
-    duration = synthesis.frames.shape[0] / synthesis.frame_rate
-    return RenderResult(mp4=data, frames=int(round(duration * fps)))
+    try:
+        with tempfile.TemporaryDirectory(prefix="lipsync-render-") as tmp:
+            out = Path(tmp) / "out.mp4"
+            result = render_mp4(
+                clone,
+                synthesis,
+                out,
+                size=size,
+                fps=fps,
+                audio_wav=audio,
+                **_render_options(_WORKER["options"]),
+            )
+            data = out.read_bytes()
+    except LipsyncError as exc:
+        return _Failure(
+            type(exc).__name__, exc.detail, tuple((e.field, e.reason, e.line) for e in exc.errors)
+        )
+    return RenderResult(mp4=data, frames=int(result.frames))
 
 
 class RenderPool:
@@ -422,8 +462,8 @@ class RenderPool:
         return self._admitted
 
     def submit(
-        self, speaker: str, synthesis: Any, size: int, fps: float, audio: bytes | None
-    ) -> Future[RenderResult]:
+        self, speaker: str, synthesis: _Frames, size: int, fps: int, audio: bytes | None
+    ) -> Future[RenderResult | _Failure]:
         if self._executor is None:
             raise Unavailable("rendering is disabled on this server (workers = 0)")
         if self.state == "failed":
@@ -445,12 +485,14 @@ class RenderPool:
         fut.add_done_callback(self._release)
         return fut
 
-    def _release(self, fut: Future[RenderResult] | None) -> None:
+    def _release(self, fut: Future[RenderResult | _Failure] | None) -> None:
         with self._lock:
             self._admitted -= 1
             self.metrics.render_queue.set(self._admitted)
         if fut is not None and not fut.cancelled() and fut.exception() is None:
-            self.metrics.frames_rendered.inc(fut.result().frames)
+            result = fut.result()
+            if isinstance(result, RenderResult):
+                self.metrics.frames_rendered.inc(result.frames)
 
     def restart(self) -> None:
         old = self._executor
@@ -701,17 +743,19 @@ class LipsyncService:
         ]
         return Boundaries(p.speaker, p.system, phones)
 
-    def _render_args(self, req: RenderRequest) -> tuple[Prepared, int, float]:
+    def _render_args(self, req: RenderRequest) -> tuple[Prepared, int, int]:
+        from .render import validate_options  # no GL is loaded by this import
+
         s = self.settings
         size = s.default_size if req.size is None else req.size
-        fps = s.default_fps if req.fps is None else float(req.fps)
-        errors = []
-        if not (isinstance(size, int) and s.min_size <= size <= s.max_size):
-            errors.append(FieldError("size", f"must be an integer in [{s.min_size}, {s.max_size}] pixels"))
-        if not (math.isfinite(fps) and s.min_fps <= fps <= s.max_fps):
-            errors.append(FieldError("fps", f"must lie in [{s.min_fps}, {s.max_fps}]"))
-        if errors:
-            raise InvalidInput("render options out of range", errors)
+        fps: float = s.default_fps if req.fps is None else req.fps
+        if isinstance(size, int) and not s.min_size <= size <= s.max_size:
+            raise InvalidInput(
+                "render size out of range",
+                [FieldError("size", f"must be in [{s.min_size}, {s.max_size}] pixels")],
+            )
+        opts = {"framing": s.framing, "background": s.background}
+        validate_options(size=size, fps=fps, **{k: v for k, v in opts.items() if v is not None})
         p = self.prepare(req)
         if req.audio is not None:
             check_wav(req.audio)
@@ -720,15 +764,23 @@ class LipsyncService:
                 f"speaker {p.speaker!r} has no shape and appearance model to render with",
                 [FieldError("speaker", "cannot be rendered")],
             )
-        return p, size, fps
+        return p, int(size), int(fps)
 
-    def submit_render(self, req: RenderRequest) -> Future[RenderResult]:
-        """Validate, synthesize here (cheap), render in the pool; ``Overloaded`` when it is full."""
+    def submit_render(self, req: RenderRequest) -> Future[RenderResult | _Failure]:
+        """Validate and synthesize here (a few ms), render in the pool; :class:`Overloaded` at once
+        when the pool and its queue are full."""
         if self.draining:
             raise Unavailable("the server is shutting down")
         p, size, fps = self._render_args(req)
         syn = self._synthesize(p)
-        return self.pool.submit(p.speaker, syn, size, fps, req.audio)
+        frames = _Frames(np.asarray(syn.frames, dtype=np.float64), float(syn.frame_rate))
+        return self.pool.submit(p.speaker, frames, size, fps, req.audio)
+
+    @staticmethod
+    def _unwrap(result: RenderResult | _Failure) -> RenderResult:
+        if isinstance(result, _Failure):
+            raise result.error()
+        return result
 
     def render(self, req: RenderRequest, timeout: float | None = None) -> RenderResult:
         fut = self.submit_render(req)
@@ -736,7 +788,7 @@ class LipsyncService:
             self.settings.render_timeout if timeout is None else min(timeout, self.settings.render_timeout)
         )
         try:
-            return fut.result(timeout=limit)
+            return self._unwrap(fut.result(timeout=limit))
         except TimeoutError:
             fut.cancel()
             raise DeadlineExceeded(f"the render took longer than {limit:.1f} s") from None
@@ -751,7 +803,7 @@ class LipsyncService:
         fut = await loop.run_in_executor(executor, self.submit_render, req)
         limit = self.settings.render_timeout
         try:
-            return await asyncio.wait_for(asyncio.wrap_future(fut), limit)
+            return self._unwrap(await asyncio.wait_for(asyncio.wrap_future(fut), limit))
         except (TimeoutError, asyncio.TimeoutError):
             fut.cancel()
             raise DeadlineExceeded(f"the render took longer than {limit:.1f} s") from None

@@ -13,7 +13,7 @@ import hmac
 import json
 import logging
 import time
-from collections.abc import Awaitable, Callable
+from collections.abc import Awaitable, Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any, TypeVar
 
@@ -76,7 +76,7 @@ def _http_problem(
     return JSONResponse(body, status_code=status, media_type=PROBLEM)
 
 
-def validation_error(errors: list[dict[str, Any]], prefix: str = "") -> InvalidInput:
+def validation_error(errors: Sequence[Any], prefix: str = "") -> InvalidInput:
     """Pydantic/FastAPI validation errors as :class:`InvalidInput` (one FieldError per fault)."""
     out = []
     for e in errors:

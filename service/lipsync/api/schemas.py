@@ -9,6 +9,11 @@ from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag
 
 from .. import core
 
+
+def _examples(examples: list[Any]) -> dict[str, Any]:
+    return {"examples": examples}
+
+
 System = Literal["phmm", "hmm", "conc", "tda"]
 LabelFormat = Literal["htk", "hts", "mbrola", "textgrid", "festival", "espeak"]
 
@@ -23,7 +28,7 @@ _HTK_EXAMPLE = "0 2200000 pau\n2200000 2570000 dh\n2570000 3300000 ah\n3300000 5
 
 class TimedPhone(BaseModel):
     model_config = ConfigDict(
-        extra="forbid", json_schema_extra={"examples": [{"phone": "dh", "start": 0.22, "end": 0.257}]}
+        extra="forbid", json_schema_extra=_examples([{"phone": "dh", "start": 0.22, "end": 0.257}])
     )
     phone: str = Field(description="symbol in the request's phone set")
     start: float = Field(description="seconds from the start of the audio")
@@ -32,7 +37,7 @@ class TimedPhone(BaseModel):
 
 class DurationPhone(BaseModel):
     model_config = ConfigDict(
-        extra="forbid", json_schema_extra={"examples": [{"phone": "dh", "duration": 0.037}]}
+        extra="forbid", json_schema_extra=_examples([{"phone": "dh", "duration": 0.037}])
     )
     phone: str
     duration: float = Field(description="seconds; phones given this way follow each other from 0")
@@ -40,7 +45,7 @@ class DurationPhone(BaseModel):
 
 class Labels(BaseModel):
     model_config = ConfigDict(
-        extra="forbid", json_schema_extra={"examples": [{"format": "htk", "text": _HTK_EXAMPLE}]}
+        extra="forbid", json_schema_extra=_examples([{"format": "htk", "text": _HTK_EXAMPLE}])
     )
     format: LabelFormat = Field(
         description="htk (100 ns units), hts (full-context), mbrola (.pho), textgrid "
@@ -99,12 +104,12 @@ class UtteranceIn(BaseModel):
 class TrajectoryIn(UtteranceIn):
     model_config = ConfigDict(
         extra="forbid",
-        json_schema_extra={
-            "examples": [
+        json_schema_extra=_examples(
+            [
                 {"speaker": "jd3", "system": "phmm", "phones": _PHONES_EXAMPLE},
                 {"labels": {"format": "htk", "text": _HTK_EXAMPLE}, "frame_rate": 100.0},
             ]
-        },
+        ),
     )
 
     def to_domain(self) -> core.TrajectoryRequest:
@@ -113,7 +118,7 @@ class TrajectoryIn(UtteranceIn):
 
 class BoundaryIn(UtteranceIn):
     model_config = ConfigDict(
-        extra="forbid", json_schema_extra={"examples": [{"speaker": "jd3", "phones": _PHONES_EXAMPLE}]}
+        extra="forbid", json_schema_extra=_examples([{"speaker": "jd3", "phones": _PHONES_EXAMPLE}])
     )
 
     def to_domain(self) -> core.BoundaryRequest:
@@ -123,12 +128,10 @@ class BoundaryIn(UtteranceIn):
 class RenderIn(UtteranceIn):
     model_config = ConfigDict(
         extra="forbid",
-        json_schema_extra={
-            "examples": [{"speaker": "jd3", "phones": _PHONES_EXAMPLE, "size": 512, "fps": 25}]
-        },
+        json_schema_extra=_examples([{"speaker": "jd3", "phones": _PHONES_EXAMPLE, "size": 512, "fps": 25}]),
     )
     size: int | None = Field(None, description="frame width and height in pixels (256-1080, default 512)")
-    fps: float | None = Field(None, description="video frame rate (default 25)")
+    fps: float | None = Field(None, description="video frame rate: 25, 30, 50 or 60 (default 25)")
     audio: str | None = Field(None, description="base64 of a PCM WAV file to mux")
 
     def to_domain(self, audio: bytes | None = None) -> core.RenderRequest:
@@ -139,8 +142,8 @@ class RenderIn(UtteranceIn):
 
 class TrajectoryOut(BaseModel):
     model_config = ConfigDict(
-        json_schema_extra={
-            "examples": [
+        json_schema_extra=_examples(
+            [
                 {
                     "speaker": "jd3",
                     "system": "phmm",
@@ -150,7 +153,7 @@ class TrajectoryOut(BaseModel):
                     "frames": [[0.1, -0.2, 0.0], [0.12, -0.18, 0.01]],
                 }
             ]
-        }
+        )
     )
     speaker: str
     system: str
@@ -171,8 +174,8 @@ class PhoneBoundaryOut(BaseModel):
 
 class BoundariesOut(BaseModel):
     model_config = ConfigDict(
-        json_schema_extra={
-            "examples": [
+        json_schema_extra=_examples(
+            [
                 {
                     "speaker": "jd3",
                     "system": "phmm",
@@ -188,17 +191,30 @@ class BoundariesOut(BaseModel):
                     ],
                 }
             ]
-        }
+        )
     )
     speaker: str
     system: str
     phones: list[PhoneBoundaryOut]
 
 
+_SPEAKER_EXAMPLE = {
+    "id": "jd3",
+    "name": "jd3",
+    "frame_rate": 50.0,
+    "parameters": ["jaw", "lips1"],
+    "units": ["mm", "mm"],
+    "phone_set": "arpabet",
+    "systems": ["phmm", "hmm", "conc", "tda"],
+    "can_render": True,
+    "report": {"rmse": 0.8, "correlation": 0.87},
+}
+
+
 class SpeakerOut(BaseModel):
     model_config = ConfigDict(
-        json_schema_extra={
-            "examples": [
+        json_schema_extra=_examples(
+            [
                 {
                     "id": "jd3",
                     "name": "jd3",
@@ -211,7 +227,7 @@ class SpeakerOut(BaseModel):
                     "report": {"rmse": 0.8, "correlation": 0.87},
                 }
             ]
-        }
+        )
     )
     id: str
     name: str
@@ -240,11 +256,7 @@ class SpeakerOut(BaseModel):
 
 class SpeakersOut(BaseModel):
     model_config = ConfigDict(
-        json_schema_extra={
-            "examples": [
-                {"default": "jd3", "speakers": [SpeakerOut.model_config["json_schema_extra"]["examples"][0]]}
-            ]
-        }
+        json_schema_extra=_examples([{"default": "jd3", "speakers": [_SPEAKER_EXAMPLE]}])
     )  # type: ignore[index]
     default: str
     speakers: list[SpeakerOut]
@@ -260,8 +272,8 @@ class Problem(BaseModel):
     """RFC 7807 problem details."""
 
     model_config = ConfigDict(
-        json_schema_extra={
-            "examples": [
+        json_schema_extra=_examples(
+            [
                 {
                     "type": "https://lipsync.dev/problems/unknown-phone",
                     "title": "Unknown phone symbol",
@@ -270,7 +282,7 @@ class Problem(BaseModel):
                     "errors": [{"field": "phones/1/phone", "reason": "unknown symbol 'xx'"}],
                 }
             ]
-        }
+        )
     )
     type: str
     title: str
@@ -280,14 +292,14 @@ class Problem(BaseModel):
 
 
 class Health(BaseModel):
-    model_config = ConfigDict(json_schema_extra={"examples": [{"status": "ok"}]})
+    model_config = ConfigDict(json_schema_extra=_examples([{"status": "ok"}]))
     status: str
 
 
 class Ready(BaseModel):
     model_config = ConfigDict(
         extra="allow",
-        json_schema_extra={"examples": [{"ready": True, "speakers": ["jd3"], "renderer": "ready"}]},
+        json_schema_extra=_examples([{"ready": True, "speakers": ["jd3"], "renderer": "ready"}]),
     )
     ready: bool
     speakers: list[str]

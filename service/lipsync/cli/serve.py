@@ -47,7 +47,7 @@ def serve(
     from ..errors import LipsyncError
     from ..settings import Settings
 
-    given = {
+    given: dict[str, Any] = {
         "models": models,
         "speaker": speaker,
         "host": host,
