@@ -1,1 +1,127 @@
-"""render package."""
+"""Headless rendering of a clone's face and MP4 encoding.
+
+``Renderer(size, framing, background)`` owns one GL context (pyrender over OSMesa or EGL, see
+:mod:`lipsync.render.gl`); :func:`render_mp4` turns a synthesis (trajectories (T, K) at the clone's
+frame rate) into an H.264 MP4, with the caller's WAV as AAC. Importing this package loads no GL:
+pyrender is imported when the first renderer draws.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+
+from .encode import (
+    DEFAULT_PRESET,
+    AudioSource,
+    MediaInfo,
+    check_wav,
+    finish,
+    open_writer,
+    probe,
+    temp_target,
+    wav_bytes,
+)
+from .gl import Renderer
+from .options import (
+    DEFAULT_BACKGROUND,
+    DEFAULT_SIZE,
+    FPS_CHOICES,
+    MAX_SIZE,
+    MIN_SIZE,
+    RenderOptions,
+    frame_count,
+    resample,
+    validate_options,
+)
+
+__all__ = [
+    "DEFAULT_BACKGROUND", "DEFAULT_SIZE", "FPS_CHOICES", "MAX_SIZE", "MIN_SIZE", "MediaInfo", "RenderOptions",
+    "RenderResult", "Renderer", "check_wav", "frame_count", "probe", "render_mp4", "resample",
+    "shared_renderer", "validate_options", "warm_up", "wav_bytes",
+]
+
+_shared: Renderer | None = None
+_shared_lock = threading.Lock()
+
+
+def shared_renderer() -> Renderer:
+    """The process's renderer (created on first use, reused by every later request)."""
+    global _shared
+    with _shared_lock:
+        if _shared is None or _shared._closed:
+            _shared = Renderer()
+        return _shared
+
+
+def warm_up(size: int = DEFAULT_SIZE, framing: str = "face",
+            background: tuple[int, int, int] = DEFAULT_BACKGROUND) -> None:
+    """Create this process's renderer and its GL context ahead of the first request (called by
+    the service's render workers once they are spawned)."""
+    r = shared_renderer()
+    r.configure(size=size, framing=framing, background=tuple(background))  # type: ignore[arg-type]
+    r.warm_up()
+
+
+@dataclass(frozen=True)
+class RenderResult:
+    """``frames`` written at ``fps``; ``duration`` = frames / fps (s); ``seconds`` wall time spent."""
+
+    path: Path | None
+    frames: int
+    fps: int
+    size: int
+    duration: float
+    audio: bool
+    seconds: float
+
+
+def render_mp4(clone: Any, synthesis: Any, out: str | os.PathLike[str] | IO[bytes], *,
+               size: int = DEFAULT_SIZE,
+               fps: int = 50, framing: str = "face", background: tuple[int, int, int] = DEFAULT_BACKGROUND,
+               audio_wav: AudioSource | None = None, renderer: Renderer | None = None,
+               preset: str = DEFAULT_PRESET, crf: int = 20) -> RenderResult:
+    """Render ``synthesis`` (``frames`` (T, K) at ``frame_rate`` Hz) of ``clone`` to an MP4 at
+    ``out`` (a path, written to a temporary sibling and renamed, or a binary file object).
+
+    The video has ``round(T / frame_rate * fps)`` frames (trajectories linearly resampled), so its
+    duration equals the labels' within one frame. ``audio_wav`` (path, bytes or file; PCM WAV within
+    :data:`lipsync.render.encode.AUDIO_TOLERANCE` s of that duration, else
+    :class:`lipsync.errors.BadAudio`) is muxed as AAC, padded/trimmed to the video; both start at 0.
+    Bad options raise :class:`lipsync.errors.InvalidInput` naming the field. ``preset`` and ``crf``
+    are x264's speed/size trade-off and quality (see docs/rendering.md for measured figures)."""
+    t0 = time.perf_counter()
+    opts = validate_options(size=size, fps=fps, framing=framing, background=background)
+    frames = np.asarray(synthesis.frames, np.float64)
+    rate = float(synthesis.frame_rate)
+    n = frame_count(len(frames), rate, opts.fps)
+    work = Path(tempfile.mkdtemp(prefix="lipsync-render-"))
+    try:
+        audio = None if audio_wav is None else check_wav(audio_wav, len(frames) / rate, work)
+        params = resample(frames, rate, opts.fps, n)
+        r = renderer or shared_renderer()
+        r.configure(size=opts.size, framing=opts.framing, background=opts.background)
+        tmp, final = temp_target(out)
+        try:
+            writer = open_writer(tmp, opts.size, opts.fps, n, audio, preset=preset, crf=crf)
+            try:
+                for frame in r.frames(clone, params):
+                    writer.send(frame)
+            finally:
+                writer.close()
+            finish(tmp, final, out)
+        except BaseException:
+            tmp.unlink(missing_ok=True)
+            raise
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    return RenderResult(path=final, frames=n, fps=opts.fps, size=opts.size, duration=n / opts.fps,
+                        audio=audio is not None, seconds=time.perf_counter() - t0)

@@ -1,0 +1,289 @@
+"""Shape-free textures and their visibility-weighted linear regression on articulatory parameters.
+
+Bailly et al. (2009), section 5: target images (one per allophone) are warped to the neutral shape
+("shape-free images", Cootes, Edwards & Taylor 2001 [32]); then "a linear regression of the RGB
+values of all visible pixels of our shape-free images by the values of articulatory parameters";
+"all pixels belonging to a triangle of the facial mesh that is not visible or does not face the
+camera are discarded". The model is, per texel ``x`` and channel,
+
+    T(x; p) = M(x) + sum_k (p_k - c_k) C_k(x)                                   (section 5)
+
+fitted by weighted least squares, texel by texel:
+``argmin_beta sum_n w_n(x) (y_n(x) - [1, p_n - c] beta)^2 + lambda * n(x) * sum_k s_k^2 beta_k^2``
+with ``w_n(x)`` in {0, 1} the visibility of the texel's triangle in image ``n``, ``c`` the training
+mean of the parameters and ``s_k`` their standard deviations (a light ridge, so texels seen in few
+images stay stable).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy import ndimage
+
+from .camera import Camera
+from .mouth import MouthGeometry
+from .raster import Raster, bilinear, rasterize, signed_areas
+
+#: Triangles seen at a grazing angle (cosine below this) are discarded as well: their texels are
+#: smeared over too few image pixels.
+MIN_COSINE = 0.2
+#: Fraction of a triangle's footprint that must win the z-buffer for it to count as fully visible.
+MIN_VISIBLE = 0.9
+RIDGE = 1e-3
+
+
+class ShapeFree:
+    """The piecewise-affine warp from an image of the deformed mesh to the shape-free texture.
+
+    Each texel of the ``size`` x ``size`` texture belongs to one mesh triangle of the uv layout and
+    has fixed barycentric coordinates in it (texel row 0 is ``v = 1``, the image convention pyrender
+    uploads); the affine map of that triangle sends it to the image (Cootes et al. 2001, piecewise
+    affine warping). ``uv`` (V, 2) in [0, 1] with ``v`` up; ``triangles`` (F, 3)."""
+
+    def __init__(self, uv: np.ndarray, triangles: np.ndarray, size: int) -> None:
+        self.size = int(size)
+        self.triangles = np.asarray(triangles, np.int64)
+        px = np.stack([uv[:, 0] * size, (1.0 - uv[:, 1]) * size], axis=1)
+        self.atlas: Raster = rasterize(px, self.triangles, (size, size))
+        self.mask = self.atlas.mask
+        self._tri = self.atlas.tri[self.mask]
+        self._bary = self.atlas.bary[self.mask].astype(np.float64)
+
+    def warp(self, image: np.ndarray, image_points: np.ndarray) -> np.ndarray:
+        """Shape-free texture (S, S, 3) float32 from ``image`` (H, W, 3) in which the mesh vertices
+        lie at ``image_points`` (V, 2) (pixels, x right, y down). Texels outside the layout are 0."""
+        corners = image_points[self.triangles[self._tri]]  # (P, 3, 2)
+        src = np.einsum("pk,pkd->pd", self._bary, corners)
+        out = np.zeros((self.size, self.size, image.shape[2]), np.float32)
+        out[self.mask] = bilinear(image, src[:, 0], src[:, 1])
+        return out
+
+    def texel_weights(self, triangle_weights: np.ndarray) -> np.ndarray:
+        """(S, S) float32 texel weights from per-triangle weights (F,)."""
+        out = np.zeros((self.size, self.size), np.float32)
+        out[self.mask] = triangle_weights[self._tri]
+        return out
+
+
+def triangle_visibility(vertices: np.ndarray, triangles: np.ndarray, camera: Camera,
+                        raster: Raster | None = None) -> tuple[np.ndarray, Raster]:
+    """Per-triangle weights (F,) in {0, 1} for an image of ``vertices`` (V, 3) taken by ``camera``:
+    1 when the triangle faces the camera (cosine >= :data:`MIN_COSINE`) and at least
+    :data:`MIN_VISIBLE` of its footprint wins the z-buffer (section 5, Figure 10: triangles "not fully
+    visible from the front camera are not considered"). Also returns the z-buffer raster."""
+    px, depth = camera.project(vertices)
+    if raster is None:
+        raster = rasterize(px, triangles, (camera.size, camera.size), depth=depth)
+    v0, v1, v2 = (vertices[triangles[:, k]] for k in range(3))
+    n = np.cross(v1 - v0, v2 - v0)
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    cos = np.einsum("fd,fd->f", n, camera.view_dirs((v0 + v1 + v2) / 3.0))
+    # On a y-down image, triangles counter-clockwise from the front have negative signed area.
+    facing = (signed_areas(px, triangles) < 0) & (cos >= MIN_COSINE)
+    full = np.where(raster.covered > 0, raster.won >= MIN_VISIBLE * raster.covered, True)
+    return (facing & full).astype(np.float32), raster
+
+
+class RegressionAccumulator:
+    """Streaming normal equations of the weighted per-texel regression (module docstring).
+
+    ``add(texture (S, S, 3), weight (S, S), params (K,))`` one training image at a time (so the N
+    shape-free images are never all in memory); ``solve(center (K,), scale (K,))`` gives
+    ``(mean (S, S, 3), coefficients (K, S, S, 3), seen (S, S))``."""
+
+    def __init__(self, size: int, k: int) -> None:
+        self.size, self.k = size, k
+        p = size * size
+        self._a = np.zeros((p, (k + 1) * (k + 2) // 2), np.float64)
+        self._b = np.zeros((p, k + 1, 3), np.float64)
+        self._iu = np.triu_indices(k + 1)
+        self._params: list[np.ndarray] = []
+        self.center: np.ndarray | None = None
+
+    def set_center(self, center: np.ndarray) -> None:
+        """Centre the regressors (must be called before the first ``add``)."""
+        self.center = np.asarray(center, np.float64)
+
+    def add(self, texture: np.ndarray, weight: np.ndarray, params: np.ndarray) -> None:
+        if self.center is None:
+            raise ValueError("set_center() first")
+        x = np.concatenate([[1.0], np.asarray(params, np.float64) - self.center])
+        w = weight.reshape(-1).astype(np.float64)
+        idx = np.flatnonzero(w > 0)
+        self._a[idx] += w[idx, None] * np.outer(x, x)[self._iu][None, :]
+        y = texture.reshape(-1, 3)[idx].astype(np.float64)
+        self._b[idx] += (w[idx, None, None] * x[None, :, None]) * y[:, None, :]
+
+    def solve(self, scale: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        k1 = self.k + 1
+        a = np.zeros((self._a.shape[0], k1, k1))
+        a[:, self._iu[0], self._iu[1]] = self._a
+        a[:, self._iu[1], self._iu[0]] = self._a
+        n = a[:, 0, 0]
+        seen = n > 0
+        enough = n >= 2 * k1
+        ridge = np.zeros(k1)
+        ridge[1:] = RIDGE * np.asarray(scale, np.float64) ** 2
+        coef = np.zeros((self._a.shape[0], k1, 3))
+        sel = np.flatnonzero(enough)
+        if len(sel):
+            aa = a[sel] + n[sel, None, None] * np.diag(ridge)[None]
+            coef[sel] = np.linalg.solve(aa, self._b[sel])
+        few = np.flatnonzero(seen & ~enough)
+        coef[few, 0] = self._b[few, 0] / n[few, None]
+        s = self.size
+        mean = coef[:, 0].reshape(s, s, 3)
+        slopes = np.moveaxis(coef[:, 1:], 1, 0).reshape(self.k, s, s, 3)
+        return mean.astype(np.float32), slopes.astype(np.float32), seen.reshape(s, s)
+
+
+def fill_unseen(mean: np.ndarray, seen: np.ndarray) -> np.ndarray:
+    """Copy the nearest seen texel into unseen ones (mean (S, S, 3), seen (S, S)), so that texture
+    filtering near the layout's borders never blends in black."""
+    if seen.all() or not seen.any():
+        return mean
+    _, (ii, jj) = ndimage.distance_transform_edt(~seen, return_indices=True)
+    return mean[ii, jj]
+
+
+def psnr(reference: np.ndarray, estimate: np.ndarray, weight: np.ndarray) -> float:
+    """Weighted PSNR (dB, peak 255) between textures (..., S, S, 3) over weights (..., S, S)."""
+    err = (reference.astype(np.float64) - estimate.astype(np.float64)) ** 2
+    w = np.broadcast_to(weight[..., None], err.shape)
+    mse = float((err * w).sum() / max(w.sum(), 1e-12))
+    return float("inf") if mse == 0 else 10.0 * np.log10(255.0**2 / mse)
+
+
+@dataclass
+class AppearanceModel:
+    """Texture model ``T(p) = mean + sum_k (p_k - center_k) coefficients_k`` (module docstring).
+
+    ``parameters`` (K names); ``mean`` (S, S, 3) float32 in [0, 255]; ``coefficients`` (K, S, S, 3)
+    float32 (levels per parameter unit); ``center`` (K,) and ``scale`` (K,) the training mean and
+    standard deviation of the parameters; ``mouth`` the layered inner mouth; ``report`` figures
+    (PSNR...). Texel row 0 is ``v = 1`` of the shape model's uv. In the bundle the mean is uint8 and
+    the coefficients int8 with one scale per parameter (the quantisation error is in the report)."""
+
+    parameters: list[str]
+    mean: np.ndarray
+    coefficients: np.ndarray
+    center: np.ndarray
+    scale: np.ndarray
+    mouth: MouthGeometry
+    report: dict[str, Any] = field(default_factory=dict)
+    _patch: tuple[int, int, int, int] | None = field(default=None, init=False, repr=False)
+    _patch_mean: np.ndarray | None = field(default=None, init=False, repr=False)
+    _patch_coef: np.ndarray | None = field(default=None, init=False, repr=False)
+
+    @property
+    def size(self) -> int:
+        return int(self.mean.shape[0])
+
+    def reach(self) -> np.ndarray:
+        """(S, S) float32: the largest colour change (levels, any channel) each texel can show within
+        three standard deviations of every parameter: ``3 sum_k s_k max_c |C_k(x, c)|``."""
+        return 3.0 * np.tensordot(np.abs(self.scale), np.abs(self.coefficients).max(axis=-1), axes=1)
+
+    def prune(self, threshold: float, sigma: float = 2.0) -> None:
+        """Zero the coefficients of texels whose :meth:`reach`, averaged over a Gaussian of ``sigma``
+        texels, is below ``threshold`` levels: there the regression fits sensor noise (spatially
+        incoherent, so the average removes it) rather than articulation (coherent). A hard-threshold
+        shrinkage; a static texel also costs nothing per frame."""
+        smooth = ndimage.gaussian_filter(self.reach(), sigma)
+        self.coefficients[:, smooth < threshold] = 0.0
+        self._patch = self._patch_mean = self._patch_coef = None
+
+    def texture_float(self, params: np.ndarray) -> np.ndarray:
+        """(S, S, 3) float32 texture for ``params`` (K,), unclipped."""
+        d = np.asarray(params, np.float32) - self.center.astype(np.float32)
+        return self.mean + np.tensordot(d, self.coefficients, axes=1)
+
+    def texture(self, params: np.ndarray) -> np.ndarray:
+        """(S, S, 3) uint8 texture for ``params`` (K,)."""
+        return np.clip(self.texture_float(params) + 0.5, 0, 255).astype(np.uint8)
+
+    def static_texture(self) -> np.ndarray:
+        """(S, S, 3) uint8: the texture at the training mean."""
+        return np.clip(self.mean + 0.5, 0, 255).astype(np.uint8)
+
+    def patch_box(self, threshold: float = 0.5) -> tuple[int, int, int, int]:
+        """(row0, row1, col0, col1): the smallest box holding every texel whose colour can change by
+        more than ``threshold`` levels within three standard deviations of the parameters; outside
+        it the texture is :meth:`static_texture`. Lets the renderer update only that part."""
+        if self._patch is None:
+            reach = self.reach()
+            rows = np.flatnonzero((reach > threshold).any(axis=1))
+            cols = np.flatnonzero((reach > threshold).any(axis=0))
+            if len(rows) == 0:
+                self._patch = (0, 0, 0, 0)
+            else:
+                self._patch = (int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1)
+        return self._patch
+
+    def texture_patch(self, params: np.ndarray) -> np.ndarray:
+        """(r1-r0, c1-c0, 3) uint8 C-contiguous: the texture inside :meth:`patch_box` for
+        ``params`` (K,). One BLAS matrix-vector product over the box."""
+        r0, r1, c0, c1 = self.patch_box()
+        if self._patch_coef is None:
+            self._patch_mean = np.ascontiguousarray(self.mean[r0:r1, c0:c1], np.float32).reshape(-1) + 0.5
+            self._patch_coef = np.ascontiguousarray(self.coefficients[:, r0:r1, c0:c1], np.float32).reshape(
+                len(self.parameters), -1)
+        assert self._patch_mean is not None
+        d = np.asarray(params, np.float32) - self.center.astype(np.float32)
+        flat = self._patch_mean + d @ self._patch_coef
+        np.clip(flat, 0, 255, out=flat)
+        return flat.astype(np.uint8).reshape(r1 - r0, c1 - c0, 3)
+
+    # -- bundle ---------------------------------------------------------------------------------
+    def to_bundle(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+        """(manifest section, arrays) for :mod:`lipsync.bundle` (see :mod:`lipsync.clone`)."""
+        peak = np.abs(self.coefficients).reshape(len(self.parameters), -1).max(axis=1)
+        qscale = np.where(peak > 0, peak / 127.0, 1.0).astype(np.float32)
+        q = np.clip(np.round(self.coefficients / qscale[:, None, None, None]), -127, 127).astype(np.int8)
+        arrays: dict[str, np.ndarray] = {
+            "mean": np.clip(np.round(self.mean), 0, 255).astype(np.uint8),
+            "coefficients": q,
+            "coefficient_scale": qscale,
+            "center": self.center.astype(np.float32),
+            "scale": self.scale.astype(np.float32),
+            **self.mouth.arrays(),
+        }
+        section = {"parameters": list(self.parameters), "texture_size": self.size,
+                   "storage": "mean uint8; coefficients int8 x coefficient_scale (K,)",
+                   "report": self.report}
+        return section, arrays
+
+    @classmethod
+    def from_bundle(cls, section: dict[str, Any], arrays: dict[str, np.ndarray]) -> AppearanceModel:
+        params = [str(p) for p in section["parameters"]]
+        q = arrays["coefficients"]
+        k = len(params)
+        if q.ndim != 4 or q.shape[0] != k or q.shape[-1] != 3:
+            raise ValueError(f"appearance coefficients have shape {q.shape}, expected ({k}, S, S, 3)")
+        if arrays["mean"].shape != q.shape[1:]:
+            raise ValueError(f"appearance mean {arrays['mean'].shape} does not match coefficients {q.shape}")
+        coef = q.astype(np.float32) * arrays["coefficient_scale"].astype(np.float32)[:, None, None, None]
+        return cls(parameters=params, mean=arrays["mean"].astype(np.float32), coefficients=coef,
+                   center=arrays["center"].astype(np.float32), scale=arrays["scale"].astype(np.float32),
+                   mouth=MouthGeometry.from_arrays(arrays), report=dict(section.get("report", {})))
+
+
+def fit_appearance(parameters: Sequence[str], samples: Sequence[tuple[np.ndarray, np.ndarray]],
+                   params: np.ndarray, mouth: MouthGeometry) -> AppearanceModel:
+    """Fit the model from shape-free ``samples`` [(texture (S, S, 3), weight (S, S))] and their
+    parameters (N, K). For a streaming fit use :class:`RegressionAccumulator` directly."""
+    params = np.asarray(params, np.float64)
+    size = samples[0][0].shape[0]
+    acc = RegressionAccumulator(size, params.shape[1])
+    acc.set_center(params.mean(axis=0))
+    for (tex, w), p in zip(samples, params, strict=True):
+        acc.add(tex, w, p)
+    scale = params.std(axis=0) + 1e-9
+    mean, coef, seen = acc.solve(scale)
+    assert acc.center is not None
+    return AppearanceModel(parameters=list(parameters), mean=fill_unseen(mean, seen), coefficients=coef,
+                           center=acc.center.astype(np.float32), scale=scale.astype(np.float32), mouth=mouth)

@@ -1,0 +1,381 @@
+"""Headless GL rendering of a clone's face with pyrender (OSMesa or EGL), unlit.
+
+The appearance model's texture already carries the lighting (section 5 of Bailly et al. 2009: the
+texture *is* the appearance), so the face is drawn with ``RenderFlags.FLAT``: colour = texture,
+and the inner-mouth layers with their baked vertex colours.
+
+Workarounds for pyrender 0.1.45 on these machines (measured in /work/shared/notes/rendering.md):
+
+- numpy 2 removed ``np.infty``, which pyrender uses for scene bounds: we alias it to ``np.inf``
+  before importing pyrender (the alias is the same float; nothing else in numpy changes).
+- pyrender keys its shader cache on ``OpenGL.contextdata.getContext()``, which under OSMesa is a new
+  object at every call: a program is compiled (and leaked) every frame. Our cache drops the context
+  from the key, which is sound because each pyrender ``Renderer`` (and so each cache) lives in one
+  context only.
+- frames are read straight from the OSMesa buffer with ``OSMESA_Y_UP = 0`` (top row first, no flip,
+  no depth read-back); under EGL we read RGBA only and flip. Frames leave as fresh C-contiguous
+  (S, S, 4) uint8 RGBA arrays, which ffmpeg takes as ``rgba`` without conversion.
+- all GL calls run on one dedicated thread per :class:`Renderer`: a context must not be used from
+  two threads (EGL fails with ``EGL_BAD_ACCESS``), while service requests arrive on many.
+- vertex buffers are rewritten in place (``glBufferSubData``) and only the part of the texture that
+  the articulation changes is re-uploaded (``glTexSubImage2D``), so a frame costs one draw.
+
+Do not fork a process after it has created a :class:`Renderer` (the child hangs at its first
+texture upload): create renderers inside worker processes.
+"""
+
+from __future__ import annotations
+
+import os
+import queue
+import threading
+from collections.abc import Generator
+from concurrent.futures import ThreadPoolExecutor
+from typing import Any
+
+import numpy as np
+
+from ..appearance.camera import framing_camera
+from ..errors import FieldError, InvalidInput
+from .options import DEFAULT_BACKGROUND, DEFAULT_SIZE, RenderOptions, validate_options
+
+_SENTINEL = object()
+
+
+def import_pyrender() -> Any:
+    """Import pyrender headlessly (see the module docstring for why each step)."""
+    # Must be decided before anything imports OpenGL; osmesa is the faster of the two here.
+    os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
+    if "infty" not in np.__dict__:
+        # pyrender 0.1.45 still uses np.infty, removed in numpy 2.0; np.inf is the same value.
+        setattr(np, "infty", np.inf)  # noqa: B010
+    import pyrender
+
+    return pyrender
+
+
+def platform_name() -> str:
+    return os.environ.get("PYOPENGL_PLATFORM", "osmesa")
+
+
+def _stable_cache(pyrender: Any) -> Any:
+    from pyrender.shader_program import ShaderProgramCache
+
+    class StableProgramCache(ShaderProgramCache):  # type: ignore[misc]
+        """pyrender's cache keyed without the (unstable under OSMesa) context object."""
+
+        _stable: dict[Any, Any]
+
+        def get_program(self, vertex_shader: str, fragment_shader: str, geometry_shader: str | None = None,
+                        defines: dict[str, Any] | None = None) -> Any:
+            key = (vertex_shader, fragment_shader, geometry_shader, tuple(sorted((defines or {}).items())))
+            prog = self._stable.get(key)
+            if prog is None:
+                prog = super().get_program(vertex_shader, fragment_shader, geometry_shader, defines)
+                self._stable[key] = prog
+            return prog
+
+        def clear(self) -> None:
+            super().clear()
+            self._stable = {}
+
+    cache = StableProgramCache()
+    cache._stable = {}
+    return cache
+
+
+class _CloneScene:
+    """GL-side state for one clone: scene, face and mouth primitives, texture, interleaved buffers."""
+
+    def __init__(self, pr: Any, clone: Any, options: RenderOptions) -> None:
+        from OpenGL import GL as gl
+
+        shape, app = clone.shape, clone.appearance
+        self.shape, self.app = shape, app
+        k = len(shape.parameters)
+        neutral = np.asarray(shape.reconstruct(np.zeros((1, k)))[0], np.float32)
+        self.n_face = len(neutral)
+        uv = np.asarray(shape.uv, np.float32)
+        tris = np.asarray(shape.triangles, np.int32)
+        sampler = pr.Sampler(magFilter=gl.GL_LINEAR, minFilter=gl.GL_LINEAR,
+                             wrapS=gl.GL_CLAMP_TO_EDGE, wrapT=gl.GL_CLAMP_TO_EDGE)
+        self.texture = pr.Texture(source=app.static_texture(), source_channels="RGB", sampler=sampler)
+        face_mat = pr.MetallicRoughnessMaterial(baseColorTexture=self.texture,
+                                                baseColorFactor=(1.0, 1.0, 1.0, 1.0),
+                                                doubleSided=False)
+        self.face = pr.Primitive(positions=neutral, texcoord_0=uv, indices=tris, material=face_mat)
+        mouth = app.mouth
+        mv = mouth.frame_vertices(neutral.astype(np.float64))
+        mouth_mat = pr.MetallicRoughnessMaterial(baseColorFactor=(1.0, 1.0, 1.0, 1.0), doubleSided=True)
+        self.mouth = pr.Primitive(positions=mv, color_0=mouth.colors, indices=mouth.triangles,
+                                  material=mouth_mat)
+        self.face_data = np.ascontiguousarray(np.hstack([neutral, uv]), np.float32)
+        self.mouth_data = np.ascontiguousarray(np.hstack([mv, mouth.colors]), np.float32)
+        self.scene = pr.Scene(bg_color=(0, 0, 0, 1.0), ambient_light=(0, 0, 0))
+        self.scene.add(pr.Mesh([self.face, self.mouth]))
+        self.camera = pr.PerspectiveCamera(yfov=1.0, znear=100.0, zfar=3000.0, aspectRatio=1.0)
+        self.cam_node = self.scene.add(self.camera)
+        self.box = app.patch_box()
+        self.tex_size = app.size
+        self.set_options(options)
+
+    def set_options(self, options: RenderOptions) -> None:
+        cam = framing_camera(options.framing, options.size)
+        self.camera.yfov = cam.yfov
+        self.camera.znear, self.camera.zfar = cam.znear, cam.zfar
+        self.scene.set_pose(self.cam_node, cam.pose())
+        self.scene.bg_color = np.array([*(c / 255.0 for c in options.background), 1.0])
+
+    def upload(self, face: np.ndarray, mouth: np.ndarray, params: np.ndarray) -> None:
+        """Write one frame's vertices (V, 3), (M, 3) and texture patch into the GL objects."""
+        from OpenGL import GL as gl
+
+        self.face_data[:, :3] = face
+        gl.glBindBuffer(gl.GL_ARRAY_BUFFER, self.face._buffers[0])
+        gl.glBufferSubData(gl.GL_ARRAY_BUFFER, 0, self.face_data.nbytes, self.face_data)
+        self.mouth_data[:, :3] = mouth
+        gl.glBindBuffer(gl.GL_ARRAY_BUFFER, self.mouth._buffers[0])
+        gl.glBufferSubData(gl.GL_ARRAY_BUFFER, 0, self.mouth_data.nbytes, self.mouth_data)
+        gl.glBindBuffer(gl.GL_ARRAY_BUFFER, 0)
+        r0, r1, c0, c1 = self.box
+        if r1 > r0 and c1 > c0:
+            # pyrender uploaded the texture bottom row first: rows r0..r1 are GL rows S-r1..S-r0.
+            patch = np.ascontiguousarray(self.app.texture_patch(params)[::-1])
+            gl.glBindTexture(gl.GL_TEXTURE_2D, self.texture._texid)
+            gl.glPixelStorei(gl.GL_UNPACK_ALIGNMENT, 1)
+            gl.glTexSubImage2D(gl.GL_TEXTURE_2D, 0, c0, self.tex_size - r1, c1 - c0, r1 - r0,
+                               gl.GL_RGB, gl.GL_UNSIGNED_BYTE, patch)
+            gl.glBindTexture(gl.GL_TEXTURE_2D, 0)
+
+
+class _GLState:
+    """The GL context and pyrender renderer; lives on (and is only touched from) the GL thread."""
+
+    def __init__(self, options: RenderOptions) -> None:
+        self.pr = import_pyrender()
+        self.platform = platform_name()
+        self.offscreen = self.pr.OffscreenRenderer(options.size, options.size)
+        self.renderer = self.offscreen._renderer
+        self.renderer._program_cache = _stable_cache(self.pr)
+        self.osmesa = not self.offscreen._platform.supports_framebuffers()
+        if not self.osmesa:
+            self.renderer._read_main_framebuffer = self._read_rgba
+        self.size = options.size
+        self.scenes: dict[int, tuple[Any, _CloneScene]] = {}
+        self._make_current()
+
+    def _make_current(self) -> None:
+        self.offscreen._platform.make_current()
+        if self.osmesa:
+            from OpenGL import osmesa
+
+            # Top row first in the buffer: no flip needed on read-back.
+            osmesa.OSMesaPixelStore(osmesa.OSMESA_Y_UP, 0)
+
+    def resize(self, size: int) -> None:
+        if size == self.size:
+            return
+        plat = self.offscreen._platform
+        if self.osmesa:
+            from OpenGL import arrays
+
+            # OSMesa can rebind the same context to a new buffer: shaders and textures survive.
+            plat._buffer = arrays.GLubyteArray.zeros((size, size, 4))
+        plat.viewport_width = plat.viewport_height = size
+        self.offscreen.viewport_width = self.offscreen.viewport_height = size
+        self.renderer.viewport_width = self.renderer.viewport_height = size
+        self.size = size
+        self._make_current()
+
+    def _read_rgba(self, scene: Any, flags: Any) -> np.ndarray:
+        from OpenGL import GL as gl
+
+        r = self.renderer
+        w, h = r._main_fb_dims
+        gl.glBindFramebuffer(gl.GL_READ_FRAMEBUFFER, r._main_fb_ms)
+        gl.glBindFramebuffer(gl.GL_DRAW_FRAMEBUFFER, r._main_fb)
+        gl.glBlitFramebuffer(0, 0, w, h, 0, 0, w, h, gl.GL_COLOR_BUFFER_BIT, gl.GL_LINEAR)
+        gl.glBindFramebuffer(gl.GL_READ_FRAMEBUFFER, r._main_fb)
+        buf = gl.glReadPixels(0, 0, w, h, gl.GL_RGBA, gl.GL_UNSIGNED_BYTE)
+        return np.ascontiguousarray(np.frombuffer(buf, np.uint8).reshape(h, w, 4)[::-1])
+
+    def scene_for(self, clone: Any, options: RenderOptions) -> _CloneScene:
+        key = id(clone)
+        hit = self.scenes.get(key)
+        if hit is not None and hit[0] is clone.appearance:
+            hit[1].set_options(options)
+            return hit[1]
+        for _, old in self.scenes.values():
+            for prim in (old.face, old.mouth):
+                prim._remove_from_context()
+            old.texture._remove_from_context()
+        self.scenes.clear()
+        cs = _CloneScene(self.pr, clone, options)
+        self.renderer._update_context(cs.scene, self.pr.RenderFlags.FLAT)
+        self.scenes[key] = (clone.appearance, cs)
+        return cs
+
+    def draw(self, cs: _CloneScene) -> np.ndarray:
+        from OpenGL import GL as gl
+
+        flags = self.pr.RenderFlags.FLAT
+        if self.osmesa:
+            self.renderer._forward_pass(cs.scene, flags)
+            gl.glFinish()
+            return np.array(self.offscreen._platform._buffer, dtype=np.uint8, copy=True)
+        out: np.ndarray = self.renderer._forward_pass(cs.scene, flags | self.pr.RenderFlags.OFFSCREEN)
+        return out
+
+    def close(self) -> None:
+        self.scenes.clear()
+        self.offscreen.delete()
+
+
+def _check_clone(clone: Any) -> None:
+    missing = [name for name in ("shape", "appearance") if getattr(clone, name, None) is None]
+    if missing:
+        raise InvalidInput(f"the clone has no {' or '.join(missing)} model, so it cannot be rendered",
+                           [FieldError(f"clone/{m}", "missing: rebuild it with `lipsync clone build`")
+                            for m in missing])
+    k = len(clone.shape.parameters)
+    if len(clone.appearance.parameters) != k:
+        raise InvalidInput("the clone's shape and appearance models have different parameters",
+                           [FieldError("clone/appearance", f"{clone.appearance.parameters} vs "
+                                                           f"{clone.shape.parameters}")])
+
+
+class Renderer:
+    """Draws a clone's face headlessly; owns one GL context, on its own thread.
+
+    ``Renderer(size=512, framing="face", background=(r, g, b))``; reuse one per process across
+    requests (GL objects of the last clone stay uploaded). :meth:`frames` yields (S, S, 4) uint8
+    RGBA frames for parameter vectors (N, K); :meth:`render` one (S, S, 3) RGB frame. Invalid options
+    raise :class:`lipsync.errors.InvalidInput`. Use as a context manager, or call :meth:`close`."""
+
+    def __init__(self, size: int = DEFAULT_SIZE, framing: str = "face",
+                 background: tuple[int, int, int] = DEFAULT_BACKGROUND) -> None:
+        self._options = validate_options(size=size, framing=framing, background=background)
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="lipsync-gl")
+        self._state: _GLState | None = None
+        self._lock = threading.Lock()
+        self._closed = False
+
+    @property
+    def options(self) -> RenderOptions:
+        return self._options
+
+    def configure(self, *, size: int | None = None, framing: str | None = None,
+                  background: tuple[int, int, int] | None = None) -> None:
+        """Change options for the next frames (same context)."""
+        o = self._options
+        self._options = validate_options(size=o.size if size is None else size, fps=o.fps,
+                                         framing=o.framing if framing is None else framing,
+                                         background=o.background if background is None else background)
+
+    def _gl(self) -> _GLState:
+        if self._state is None:
+            self._state = _GLState(self._options)
+        else:
+            self._state._make_current()
+        self._state.resize(self._options.size)
+        return self._state
+
+    def frames(self, clone: Any, params: np.ndarray, *, chunk: int = 32,
+               depth: int = 6) -> Generator[np.ndarray, None, None]:
+        """Yield one (S, S, 4) uint8 RGBA frame per row of ``params`` (N, K). The GL thread runs up
+        to ``depth`` frames ahead, so the caller (e.g. an encoder) works in parallel with it."""
+        if self._closed:
+            raise RuntimeError("the renderer is closed")
+        _check_clone(clone)
+        params = np.atleast_2d(np.asarray(params, np.float64))
+        k = len(clone.shape.parameters)
+        if params.shape[1] != k:
+            raise InvalidInput(f"trajectories have {params.shape[1]} parameters, the clone {k}",
+                               [FieldError("frames", f"expected (T, {k})")])
+        out: queue.Queue[Any] = queue.Queue(maxsize=depth)
+        cancel = threading.Event()
+        options = self._options
+
+        def put(item: Any) -> bool:
+            while not cancel.is_set():
+                try:
+                    out.put(item, timeout=0.1)
+                    return True
+                except queue.Full:
+                    continue
+            return False
+
+        def produce() -> None:
+            from threadpoolctl import threadpool_limits
+
+            try:
+                # One BLAS thread for the per-frame texture product: it is memory-bound, and a
+                # multi-threaded BLAS fighting llvmpipe's threads (and ffmpeg) for 2 cores was
+                # measured 10x slower. Note threadpool_limits is process-wide while it lasts.
+                with self._lock, threadpool_limits(limits=1, user_api="blas"):
+                    st = self._gl()
+                    cs = st.scene_for(clone, options)
+                    mouth = clone.appearance.mouth
+                    for start in range(0, len(params), chunk):
+                        p = params[start:start + chunk]
+                        face = np.asarray(clone.shape.reconstruct(p), np.float64)
+                        mv = mouth.frame_vertices(face)
+                        face32 = face.astype(np.float32)
+                        for j in range(len(p)):
+                            cs.upload(face32[j], mv[j], p[j])
+                            if not put(st.draw(cs)):
+                                return
+                put(_SENTINEL)
+            except BaseException as exc:  # handed to the consumer, which re-raises it
+                put(exc)
+
+        fut = self._pool.submit(produce)
+        try:
+            while True:
+                item = out.get()
+                if item is _SENTINEL:
+                    break
+                if isinstance(item, BaseException):
+                    raise item
+                yield item
+        finally:
+            cancel.set()
+            fut.result()
+
+    def warm_up(self) -> None:
+        """Create the GL context now (on the GL thread), so the first request does not pay for it."""
+        def init() -> None:
+            with self._lock:
+                self._gl()
+
+        self._pool.submit(init).result()
+
+    def render(self, clone: Any, params: np.ndarray) -> np.ndarray:
+        """One (S, S, 3) uint8 RGB frame for ``params`` (K,)."""
+        gen = self.frames(clone, np.asarray(params, np.float64)[None])
+        try:
+            frame = next(gen)
+        finally:
+            gen.close()
+        return np.ascontiguousarray(frame[..., :3])
+
+    def close(self) -> None:
+        """Free the GL context and stop the GL thread (idempotent)."""
+        if self._closed:
+            return
+        self._closed = True
+        if self._state is not None:
+            state = self._state
+            def shut() -> None:
+                state._make_current()
+                state.close()
+
+            self._pool.submit(shut).result()
+            self._state = None
+        self._pool.shutdown(wait=True)
+
+    def __enter__(self) -> Renderer:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -1,0 +1,79 @@
+"""Render options and their validation, and resampling of trajectories to the video frame rate."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..appearance.camera import FRAMINGS
+from ..errors import FieldError, InvalidInput
+
+MIN_SIZE, MAX_SIZE, DEFAULT_SIZE = 256, 1080, 512
+FPS_CHOICES = (25, 30, 50, 60)
+DEFAULT_BACKGROUND = (40, 44, 52)
+
+
+@dataclass(frozen=True)
+class RenderOptions:
+    """``size`` square frame side in px (even, 256..1080); ``fps`` one of :data:`FPS_CHOICES`;
+    ``framing`` a key of :data:`lipsync.appearance.FRAMINGS`; ``background`` RGB 0..255."""
+
+    size: int = DEFAULT_SIZE
+    fps: int = 50
+    framing: str = "face"
+    background: tuple[int, int, int] = DEFAULT_BACKGROUND
+
+
+def validate_options(size: object = DEFAULT_SIZE, fps: object = 50, framing: object = "face",
+                     background: object = DEFAULT_BACKGROUND) -> RenderOptions:
+    """Check every option, raising one :class:`InvalidInput` that names each bad field."""
+    errors: list[FieldError] = []
+    size_i, fps_i = DEFAULT_SIZE, 50
+    if isinstance(size, bool) or not isinstance(size, (int, np.integer)):
+        errors.append(FieldError("size", f"must be an integer number of pixels, got {size!r}"))
+    elif not MIN_SIZE <= int(size) <= MAX_SIZE:
+        errors.append(FieldError("size", f"{size} is outside {MIN_SIZE}..{MAX_SIZE} px"))
+    elif int(size) % 2:
+        errors.append(FieldError("size", f"{size} is odd: H.264 yuv420p needs even dimensions"))
+    else:
+        size_i = int(size)
+    if isinstance(fps, bool) or not isinstance(fps, (int, float, np.integer, np.floating)) \
+            or float(fps) not in FPS_CHOICES:
+        errors.append(FieldError("fps", f"{fps!r} is not one of {', '.join(map(str, FPS_CHOICES))}"))
+    else:
+        fps_i = int(float(fps))
+    if framing not in FRAMINGS:
+        errors.append(FieldError("framing", f"{framing!r} is not one of {', '.join(sorted(FRAMINGS))}"))
+    bg: tuple[int, int, int] = DEFAULT_BACKGROUND
+    if not isinstance(background, Sequence) or isinstance(background, str) or len(background) != 3 or not all(
+            isinstance(c, (int, np.integer)) and not isinstance(c, bool) and 0 <= int(c) <= 255
+            for c in background):
+        errors.append(FieldError("background", f"must be three integers 0..255 (r, g, b), "
+                                               f"got {background!r}"))
+    else:
+        bg = (int(background[0]), int(background[1]), int(background[2]))
+    if errors:
+        raise InvalidInput(f"{len(errors)} invalid render option(s)", errors)
+    return RenderOptions(size=size_i, fps=fps_i, framing=str(framing), background=bg)
+
+
+def frame_count(n_frames: int, frame_rate: float, fps: float) -> int:
+    """Video frames for ``n_frames`` trajectory frames at ``frame_rate`` Hz shown at ``fps``: the
+    same duration, rounded to a whole video frame (so within half a frame of the labels)."""
+    return int(round(n_frames / float(frame_rate) * fps))
+
+
+def resample(frames: np.ndarray, frame_rate: float, fps: float, n_out: int | None = None) -> np.ndarray:
+    """Linear interpolation of trajectories (T, K) at ``frame_rate`` Hz to (N, K) at ``fps``:
+    video frame ``i`` shows time ``i / fps`` (its start, as players do), frame ``t`` of the input
+    holds time ``t / frame_rate``; times past the last input frame hold it."""
+    frames = np.asarray(frames, np.float64)
+    if n_out is None:
+        n_out = frame_count(len(frames), frame_rate, fps)
+    if len(frames) == 0 or n_out == 0:
+        return np.zeros((n_out, frames.shape[1] if frames.ndim == 2 else 0))
+    src = np.arange(len(frames)) / float(frame_rate)
+    dst = np.arange(n_out) / float(fps)
+    return np.stack([np.interp(dst, src, frames[:, k]) for k in range(frames.shape[1])], axis=1)
