@@ -45,7 +45,11 @@ class TrainConfig:
     ``n_iterations``: at most this many phasing iterations; ``min_context_count``: samples needed for a
     context-dependent model (the paper: 10); ``min_phone_s``: shortest gestural phone (30 ms);
     ``max_shift_s``: how far forced alignment may move a boundary from the acoustic one;
-    ``tolerance_frames``: stop once the training boundaries move less than this on average."""
+    ``tolerance_frames``: stop once the training boundaries move less than this on average;
+    ``align_passes``: forced alignments per iteration, each but the last followed by re-estimation on
+    the aligned segmentation (embedded training); ``align_with``: ``"phone"`` aligns with the
+    context-independent models (unbiased), ``"context"`` with the context-dependent ones, whose
+    right-only context drags boundaries late (measured: +17 ms of spurious lag at zero true lag)."""
 
     systems: tuple[str, ...] = ALL_SYSTEMS
     n_iterations: int = 4
@@ -58,13 +62,17 @@ class TrainConfig:
     dur_var_floor: float = 0.5
     align_skip: float = 0.02
     tolerance_frames: float = 1.0
-    align_passes: int = 2
+    align_passes: int = 3
+    align_with: str = "phone"
 
     def __post_init__(self) -> None:
         bad = [s for s in self.systems if s not in ALL_SYSTEMS]
         if bad:
             raise InvalidInput(f"unknown system(s) {bad}",
                                [FieldError("systems", f"choose from {ALL_SYSTEMS}")])
+        if self.align_with not in ("phone", "context") or self.align_passes < 1:
+            raise InvalidInput("bad alignment options", [FieldError("align_with", "phone or context; "
+                                                                    "align_passes >= 1")])
         if self.n_iterations < 0 or self.min_context_count < 1 or self.n_states < 1:
             raise InvalidInput("bad training options", [FieldError("config", "n_iterations >= 0, "
                                                                    "min_context_count >= 1, n_states >= 1")])
@@ -436,8 +444,10 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: bool = 
     movements: list[float] = []
     mean_lag: list[float] = []
 
+    align_ids = occ_phone if config.align_with == "phone" else occ_model
+
     def align(ms: ModelSet) -> IntArray:
-        return align_utterances(obs, utt_offset, occ_offset, occ_model, acoustic_first, ms, max_shift,
+        return align_utterances(obs, utt_offset, occ_offset, align_ids, acoustic_first, ms, max_shift,
                                 config.align_skip)
 
     # -- PHMM: the analysis-synthesis loop (sec. 4.3, figure 5)
