@@ -179,9 +179,11 @@ def service_settings(models: Path, **kw: Any) -> Settings:
     return Settings(models=models, **kw)
 
 
-def build_tiny_clone(directory: Path, *, n_utterances: int = 30, seed: int = 1) -> Path:
-    """Train a real control model on a synthetic corpus (about a second) and save it as a clone;
-    with shape and appearance models where the installed packages provide defaults."""
+def build_tiny_clone(directory: Path, *, n_utterances: int = 30, seed: int = 1, face: bool = True) -> Path:
+    """Train a real control model on a synthetic corpus (about a second) and save it as a clone; with
+    ``face``, a shape model (the renderer's stand-in basis over the default face mesh) and an appearance
+    model built from the virtual speaker at a small texture size (about two seconds more)."""
+    import numpy as np
     from lipsync.clone import Clone, save_clone
     from lipsync.control import train
     from lipsync.control.synthetic import make_corpus
@@ -196,7 +198,28 @@ def build_tiny_clone(directory: Path, *, n_utterances: int = 30, seed: int = 1) 
         "phone_set": "arpabet",
         "report": {"utterances": n_utterances, "source": "lipsync.control.synthetic"},
     }
-    return save_clone(directory, Clone(meta=meta, control=control))
+    shape = appearance = None
+    if face:
+        from lipsync.appearance import build_default_appearance
+        from lipsync.render.demo import sample_params, standin_shape_model
+        from lipsync.shape import ShapeModel
+
+        st = standin_shape_model()
+        regions = {k: np.asarray(v) for k, v in st.mesh.regions.items()}
+        mouth = np.asarray(getattr(st.mesh, "mouth_opening", np.zeros(0, np.int64)))
+        shape = ShapeModel(
+            parameters=list(control.parameters),
+            mean=st.mean,
+            basis=st.basis,
+            triangles=st.triangles,
+            uv=st.uv,
+            regions=regions,
+            mouth_opening=mouth,
+        )
+        appearance = build_default_appearance(
+            shape, sample_params(20, len(control.parameters)), texture_size=128, image_size=128
+        )
+    return save_clone(directory, Clone(meta=meta, control=control, shape=shape, appearance=appearance))
 
 
 def segments(phones: list[dict[str, Any]]) -> list[Any]:
