@@ -1,0 +1,185 @@
+"""Headless rendering and MP4 encoding (small sizes, few frames: CI has 2 cores)."""
+
+from __future__ import annotations
+
+import io
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+from lipsync.appearance import framing_camera
+from lipsync.errors import BadAudio, InvalidInput
+from lipsync.render import Renderer, probe, render_mp4, resample, validate_options, wav_bytes
+from lipsync.render.demo import Trajectories, demo_clone, syllables
+
+SIZE = 256
+MAGENTA = (255, 0, 255)
+
+
+@pytest.fixture(scope="module")
+def clone():
+    return demo_clone(texture_size=128, n_images=16, image_size=160)
+
+
+@pytest.fixture(scope="module")
+def renderer():
+    with Renderer(SIZE, background=MAGENTA) as r:
+        yield r
+
+
+def _params(clone, **values: float) -> np.ndarray:
+    p = np.zeros(len(clone.parameters))
+    for name, v in values.items():
+        p[clone.parameters.index(name)] = v
+    return p
+
+
+def _pixels(clone, region: str, size: int = SIZE) -> tuple[np.ndarray, np.ndarray]:
+    """(rows, cols) of the projected neutral vertices of a region."""
+    px, _ = framing_camera("face", size).project(clone.shape.mean[clone.shape.mesh.regions[region]])
+    return px[:, 1].astype(int), px[:, 0].astype(int)
+
+
+@pytest.mark.parametrize("kwargs, field", [
+    ({"size": 128}, "size"), ({"size": 2000}, "size"), ({"size": 257}, "size"), ({"size": "big"}, "size"),
+    ({"fps": 24}, "fps"), ({"framing": "torso"}, "framing"), ({"background": (0, 0)}, "background"),
+    ({"background": (0, 0, 300)}, "background"),
+])
+def test_out_of_range_options_name_the_field(kwargs, field):
+    with pytest.raises(InvalidInput) as exc:
+        validate_options(**kwargs)
+    assert [e.field for e in exc.value.errors] == [field]
+
+
+def test_valid_options_pass():
+    o = validate_options(size=1080, fps=60, framing="head_and_shoulders", background=(1, 2, 3))
+    assert (o.size, o.fps, o.framing, o.background) == (1080, 60, "head_and_shoulders", (1, 2, 3))
+
+
+def test_resample_keeps_duration_and_values():
+    frames = np.arange(50, dtype=float)[:, None] * np.ones((1, 2))  # 1 s at 50 Hz, value = frame index
+    out = resample(frames, 50, 25)
+    assert out.shape == (25, 2)
+    np.testing.assert_allclose(out[:, 0], np.arange(25) * 2.0)
+    assert resample(frames, 50, 60).shape == (60, 2)
+
+
+def test_frames_are_not_blank(renderer, clone):
+    img = renderer.render(clone, _params(clone))
+    assert img.shape == (SIZE, SIZE, 3) and img.dtype == np.uint8 and img.flags["C_CONTIGUOUS"]
+    face = np.any(img != MAGENTA, axis=-1)
+    assert 0.2 < face.mean() < 0.95
+    assert img[face].std() > 5  # textured, not a flat colour
+    # Upright: the nose (above the mouth) is drawn above the chin.
+    nose_r, _ = _pixels(clone, "nose")
+    chin_r, _ = _pixels(clone, "chin")
+    assert nose_r.mean() < chin_r.mean()
+
+
+def test_jaw1_changes_the_mouth_region_and_barely_the_rest(renderer, clone):
+    a = renderer.render(clone, _params(clone)).astype(float)
+    b = renderer.render(clone, _params(clone, jaw1=2.5)).astype(float)
+    diff = np.abs(a - b).mean(axis=-1)
+    r, c = _pixels(clone, "lips")
+    mouth = diff[r.min():r.max() + 1, c.min():c.max() + 1].mean()
+    r, c = _pixels(clone, "upper_face")
+    upper = diff[r.min():r.max() + 1, c.min():c.max() + 1].mean()
+    assert mouth > 10.0
+    assert upper < 0.1 * mouth
+
+
+def test_open_mouth_shows_no_hole(renderer, clone):
+    for jaw in (1.0, 3.0):
+        img = renderer.render(clone, _params(clone, jaw1=jaw, lips3=1.0))
+        hole = np.all(img == MAGENTA, axis=-1)
+        # Inside the projected inner lip loop nothing may be background.
+        face = clone.shape.reconstruct(_params(clone, jaw1=jaw, lips3=1.0)[None])[0]
+        loop = face[clone.appearance.mouth.loop]
+        px, _ = framing_camera("face", SIZE).project(loop)
+        r0, r1 = int(px[:, 1].min()) + 1, int(px[:, 1].max())
+        c0, c1 = int(px[:, 0].min()) + 1, int(px[:, 0].max())
+        assert r1 - r0 > 5  # the mouth is open
+        assert not hole[r0:r1, c0:c1].any()
+        # Teeth: bright, low-saturation pixels are visible in the opening.
+        box = img[r0:r1, c0:c1].astype(int)
+        teeth = (box.min(axis=-1) > 150) & (box.max(axis=-1) - box.min(axis=-1) < 50)
+        assert teeth.any()
+
+
+def test_renderer_changes_size_and_framing_in_place(clone):
+    with Renderer(256) as r:
+        a = r.render(clone, _params(clone))
+        r.configure(size=320, framing="head_and_shoulders")
+        b = r.render(clone, _params(clone))
+    assert a.shape == (256, 256, 3) and b.shape == (320, 320, 3)
+    bg = np.array(r.options.background)
+    # The wider framing shows more background.
+    assert np.all(b == bg, axis=-1).mean() > np.all(a == bg, axis=-1).mean()
+
+
+def test_mp4_has_the_expected_frames_rate_size_and_duration(tmp_path, renderer, clone):
+    syn = syllables(1.0)  # 50 frames at 50 Hz
+    out = tmp_path / "a.mp4"
+    res = render_mp4(clone, syn, out, size=SIZE, fps=25, renderer=renderer)
+    info = probe(out)
+    assert res.frames == 25
+    assert (info.width, info.height, info.fps, info.frames) == (SIZE, SIZE, 25.0, 25)
+    assert (info.codec, info.pix_fmt) == ("h264", "yuv420p")
+    assert abs(info.duration - 1.0) <= 1 / 25
+    assert info.audio is None
+    assert [p.name for p in tmp_path.iterdir()] == ["a.mp4"]  # no temporary file left
+
+
+def test_mp4_with_audio_has_an_aac_stream_of_the_video_length(tmp_path, renderer, clone):
+    syn = Trajectories(frames=syllables(0.8).frames, frame_rate=50.0)
+    wav = tmp_path / "a.wav"
+    wav.write_bytes(wav_bytes(0.9))  # 0.1 s longer than the labels: trimmed
+    buf = io.BytesIO()
+    res = render_mp4(clone, syn, buf, size=SIZE, fps=50, audio_wav=wav, renderer=renderer)
+    out = tmp_path / "b.mp4"
+    out.write_bytes(buf.getvalue())
+    info = probe(out)
+    assert res.audio and info.audio == "aac"
+    assert info.frames == 40
+    assert abs(info.duration - 0.8) <= 1 / 50 + 0.03  # AAC frames are 64 ms at 16 kHz
+    assert info.start == 0.0
+
+
+@pytest.mark.parametrize("audio, reason", [
+    (b"this is not a wav file", "not a PCM WAV"),
+    (wav_bytes(0.0), "empty"),
+    (wav_bytes(2.0), "differs from the labels"),
+])
+def test_bad_audio_is_refused_with_a_clear_error(tmp_path, renderer, clone, audio, reason):
+    out = tmp_path / "c.mp4"
+    with pytest.raises(BadAudio) as exc:
+        render_mp4(clone, syllables(1.0), out, size=SIZE, fps=25, audio_wav=audio, renderer=renderer)
+    assert exc.value.errors[0].field == "audio"
+    assert reason in exc.value.errors[0].reason
+    assert not out.exists() and list(tmp_path.iterdir()) == []
+
+
+def test_missing_audio_file_is_bad_audio(tmp_path, renderer, clone):
+    with pytest.raises(BadAudio):
+        render_mp4(clone, syllables(0.5), tmp_path / "d.mp4", size=SIZE, fps=25,
+                   audio_wav=tmp_path / "none.wav", renderer=renderer)
+
+
+def test_clone_without_appearance_cannot_be_rendered(tmp_path, renderer, clone):
+    from lipsync.clone import Clone
+
+    bare = Clone(meta=dict(clone.meta), control=None, shape=clone.shape)
+    with pytest.raises(InvalidInput) as exc:
+        render_mp4(bare, syllables(0.5), tmp_path / "e.mp4", size=SIZE, fps=25, renderer=renderer)
+    assert exc.value.errors[0].field == "clone/appearance"
+    assert not any(Path(tmp_path).iterdir())
+
+
+def test_no_shader_is_compiled_per_frame(renderer, clone):
+    list(renderer.frames(clone, syllables(0.2).frames))
+    st = renderer._state
+    n = len(st.renderer._program_cache._stable)
+    list(renderer.frames(clone, syllables(0.4).frames))
+    assert len(st.renderer._program_cache._stable) == n <= 4
+    assert os.environ.get("PYOPENGL_PLATFORM") in ("osmesa", "egl")
