@@ -78,7 +78,7 @@ def test_render_mp4(url: str) -> None:
     multipart = httpx.post(
         url + "/v1/render",
         files={
-            "request": (None, '{"phones": %s, "size": 256}' % _json(PHONES)),
+            "request": (None, _json({"phones": PHONES, "size": 256})),
             "audio": ("a.wav", write_wav(0.5), "audio/wav"),
         },
         timeout=120,
