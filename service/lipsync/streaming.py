@@ -401,3 +401,82 @@ class StreamSession:
         first = self._n_out
         self._n_out += len(times)
         return StreamChunk(first, out, final)
+
+
+class LiveStream:
+    """A :class:`StreamSession` fed with raw phones, as a service receives them: symbols of
+    ``phone_set`` (normalised with :func:`lipsync.phones.normalize_segments`), each timed
+    (``start``/``end``, audio-clock seconds) or given by ``duration`` (following the previous phone).
+    ``max_phones`` and ``max_duration`` bound the whole stream. Faults name the field with the
+    phone's index in the stream (``phones/12/end``)."""
+
+    def __init__(self, session: StreamSession, phone_set: str, *, speaker: str = "", system: str = "phmm",
+                 max_phones: int | None = None, max_duration: float | None = None) -> None:
+        self.session = session
+        self.phone_set = phone_set
+        self.speaker = speaker
+        self.system = system
+        self.max_phones = max_phones
+        self.max_duration = max_duration
+        self._n_raw = 0
+        self._end = 0.0
+
+    @property
+    def names(self) -> list[str]:
+        from .rigs import ARKIT_NAMES, OCULUS_NAMES
+
+        return {"arkit": list(ARKIT_NAMES), "oculus": list(OCULUS_NAMES), "azure": []}.get(
+            self.session.target, self.session.parameters)
+
+    def feed(self, phones: Sequence[Any]) -> StreamChunk:
+        """Add phones (objects with ``phone`` and ``start``/``end`` or ``duration``, e.g.
+        :class:`lipsync.core.PhoneSpec`); returns the frames they fix."""
+        from .phones import normalize_segments
+
+        raw: list[Segment] = []
+        errors: list[FieldError] = []
+        t = self._end
+        for i, p in enumerate(phones):
+            where = f"phones/{self._n_raw + i}"
+            start, end, dur = getattr(p, "start", None), getattr(p, "end", None), getattr(p, "duration", None)
+            if dur is not None:
+                if start is not None or end is not None:
+                    errors.append(FieldError(where, "give start and end, or duration, not both"))
+                    continue
+                if not (isinstance(dur, (int, float)) and math.isfinite(dur) and dur > 0):
+                    errors.append(FieldError(f"{where}/duration", f"must be a positive number, got {dur}"))
+                    continue
+                raw.append(Segment(str(p.phone), t, t + float(dur)))
+            else:
+                if start is None or end is None:
+                    errors.append(FieldError(where, "start and end (or duration) are required"))
+                    continue
+                raw.append(Segment(str(p.phone), float(start), float(end)))
+            t = raw[-1].end
+        if self.max_phones is not None and self._n_raw + len(phones) > self.max_phones:
+            errors.append(FieldError("phones", f"the stream exceeds the limit of {self.max_phones} phones"))
+        if raw and self.max_duration is not None and raw[-1].end > self.max_duration:
+            errors.append(FieldError("phones", f"the stream lasts over the limit of {self.max_duration} s"))
+        if errors:
+            raise InvalidInput(f"{len(errors)} fault(s) in the streamed phones", errors)
+        try:
+            segs = normalize_segments(raw, self.phone_set, field="phones")
+        except InvalidInput as exc:
+            raise type(exc)(exc.detail, [_shift_index(e, self._n_raw) for e in exc.errors]) from None
+        chunk = self.session.feed(segs)
+        self._n_raw += len(phones)
+        if raw:
+            self._end = raw[-1].end
+        return chunk
+
+    def finish(self) -> StreamChunk:
+        return self.session.finish()
+
+
+def _shift_index(e: FieldError, offset: int) -> FieldError:
+    i = _index(e.field)
+    if i is None:
+        return e
+    parts = e.field.split("/")
+    parts[1] = str(i + offset)
+    return FieldError("/".join(parts), e.reason, e.line)
