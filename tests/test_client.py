@@ -485,3 +485,81 @@ def test_dialog_loop_gives_audio_and_face_per_turn(kind: str, servers: Servers, 
     n = [len(json.loads(p.read_text())["frames"]) for p in trajs]
     assert len(frames) == sum(n) and n[0] > 10
     assert [t for t, _ in frames[: n[0]]] == pytest.approx([i / RATE for i in range(n[0])])
+
+
+# --- through the compose load balancer's nginx.conf ----------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def balancer(servers: Servers) -> Iterator[tuple[str, str]]:
+    """docker/nginx.conf, run by the local nginx with the replica name ``lipsync`` pointed at the test
+    servers and its listen ports moved to free ones; otherwise the file as compose mounts it."""
+    import re
+    import shutil
+    import subprocess
+    import tempfile
+    from pathlib import Path
+
+    import httpx
+
+    if shutil.which("nginx") is None:
+        pytest.skip("nginx is not installed (apt-get install nginx-light)")
+    conf = (Path(__file__).resolve().parents[1] / "docker" / "nginx.conf").read_text()
+    rest_port = int(servers.url.rsplit(":", 1)[1])
+    grpc_port = int(servers.grpc_target.rsplit(":", 1)[1])
+    ports = []
+    for _ in range(2):
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            ports.append(s.getsockname()[1])
+    conf = conf.replace("lipsync:8000", f"127.0.0.1:{rest_port}")
+    conf = conf.replace("lipsync:50051", f"127.0.0.1:{grpc_port}")
+    conf = re.sub(r"listen\s+8000\s*;", f"listen 127.0.0.1:{ports[0]};", conf)
+    conf = re.sub(r"listen\s+50051\s+http2\s*;", f"listen 127.0.0.1:{ports[1]} http2;", conf)
+    # nginx's workers run as an unprivileged user: its temp folders must be reachable by it, as /tmp
+    # (a tmpfs) is in the container, which pytest's private tmp_path is not.
+    prefix = Path(tempfile.mkdtemp(prefix="lipsync-nginx-"))
+    prefix.chmod(0o755)
+    conf = conf.replace("/tmp/", f"{prefix}/")
+    (prefix / "nginx.conf").write_text(conf)
+    command = ["nginx", "-p", str(prefix), "-c", str(prefix / "nginx.conf"), "-g", "daemon off;"]
+    proc = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        url = f"http://127.0.0.1:{ports[0]}"
+        deadline = time.monotonic() + 20
+        while True:
+            try:
+                if httpx.get(f"{url}/lb/healthz", timeout=1).status_code == 200:
+                    break
+            except httpx.HTTPError:
+                pass
+            if proc.poll() is not None or time.monotonic() > deadline:
+                raise RuntimeError(f"nginx did not start: {proc.stderr.read() if proc.stderr else ''!r}")
+            time.sleep(0.1)
+        yield url, f"127.0.0.1:{ports[1]}"
+    finally:
+        proc.terminate()
+        proc.wait(10)
+        shutil.rmtree(prefix, ignore_errors=True)
+
+
+@pytest.mark.parametrize("kind", ["rest", "grpc"])
+def test_through_the_balancer(kind: str, balancer: tuple[str, str], servers: Servers) -> None:
+    url, target = balancer
+    c: Any = LipsyncClient(url, sleep=Recorder()) if kind == "rest" else GrpcClient(target, sleep=Recorder())
+    try:
+        assert c.trajectories(PHONES).frames == expected_frames(PHONES)
+        audio = wav_bytes()
+        info = json.loads(c.render(PHONES, audio=audio).data[len(b"\x00\x00\x00\x18ftypisom"):])
+        assert info["audio"] == len(audio)
+        servers.renderer.busy, servers.renderer.calls = 1, 0
+        try:
+            c.render(PHONES)
+        finally:
+            servers.renderer.busy = 0
+        assert servers.renderer.calls == 2 and c.sleep.waits == [3.0], "Retry-After survives the balancer"
+        with pytest.raises(ProblemError) as info_err:
+            c.trajectories([("qq", 0.0, 0.1)])
+        assert info_err.value.status == 422 and info_err.value.errors
+    finally:
+        c.close()
