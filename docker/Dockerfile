@@ -44,12 +44,15 @@ RUN groupadd --system --gid 10001 lipsync \
  && useradd --system --uid 10001 --gid lipsync --home-dir /home/lipsync --create-home \
       --shell /usr/sbin/nologin lipsync
 COPY --from=builder /opt/venv /opt/venv
-# The default clone; compose and k8s may mount another one read-only over this path.
+# The default clone; compose and k8s may mount another one read-only over this path. With a
+# read-only root file system only /tmp is written (renders, caches: XDG_CACHE_HOME below).
 COPY --chown=root:root models/jd3 /opt/lipsync/models/jd3
 ENV PATH=/opt/venv/bin:$PATH \
     PYTHONUNBUFFERED=1 \
     PYTHONDONTWRITEBYTECODE=1 \
     PYOPENGL_PLATFORM=osmesa \
+    XDG_CACHE_HOME=/tmp/.cache \
+    MPLCONFIGDIR=/tmp/.matplotlib \
     LIPSYNC_MODELS=/opt/lipsync/models \
     LIPSYNC_HOST=0.0.0.0 \
     LIPSYNC_PORT=8000 \
