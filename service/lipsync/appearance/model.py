@@ -113,10 +113,10 @@ class RegressionAccumulator:
             raise ValueError("set_center() first")
         x = np.concatenate([[1.0], np.asarray(params, np.float64) - self.center])
         w = weight.reshape(-1).astype(np.float64)
-        idx = np.flatnonzero(w > 0)
-        self._a[idx] += w[idx, None] * np.outer(x, x)[self._iu][None, :]
-        y = texture.reshape(-1, 3)[idx].astype(np.float64)
-        self._b[idx] += (w[idx, None, None] * x[None, :, None]) * y[:, None, :]
+        # Dense updates over every texel (zero weight adds nothing) beat fancy indexing here.
+        self._a += w[:, None] * np.outer(x, x)[self._iu][None, :]
+        wy = texture.reshape(-1, 3).astype(np.float64) * w[:, None]
+        self._b += x[None, :, None] * wy[:, None, :]
 
     def solve(self, scale: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         k1 = self.k + 1

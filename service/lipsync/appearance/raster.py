@@ -37,10 +37,10 @@ class Raster:
 
     def interpolate(self, values: np.ndarray, triangles: np.ndarray) -> np.ndarray:
         """Per-pixel interpolation of per-vertex ``values`` (V, C) -> (H, W, C) (0 where empty)."""
-        t = np.where(self.tri >= 0, self.tri, 0)
-        corners = values[triangles[t]]  # (H, W, 3, C)
-        out = np.einsum("hwk,hwkc->hwc", self.bary, corners)
-        out[self.tri < 0] = 0
+        m = self.tri >= 0
+        corners = values[triangles[self.tri[m]]]  # (P, 3, C)
+        out = np.zeros(self.tri.shape + values.shape[1:], np.result_type(values.dtype, np.float32))
+        out[m] = np.einsum("pk,pkc->pc", self.bary[m], corners)
         return out
 
 

@@ -170,16 +170,20 @@ def ambient_occlusion(n_vertices: int, triangles: np.ndarray, loop: np.ndarray) 
 
 def build_default_appearance(shape_model: Any, params_samples: np.ndarray, *, mesh: Any = None,
                              texture_size: int = 512, image_size: int = 512, holdout: float = 0.15,
-                             prune: float = 1.5, seed: int = 0) -> AppearanceModel:
+                             prune: float = 1.5, max_images: int = 96, seed: int = 0) -> AppearanceModel:
     """The default clone's appearance model from the virtual speaker.
 
     ``shape_model``: :class:`lipsync.shape.ShapeModel` (``parameters``, ``reconstruct(params (T, K))
     -> (T, V, 3)``, ``triangles``, ``uv``); ``params_samples`` (N, K): one parameter vector per
     allophone (from the corpus) or sampled. A fraction ``holdout`` of them (every k-th) is held out
-    and its texture PSNR reported in ``model.report``. Coefficients whose effect stays under
+    and its texture PSNR reported in ``model.report``. At most ``max_images`` samples, evenly
+    spaced, are photographed (seven unknowns per texel need far fewer than one image per phone
+    occurrence; each 512 px image costs ~0.5 s here). Coefficients whose effect stays under
     ``prune`` levels are zeroed (:meth:`AppearanceModel.prune`). ``mesh`` (a :class:`FaceMesh` with
     ``regions`` and ``mouth_opening``) defaults to the shape model's or :func:`build_face_mesh`."""
     params = np.atleast_2d(np.asarray(params_samples, np.float64))
+    if len(params) > max_images:
+        params = params[np.linspace(0, len(params) - 1, max_images).round().astype(int)]
     n, k = params.shape
     if k != len(shape_model.parameters):
         raise ValueError(f"params_samples has {k} columns, "
