@@ -15,7 +15,8 @@ def default_model() -> Path:
     ``models/jd3`` at the repository root."""
     import lipsync
 
-    root = Path(os.environ.get("LIPSYNC_MODELS", "") or Path(lipsync.__file__).resolve().parents[2] / "models")
+    repo_models = Path(lipsync.__file__).resolve().parents[2] / "models"
+    root = Path(os.environ.get("LIPSYNC_MODELS", "") or repo_models)
     return root if (root / "manifest.json").is_file() else root / "jd3"
 
 
@@ -30,7 +31,8 @@ def _background(text: str) -> tuple[int, int, int]:
     try:
         r, g, b = (int(x) for x in text.replace(" ", "").lstrip("#").split(","))
     except ValueError as exc:
-        raise InvalidInput("bad background colour", [FieldError("background", f"expected R,G,B, got {text!r}")]) from exc
+        raise InvalidInput("bad background colour",
+                           [FieldError("background", f"expected R,G,B, got {text!r}")]) from exc
     return r, g, b
 
 
@@ -54,8 +56,8 @@ def _render(model: Path | None, segments: Any, out: Path, *, audio: Path | None,
     validate_options(size=size, fps=fps, framing=framing, background=bg)  # fail before loading anything
     clone = load_clone(model or default_model())
     if phone_set != "internal":
-        segments = _phones.normalize_segments(segments, phone_set or str(clone.meta.get("phone_set", "internal")),
-                                              fallback)
+        phone_set = phone_set or str(clone.meta.get("phone_set", "internal"))
+        segments = _phones.normalize_segments(segments, phone_set, fallback)
     t0 = time.perf_counter()
     syn = clone.control.synthesize(segments, system)
     t1 = time.perf_counter()
@@ -69,7 +71,7 @@ def render_cmd(
     labels: Annotated[Path, typer.Argument(help="Label file of timed phones (acoustic boundaries).")],
     out: Out,
     model: Model = None,
-    audio: Annotated[Path | None, typer.Option("--audio", help="PCM WAV of the utterance, muxed as AAC.")] = None,
+    audio: Annotated[Path | None, typer.Option("--audio", help="PCM WAV of the utterance.")] = None,
     fmt: Annotated[str, typer.Option("--format", help="Label format: htk, hts, mbrola, textgrid, festival, "
                                      "espeak.")] = "htk",
     size: Size = 512,
@@ -79,7 +81,7 @@ def render_cmd(
     background: Background = "40,44,52",
     phone_set: Annotated[str, typer.Option("--phone-set", help="Phone set of the labels (default: the "
                                            "clone's).")] = "",
-    fallback: Annotated[bool, typer.Option("--fallback", help="Map unknown symbols to a broad class.")] = False,
+    fallback: Annotated[bool, typer.Option("--fallback", help="Map unknown phones to a class.")] = False,
 ) -> None:
     """Render the clone articulating LABELS to an MP4 (H.264), with the audio if given."""
     from .. import labels as _labels
