@@ -35,6 +35,9 @@ FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
 PAUSE = "pau"
+#: The utterance-initial pause is modelled as a phone of its own: the rest posture before speech and the
+#: prephonatory gesture out of it (sec. 4.4) share nothing with phrase-internal pauses.
+INITIAL_PAUSE = "^pau"
 ALL_SYSTEMS = ("hmm", "phmm", "conc", "tda", "baseline")
 FORMAT = "lipsync-control/1"
 
@@ -93,6 +96,14 @@ def phone_key(phones: Sequence[str]) -> int:
     """A stable 56-bit key of a phone string (pauses included), to recognise training utterances."""
     h = hashlib.blake2b(" ".join(phones).encode(), digest_size=7).digest()
     return int.from_bytes(h, "big")
+
+
+def model_phones(phones: Sequence[str]) -> list[str]:
+    """The phones as the models see them: an utterance-initial pause becomes :data:`INITIAL_PAUSE`."""
+    out = list(phones)
+    if out and out[0] == PAUSE:
+        out[0] = INITIAL_PAUSE
+    return out
 
 
 def complete_segments(segments: Sequence[Segment]) -> tuple[list[str], FloatArray]:
@@ -202,6 +213,7 @@ class ControlModel:
     def model_ids(self, phones: Sequence[str]) -> IntArray:
         """Model id (N,) of each phone in its context (figure 6: the phone and its following phone),
         backing off to the context-independent model, then to the closest phone."""
+        phones = model_phones(phones)
         out = np.empty(len(phones), dtype=np.int64)
         for i, p in enumerate(phones):
             q = phones[i + 1] if i + 1 < len(phones) else END
@@ -268,13 +280,13 @@ class ControlModel:
         if system.startswith("baseline"):
             assert self.base_means is not None and self.base_sigma is not None
             ids = self.model_ids(phones) if system == "baseline_cd" else np.array(
-                [self.phone_id(p) for p in phones], dtype=np.int64)
+                [self.phone_id(p) for p in model_phones(phones)], dtype=np.int64)
             f = segment_frames(bounds, self.frame_rate, T)
             sig = float(self.base_sigma[1 if system == "baseline_cd" else 0]) * self.frame_rate
             return Synthesis(_baseline.smooth(_baseline.step_trajectory(self.base_means, ids, f), sig),
                              self.frame_rate, acoustic, system)
         assert self._store64 is not None and self.scale is not None
-        pid = np.array([self.phone_id(p) for p in phones], dtype=np.int64)
+        pid = np.array([self.phone_id(p) for p in model_phones(phones)], dtype=np.int64)
         if len(phones) < 2:
             return Synthesis(self.synthesize(segments, "hmm").frames, self.frame_rate, acoustic, system)
         key = phone_key(phones)
@@ -395,10 +407,12 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: bool = 
 
     # -- inventory and contexts
     phones_u: list[list[str]] = []
+    originals: list[list[str]] = []
     acoustic: list[FloatArray] = []
     for utt in corpus.utterances:
         u_phones, u_bounds = complete_segments(utt.segments)
-        phones_u.append(u_phones)
+        originals.append(u_phones)
+        phones_u.append(model_phones(u_phones))
         acoustic.append(u_bounds)
     inventory = sorted({p for ps in phones_u for p in ps})
     phone_ids = {p: i for i, p in enumerate(inventory)}
@@ -480,7 +494,7 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: bool = 
 
     # -- frame store and unit dictionaries (sec. 4.4, 6.1)
     scale = np.maximum(static.std(0), 1e-9)
-    keys = np.array([phone_key(ps) for ps in phones_u], dtype=np.int64)
+    keys = np.array([phone_key(ps) for ps in originals], dtype=np.int64)
     pids = [occ_phone[occ_offset[u]:occ_offset[u + 1]] for u in range(len(phones_u))]
     store = static.astype(np.float32)
     store64 = store.astype(np.float64)
