@@ -79,13 +79,13 @@ def catmull_rom(p0: np.ndarray, p1: np.ndarray, p2: np.ndarray, p3: np.ndarray, 
 
 
 class Resampler:
-    """Incremental resampler from ``rate`` to ``fps`` (checked by :func:`check_fps`) on the audio
-    clock. :meth:`push` source frames (n, D) in order, get every output frame that they determine;
+    """Incremental resampler from ``rate`` to ``fps`` (checked by :func:`check_fps` unless
+    ``check=False``: the caller enforces its own range) on the audio clock. :meth:`push` source frames (n, D) in order, get every output frame that they determine;
     :meth:`finish` gives the rest. Output frame ``j`` has timestamp ``j / fps``."""
 
-    def __init__(self, rate: float, fps: float) -> None:
+    def __init__(self, rate: float, fps: float, check: bool = True) -> None:
         self.rate = float(rate)
-        self.fps = check_fps(fps)
+        self.fps = check_fps(fps) if check else float(fps)
         self.taps = antialias_taps(self.rate, self.fps)
         self._half = (len(self.taps) - 1) // 2
         self._src: list[np.ndarray] = []
@@ -151,14 +151,14 @@ class Resampler:
         return times, out
 
 
-def resample(frames: np.ndarray, rate: float, fps: float,
-             duration: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+def resample(frames: np.ndarray, rate: float, fps: float, duration: float | None = None,
+             check: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """Resample a trajectory to ``fps`` on the audio clock (see the module docstring).
 
     ``frames`` (T, D) at ``rate`` fps, frame ``i`` at ``i / rate`` s; ``duration`` (seconds, default
     ``T / rate``) sets the output length ``T' = round(duration * fps)``. Returns ``(times (T',),
     frames (T', D))`` with ``times[j] = j / fps``. Equal rates return the frames unchanged."""
-    r = Resampler(rate, fps)
+    r = Resampler(rate, fps, check)
     t1, y1 = r.push(frames)
     t2, y2 = r.finish(duration)
     return np.concatenate([t1, t2]), np.concatenate([y1, y2], axis=0)

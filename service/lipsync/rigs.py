@@ -570,6 +570,23 @@ def target_output(target: str, params: FloatArray, times: FloatArray, gestures: 
     return TargetOutput(t, list(OCULUS_NAMES), tm, rigs.oculus(p, tm, gestures))
 
 
+def convert_trajectory(clone: Any, target: str | None, frames: FloatArray, rate: float, fps: float,
+                       duration: float, gestures: Sequence[Segment]) -> TargetOutput:
+    """A synthesis (``frames`` (T, K) at ``rate``, gestural segments) as ``target`` at ``fps`` on the
+    audio clock: :func:`lipsync.resample.resample` (the caller checks ``fps``), then
+    :func:`target_output` with the clone's rig maps (:func:`rigs_for`)."""
+    from .resample import frame_times, resample
+
+    t = check_target(target)
+    x = np.asarray(frames, dtype=np.float64)
+    if abs(float(rate) - float(fps)) < 1e-9:
+        times = frame_times(len(x), rate)
+    else:
+        times, x = resample(x, rate, fps, duration, check=False)
+    rigs = rigs_for(clone) if t in ("arkit", "oculus") else None
+    return target_output(t, x, times, gestures, list(clone.parameters), rigs)
+
+
 def rigs_for(clone: Any) -> RigMaps | None:
     """The clone's rig maps: its ``rigs`` component, else fitted once from its ``shape`` component
     (kept in ``clone.extra["rigs"]``), else ``None``."""

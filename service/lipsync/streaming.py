@@ -357,7 +357,8 @@ class StreamSession:
         self.fps = rate if fps is None else float(fps)
         self.engine = StreamingSynthesizer(control_statistics(control, system), rate,
                                            lookahead_phones=lookahead_phones, lookahead_s=lookahead_s)
-        self._resampler = None if abs(self.fps - rate) < 1e-9 else Resampler(rate, self.fps)
+        # The caller (the service) checks the rate against its own limits.
+        self._resampler = None if abs(self.fps - rate) < 1e-9 else Resampler(rate, self.fps, check=False)
         self._n_out = 0
         self._events_sent = 0
 
@@ -480,3 +481,47 @@ def _shift_index(e: FieldError, offset: int) -> FieldError:
     parts = e.field.split("/")
     parts[1] = str(i + offset)
     return FieldError("/".join(parts), e.reason, e.line)
+
+
+@dataclass(frozen=True)
+class StreamOptions:
+    """Options of a live stream (the first message of a streaming call): as a trajectory request,
+    without the phones; ``lookahead_s`` ``None`` = the engine's default."""
+
+    speaker: str | None = None
+    system: str = "phmm"
+    phone_set: str | None = None
+    frame_rate: float | None = None
+    target: str = "parameters"
+    lookahead_s: float | None = None
+
+
+def open_live_stream(clone: Any, opts: StreamOptions, *, speaker: str, frame_rate: float,
+                     max_phones: int | None = None, max_duration: float | None = None) -> LiveStream:
+    """A :class:`LiveStream` on ``clone`` (a :class:`lipsync.clone.Clone`) for validated
+    ``speaker`` and output ``frame_rate``; checks the system (an HMM system: ``hmm``, ``phmm``,
+    ``phmm_iterK``), the target, the look-ahead and the phone set, raising
+    :class:`lipsync.errors.InvalidInput` naming the field."""
+    from .phones import PHONE_SETS
+    from .rigs import check_target, rigs_for
+
+    systems = [s for s in getattr(clone.control, "systems", ["phmm"]) if s == "hmm" or s.startswith("phmm")]
+    if opts.system not in systems:
+        raise InvalidInput(f"system {opts.system!r} cannot stream for speaker {speaker!r}",
+                           [FieldError("system", f"streaming needs one of {', '.join(systems)}")])
+    target = check_target(opts.target)
+    lookahead = 0.2 if opts.lookahead_s is None else float(opts.lookahead_s)
+    if not (math.isfinite(lookahead) and 0.0 <= lookahead <= 2.0):
+        raise InvalidInput("bad look-ahead", [FieldError("lookahead_s", "must lie in [0, 2] seconds")])
+    phone_set = opts.phone_set or str(clone.meta.get("phone_set", "arpabet"))
+    if phone_set not in PHONE_SETS:
+        raise InvalidInput(f"unknown phone set {phone_set!r}",
+                           [FieldError("phone_set", f"must be one of {', '.join(PHONE_SETS)}")])
+    rigs = rigs_for(clone) if target in ("arkit", "oculus") else None
+    if target == "arkit" and rigs is None:
+        raise InvalidInput("this speaker's clone has no rig maps (and no shape model to fit them from)",
+                           [FieldError("target", "arkit needs a clone with a shape model or rigs")])
+    session = StreamSession(clone.control, opts.system, target=target, fps=frame_rate, rigs=rigs,
+                            lookahead_s=lookahead)
+    return LiveStream(session, phone_set, speaker=speaker, system=opts.system, max_phones=max_phones,
+                      max_duration=max_duration)
