@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
 import pytest
+from avatar_support import PARAMS, linear_shape_model
 from lipsync.rigs import (
     ARKIT_NAMES,
     ARKIT_RULES,
@@ -17,46 +17,10 @@ from lipsync.rigs import (
     viseme_activation,
 )
 from lipsync.segments import Segment, from_durations
-from lipsync.shape.facemesh import build_face_mesh
-
-PARAMS = ["jaw1", "lips1", "lips2", "lips3", "jaw2", "lar1"]
 
 
 def _linear_shape_model() -> Any:
-    """A test double of the guided-PCA shape model on the default mesh: each component a
-    hand-made displacement field with the paper's meaning (Bailly et al. 2009, section 3.2)."""
-    mesh = build_face_mesh()
-    v = mesh.vertices
-    x, y, z = v[:, 0], v[:, 1], v[:, 2]
-    reg = mesh.regions
-    V = len(v)
-    jaw_w = np.zeros(V)
-    jaw_w[np.concatenate([reg["jaw"], reg["chin"], reg["lower_lip"]])] = 1.0
-    jaw_w = np.maximum(jaw_w, np.clip((-y - 2.0) / 20.0, 0, 1) * (np.abs(x) < 60))
-    lips_w = np.zeros(V)
-    lips_w[reg["lips"]] = 1.0
-    upper_w = np.zeros(V)
-    upper_w[reg["upper_lip"]] = 1.0
-    lower_w = np.zeros(V)
-    lower_w[reg["lower_lip"]] = 1.0
-    basis = np.zeros((6, V, 3))
-    theta = 0.05  # rad per unit of jaw1: rotation about the condyles at (y, z) = (20, -80)
-    basis[0, :, 1] = -theta * (z + 80.0) * jaw_w
-    basis[0, :, 2] = theta * (y - 20.0) * jaw_w
-    basis[1, :, 2] = 2.5 * lips_w  # lips1: protrusion with rounding (corners in)
-    basis[1, :, 0] = -0.12 * x * lips_w
-    basis[2, :, 1] = 1.5 * upper_w  # lips2: upper lip up
-    basis[3, :, 1] = -1.5 * lower_w  # lips3: lower lip down
-    basis[4, :, 2] = 1.5 * jaw_w  # jaw2: forward
-    lar = np.zeros(V)
-    lar[reg["larynx"]] = 1.0
-    basis[5, :, 1] = 3.0 * lar
-
-    def reconstruct(p: np.ndarray) -> np.ndarray:
-        return v[None] + np.einsum("tk,kvc->tvc", np.asarray(p, dtype=np.float64), basis)
-
-    return SimpleNamespace(parameters=PARAMS, mean=v, basis=basis, triangles=mesh.triangles, uv=mesh.uv,
-                           regions=reg, reconstruct=reconstruct)
+    return linear_shape_model()
 
 
 @pytest.fixture(scope="module")
@@ -222,3 +186,21 @@ def test_fit_on_a_guided_pca_shape_model() -> None:
     assert w("mouthUpperUpLeft", lips2=hi["lips2"]) > 0.5
     assert w("mouthLowerDownRight", lips3=hi["lips3"]) > 0.5
     assert w("jawForward", jaw2=hi["jaw2"]) > 0.5
+
+
+def test_clone_with_rigs_saves_checks_and_loads(tmp_path: Any) -> None:
+    from avatar_support import build_face_clone
+    from lipsync.clone import check_clone, load_clone
+    from lipsync.rigs import rigs_for
+
+    path = build_face_clone(tmp_path / "face")
+    assert check_clone(path) == []
+    clone = load_clone(path)
+    assert isinstance(clone.rigs, RigMaps) and clone.rigs.parameters == clone.shape.parameters
+    assert rigs_for(clone) is clone.rigs
+    # a clone without stored rigs gets them fitted from its shape model, once
+    bare = load_clone(build_face_clone(tmp_path / "bare", with_rigs=False))
+    assert bare.rigs is None
+    fitted = rigs_for(bare)
+    assert fitted is not None and rigs_for(bare) is fitted
+    np.testing.assert_allclose(fitted.arkit_matrix, clone.rigs.arkit_matrix, atol=1e-5)

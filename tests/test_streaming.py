@@ -184,14 +184,14 @@ def test_gesture_index_with_gaps() -> None:
 @pytest.mark.parametrize("target,fps", [("parameters", None), ("arkit", 60.0), ("oculus", 24.0),
                                         ("azure", 120.0)])
 def test_session_targets_stream_like_offline(control: object, target: str, fps: float | None) -> None:
+    from avatar_support import linear_shape_model
     from lipsync.control.synthetic import make_corpus
     from lipsync.resample import resample
     from lipsync.rigs import fit_rig_maps, target_output
     from lipsync.streaming import StreamSession
-    from test_rigs import _linear_shape_model
 
     model: object = control
-    rigs = fit_rig_maps(_linear_shape_model())
+    rigs = fit_rig_maps(linear_shape_model())
     utt = make_corpus(1, seed=7).utterances[0]
     offline = model.synthesize(utt.segments, "phmm")  # type: ignore[attr-defined]
     rate = offline.frame_rate
