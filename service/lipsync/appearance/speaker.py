@@ -250,7 +250,12 @@ def build_default_appearance(shape_model: Any, params_samples: np.ndarray, *, me
         wts = np.stack([g[1] for g in group])
         est = np.stack([q.texture(g[2]).astype(np.float32) for g in group])
         base = np.broadcast_to(q.static_texture().astype(np.float32), ref.shape)
-        report[f"psnr_{name}_db"] = round(psnr(ref, est, wts), 2)
-        report[f"psnr_{name}_mean_only_db"] = round(psnr(ref, base, wts), 2)
+        report[f"psnr_{name}_db"] = round(float(psnr(ref, est, wts)), 2)
+        report[f"psnr_{name}_mean_only_db"] = round(float(psnr(ref, base, wts)), 2)
+        # The same over the texels that articulation changes (the lower face): the regression's
+        # real job, where the mean texture is a poor guess.
+        dyn = wts * (q.reach() > 0)
+        report[f"psnr_{name}_dynamic_db"] = round(float(psnr(ref, est, dyn)), 2)
+        report[f"psnr_{name}_dynamic_mean_only_db"] = round(float(psnr(ref, base, dyn)), 2)
     model.report = report
     return model

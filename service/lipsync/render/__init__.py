@@ -8,6 +8,7 @@ pyrender is imported when the first renderer draws.
 
 from __future__ import annotations
 
+import atexit
 import os
 import shutil
 import tempfile
@@ -59,6 +60,8 @@ def shared_renderer() -> Renderer:
     with _shared_lock:
         if _shared is None or _shared._closed:
             _shared = Renderer()
+            # Free the context before interpreter shutdown tears PyOpenGL down under it.
+            atexit.register(_shared.close)
         return _shared
 
 

@@ -1,0 +1,101 @@
+"""Rendering and encoding speed: frames per second for rendering alone, encoding alone and both
+(render_mp4, 5-second utterance), at 256, 512 and 720 px, beside the same mesh drawn by the bare GL
+stack with no per-frame work (no vertex or texture update, no read-back: the ceiling here).
+
+    PYOPENGL_PLATFORM=osmesa python3 benchmarks/render.py [--frames 250] [--sizes 256 512 720]
+
+Prints the machine's load average before and after: the 2 CPU cores may be shared.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--frames", type=int, default=250, help="frames per measurement (250 = 5 s at 50 fps)")
+    ap.add_argument("--sizes", type=int, nargs="+", default=[256, 512, 720])
+    ap.add_argument("--texture", type=int, default=512, help="appearance texture size (texels)")
+    ap.add_argument("--preset", default=None, help="x264 preset (default: lipsync's)")
+    ap.add_argument("--model", type=Path, default=None, help="a clone directory (default: a demo clone)")
+    args = ap.parse_args()
+
+    from lipsync.render import Renderer, render_mp4
+    from lipsync.render.demo import Trajectories, demo_clone, syllables
+    from lipsync.render.encode import DEFAULT_PRESET, open_writer
+
+    preset = args.preset or DEFAULT_PRESET
+    print(f"cpus={os.cpu_count()} load={os.getloadavg()} PYOPENGL_PLATFORM="
+          f"{os.environ.get('PYOPENGL_PLATFORM', 'osmesa (default)')} preset={preset}")
+    t0 = time.perf_counter()
+    if args.model:
+        from lipsync.clone import load_clone
+
+        clone = load_clone(args.model)
+    else:
+        clone = demo_clone(texture_size=args.texture, n_images=24, image_size=256)
+    print(f"clone ready in {time.perf_counter() - t0:.1f} s: {len(clone.shape.mean)} vertices, "
+          f"{len(clone.shape.triangles)} + {len(clone.appearance.mouth.triangles)} triangles, "
+          f"texture {clone.appearance.size}^2, dynamic box {clone.appearance.patch_box()}")
+    n = args.frames
+    syn = syllables(n / 50.0)
+    params = syn.frames
+    rows = []
+    with Renderer(args.sizes[0]) as r, tempfile.TemporaryDirectory() as tmp:
+        for size in args.sizes:
+            r.configure(size=size)
+            list(r.frames(clone, params[:5]))  # context, scene, shaders
+            st = r._state
+            assert st is not None
+            cs = st.scene_for(clone, r.options)
+
+            def bare(count: int, st=st, cs=cs) -> float:
+                from OpenGL import GL as gl
+
+                t = time.perf_counter()
+                for _ in range(count):
+                    st.renderer._forward_pass(cs.scene, st.pr.RenderFlags.FLAT |
+                                              (0 if st.osmesa else st.pr.RenderFlags.OFFSCREEN))
+                    gl.glFinish()
+                return count / (time.perf_counter() - t)
+
+            ceiling = r._pool.submit(bare, n).result()
+            t = time.perf_counter()
+            frames = list(r.frames(clone, params))
+            render_fps = n / (time.perf_counter() - t)
+            path = Path(tmp) / "enc.mp4"
+            w = open_writer(path, size, 50, n, None, preset=preset)
+            t = time.perf_counter()
+            for f in frames:
+                w.send(f)
+            w.close()
+            encode_fps = n / (time.perf_counter() - t)
+            del frames
+            t = time.perf_counter()
+            res = render_mp4(clone, Trajectories(params, 50.0), Path(tmp) / "both.mp4", size=size, fps=50,
+                             renderer=r, preset=preset)
+            both = time.perf_counter() - t
+            rows.append((size, ceiling, render_fps, encode_fps, n / both, both, res.duration,
+                         (Path(tmp) / "both.mp4").stat().st_size))
+    print(f"\n{'size':>5} {'GL ceiling':>11} {'render':>8} {'encode':>8} {'both':>8}   "
+          f"{'both s':>7} {'x real time':>11} {'MP4 KB':>7}   (frames per second; {n} frames)")
+    for size, ceil, ren, enc, bo, secs, dur, nbytes in rows:
+        print(f"{size:>5} {ceil:>11.0f} {ren:>8.0f} {enc:>8.0f} {bo:>8.0f}   {secs:>7.2f} {dur / secs:>11.2f}"
+              f" {nbytes / 1024:>7.0f}")
+    for size, *_rest in rows:
+        if size == 512:
+            secs = _rest[4]
+            print(f"\n{n / 50:.1f} s utterance at 512 px, 50 fps: rendered and encoded in {secs:.2f} s "
+                  f"(target < {n / 100:.2f} s: {'met' if secs < n / 100 else 'NOT met'})")
+    print(f"load={os.getloadavg()}")
+    sys.stdout.flush()
+
+
+if __name__ == "__main__":
+    main()
