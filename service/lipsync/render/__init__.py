@@ -14,6 +14,7 @@ import shutil
 import tempfile
 import threading
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
@@ -65,12 +66,13 @@ def shared_renderer() -> Renderer:
         return _shared
 
 
-def warm_up(size: int = DEFAULT_SIZE, framing: str = "face",
-            background: tuple[int, int, int] = DEFAULT_BACKGROUND) -> None:
+def warm_up(size: int | None = None, framing: str | None = None,
+            background: Sequence[int] | None = None) -> None:
     """Create this process's renderer and its GL context ahead of the first request (called by
-    the service's render workers once they are spawned)."""
+    the service's render workers once they are spawned). None keeps the defaults."""
     r = shared_renderer()
-    r.configure(size=size, framing=framing, background=tuple(background))  # type: ignore[arg-type]
+    bg = None if background is None else (int(background[0]), int(background[1]), int(background[2]))
+    r.configure(size=size, framing=framing, background=bg)
     r.warm_up()
 
 

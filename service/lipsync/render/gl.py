@@ -26,6 +26,7 @@ texture upload): create renderers inside worker processes.
 
 from __future__ import annotations
 
+import logging
 import os
 import queue
 import threading
@@ -40,6 +41,7 @@ from ..errors import FieldError, InvalidInput
 from .options import DEFAULT_BACKGROUND, DEFAULT_SIZE, RenderOptions, validate_options
 
 _SENTINEL = object()
+log = logging.getLogger(__name__)
 
 
 def import_pyrender() -> Any:
@@ -228,7 +230,12 @@ class _GLState:
 
     def close(self) -> None:
         self.scenes.clear()
-        self.offscreen.delete()
+        try:
+            self.offscreen.delete()
+        except Exception as exc:  # noqa: BLE001
+            # pyrender's EGL platform terminates the display shared by every context of the
+            # process, so a second renderer's teardown finds it gone: the context is freed anyway.
+            log.debug("GL context teardown: %s", exc)
 
 
 def _check_clone(clone: Any) -> None:
