@@ -3,6 +3,7 @@ guided-PCA shape model on the default mesh, and a clone with control + shape + r
 
 from __future__ import annotations
 
+from functools import lru_cache
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
@@ -51,8 +52,10 @@ def linear_shape_model() -> Any:
                            regions=reg, reconstruct=reconstruct, mouth_opening=mesh.mouth_opening)
 
 
+@lru_cache(maxsize=2)
 def guided_pca_model(n_frames: int = 120, seed: int = 3) -> Any:
-    """A real :class:`lipsync.shape.ShapeModel` fitted by guided PCA on frames of the double."""
+    """A real :class:`lipsync.shape.ShapeModel` fitted by guided PCA on frames of the double
+    (cached: treat it as read-only)."""
     from lipsync.shape.model import fit_guided_pca
 
     double = linear_shape_model()
@@ -67,14 +70,21 @@ def build_face_clone(directory: Path, *, with_rigs: bool = True) -> Path:
     """A clone with a control model (synthetic corpus), the guided-PCA shape model and (optionally)
     rig maps fitted from it."""
     from lipsync.clone import Clone, save_clone
-    from lipsync.control import train
     from lipsync.control.synthetic import make_corpus
     from lipsync.rigs import fit_rig_maps
 
     corpus = make_corpus(30, seed=1)
-    control = train(corpus, progress=False)
+    control = _control()
     shape = guided_pca_model()
     meta = {"name": directory.name, "frame_rate": corpus.frame_rate, "parameters": list(corpus.parameters),
             "units": list(corpus.units), "phone_set": "arpabet", "report": {}}
     clone = Clone(meta=meta, control=control, shape=shape, rigs=fit_rig_maps(shape) if with_rigs else None)
     return save_clone(directory, clone)
+
+
+@lru_cache(maxsize=1)
+def _control() -> Any:
+    from lipsync.control import train
+    from lipsync.control.synthetic import make_corpus
+
+    return train(make_corpus(30, seed=1), progress=False)

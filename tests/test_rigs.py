@@ -161,13 +161,9 @@ def test_azure_events() -> None:
 def test_fit_on_a_guided_pca_shape_model() -> None:
     """The real ShapeModel (guided PCA fitted on frames of the test double plus noise): its ranges
     (1st-99th percentiles) set the box, and the directions survive the refit."""
-    from lipsync.shape.model import fit_guided_pca
+    from avatar_support import guided_pca_model
 
-    double = _linear_shape_model()
-    rng = np.random.default_rng(3)
-    p_true = rng.normal(size=(120, 6))
-    frames = double.reconstruct(p_true) + rng.normal(scale=0.05, size=(120, double.mean.shape[0], 3))
-    model, _ = fit_guided_pca(frames)
+    model = guided_pca_model()
     rigs = fit_rig_maps(model)
     assert rigs.parameters == model.parameters
     box = np.array([model.ranges[n] for n in model.parameters])
