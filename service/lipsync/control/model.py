@@ -26,7 +26,16 @@ from .features import dynamic_features
 from .mlpg import mlpg
 from .phmm import align_utterances, estimate_lags, shift_boundaries
 from .tda import prediction_cost
-from .training import END, ModelSet, assign_models, context_key, frame_to_time, segment_frames, train_models
+from .training import (
+    END,
+    ModelSet,
+    assign_models,
+    class_key,
+    context_key,
+    frame_to_time,
+    segment_frames,
+    train_models,
+)
 
 if TYPE_CHECKING:
     from ..corpus import Corpus
@@ -52,7 +61,9 @@ class TrainConfig:
     ``align_passes``: forced alignments per iteration, each but the last followed by re-estimation on
     the aligned segmentation (embedded training); ``align_with``: ``"phone"`` aligns with the
     context-independent models (unbiased), ``"context"`` with the context-dependent ones, whose
-    right-only context drags boundaries late (measured: +17 ms of spurious lag at zero true lag)."""
+    right-only context drags boundaries late (measured: +17 ms of spurious lag at zero true lag);
+    ``class_backoff``: between a missing ``phone+next`` model and the context-independent one, try a
+    ``phone+@viseme-of-next`` model (built where it has ``min_context_count`` samples)."""
 
     systems: tuple[str, ...] = ALL_SYSTEMS
     n_iterations: int = 4
@@ -67,6 +78,7 @@ class TrainConfig:
     tolerance_frames: float = 1.0
     align_passes: int = 3
     align_with: str = "phone"
+    class_backoff: bool = False
 
     def __post_init__(self) -> None:
         bad = [s for s in self.systems if s not in ALL_SYSTEMS]
@@ -153,6 +165,7 @@ class ControlModel:
         self._flat_mean = [m.means.reshape(-1, m.means.shape[2]) for m in self.iterations]
         self._flat_prec = [1.0 / m.variances.reshape(-1, m.variances.shape[2]) for m in self.iterations]
         self._backoff: dict[str, int] = {}
+        self._has_classes = any("+@" in c for c in self.contexts)
         self._S = S
         self._store64 = None if self.store is None else np.asarray(self.store, dtype=np.float64)
 
@@ -218,6 +231,8 @@ class ControlModel:
         for i, p in enumerate(phones):
             q = phones[i + 1] if i + 1 < len(phones) else END
             cd = self.context_ids.get(f"{p}+{q}")
+            if cd is None and self._has_classes:
+                cd = self.context_ids.get(class_key(p, q))
             out[i] = cd if cd is not None else self.phone_id(p)
         return out
 
@@ -422,6 +437,16 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: bool = 
             key = context_key(ph, ps[i + 1] if i + 1 < len(ps) else None)
             counts[key] = counts.get(key, 0) + 1
     contexts = sorted(k for k, c in counts.items() if c >= config.min_context_count)
+    if config.class_backoff:  # class contexts from the occurrences left without a context model
+        have = set(contexts)
+        ccounts: dict[str, int] = {}
+        for ps in phones_u:
+            for i, ph in enumerate(ps):
+                nx = ps[i + 1] if i + 1 < len(ps) else None
+                if context_key(ph, nx) not in have:
+                    ck = class_key(ph, nx)
+                    ccounts[ck] = ccounts.get(ck, 0) + 1
+        contexts += sorted(k for k, c in ccounts.items() if c >= config.min_context_count)
     context_ids = {c: len(inventory) + i for i, c in enumerate(contexts)}
     P, M, S = len(inventory), len(inventory) + len(contexts), config.n_states
 

@@ -203,12 +203,40 @@ def train_models(obs: FloatArray, seg_start: IntArray, seg_len: IntArray, seg_mo
     return models
 
 
+_CLASS_CACHE: dict[str, str] = {}
+
+
+def phone_class(phone: str | None) -> str:
+    """Broad class of a following phone for the optional class back-off: its viseme (Oculus set, from
+    ``lipsync.phones.info``), ``sil`` for pauses, ``#`` at the end, ``?`` for unknown symbols."""
+    if phone is None or phone == END:
+        return END
+    c = _CLASS_CACHE.get(phone)
+    if c is None:
+        try:
+            from .. import phones as _phones
+
+            c = "sil" if phone.endswith("pau") else _phones.info(phone).oculus
+        except Exception:  # an unknown symbol has no class
+            c = "?"
+        _CLASS_CACHE[phone] = c
+    return c
+
+
+def class_key(phone: str, following: str | None) -> str:
+    """The key of a class-context model: ``"phone+@class"`` (:func:`phone_class` of the next phone)."""
+    return f"{phone}+@{phone_class(following)}"
+
+
 def assign_models(phones: Sequence[str], following: Sequence[str | None], phone_ids: dict[str, int],
                   context_ids: dict[str, int]) -> IntArray:
-    """Model id of each phone in context: its context-dependent model where one exists, else the
-    context-independent one (ids from ``context_ids`` / ``phone_ids``)."""
+    """Model id of each phone in context: its context-dependent model where one exists, else its
+    class-context model where one exists (only with ``class_backoff``), else the context-independent
+    one (ids from ``context_ids`` / ``phone_ids``)."""
     out = np.empty(len(phones), dtype=np.int64)
     for i, (p, q) in enumerate(zip(phones, following, strict=True)):
         cd = context_ids.get(context_key(p, q))
+        if cd is None:
+            cd = context_ids.get(class_key(p, q))
         out[i] = cd if cd is not None else phone_ids[p]
     return out
