@@ -241,7 +241,7 @@ class ControlModel:
             return 0
         if system == "phmm":
             return self.n_phmm_iterations
-        if system.startswith("phmm_iter"):
+        if system.startswith("phmm_iter") and system[len("phmm_iter"):].isdigit():
             k = int(system[len("phmm_iter"):])
             if 1 <= k <= self.n_phmm_iterations:
                 return k
