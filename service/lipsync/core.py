@@ -16,6 +16,7 @@ from __future__ import annotations
 import asyncio
 import base64
 import binascii
+import functools
 import io
 import math
 import multiprocessing
@@ -130,6 +131,8 @@ class Prepared:
     system: str
     segments: tuple[Segment, ...]
     frame_rate: float
+    #: the request it came from (output options such as a future ``target`` are read from it)
+    request: Utterance | None = None
 
     @property
     def duration(self) -> float:
@@ -287,6 +290,14 @@ def load_checked_clones(models: Path) -> dict[str, Clone]:
     if faults:
         raise CloneError(f"{models}: {len(faults)} fault(s) in the clones; refusing to serve them", faults)
     return {sid: load_clone(path, verify=False) for sid, path in dirs.items()}
+
+
+@functools.lru_cache(maxsize=8192)
+def _expansion(symbol: str, phone_set: str) -> tuple[str, ...] | None:
+    """Internal phones of one symbol (cached: the same few dozen symbols arrive in every request)."""
+    from .phones import expand
+
+    return expand(symbol, phone_set)
 
 
 def _can_render(clone: Clone) -> bool:
@@ -641,7 +652,7 @@ class LipsyncService:
             # Front ends end with a zero-length pause event (espeak); it carries no time.
             segments = [g for g in segments if not (g.phone == "pau" and g.end == g.start)]
         validate_segments(segments, field=where, max_duration=s.max_duration, max_phones=s.max_phones)
-        return Prepared(speaker, clone, req.system, tuple(segments), rate)
+        return Prepared(speaker, clone, req.system, tuple(segments), rate, req)
 
     def _from_phones(self, phones: Sequence[PhoneSpec]) -> list[Segment]:
         s = self.settings
@@ -695,10 +706,18 @@ class LipsyncService:
 
     @staticmethod
     def _normalize(raw: list[Segment], phone_set: str, where: str) -> list[Segment]:
-        """Internal phones; a symbol standing for two phones splits its segment (lipsync.phones)."""
+        """Internal phones; a symbol standing for two phones splits its segment (lipsync.phones).
+        Known one-to-one symbols are looked up in a cache; anything else goes through
+        :func:`lipsync.phones.normalize_segments`, which splits segments and reports unknowns."""
         from .phones import normalize_segments
 
-        return normalize_segments(raw, phone_set, field=where)
+        out: list[Segment] = []
+        for seg in raw:
+            hit = _expansion(seg.phone, phone_set)
+            if hit is None or len(hit) != 1:
+                return normalize_segments(raw, phone_set, field=where)
+            out.append(seg if hit[0] == seg.phone else Segment(hit[0], seg.start, seg.end))
+        return out
 
     # -- operations --------------------------------------------------------------------------------
 
@@ -713,8 +732,9 @@ class LipsyncService:
                 [FieldError("phones", f"too short for the control model: {exc}")],
             ) from exc
 
-    def trajectories(self, req: TrajectoryRequest) -> Trajectory:
-        p = self.prepare(req)
+    def trajectories(self, req: TrajectoryRequest | Prepared) -> Trajectory:
+        r"""``req`` may be already :meth:`prepare`\ d (handlers prepare inline, then synthesize)."""
+        p = req if isinstance(req, Prepared) else self.prepare(req)
         syn = self._synthesize(p)
         frames = np.asarray(syn.frames, dtype=np.float64)
         rate_in = float(syn.frame_rate)
@@ -733,8 +753,8 @@ class LipsyncService:
         for i in range(0, max(total, 1), n):
             yield TrajectoryChunk(header, i, traj.frames[i : i + n], last=i + n >= total)
 
-    def boundaries(self, req: BoundaryRequest) -> Boundaries:
-        p = self.prepare(req)
+    def boundaries(self, req: BoundaryRequest | Prepared) -> Boundaries:
+        p = req if isinstance(req, Prepared) else self.prepare(req)
         syn = self._synthesize(p)
         gestures = phone_gestures(p.segments, list(syn.gestures))
         phones = [

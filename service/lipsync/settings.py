@@ -39,6 +39,9 @@ class Settings(BaseSettings):
     default_fps: float = 25.0
 
     # time limits and load
+    inline_max_duration: float = Field(
+        default=20.0, ge=0, description="utterances up to this long (s) are synthesized on the event loop"
+    )
     request_timeout: float = Field(
         default=10.0, gt=0, description="time limit of trajectory/boundary requests (s)"
     )

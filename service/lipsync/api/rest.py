@@ -17,6 +17,7 @@ from collections.abc import Awaitable, Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any, TypeVar
 
+import numpy as np
 from fastapi import FastAPI, Query, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.middleware.cors import CORSMiddleware
@@ -267,6 +268,39 @@ def trajectory_csv(t: core.Trajectory) -> str:
     return "\n".join(lines) + "\n"
 
 
+@functools.lru_cache(maxsize=64)
+def _row_format(width: int) -> str:
+    return "[" + ",".join(["%de-5"] * width) + "]"
+
+
+def frames_json(frames: np.ndarray) -> str:
+    """``frames`` (T, D) as a JSON array of rows, 5 decimals. Each number is written as an integer
+    mantissa with exponent ``e-5`` (``-20457e-5`` = -0.20457, valid JSON that every parser reads as
+    that float): integer formatting is about 7x cheaper than Python's shortest float repr, which was
+    most of the cost of a trajectory response (benchmarks/service.py)."""
+    if frames.size == 0:
+        return "[]" if frames.shape[0] == 0 else "[" + ",".join(["[]"] * frames.shape[0]) + "]"
+    if not np.all(np.isfinite(frames)):
+        raise ValueError("non-finite trajectory values")
+    q = np.rint(frames * 1e5).astype(np.int64)
+    fmt = "[" + ",".join([_row_format(frames.shape[1])] * frames.shape[0]) + "]"
+    return fmt % tuple(q.ravel().tolist())
+
+
+def trajectory_json(t: core.Trajectory) -> bytes:
+    head = json.dumps(
+        {
+            "speaker": t.speaker,
+            "system": t.system,
+            "frame_rate": t.frame_rate,
+            "parameters": t.parameters,
+            "start": t.start,
+        },
+        separators=(",", ":"),
+    )
+    return (head[:-1] + ',"frames":' + frames_json(t.frames) + "}").encode()
+
+
 def _json(obj: Any, status: int = 200) -> Response:
     return Response(
         json.dumps(obj, separators=(",", ":")).encode(), status_code=status, media_type="application/json"
@@ -414,6 +448,20 @@ def create_app(source: core.LipsyncService | Settings | None = None) -> FastAPI:
         except (TimeoutError, asyncio.TimeoutError):
             raise DeadlineExceeded(f"the request took longer than {settings.request_timeout} s") from None
 
+    async def _run(fn: Callable[[Any], T], req: core.Utterance) -> T:
+        """Small requests (the usual case: a sentence, a few ms of work) run on the event loop, which
+        saves a thread hop and GIL hand-offs per request; large ones run off the loop under the time
+        limit."""
+        small = (req.phones is not None and len(req.phones) <= 500) or (
+            req.labels is not None and len(req.labels.text) <= 32 * 1024
+        )
+        if small:
+            p = _service().prepare(req)
+            if p.duration <= settings.inline_max_duration:
+                return fn(p)
+            return await _limited(fn, p)
+        return await _limited(fn, req)
+
     common_query = {
         "speaker": Query(None, description="speaker id (raw label bodies; fills an unset JSON field)"),
         "system": Query(None, description="phmm | hmm | conc | tda"),
@@ -456,19 +504,10 @@ def create_app(source: core.LipsyncService | Settings | None = None) -> FastAPI:
             {"speaker": speaker, "system": system, "phone_set": phone_set, "frame_rate": frame_rate},
             settings.max_body_bytes,
         )
-        t = await _limited(service.trajectories, body.to_domain())
+        t = await _run(service.trajectories, body.to_domain())
         if csv:
             return Response(trajectory_csv(t), media_type="text/csv")
-        return _json(
-            {
-                "speaker": t.speaker,
-                "system": t.system,
-                "frame_rate": t.frame_rate,
-                "parameters": t.parameters,
-                "start": t.start,
-                "frames": t.frames.round(5).tolist(),
-            }
-        )
+        return Response(trajectory_json(t), media_type="application/json")
 
     @app.post(
         "/v1/boundaries",
@@ -496,7 +535,7 @@ def create_app(source: core.LipsyncService | Settings | None = None) -> FastAPI:
             {"speaker": speaker, "system": system, "phone_set": phone_set, "frame_rate": frame_rate},
             settings.max_body_bytes,
         )
-        b = await _limited(service.boundaries, body.to_domain())
+        b = await _run(service.boundaries, body.to_domain())
         return _json(
             {
                 "speaker": b.speaker,

@@ -1,0 +1,279 @@
+"""Throughput and latency of the REST service, loading 127.0.0.1 only, with bounded loops.
+
+    python benchmarks/service.py [--models DIR] [--requests 3000] [--concurrency 8] [--rounds 3] [--renders 3]
+
+Starts ``lipsync serve`` in a subprocess (default clone models/jd3 when present, else a tiny clone
+trained on a synthetic corpus), then measures with a minimal keep-alive HTTP/1.1 client (asyncio
+streams, so the load generator costs little of the shared CPUs):
+
+1. ``GET /v1/noop`` closed loop (the stack's ceiling: same app, middleware and auth check);
+2. ``POST /v1/trajectories`` of a 5-second utterance, same closed loop; the ratio to 1. (target >= 50 %);
+3. the trajectories open loop at half the no-op throughput: p50 / p99 (target p99 < 20 ms), latency
+   measured from each request's scheduled send time (no coordinated omission);
+4. ``POST /v1/render`` of the same utterance at 512 px, 25 fps, one at a time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def utterance(seconds: float = 5.0) -> list[dict[str, float | str]]:
+    cycle = ["dh", "ah", "k", "ae", "t", "s", "ae", "t", "aa", "n", "dh", "ah", "m", "ae", "t", "pau"]
+    out, t, i = [], 0.0, 0
+    while t < seconds - 1e-9:
+        d = min(0.08, seconds - t)
+        out.append({"phone": cycle[i % len(cycle)], "start": round(t, 4), "end": round(t + d, 4)})
+        t += d
+        i += 1
+    return out
+
+
+def tiny_models(root: Path) -> Path:
+    """A clone trained on lipsync.control.synthetic, with the renderer's stand-in face."""
+    from lipsync.appearance import build_default_appearance
+    from lipsync.clone import Clone, save_clone
+    from lipsync.control import train
+    from lipsync.control.synthetic import make_corpus
+    from lipsync.render.demo import sample_params, standin_shape_model
+    from lipsync.shape import ShapeModel
+
+    corpus = make_corpus(40, seed=1)
+    control = train(corpus, progress=False)
+    st = standin_shape_model()
+    shape = ShapeModel(
+        parameters=list(control.parameters),
+        mean=st.mean,
+        basis=st.basis,
+        triangles=st.triangles,
+        uv=st.uv,
+        regions={k: np.asarray(v) for k, v in st.mesh.regions.items()},
+    )
+    appearance = build_default_appearance(
+        shape, sample_params(24, len(control.parameters)), texture_size=256, image_size=256
+    )
+    meta = {
+        "name": "synthetic",
+        "frame_rate": corpus.frame_rate,
+        "parameters": list(control.parameters),
+        "phone_set": "arpabet",
+    }
+    save_clone(root / "synthetic", Clone(meta=meta, control=control, shape=shape, appearance=appearance))
+    return root
+
+
+class Conn:
+    """One keep-alive HTTP/1.1 connection; ``request`` returns (status, body)."""
+
+    def __init__(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        self.reader, self.writer = reader, writer
+
+    @classmethod
+    async def open(cls, port: int) -> Conn:
+        r, w = await asyncio.open_connection("127.0.0.1", port)
+        return cls(r, w)
+
+    async def request(self, raw: bytes) -> tuple[int, bytes]:
+        self.writer.write(raw)
+        head = await self.reader.readuntil(b"\r\n\r\n")
+        status = int(head.split(b" ", 2)[1])
+        length = 0
+        for line in head.split(b"\r\n")[1:]:
+            if line[:15].lower() == b"content-length:":
+                length = int(line[15:])
+        body = await self.reader.readexactly(length)
+        return status, body
+
+    def close(self) -> None:
+        self.writer.close()
+
+
+def raw_request(method: str, path: str, body: bytes = b"", ctype: str = "application/json") -> bytes:
+    head = (
+        f"{method} {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: {ctype}\r\n"
+        f"Content-Length: {len(body)}\r\n\r\n"
+    )
+    return head.encode() + body
+
+
+async def closed_loop(port: int, raw: bytes, n: int, concurrency: int) -> tuple[float, np.ndarray]:
+    """``n`` requests over ``concurrency`` connections, each sending its next request on the last reply."""
+    conns = [await Conn.open(port) for _ in range(concurrency)]
+    lat: list[float] = []
+    remaining = n
+
+    async def worker(c: Conn) -> None:
+        nonlocal remaining
+        while remaining > 0:
+            remaining -= 1
+            t = time.perf_counter()
+            status, _ = await c.request(raw)
+            lat.append(time.perf_counter() - t)
+            assert status == 200, status
+
+    t0 = time.perf_counter()
+    await asyncio.gather(*(worker(c) for c in conns))
+    wall = time.perf_counter() - t0
+    for c in conns:
+        c.close()
+    return n / wall, np.array(lat)
+
+
+async def open_loop(port: int, raw: bytes, rate: float, n: int, pool: int = 32) -> np.ndarray:
+    """``n`` requests sent at ``rate`` per second on schedule; latency from the scheduled time."""
+    free: asyncio.Queue[Conn] = asyncio.Queue()
+    for _ in range(pool):
+        free.put_nowait(await Conn.open(port))
+    lat: list[float] = []
+    t0 = time.perf_counter()
+
+    async def one(i: int) -> None:
+        scheduled = t0 + i / rate
+        delay = scheduled - time.perf_counter()
+        if delay > 0:
+            await asyncio.sleep(delay)
+        c = await free.get()
+        status, _ = await c.request(raw)
+        lat.append(time.perf_counter() - scheduled)
+        free.put_nowait(c)
+        assert status == 200, status
+
+    await asyncio.gather(*(one(i) for i in range(n)))
+    while not free.empty():
+        free.get_nowait().close()
+    return np.array(lat)
+
+
+def ms(a: np.ndarray, q: float) -> float:
+    return float(np.percentile(a, q) * 1000)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--models", type=Path, default=None)
+    ap.add_argument("--requests", type=int, default=3000)
+    ap.add_argument("--concurrency", type=int, default=8)
+    ap.add_argument("--renders", type=int, default=3)
+    ap.add_argument("--rounds", type=int, default=3, help="interleaved no-op / trajectories rounds")
+    args = ap.parse_args()
+
+    tmp = Path(tempfile.mkdtemp(prefix="lipsync-bench-"))
+    models = args.models
+    if models is None:
+        default = Path(__file__).resolve().parents[1] / "models"
+        models = default if (default / "jd3" / "manifest.json").is_file() else tiny_models(tmp)
+    port = free_port()
+    env = {**os.environ, "PYOPENGL_PLATFORM": os.environ.get("PYOPENGL_PLATFORM", "osmesa")}
+    server = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "lipsync.cli",
+            "serve",
+            "--models",
+            str(models),
+            "--port",
+            str(port),
+            "--grpc-port",
+            "-1",
+            "--workers",
+            "1",
+            "--log-level",
+            "warning",
+        ],
+        env=env,
+    )
+    try:
+        import httpx
+
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            try:
+                if httpx.get(f"http://127.0.0.1:{port}/readyz", timeout=2).status_code == 200:
+                    break
+            except httpx.HTTPError:
+                pass
+            time.sleep(0.2)
+        else:
+            raise SystemExit("the server did not become ready")
+        speaker = httpx.get(f"http://127.0.0.1:{port}/v1/speakers").json()["default"]
+        phones = utterance(5.0)
+        traj = raw_request(
+            "POST", "/v1/trajectories", json.dumps({"speaker": speaker, "phones": phones}).encode()
+        )
+        noop = raw_request("GET", "/v1/noop")
+        n, c = args.requests, args.concurrency
+        print(
+            f"server: lipsync serve --models {models} (speaker {speaker}), cpus {os.cpu_count()}; "
+            f"{n} requests, {c} connections"
+        )
+
+        asyncio.run(closed_loop(port, noop, min(500, n), c))  # warm-up
+        asyncio.run(closed_loop(port, traj, min(200, n), c))
+        # Interleaved rounds, medians reported: the CPUs are shared, so load from elsewhere hits both
+        # endpoints alike instead of whichever phase it happens to coincide with.
+        noop_runs, traj_runs = [], []
+        for _ in range(args.rounds):
+            noop_runs.append(asyncio.run(closed_loop(port, noop, n, c)))
+            traj_runs.append(asyncio.run(closed_loop(port, traj, n, c)))
+        rps_noop = float(np.median([r for r, _ in noop_runs]))
+        rps_traj = float(np.median([r for r, _ in traj_runs]))
+        lat_noop = np.concatenate([lat for _, lat in noop_runs])
+        lat_traj = np.concatenate([lat for _, lat in traj_runs])
+        print(
+            f"GET /v1/noop             {rps_noop:8.0f} req/s  p50 {ms(lat_noop, 50):6.2f} ms  "
+            f"p99 {ms(lat_noop, 99):6.2f} ms  (rounds: {', '.join(f'{r:.0f}' for r, _ in noop_runs)})"
+        )
+        print(
+            f"POST /v1/trajectories 5s {rps_traj:8.0f} req/s  p50 {ms(lat_traj, 50):6.2f} ms  "
+            f"p99 {ms(lat_traj, 99):6.2f} ms  = {100 * rps_traj / rps_noop:.0f} % of no-op (target >= 50 %)  "
+            f"(rounds: {', '.join(f'{r:.0f}' for r, _ in traj_runs)})"
+        )
+        rate = rps_noop / 2
+        lat_open = asyncio.run(open_loop(port, traj, rate, min(n, int(rate * 5))))
+        print(
+            f"trajectories at {rate:.0f} req/s (half the no-op): p50 {ms(lat_open, 50):6.2f} ms  "
+            f"p99 {ms(lat_open, 99):6.2f} ms (target p99 < 20 ms)"
+        )
+
+        render_body = {"speaker": speaker, "phones": phones, "size": 512, "fps": 25}
+        times = []
+        with httpx.Client(timeout=300) as client:
+            r = None
+        for _ in range(args.renders):
+            t = time.perf_counter()
+            r = client.post(f"http://127.0.0.1:{port}/v1/render", json=render_body)
+            times.append(time.perf_counter() - t)
+            if r.status_code != 200:
+                raise SystemExit(f"render failed: {r.status_code} {r.text[:300]}")
+        arr = np.array(times)
+        if r is not None:
+            print(
+                f"POST /v1/render 5s 512px 25fps: {args.renders} renders, p50 {np.median(arr):.2f} s, "
+                f"max {arr.max():.2f} s ({5.0 / np.median(arr):.2f}x real time), "
+                f"{len(r.content) / 1e3:.0f} kB"
+            )
+    finally:
+        server.terminate()
+        server.wait(60)
+
+
+if __name__ == "__main__":
+    main()
