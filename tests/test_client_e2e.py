@@ -1,6 +1,7 @@
 """The README's promise, end to end: ``lipsync serve`` on the default clone (a subprocess on free
 ports), then ``lipsync-client say "..." -o out.mp4`` over REST and over gRPC gives an MP4 with a video
-stream and the TTS audio in it. Skipped where the default clone or a TTS front end is missing."""
+stream and the TTS audio in it. Where ``models/jd3`` is not built, the same runs on the tiny renderable
+clone of ``tests/service_support.py`` (fixture ``service_models``). Skipped without a TTS front end."""
 
 from __future__ import annotations
 
@@ -33,10 +34,7 @@ def _tts_available() -> bool:
     return any(tts.available().values())
 
 
-pytestmark = [
-    pytest.mark.skipif(not (CLONE / "manifest.json").is_file(), reason="no default clone models/jd3"),
-    pytest.mark.skipif(not _tts_available(), reason="neither festival nor espeak-ng is installed"),
-]
+pytestmark = pytest.mark.skipif(not _tts_available(), reason="neither festival nor espeak-ng is installed")
 
 
 def _bin(name: str) -> list[str]:
@@ -45,7 +43,15 @@ def _bin(name: str) -> list[str]:
 
 
 @pytest.fixture(scope="module")
-def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[str, str]]:
+def models(request: pytest.FixtureRequest) -> Path:
+    if (CLONE / "manifest.json").is_file():
+        return CLONE
+    path: Path = request.getfixturevalue("service_models")
+    return path
+
+
+@pytest.fixture(scope="module")
+def server(models: Path, tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[str, str]]:
     import httpx
 
     port, grpc_port = _free_port(), _free_port()
@@ -57,7 +63,7 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[str, str]
                 *_bin("lipsync"),
                 "serve",
                 "--models",
-                str(CLONE),
+                str(models),
                 "--port",
                 str(port),
                 "--grpc-port",
