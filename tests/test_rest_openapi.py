@@ -3,7 +3,10 @@ property-based fuzzing from it (schemathesis) finds no 5xx."""
 
 from __future__ import annotations
 
+import os
+import time
 from collections.abc import Iterator
+from pathlib import Path
 
 import pytest
 import schemathesis
@@ -11,6 +14,9 @@ import yaml
 from hypothesis import HealthCheck, settings
 from lipsync.api.gen_openapi import OPENAPI_YAML, document
 from lipsync.core import LABEL_CONTENT_TYPES, LipsyncService
+from lipsync.settings import Settings
+
+os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
 from schemathesis.checks import content_type_conformance, not_a_server_error, response_schema_conformance
 from service_support import running_uvicorn
 
@@ -62,9 +68,19 @@ schema = schemathesis.openapi.from_path(OPENAPI_YAML)
 
 
 @pytest.fixture(scope="module")
-def base_url(service: LipsyncService) -> Iterator[str]:
-    with running_uvicorn(service) as url:
-        yield url
+def base_url(service_models: Path) -> Iterator[str]:
+    """A real server with a real render worker (a render that parses must render, not 503)."""
+    import httpx
+
+    svc = LipsyncService(Settings(models=service_models, workers=1, render_queue=64))
+    try:
+        with running_uvicorn(svc) as url:
+            deadline = time.monotonic() + 120
+            while httpx.get(url + "/readyz").status_code != 200 and time.monotonic() < deadline:
+                time.sleep(0.2)
+            yield url
+    finally:
+        svc.close()
 
 
 @schema.parametrize()
