@@ -3,6 +3,7 @@
 stack with no per-frame work (no vertex or texture update, no read-back: the ceiling here).
 
     PYOPENGL_PLATFORM=osmesa python3 benchmarks/render.py [--frames 250] [--sizes 256 512 720]
+    python3 benchmarks/render.py --appearance-report   # texture PSNR of the default recipe instead
 
 Prints the machine's load average before and after: the 2 CPU cores may be shared.
 """
@@ -24,7 +25,12 @@ def main() -> None:
     ap.add_argument("--texture", type=int, default=512, help="appearance texture size (texels)")
     ap.add_argument("--preset", default=None, help="x264 preset (default: lipsync's)")
     ap.add_argument("--model", type=Path, default=None, help="a clone directory (default: a demo clone)")
+    ap.add_argument("--appearance-report", action="store_true",
+                    help="build the default appearance model (512 px, 96 images) and print its PSNR report")
     args = ap.parse_args()
+    if args.appearance_report:
+        appearance_report(args.texture)
+        return
 
     from lipsync.render import Renderer, render_mp4
     from lipsync.render.demo import Trajectories, demo_clone, syllables
@@ -95,6 +101,20 @@ def main() -> None:
                   f"(target < {n / 100:.2f} s: {'met' if secs < n / 100 else 'NOT met'})")
     print(f"load={os.getloadavg()}")
     sys.stdout.flush()
+
+
+def appearance_report(texture: int) -> None:
+    """Held-out texture PSNR of :func:`build_default_appearance` on the stand-in shape model."""
+    import json
+
+    from lipsync.appearance import build_default_appearance
+    from lipsync.render.demo import sample_params, standin_shape_model
+
+    t = time.perf_counter()
+    model = build_default_appearance(standin_shape_model(), sample_params(200), texture_size=texture,
+                                     image_size=texture)
+    print(f"built in {time.perf_counter() - t:.1f} s (load {os.getloadavg()})")
+    print(json.dumps(model.report, indent=1))
 
 
 if __name__ == "__main__":

@@ -183,3 +183,60 @@ def test_no_shader_is_compiled_per_frame(renderer, clone):
     list(renderer.frames(clone, syllables(0.4).frames))
     assert len(st.renderer._program_cache._stable) == n <= 4
     assert os.environ.get("PYOPENGL_PLATFORM") in ("osmesa", "egl")
+
+
+@pytest.fixture(scope="module")
+def clone_dir(tmp_path_factory, clone):
+    """A complete clone on disk: synthetic control model + the stand-in shape + appearance."""
+    from lipsync.clone import Clone, save_clone
+    from lipsync.control import TrainConfig, train
+    from lipsync.control.synthetic import make_corpus
+    from lipsync.shape.model import ShapeModel
+
+    corpus = make_corpus(20)
+    control = train(corpus, TrainConfig(n_iterations=1), progress=False)
+    sh = clone.shape
+    shape = ShapeModel(parameters=list(sh.parameters), mean=sh.mean, basis=sh.basis, triangles=sh.triangles,
+                       uv=sh.uv, regions=sh.mesh.regions, mouth_opening=sh.mesh.mouth_opening)
+    meta = {"name": "t", "frame_rate": 50.0, "parameters": list(corpus.parameters), "phone_set": "internal"}
+    out = tmp_path_factory.mktemp("clone") / "t"
+    save_clone(out, Clone(meta=meta, control=control, shape=shape, appearance=clone.appearance))
+    return out
+
+
+def test_cli_render_writes_the_mp4_with_audio(tmp_path, clone_dir):
+    from lipsync.cli import app
+    from lipsync.labels import write_htk
+    from lipsync.segments import from_durations
+    from typer.testing import CliRunner
+
+    segs = from_durations([("pau", 0.2), ("hh", 0.08), ("ah", 0.12), ("l", 0.07), ("ow", 0.2), ("pau", 0.13)])
+    lab = tmp_path / "u.lab"
+    lab.write_text(write_htk(segs))
+    wav = tmp_path / "u.wav"
+    wav.write_bytes(wav_bytes(0.8))
+    out = tmp_path / "u.mp4"
+    res = CliRunner().invoke(app, ["render", "--model", str(clone_dir), str(lab), "--audio", str(wav),
+                                   "--size", "256", "--fps", "25", "-o", str(out)])
+    assert res.exit_code == 0, res.output
+    info = probe(out)
+    assert (info.frames, info.width, info.audio) == (20, 256, "aac")
+    bad = CliRunner().invoke(app, ["render", "--model", str(clone_dir), str(lab), "--size", "100",
+                                   "-o", str(tmp_path / "x.mp4")])
+    assert bad.exit_code == 1 and "size" in bad.output
+
+
+def test_cli_say_speaks_with_festival(tmp_path, clone_dir):
+    import shutil
+
+    from lipsync.cli import app
+    from typer.testing import CliRunner
+
+    if shutil.which("festival") is None:
+        pytest.skip("festival is not installed")
+    out = tmp_path / "s.mp4"
+    res = CliRunner().invoke(app, ["say", "Hello there.", "--model", str(clone_dir), "--size", "256",
+                                   "--fps", "25", "-o", str(out)])
+    assert res.exit_code == 0, res.output
+    info = probe(out)
+    assert info.audio == "aac" and info.frames > 10

@@ -31,7 +31,7 @@ import os
 import queue
 import threading
 from collections.abc import Generator
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future
 from typing import Any
 
 import numpy as np
@@ -238,6 +238,39 @@ class _GLState:
             log.debug("GL context teardown: %s", exc)
 
 
+class _GLThread:
+    """One daemon thread running submitted callables in order. Not a ThreadPoolExecutor: those are
+    shut down before ``atexit`` handlers run, and the context must still be freed on its own thread
+    from one (freeing it during interpreter teardown makes PyOpenGL print errors)."""
+
+    def __init__(self) -> None:
+        self._jobs: queue.Queue[tuple[Any, Future[Any]] | None] = queue.Queue()
+        self._thread = threading.Thread(target=self._run, name="lipsync-gl", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while True:
+            job = self._jobs.get()
+            if job is None:
+                return
+            fn, fut = job
+            if not fut.set_running_or_notify_cancel():
+                continue
+            try:
+                fut.set_result(fn())
+            except BaseException as exc:  # noqa: BLE001 - handed to the caller
+                fut.set_exception(exc)
+
+    def submit(self, fn: Any) -> Future[Any]:
+        fut: Future[Any] = Future()
+        self._jobs.put((fn, fut))
+        return fut
+
+    def shutdown(self) -> None:
+        self._jobs.put(None)
+        self._thread.join()
+
+
 def _check_clone(clone: Any) -> None:
     missing = [name for name in ("shape", "appearance") if getattr(clone, name, None) is None]
     if missing:
@@ -262,7 +295,7 @@ class Renderer:
     def __init__(self, size: int = DEFAULT_SIZE, framing: str = "face",
                  background: tuple[int, int, int] = DEFAULT_BACKGROUND) -> None:
         self._options = validate_options(size=size, framing=framing, background=background)
-        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="lipsync-gl")
+        self._pool = _GLThread()
         self._state: _GLState | None = None
         self._lock = threading.Lock()
         self._closed = False
@@ -379,7 +412,7 @@ class Renderer:
 
             self._pool.submit(shut).result()
             self._state = None
-        self._pool.shutdown(wait=True)
+        self._pool.shutdown()
 
     def __enter__(self) -> Renderer:
         return self
