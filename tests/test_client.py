@@ -563,3 +563,36 @@ def test_through_the_balancer(kind: str, balancer: tuple[str, str], servers: Ser
         assert info_err.value.status == 422 and info_err.value.errors
     finally:
         c.close()
+
+
+# --- gRPC streaming --------------------------------------------------------------------------------------
+
+
+def test_grpc_stream_trajectories_equal_the_unary_call(servers: Servers) -> None:
+    with GrpcClient(servers.grpc_target, sleep=Recorder()) as c:
+        chunks = list(c.stream_trajectories(PHONES, chunk_frames=7))
+        whole = c.trajectories(PHONES)
+    assert [ch.first_frame for ch in chunks] == list(range(0, 50, 7))
+    assert [ch.last for ch in chunks] == [False] * (len(chunks) - 1) + [True]
+    assert [row for ch in chunks for row in ch.frames] == whole.frames == expected_frames(PHONES)
+    assert chunks[-1].parameters == PARAMS and chunks[-1].times[-1] == pytest.approx(49 / RATE)
+
+
+def test_grpc_stream_render_retries_until_the_first_piece(servers: Servers) -> None:
+    recorder = AsyncRecorder()
+    audio = wav_bytes()
+
+    async def go() -> bytes:
+        async with AsyncGrpcClient(servers.grpc_target, sleep=recorder) as c:
+            return b"".join([piece async for piece in c.stream_render(PHONES, audio=audio, chunk_bytes=16)])
+
+    servers.renderer.busy, servers.renderer.calls = 2, 0
+    try:
+        data = asyncio.run(go())
+    finally:
+        servers.renderer.busy = 0
+    assert servers.renderer.calls == 3 and recorder.waits == [3.0, 3.0]
+    assert json.loads(data[len(b"\x00\x00\x00\x18ftypisom"):])["audio"] == len(audio)
+    with GrpcClient(servers.grpc_target, sleep=Recorder()) as c, pytest.raises(ProblemError) as info:
+        list(c.stream_trajectories([("qq", 0.0, 0.1)]))
+    assert info.value.status == 422

@@ -29,6 +29,7 @@ from .models import (  # noqa: E402
     Speaker,
     Speakers,
     Trajectories,
+    TrajectoryChunk,
     TransportError,
     Video,
     guess_format,
@@ -52,6 +53,7 @@ __all__ = [
     "LABEL_FORMATS", "NO_RETRY", "SYSTEMS", "AsyncGrpcClient", "AsyncLipsyncClient", "Boundaries",
     "FieldProblem", "GrpcClient", "Labels", "LipsyncClient", "LipsyncClientError", "Phone", "PhoneBoundary",
     "PhoneDuration",
-    "ProblemError", "RetryPolicy", "Speaker", "Speakers", "Trajectories", "TransportError", "Video",
+    "ProblemError", "RetryPolicy", "Speaker", "Speakers", "Trajectories", "TrajectoryChunk", "TransportError",
+    "Video",
     "guess_format", "parse_retry_after", "read_labels",
 ]

@@ -15,7 +15,7 @@ import asyncio
 import json
 import os
 import time
-from collections.abc import Awaitable, Callable, Mapping, Sequence
+from collections.abc import AsyncIterator, Awaitable, Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -34,6 +34,7 @@ from .models import (
     Speaker,
     Speakers,
     Trajectories,
+    TrajectoryChunk,
     TransportError,
     Video,
     to_phone,
@@ -107,11 +108,36 @@ def _utterance(
 
 def _trajectories(t: pb.Trajectory) -> Trajectories:
     d = len(t.parameters)
-    values = list(t.values)
-    frames = (
-        [values[i * d : (i + 1) * d] for i in range(t.num_frames)] if d else [[] for _ in range(t.num_frames)]
+    return Trajectories(
+        t.speaker, t.system, t.frame_rate, list(t.parameters), t.start, _rows(t.values, t.num_frames, d)
     )
-    return Trajectories(t.speaker, t.system, t.frame_rate, list(t.parameters), t.start, frames)
+
+
+def _rows(values: Sequence[float], n: int, d: int) -> list[list[float]]:
+    vals = list(values)
+    return [vals[i * d : (i + 1) * d] for i in range(n)] if d else [[] for _ in range(n)]
+
+
+class _ChunkReader:
+    """Turns TrajectoryChunk messages into :class:`TrajectoryChunk`, carrying the first one's header."""
+
+    def __init__(self) -> None:
+        self.header: tuple[str, str, float, list[str], float] | None = None
+
+    def __call__(self, m: pb.TrajectoryChunk) -> TrajectoryChunk:
+        if self.header is None:
+            self.header = (m.speaker, m.system, m.frame_rate, list(m.parameters), m.start)
+        speaker, system, rate, params, start = self.header
+        return TrajectoryChunk(
+            m.first_frame,
+            _rows(m.values, m.num_frames, len(params)),
+            m.last,
+            speaker,
+            system,
+            rate,
+            params,
+            start,
+        )
 
 
 def _boundaries(b: pb.BoundaryResponse) -> Boundaries:
@@ -288,6 +314,69 @@ class GrpcClient(_Base):
             self.sleep(wait)
             retry += 1
 
+    def stream(self, method: str, request: Any, timeout: float | None = None) -> Iterator[Any]:
+        """A server-streaming call, retried (as :meth:`call`) only until its first message arrives:
+        after that a retry would repeat what was already handed out."""
+        fn = getattr(self._stub, method)
+        retry = 0
+        while True:
+            responses = fn(request, timeout=timeout or self.timeout, metadata=self.metadata)
+            try:
+                first = next(responses)
+                break
+            except StopIteration:
+                return
+            except grpc.RpcError as exc:
+                wait = self._delay(retry, exc)
+                if wait is None:
+                    raise self._fail(exc, retry + 1, method) from exc
+            self.sleep(wait)
+            retry += 1
+        yield first
+        try:
+            yield from responses
+        except grpc.RpcError as exc:
+            raise self._fail(exc, retry + 1, method) from exc
+
+    def stream_trajectories(
+        self,
+        phones: Sequence[PhoneLike] | None = None,
+        *,
+        labels: Labels | None = None,
+        speaker: str | None = None,
+        system: str = "phmm",
+        phone_set: str | None = None,
+        frame_rate: float | None = None,
+        chunk_frames: int = 0,
+    ) -> Iterator[TrajectoryChunk]:
+        """The trajectory in chunks of ``chunk_frames`` frames (0: the server's 50) as they are made."""
+        req = pb.TrajectoryRequest(
+            utterance=_utterance(phones, labels, speaker, system, phone_set, frame_rate),
+            chunk_frames=chunk_frames,
+        )
+        read = _ChunkReader()
+        for m in self.stream("StreamTrajectories", req):
+            yield read(m)
+
+    def stream_render(
+        self,
+        phones: Sequence[PhoneLike] | None = None,
+        *,
+        labels: Labels | None = None,
+        audio: AudioLike = None,
+        size: int | None = None,
+        fps: float | None = None,
+        speaker: str | None = None,
+        system: str = "phmm",
+        phone_set: str | None = None,
+        chunk_bytes: int = 0,
+    ) -> Iterator[bytes]:
+        """The MP4 in pieces (concatenate them in order); no message-size limit applies."""
+        req = self._render_request(phones, labels, audio, size, fps, speaker, system, phone_set)
+        req.chunk_bytes = chunk_bytes
+        for m in self.stream("StreamRender", req, timeout=self.render_timeout):
+            yield m.data
+
     def health(self) -> dict[str, Any]:
         r = self._health.Check(health_pb2.HealthCheckRequest(service=""), timeout=self.timeout)
         return {"status": "ok" if r.status == health_pb2.HealthCheckResponse.SERVING else "down"}
@@ -395,6 +484,68 @@ class AsyncGrpcClient(_Base):
                     raise self._fail(exc, retry + 1, method) from exc
             await self.sleep(wait)
             retry += 1
+
+    async def stream(self, method: str, request: Any, timeout: float | None = None) -> AsyncIterator[Any]:
+        """:meth:`GrpcClient.stream`, asynchronously."""
+        fn = getattr(self._stub, method)
+        retry = 0
+        while True:
+            call = fn(request, timeout=timeout or self.timeout, metadata=self.metadata)
+            it = call.__aiter__()
+            try:
+                first = await it.__anext__()
+                break
+            except StopAsyncIteration:
+                return
+            except grpc.RpcError as exc:
+                wait = self._delay(retry, exc)
+                if wait is None:
+                    raise self._fail(exc, retry + 1, method) from exc
+            await self.sleep(wait)
+            retry += 1
+        yield first
+        try:
+            async for m in it:
+                yield m
+        except grpc.RpcError as exc:
+            raise self._fail(exc, retry + 1, method) from exc
+
+    async def stream_trajectories(
+        self,
+        phones: Sequence[PhoneLike] | None = None,
+        *,
+        labels: Labels | None = None,
+        speaker: str | None = None,
+        system: str = "phmm",
+        phone_set: str | None = None,
+        frame_rate: float | None = None,
+        chunk_frames: int = 0,
+    ) -> AsyncIterator[TrajectoryChunk]:
+        req = pb.TrajectoryRequest(
+            utterance=_utterance(phones, labels, speaker, system, phone_set, frame_rate),
+            chunk_frames=chunk_frames,
+        )
+        read = _ChunkReader()
+        async for m in self.stream("StreamTrajectories", req):
+            yield read(m)
+
+    async def stream_render(
+        self,
+        phones: Sequence[PhoneLike] | None = None,
+        *,
+        labels: Labels | None = None,
+        audio: AudioLike = None,
+        size: int | None = None,
+        fps: float | None = None,
+        speaker: str | None = None,
+        system: str = "phmm",
+        phone_set: str | None = None,
+        chunk_bytes: int = 0,
+    ) -> AsyncIterator[bytes]:
+        req = self._render_request(phones, labels, audio, size, fps, speaker, system, phone_set)
+        req.chunk_bytes = chunk_bytes
+        async for m in self.stream("StreamRender", req, timeout=self.render_timeout):
+            yield m.data
 
     async def health(self) -> dict[str, Any]:
         r = await self._health.Check(health_pb2.HealthCheckRequest(service=""), timeout=self.timeout)

@@ -240,6 +240,26 @@ class Trajectories:
 
 
 @dataclass(frozen=True)
+class TrajectoryChunk:
+    """Frames ``first_frame .. first_frame + len(frames) - 1`` of a streamed trajectory, ``frames``
+    (n, D); the header (``speaker`` ... ``start``) is the stream's, repeated on every chunk."""
+
+    first_frame: int
+    frames: list[list[float]]
+    last: bool
+    speaker: str
+    system: str
+    frame_rate: float
+    parameters: list[str]
+    start: float
+
+    @property
+    def times(self) -> list[float]:
+        """(n,) time of each frame of this chunk (s)."""
+        return [self.start + (self.first_frame + i) / self.frame_rate for i in range(len(self.frames))]
+
+
+@dataclass(frozen=True)
 class PhoneBoundary:
     """A phone's acoustic boundaries (``start``, ``end``) and its predicted gestural ones (s)."""
 
