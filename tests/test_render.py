@@ -240,3 +240,15 @@ def test_cli_say_speaks_with_festival(tmp_path, clone_dir):
     assert res.exit_code == 0, res.output
     info = probe(out)
     assert info.audio == "aac" and info.frames > 10
+
+
+def test_concurrent_renders_on_one_renderer_keep_their_own_options(tmp_path, renderer, clone):
+    from concurrent.futures import ThreadPoolExecutor
+
+    def job(size: int) -> int:
+        out = tmp_path / f"{size}.mp4"
+        render_mp4(clone, syllables(0.4), out, size=size, fps=25, renderer=renderer)
+        return probe(out).width
+
+    with ThreadPoolExecutor(2) as ex:
+        assert list(ex.map(job, [256, 320, 256])) == [256, 320, 256]

@@ -113,12 +113,11 @@ def render_mp4(clone: Any, synthesis: Any, out: str | os.PathLike[str] | IO[byte
         audio = None if audio_wav is None else check_wav(audio_wav, len(frames) / rate, work)
         params = resample(frames, rate, opts.fps, n)
         r = renderer or shared_renderer()
-        r.configure(size=opts.size, framing=opts.framing, background=opts.background)
         tmp, final = temp_target(out)
         try:
             writer = open_writer(tmp, opts.size, opts.fps, n, audio, preset=preset, crf=crf)
             try:
-                for frame in r.frames(clone, params):
+                for frame in r.frames(clone, params, options=opts):
                     writer.send(frame)
             finally:
                 writer.close()

@@ -41,6 +41,8 @@ from ..errors import FieldError, InvalidInput
 from .options import DEFAULT_BACKGROUND, DEFAULT_SIZE, RenderOptions, validate_options
 
 _SENTINEL = object()
+#: Clones whose GL objects stay uploaded at once.
+MAX_SCENES = 4
 log = logging.getLogger(__name__)
 
 
@@ -202,20 +204,28 @@ class _GLState:
         return np.ascontiguousarray(np.frombuffer(buf, np.uint8).reshape(h, w, 4)[::-1])
 
     def scene_for(self, clone: Any, options: RenderOptions) -> _CloneScene:
+        """The clone's GL objects, uploaded on first use; the :data:`MAX_SCENES` most recently
+        used clones stay uploaded (a service renders a few speakers in turn)."""
         key = id(clone)
-        hit = self.scenes.get(key)
+        hit = self.scenes.pop(key, None)
         if hit is not None and hit[0] is clone.appearance:
+            self.scenes[key] = hit  # most recent last
             hit[1].set_options(options)
             return hit[1]
-        for _, old in self.scenes.values():
-            for prim in (old.face, old.mouth):
-                prim._remove_from_context()
-            old.texture._remove_from_context()
-        self.scenes.clear()
+        if hit is not None:
+            self._free(hit[1])
+        while len(self.scenes) >= MAX_SCENES:
+            self._free(self.scenes.pop(next(iter(self.scenes)))[1])
         cs = _CloneScene(self.pr, clone, options)
         self.renderer._update_context(cs.scene, self.pr.RenderFlags.FLAT)
         self.scenes[key] = (clone.appearance, cs)
         return cs
+
+    @staticmethod
+    def _free(cs: _CloneScene) -> None:
+        for prim in (cs.face, cs.mouth):
+            prim._remove_from_context()
+        cs.texture._remove_from_context()
 
     def draw(self, cs: _CloneScene) -> np.ndarray:
         from OpenGL import GL as gl
@@ -312,18 +322,20 @@ class Renderer:
                                          framing=o.framing if framing is None else framing,
                                          background=o.background if background is None else background)
 
-    def _gl(self) -> _GLState:
+    def _gl(self, options: RenderOptions) -> _GLState:
         if self._state is None:
-            self._state = _GLState(self._options)
+            self._state = _GLState(options)
         else:
             self._state._make_current()
-        self._state.resize(self._options.size)
+        self._state.resize(options.size)
         return self._state
 
     def frames(self, clone: Any, params: np.ndarray, *, chunk: int = 32,
-               depth: int = 6) -> Generator[np.ndarray, None, None]:
+               depth: int = 6, options: RenderOptions | None = None) -> Generator[np.ndarray, None, None]:
         """Yield one (S, S, 4) uint8 RGBA frame per row of ``params`` (N, K). The GL thread runs up
-        to ``depth`` frames ahead, so the caller (e.g. an encoder) works in parallel with it."""
+        to ``depth`` frames ahead, so the caller (e.g. an encoder) works in parallel with it.
+        ``options`` (validated) override the renderer's for this call only, so concurrent callers
+        of a shared renderer cannot change each other's size or framing."""
         if self._closed:
             raise RuntimeError("the renderer is closed")
         _check_clone(clone)
@@ -334,7 +346,7 @@ class Renderer:
                                [FieldError("frames", f"expected (T, {k})")])
         out: queue.Queue[Any] = queue.Queue(maxsize=depth)
         cancel = threading.Event()
-        options = self._options
+        options = self._options if options is None else options
 
         def put(item: Any) -> bool:
             while not cancel.is_set():
@@ -353,7 +365,7 @@ class Renderer:
                 # multi-threaded BLAS fighting llvmpipe's threads (and ffmpeg) for 2 cores was
                 # measured 10x slower. Note threadpool_limits is process-wide while it lasts.
                 with self._lock, threadpool_limits(limits=1, user_api="blas"):
-                    st = self._gl()
+                    st = self._gl(options)
                     cs = st.scene_for(clone, options)
                     mouth = clone.appearance.mouth
                     for start in range(0, len(params), chunk):
@@ -386,7 +398,7 @@ class Renderer:
         """Create the GL context now (on the GL thread), so the first request does not pay for it."""
         def init() -> None:
             with self._lock:
-                self._gl()
+                self._gl(self._options)
 
         self._pool.submit(init).result()
 
