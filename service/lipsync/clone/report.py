@@ -1,0 +1,200 @@
+"""Write a clone's REPORT.md from the recording summary and the held-out evaluation.
+
+    python -m lipsync.clone.report --corpus corpora/jd3 --eval models/jd3/eval.json --clone models/jd3
+
+Every figure is read from files the documented commands write (``recording.json`` from
+``lipsync clone record``, ``eval.json`` from ``lipsync evaluate --json``), so rerunning those commands
+and this one regenerates the report.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+
+def _shape_table(sm: dict[str, Any]) -> list[str]:
+    rows = [
+        "| component | variance explained (sequential) | cumulative | range (1st / 99th percentile, sd) |",
+        "|---|---|---|---|",
+    ]
+    for i, name in enumerate(sm["components"]):
+        lo, hi = sm["ranges"][name]
+        rows.append(
+            f"| {name} | {100 * sm['variance_explained_sequential'][i]:.2f} % | "
+            f"{100 * sm['variance_explained_cumulative'][i]:.2f} % | {lo:+.2f} / {hi:+.2f} |"
+        )
+    return rows
+
+
+def _eval_table(ev: dict[str, Any]) -> list[str]:
+    systems = ev["systems"]
+    params = list(next(iter(systems.values()))["parameters"])
+    rows = [
+        "| system | mean r | mean RMSE (sd units) | " + " | ".join(params) + " |",
+        "|---" * (3 + len(params)) + "|",
+    ]
+    for name, s in systems.items():
+        cells = " | ".join(f"{s['parameters'][p]['correlation_mean']:.3f}" for p in params)
+        rows.append(f"| {name} | {s['mean_correlation']:.3f} | {s['mean_rmse']:.3f} | {cells} |")
+    return rows
+
+
+def _boundary_table(ev: dict[str, Any]) -> list[str]:
+    b = ev.get("boundaries") or {}
+    if not b:
+        return ["(no reference gestural boundaries)"]
+    rows = [
+        f"{b['boundaries']} boundaries in {b['utterances']} held-out utterances; mean absolute error "
+        "against VTL's gesture onsets (`<id>.gestures.lab`):",
+        "",
+        "| boundaries used | MAE (ms) |",
+        "|---|---|",
+    ]
+    for k, v in b.items():
+        if k.endswith("_mae_ms"):
+            rows.append(f"| {k[:-7]} | {v:.1f} |")
+    return rows
+
+
+def render(
+    recording: dict[str, Any],
+    ev: dict[str, Any],
+    clone_meta: dict[str, Any],
+    *,
+    size_mb: float,
+    plot: str | None,
+) -> str:
+    sm = recording["shape_model"]
+    cov = recording["coverage"]
+    sc = recording.get("script", {})
+    ctrl = clone_meta.get("control_report", {})
+    lines = [
+        "# `jd3` — the default clone",
+        "",
+        "**A virtual speaker.** The articulation comes from VocalTractLab's JD3 speaker (a German adult",
+        "male articulatory model) driven by English phones timed by Festival (`kal_diphone`), and the face",
+        "is a procedural mesh whose fleshpoints follow VTL's jaw, lip and larynx by a kinematic rig and",
+        "thin-plate interpolation. Its trajectories follow VTL's rules, not measured human movement: the",
+        "figures below describe that virtual speaker, not a person. How it is made: `models/README.md`.",
+        "",
+        f"Generated {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; clone size {size_mb:.1f} MB.",
+        "",
+        "## Corpus",
+        "",
+        "| | |",
+        "|---|---|",
+        f"| sentences | {recording['sentences']} "
+        f"(train {recording['train']}, held out {recording['test']}) |",
+        f"| speech | {recording['duration_s'] / 60:.1f} min ({recording['duration_s']:.0f} s) at 50 Hz |",
+        f"| phones | {cov['phones']} tokens, {cov['distinct_phones']} of 40 internal phones |",
+        f"| diphones | {cov['diphones']} distinct"
+        + (f" (the 6,000-sentence pool has {sc['diphones_pool']})" if sc else "")
+        + " |",
+        f"| triphones | {cov['triphones']} distinct"
+        + (f" (pool: {sc['triphones_pool']})" if sc else "")
+        + " |",
+        "",
+        "Command: `nice -n 10 lipsync clone record --out corpora/jd3 --sentences 350 --jobs 2` (writes",
+        "`corpora/jd3/recording.json`, from which these figures are read).",
+        "",
+        "## Shape model (guided PCA)",
+        "",
+        *_shape_table(sm),
+        "",
+        "- Variance explained by the six components: "
+        f"**{100 * sm['variance_explained_total']:.2f} %** of the {sm['train_frames']} training frames",
+        "  (every other 50 Hz frame of the training sentences); the paper reports over 95 % on 30",
+        "  visemes of real speakers.",
+        f"- RMSE over all {clone_meta.get('n_vertices', 840)} fleshpoints on the held-out sentences' "
+        f"{sm['held_out']['frames']} frames: **{sm['held_out']['rmse_mm']:.3f} mm** (max "
+        f"{sm['held_out']['max_error_mm']:.2f} mm; training {sm['train_rmse_mm']:.3f} mm); "
+        "the paper: under 0.5 mm.",
+        "- The virtual speaker's fleshpoints are driven by about nine VTL quantities through a nearly",
+        "  linear rig, so a six-component linear model fits it far better than it would fit a face.",
+        "",
+        "Command: the recording fits it (`lipsync.clone.record.assemble`); stored in",
+        "`corpora/jd3/shape_model/` and in the clone.",
+        "",
+        "## Control model on held-out sentences",
+        "",
+        f"Trained on the {recording['train']} training sentences, evaluated on the "
+        f"{ev['utterances']} held-out ones",
+        "(correlation r and RMSE per parameter, in standard deviations of the training data). HMM:",
+        "context-dependent HMM on acoustic boundaries; PHMM: phased HMM (`phmm_iterN` after iteration N,",
+        "`phmm` the final model); CONC: concatenation of multi-represented diphones; TDA: gestural units",
+        "selected with the PHMM prediction as target; baseline(_cd): smoothed per-phone (phone+next) means.",
+        "",
+        *_eval_table(ev),
+        "",
+        "### Gestural boundaries",
+        "",
+        *_boundary_table(ev),
+        "",
+    ]
+    if ctrl:
+        lags = ctrl.get("mean_lag_s")
+        lines += [
+            f"Training: {ctrl.get('utterances')} utterances, {ctrl.get('context_models')} context models, "
+            f"{ctrl.get('phmm_iterations')} PHMM iteration(s); mean lag per iteration (ms): "
+            f"{[round(1000 * x, 1) for x in lags] if lags else 'n/a'}.",
+            "",
+        ]
+    if plot:
+        lines += [
+            "### Figure 7",
+            "",
+            f"![natural vs synthetic trajectories, held-out Figure-7 sentence]({plot})",
+            "",
+        ]
+    lines += [
+        "## Regenerate",
+        "",
+        "```sh",
+        "# corpus + shape model (resumable)",
+        "nice -n 10 lipsync clone record --out corpora/jd3 --sentences 350 --jobs 2",
+        "# the clone (replaces the directory, so run the lines below after it)",
+        "nice -n 10 lipsync clone build --corpus corpora/jd3 --out models/jd3",
+        "# evaluation table, boundary errors, figure 7",
+        "lipsync evaluate --model models/jd3 --corpus corpora/jd3-test --json models/jd3/eval.json \\",
+        "    --plot models/jd3/figure7.png --utterance jd3_0000",
+        "python -m lipsync.clone.report --corpus corpora/jd3 --eval models/jd3/eval.json --clone models/jd3",
+        "lipsync clone check models/jd3",
+        "python benchmarks/clone_load.py models/jd3   # load time and size",
+        "```",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--corpus", default="corpora/jd3")
+    ap.add_argument("--eval", default="models/jd3/eval.json")
+    ap.add_argument("--clone", default="models/jd3")
+    ap.add_argument("--plot", default="figure7.png", help="figure path relative to the clone directory")
+    args = ap.parse_args()
+    clone = Path(args.clone)
+    recording = json.loads((Path(args.corpus) / "recording.json").read_text())
+    ev = json.loads(Path(args.eval).read_text())
+    manifest = json.loads((clone / "manifest.json").read_text())
+    meta = {
+        "control_report": manifest.get("control", {}).get("report", {}),
+        "n_vertices": manifest.get("files", {})
+        .get("shape.npz", {})
+        .get("arrays", {})
+        .get("mean", {})
+        .get("shape", [840])[0],
+    }
+    size = sum(p.stat().st_size for p in clone.iterdir() if p.is_file()) / 1e6
+    text = render(
+        recording, ev, meta, size_mb=size, plot=args.plot if (clone / args.plot).is_file() else None
+    )
+    (clone / "REPORT.md").write_text(text)
+    print(f"wrote {clone / 'REPORT.md'}")
+
+
+if __name__ == "__main__":
+    main()
