@@ -51,8 +51,9 @@ def check_fps(fps: float, field: str = "fps") -> float:
 
 
 def frame_count(duration: float, rate: float) -> int:
-    """Number of frames ``round(duration * rate)`` covering ``duration`` seconds at ``rate`` fps."""
-    return int(round(duration * rate))
+    """Number of frames ``floor(duration * rate + 0.5)`` covering ``duration`` seconds at ``rate``
+    fps: halves round up, as the control model counts them (not Python's round-half-even)."""
+    return int(math.floor(duration * rate + 0.5))
 
 
 def frame_times(n_frames: int, rate: float, start_frame: int = 0) -> np.ndarray:

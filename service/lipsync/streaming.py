@@ -261,7 +261,12 @@ class StreamingSynthesizer:
             return self._chunk(start, np.zeros((0, D)), final)
         a = start - self._u if start >= self._u else 0
         known = self._tail(start - a, D)
-        c = mlpg_conditioned(stats.mean[a:end], stats.precision[a:end], known, self.windows)
+        try:
+            c = mlpg_conditioned(stats.mean[a:end], stats.precision[a:end], known, self.windows)
+        except np.linalg.LinAlgError as exc:
+            # A window of a frame or two has no MLPG solution: the input is too short, as offline.
+            raise InvalidInput(f"the utterance is too short to synthesize ({T} frames)",
+                               [FieldError("phones", f"too short for the control model: {exc}")]) from exc
         frames = np.ascontiguousarray(c[: target - start])
         self._fixed.append(frames)
         self._n_fixed = target

@@ -11,7 +11,7 @@ of the body) ends the utterance. An ``application/json`` body (one object with o
 phone) is accepted too. The response (``text/event-stream`` when the ``Accept`` header asks for it,
 else ``application/x-ndjson``) starts with a ``header`` message, then one ``frames`` message per
 batch of fixed frames (``first_frame``, ``times`` s on the audio clock, ``frames``, Azure ``events``,
-``final``), or an ``error`` message (RFC 7807 problem) after which the stream ends.
+``final``), or an ``error`` message (``problem``: RFC 7807) after which the stream ends.
 """
 
 from __future__ import annotations
@@ -21,11 +21,33 @@ import json
 from collections.abc import AsyncIterator, Awaitable, Callable, Iterable, Iterator
 from typing import Any
 
-from fastapi import Query
+from fastapi import Query, Request
+from fastapi.responses import Response, StreamingResponse
 
 from ..errors import FieldError, InvalidInput, LipsyncError, PayloadTooLarge
+from . import schemas
 
 STREAM_MEDIA_TYPES = ("application/x-ndjson", "text/event-stream")
+
+_NDJSON_EXAMPLE = ('{"speaker":"jd3","target":"arkit","frame_rate":60}\n'
+                   '{"phones":[{"phone":"pau","start":0,"end":0.22}]}\n'
+                   '{"phone":"dh","start":0.22,"end":0.257}\n{"end":true}\n')
+
+_PHONE_SCHEMA = {"type": "object", "required": ["phone"], "properties": {
+    "phone": {"type": "string"}, "start": {"type": "number"}, "end": {"type": "number"},
+    "duration": {"type": "number"}}}
+
+#: The options line (or the whole body as one JSON object).
+_STREAM_BODY_SCHEMA = {"type": "object", "properties": {
+    "speaker": {"type": "string"}, "system": {"type": "string", "enum": ["phmm", "hmm"]},
+    "phone_set": {"type": "string"}, "frame_rate": {"type": "number"},
+    "target": {"type": "string", "enum": ["parameters", "arkit", "oculus", "azure"]},
+    "lookahead_s": {"type": "number"}, "phones": {"type": "array", "items": _PHONE_SCHEMA},
+    "end": {"type": "boolean"}}}
+
+_STREAM_BODY_EXAMPLE = {"target": "oculus", "frame_rate": 60, "phones": [
+    {"phone": "pau", "start": 0.0, "end": 0.22}, {"phone": "dh", "start": 0.22, "end": 0.257},
+    {"phone": "ah", "start": 0.257, "end": 0.33}, {"phone": "pau", "start": 0.33, "end": 0.5}]}
 
 _EXPORT_QUERY = {
     "format": Query("gltf", description="gltf (binary glTF 2.0, .glb)"),
@@ -161,10 +183,8 @@ def add_routes(app: Any, *, service_ref: Callable[[], Any], auth: Callable[[Any]
     """Add ``POST /v1/trajectories/stream`` and ``POST /v1/export`` to a FastAPI ``app``;
     ``service_ref()`` gives the service (or raises), ``auth(request)`` checks the token,
     ``limited(fn, *args)`` runs ``fn`` off the loop under the request time limit."""
-    from fastapi import Request
-    from fastapi.responses import Response, StreamingResponse
-
-    from . import rest, schemas
+    # (fastapi resolves the handlers' annotations in this module's globals: Request, schemas...)
+    from . import rest
 
     class DuplexStreamingResponse(StreamingResponse):
         """A streaming response that does not consume the request while it streams (Starlette's
@@ -183,12 +203,16 @@ def add_routes(app: Any, *, service_ref: Callable[[], Any], auth: Callable[[Any]
                   "content": {mt: {"schema": {"type": "string"}} for mt in STREAM_MEDIA_TYPES}},
             **rest._error_responses(400, 401, 404, 413, 415, 422, 503, 504),
         },
+        description=(
+            "Send the body as JSON lines (`application/x-ndjson`, chunked) while the TTS produces "
+            "phones; the first line holds the options, each further line `{\"phones\": [...]}` or one "
+            "phone, and `{\"end\": true}` ends. Example body:\n\n```\n" + _NDJSON_EXAMPLE + "```\n\n"
+            "A single `application/json` object (options and every phone) is accepted too. The "
+            "response streams `header`, `frames` and `error` messages as server-sent events "
+            "(`Accept: text/event-stream`) or JSON lines. See docs/avatars.md."
+        ),
         openapi_extra={"requestBody": {"required": True, "content": {
-            "application/x-ndjson": {"schema": {"type": "string"}, "example":
-                '{"speaker":"jd3","target":"arkit","frame_rate":60}\n'
-                '{"phones":[{"phone":"pau","start":0,"end":0.22}]}\n'
-                '{"phone":"dh","start":0.22,"end":0.257}\n{"end":true}\n'},
-            "application/json": {"schema": {"type": "object"}}}}},
+            "application/json": {"schema": _STREAM_BODY_SCHEMA, "example": _STREAM_BODY_EXAMPLE}}}},
     )
     async def trajectories_stream(request: Request) -> Response:
         auth(request)
@@ -212,7 +236,7 @@ def add_routes(app: Any, *, service_ref: Callable[[], Any], auth: Callable[[Any]
         loop = asyncio.get_running_loop()
         first_phones = phone_specs(first["phones"]) if first.get("phones") is not None else []
         pending = await limited(live.feed, first_phones) if first_phones else None
-        ended = bool(first.get("end")) or mtype == "application/json"
+        ended = first.get("end") is True or mtype == "application/json"
         encode = _sse if sse else _ndjson
 
         async def body() -> AsyncIterator[bytes]:
@@ -232,11 +256,12 @@ def add_routes(app: Any, *, service_ref: Callable[[], Any], auth: Callable[[Any]
                             chunk = await loop.run_in_executor(executor, live.feed, specs)
                             if len(chunk) or chunk.output.events:
                                 yield encode(chunk_json(chunk))
-                        if obj.get("end"):
+                        # {"end": true} closes; a phone's own "end" is its time
+                        if obj.get("end") is True and "phone" not in obj:
                             break
                 yield encode(chunk_json(await loop.run_in_executor(executor, live.finish)))
             except LipsyncError as exc:
-                yield encode({"type": "error", **exc.problem()})
+                yield encode({"type": "error", "problem": exc.problem()})
 
         return DuplexStreamingResponse(
             body(), media_type="text/event-stream" if sse else "application/x-ndjson",
