@@ -10,9 +10,13 @@ statistics. Reported (milliseconds of wall clock, this machine):
 * audio look-ahead: how far (audio seconds) the input had advanced past the last frame emitted;
 * max |streamed - offline| over every frame and parameter.
 
+With ``--http``, the same over the service: a uvicorn in this process serving a clone, one raw
+HTTP/1.1 connection per utterance sending JSON lines chunked to ``POST /v1/trajectories/stream``;
+"first frame" is then from sending the first phone line to receiving the first ``frames`` message.
+
 Usage: ``nice -n 10 python3 benchmarks/streaming.py [--clone DIR] [--utterances 20]
-[--lookahead-phones 1] [--lookahead-s 0.2]`` (without ``--clone``: a control model trained on the
-synthetic corpus, ``lipsync.control.synthetic``, about a second).
+[--lookahead-phones 1] [--lookahead-s 0.2] [--http]`` (without ``--clone``: a control model trained
+on the synthetic corpus, ``lipsync.control.synthetic``, about a second).
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ import argparse
 import os
 import statistics
 import time
+from typing import Any
 
 import numpy as np
 
@@ -32,7 +37,11 @@ def main() -> None:
     ap.add_argument("--lookahead-phones", type=int, default=1)
     ap.add_argument("--lookahead-s", type=float, default=0.2)
     ap.add_argument("--system", default="phmm")
+    ap.add_argument("--http", action="store_true", help="measure through the REST stream endpoint")
     args = ap.parse_args()
+    if args.http:
+        http_benchmark(args)
+        return
 
     from lipsync.control.synthetic import make_corpus
     from lipsync.streaming import StreamingSynthesizer, control_statistics
@@ -91,6 +100,93 @@ def main() -> None:
     print(f"audio look-ahead past last emitted frame: mean {statistics.mean(ahead_s):.3f} s  "
           f"max {max(ahead_s):.3f} s")
     print(f"max |streamed - offline|: {dev:.2e}")
+
+
+def _read_first_frames(f: Any, t0: float, box: list[float]) -> None:
+    """Read a chunked JSON-lines response; note (in ``box``) the ms from ``t0`` to the first
+    ``frames`` message."""
+    f.readline()
+    while f.readline() not in (b"\r\n", b""):
+        pass
+    while True:
+        size = int(f.readline().strip() or b"0", 16)
+        if size == 0:
+            return
+        data = f.read(size)
+        f.readline()
+        if not box and b'"type":"frames"' in data:
+            box.append(1e3 * (time.perf_counter() - t0))
+
+
+def http_benchmark(args: argparse.Namespace) -> None:
+    import json
+    import socket
+    import tempfile
+    import threading
+    from pathlib import Path
+
+    import uvicorn
+    from lipsync.api.rest import create_app
+    from lipsync.control.synthetic import make_corpus
+    from lipsync.core import LipsyncService
+    from lipsync.settings import Settings
+
+    tmp = Path(tempfile.mkdtemp(prefix="lipsync-bench-"))
+    if args.clone:
+        models = Path(args.clone).resolve().parent
+        speaker = Path(args.clone).name
+    else:
+        from lipsync.clone import Clone, save_clone
+        from lipsync.control import train
+
+        corpus = make_corpus(30, seed=1)
+        control = train(corpus, progress=False)
+        meta = {"name": "bench", "frame_rate": corpus.frame_rate, "parameters": list(corpus.parameters),
+                "units": list(corpus.units), "phone_set": "arpabet", "report": {}}
+        save_clone(tmp / "bench", Clone(meta=meta, control=control))
+        models, speaker = tmp, "bench"
+    svc = LipsyncService(Settings(models=models, workers=0), start_renderer=False)
+    with socket.socket() as s0:
+        s0.bind(("127.0.0.1", 0))
+        port = s0.getsockname()[1]
+    server = uvicorn.Server(uvicorn.Config(create_app(svc), host="127.0.0.1", port=port, log_level="warning"))
+    threading.Thread(target=server.run, daemon=True).start()
+    while not server.started:
+        time.sleep(0.05)
+    first_ms: list[float] = []
+    utts = make_corpus(args.utterances + 1, seed=1234).utterances
+    for k, utt in enumerate(utts):
+        if k == 1:
+            first_ms.clear()  # the first utterance warms the server up
+        sock = socket.create_connection(("127.0.0.1", port))
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        f = sock.makefile("rb")
+        sock.sendall(b"POST /v1/trajectories/stream HTTP/1.1\r\nHost: x\r\n"
+                     b"Content-Type: application/x-ndjson\r\nTransfer-Encoding: chunked\r\n\r\n")
+
+        def line(obj: dict[str, object], sock: socket.socket = sock) -> None:
+            data = json.dumps(obj).encode() + b"\n"
+            sock.sendall(b"%x\r\n%s\r\n" % (len(data), data))
+
+        line({"speaker": speaker, "system": args.system, "phone_set": "internal",
+              "lookahead_s": args.lookahead_s})
+        t0 = time.perf_counter()
+        box: list[float] = []
+        th = threading.Thread(target=_read_first_frames, args=(f, t0, box))
+        th.start()
+        for seg in utt.segments:
+            line({"phone": seg.phone, "start": seg.start, "end": seg.end})
+        line({"end": True})
+        sock.sendall(b"0\r\n\r\n")
+        th.join(30)
+        sock.close()
+        first_ms.extend(box)
+    server.should_exit = True
+    svc.close()
+    print(f"cpus={os.cpu_count()} utterances={args.utterances} HTTP stream (uvicorn, in-process), "
+          f"phones sent back to back, lookahead_s={args.lookahead_s}")
+    print(f"first frame after first phone sent: p50 {float(np.percentile(first_ms, 50)):.2f} ms  "
+          f"p95 {float(np.percentile(first_ms, 95)):.2f} ms  max {max(first_ms):.2f} ms")
 
 
 if __name__ == "__main__":
