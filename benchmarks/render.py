@@ -66,7 +66,7 @@ def main() -> None:
 
                 t = time.perf_counter()
                 for _ in range(count):
-                    st.renderer._forward_pass(cs.scene, st.pr.RenderFlags.FLAT |
+                    st.renderer._forward_pass(st.scene, st.pr.RenderFlags.FLAT |
                                               (0 if st.osmesa else st.pr.RenderFlags.OFFSCREEN))
                     gl.glFinish()
                 return count / (time.perf_counter() - t)

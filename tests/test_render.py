@@ -252,3 +252,19 @@ def test_concurrent_renders_on_one_renderer_keep_their_own_options(tmp_path, ren
 
     with ThreadPoolExecutor(2) as ex:
         assert list(ex.map(job, [256, 320, 256])) == [256, 320, 256]
+
+
+def test_texture_patch_upload_matches_pyrenders_own_upload(renderer, clone):
+    import copy
+
+    from lipsync.clone import Clone
+
+    center = clone.appearance.center.astype(float)
+    frozen = copy.copy(clone.appearance)
+    frozen._patch = (0, 0, 0, 0)  # no per-frame upload: pyrender's initial upload only
+    still = Clone(meta=dict(clone.meta), control=None, shape=clone.shape, appearance=frozen)
+    a = renderer.render(still, center).astype(int)
+    b = renderer.render(clone, center).astype(int)  # same texture, through the flipped RGBA patch
+    assert np.abs(a - b).max() <= 2
+    c = renderer.render(clone, center + 2.0).astype(int)
+    assert np.abs(a - c).max() > 20  # and the patch does change the picture

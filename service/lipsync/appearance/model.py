@@ -206,9 +206,12 @@ class AppearanceModel:
         """(S, S, 3) uint8 texture for ``params`` (K,)."""
         return np.clip(self.texture_float(params) + 0.5, 0, 255).astype(np.uint8)
 
-    def static_texture(self) -> np.ndarray:
-        """(S, S, 3) uint8: the texture at the training mean."""
-        return np.clip(self.mean + 0.5, 0, 255).astype(np.uint8)
+    def static_texture(self, alpha: bool = False) -> np.ndarray:
+        """(S, S, 3) uint8 (or (S, S, 4) with an opaque ``alpha``): the texture at the training mean."""
+        rgb = np.clip(self.mean + 0.5, 0, 255).astype(np.uint8)
+        if not alpha:
+            return rgb
+        return np.concatenate([rgb, np.full(rgb.shape[:2] + (1,), 255, np.uint8)], axis=-1)
 
     def patch_box(self, threshold: float = 0.5) -> tuple[int, int, int, int]:
         """(row0, row1, col0, col1): the smallest box holding every texel whose colour can change by
@@ -224,9 +227,10 @@ class AppearanceModel:
                 self._patch = (int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1)
         return self._patch
 
-    def texture_patch(self, params: np.ndarray) -> np.ndarray:
-        """(r1-r0, c1-c0, 3) uint8 C-contiguous: the texture inside :meth:`patch_box` for
-        ``params`` (K,). One BLAS matrix-vector product over the box."""
+    def texture_patch(self, params: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """(r1-r0, c1-c0, 3) uint8: the texture inside :meth:`patch_box` for ``params`` (K,).
+        One BLAS matrix-vector product over the box. ``out`` may be any (h, w, 3) uint8 view (e.g.
+        the flipped RGB channels of an RGBA upload buffer): the cast writes straight into it."""
         r0, r1, c0, c1 = self.patch_box()
         if self._patch_coef is None:
             self._patch_mean = np.ascontiguousarray(self.mean[r0:r1, c0:c1], np.float32).reshape(-1) + 0.5
@@ -234,9 +238,13 @@ class AppearanceModel:
                 len(self.parameters), -1)
         assert self._patch_mean is not None
         d = np.asarray(params, np.float32) - self.center.astype(np.float32)
-        flat = self._patch_mean + d @ self._patch_coef
+        flat = d @ self._patch_coef
+        flat += self._patch_mean
         np.clip(flat, 0, 255, out=flat)
-        return flat.astype(np.uint8).reshape(r1 - r0, c1 - c0, 3)
+        if out is None:
+            out = np.empty((r1 - r0, c1 - c0, 3), np.uint8)
+        np.copyto(out, flat.reshape(r1 - r0, c1 - c0, 3), casting="unsafe")
+        return out
 
     # -- bundle ---------------------------------------------------------------------------------
     def to_bundle(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:

@@ -89,9 +89,11 @@ def _stable_cache(pyrender: Any) -> Any:
 
 
 class _CloneScene:
-    """GL-side state for one clone: scene, face and mouth primitives, texture, interleaved buffers."""
+    """GL-side state for one clone: its mesh (face and mouth primitives), texture, interleaved
+    buffers and upload buffer. Its mesh is a node of the renderer's one pyrender scene (pyrender
+    keeps only the meshes of the scene it last drew in the context)."""
 
-    def __init__(self, pr: Any, clone: Any, options: RenderOptions) -> None:
+    def __init__(self, pr: Any, clone: Any) -> None:
         from OpenGL import GL as gl
 
         shape, app = clone.shape, clone.appearance
@@ -103,7 +105,9 @@ class _CloneScene:
         tris = np.asarray(shape.triangles, np.int32)
         sampler = pr.Sampler(magFilter=gl.GL_LINEAR, minFilter=gl.GL_LINEAR,
                              wrapS=gl.GL_CLAMP_TO_EDGE, wrapT=gl.GL_CLAMP_TO_EDGE)
-        self.texture = pr.Texture(source=app.static_texture(), source_channels="RGB", sampler=sampler)
+        # RGBA, not RGB: llvmpipe takes RGBA sub-image uploads ~4x faster (0.14 vs 0.64 ms at 512 px).
+        self.texture = pr.Texture(source=app.static_texture(alpha=True), source_channels="RGBA",
+                                  sampler=sampler)
         face_mat = pr.MetallicRoughnessMaterial(baseColorTexture=self.texture,
                                                 baseColorFactor=(1.0, 1.0, 1.0, 1.0),
                                                 doubleSided=False)
@@ -115,20 +119,15 @@ class _CloneScene:
                                   material=mouth_mat)
         self.face_data = np.ascontiguousarray(np.hstack([neutral, uv]), np.float32)
         self.mouth_data = np.ascontiguousarray(np.hstack([mv, mouth.colors]), np.float32)
-        self.scene = pr.Scene(bg_color=(0, 0, 0, 1.0), ambient_light=(0, 0, 0))
-        self.scene.add(pr.Mesh([self.face, self.mouth]))
-        self.camera = pr.PerspectiveCamera(yfov=1.0, znear=100.0, zfar=3000.0, aspectRatio=1.0)
-        self.cam_node = self.scene.add(self.camera)
+        self.mesh = pr.Mesh([self.face, self.mouth])
+        self.node: Any = None
         self.box = app.patch_box()
         self.tex_size = app.size
-        self.set_options(options)
-
-    def set_options(self, options: RenderOptions) -> None:
-        cam = framing_camera(options.framing, options.size)
-        self.camera.yfov = cam.yfov
-        self.camera.znear, self.camera.zfar = cam.znear, cam.zfar
-        self.scene.set_pose(self.cam_node, cam.pose())
-        self.scene.bg_color = np.array([*(c / 255.0 for c in options.background), 1.0])
+        r0, r1, c0, c1 = self.box
+        self.upload_buf = np.full((max(r1 - r0, 0), max(c1 - c0, 0), 4), 255, np.uint8)
+        # pyrender uploaded the texture bottom row first: write the patch flipped, straight from the
+        # float product (one pass: cast, flip and RGBA packing).
+        self.upload_view = self.upload_buf[::-1, :, :3]
 
     def upload(self, face: np.ndarray, mouth: np.ndarray, params: np.ndarray) -> None:
         """Write one frame's vertices (V, 3), (M, 3) and texture patch into the GL objects."""
@@ -143,12 +142,12 @@ class _CloneScene:
         gl.glBindBuffer(gl.GL_ARRAY_BUFFER, 0)
         r0, r1, c0, c1 = self.box
         if r1 > r0 and c1 > c0:
-            # pyrender uploaded the texture bottom row first: rows r0..r1 are GL rows S-r1..S-r0.
-            patch = np.ascontiguousarray(self.app.texture_patch(params)[::-1])
+            # Rows r0..r1 of the texture image are GL rows S-r1..S-r0.
+            self.app.texture_patch(params, out=self.upload_view)
             gl.glBindTexture(gl.GL_TEXTURE_2D, self.texture._texid)
             gl.glPixelStorei(gl.GL_UNPACK_ALIGNMENT, 1)
             gl.glTexSubImage2D(gl.GL_TEXTURE_2D, 0, c0, self.tex_size - r1, c1 - c0, r1 - r0,
-                               gl.GL_RGB, gl.GL_UNSIGNED_BYTE, patch)
+                               gl.GL_RGBA, gl.GL_UNSIGNED_BYTE, self.upload_buf)
             gl.glBindTexture(gl.GL_TEXTURE_2D, 0)
 
 
@@ -166,7 +165,23 @@ class _GLState:
             self.renderer._read_main_framebuffer = self._read_rgba
         self.size = options.size
         self.scenes: dict[int, tuple[Any, _CloneScene]] = {}
+        self.scene = self.pr.Scene(bg_color=(0, 0, 0, 1.0), ambient_light=(0, 0, 0))
+        self.camera = self.pr.PerspectiveCamera(yfov=1.0, znear=100.0, zfar=3000.0, aspectRatio=1.0)
+        self.cam_node = self.scene.add(self.camera)
         self._make_current()
+
+    def set_options(self, options: RenderOptions) -> None:
+        cam = framing_camera(options.framing, options.size)
+        self.camera.yfov = cam.yfov
+        self.camera.znear, self.camera.zfar = cam.znear, cam.zfar
+        self.scene.set_pose(self.cam_node, cam.pose())
+        self.scene.bg_color = np.array([*(c / 255.0 for c in options.background), 1.0])
+
+    def _activate(self, cs: _CloneScene, options: RenderOptions) -> _CloneScene:
+        for _, other in self.scenes.values():
+            other.mesh.is_visible = other is cs
+        self.set_options(options)
+        return cs
 
     def _make_current(self) -> None:
         self.offscreen._platform.make_current()
@@ -210,32 +225,27 @@ class _GLState:
         hit = self.scenes.pop(key, None)
         if hit is not None and hit[0] is clone.appearance:
             self.scenes[key] = hit  # most recent last
-            hit[1].set_options(options)
-            return hit[1]
+            return self._activate(hit[1], options)
         if hit is not None:
-            self._free(hit[1])
+            self.scene.remove_node(hit[1].node)
         while len(self.scenes) >= MAX_SCENES:
-            self._free(self.scenes.pop(next(iter(self.scenes)))[1])
-        cs = _CloneScene(self.pr, clone, options)
-        self.renderer._update_context(cs.scene, self.pr.RenderFlags.FLAT)
+            self.scene.remove_node(self.scenes.pop(next(iter(self.scenes)))[1].node)
+        cs = _CloneScene(self.pr, clone)
+        cs.node = self.scene.add(cs.mesh)
+        # Uploads the new clone's objects and frees those of the clones removed above.
+        self.renderer._update_context(self.scene, self.pr.RenderFlags.FLAT)
         self.scenes[key] = (clone.appearance, cs)
-        return cs
-
-    @staticmethod
-    def _free(cs: _CloneScene) -> None:
-        for prim in (cs.face, cs.mouth):
-            prim._remove_from_context()
-        cs.texture._remove_from_context()
+        return self._activate(cs, options)
 
     def draw(self, cs: _CloneScene) -> np.ndarray:
         from OpenGL import GL as gl
 
         flags = self.pr.RenderFlags.FLAT
         if self.osmesa:
-            self.renderer._forward_pass(cs.scene, flags)
+            self.renderer._forward_pass(self.scene, flags)
             gl.glFinish()
             return np.array(self.offscreen._platform._buffer, dtype=np.uint8, copy=True)
-        out: np.ndarray = self.renderer._forward_pass(cs.scene, flags | self.pr.RenderFlags.OFFSCREEN)
+        out: np.ndarray = self.renderer._forward_pass(self.scene, flags | self.pr.RenderFlags.OFFSCREEN)
         return out
 
     def close(self) -> None:
