@@ -71,7 +71,7 @@ def main() -> None:
                     gl.glFinish()
                 return count / (time.perf_counter() - t)
 
-            ceiling = r._pool.submit(bare, n).result()
+            ceiling = r._pool.submit(lambda: bare(n)).result()
             t = time.perf_counter()
             frames = list(r.frames(clone, params))
             render_fps = n / (time.perf_counter() - t)
