@@ -111,3 +111,27 @@ def test_rejects_mismatched_shapes(model: dict[str, Any]) -> None:
     with pytest.raises(ValueError):
         export_glb(mesh.vertices, model["basis"], mesh.triangles, mesh.uv, PARAMS, model["params"][:, :3],
                    FPS)
+
+
+def test_export_clone_glb_embeds_static_texture_and_needs_a_shape() -> None:
+    from types import SimpleNamespace
+
+    from avatar_support import guided_pca_model
+    from lipsync.errors import InvalidInput
+    from lipsync.export_gltf import export_clone_glb
+
+    shape = guided_pca_model()
+    tex = np.zeros((32, 32, 3), np.uint8)
+    tex[:, :, 0] = 200
+    appearance = SimpleNamespace(static_texture=lambda: tex, texture=lambda p: tex * 0)
+    clone = SimpleNamespace(name="face", shape=shape, appearance=appearance)
+    glb = export_clone_glb(clone, np.zeros((10, 6)), 25.0)
+    gltf = pygltflib.GLTF2.load_from_bytes(glb)
+    from PIL import Image
+
+    view = gltf.bufferViews[gltf.images[0].bufferView]
+    raw = gltf.binary_blob()[view.byteOffset:view.byteOffset + view.byteLength]
+    assert np.asarray(Image.open(io.BytesIO(raw)))[0, 0, 0] == 200  # the static texture, not texture(0)
+    assert gltf.meshes[0].extras["targetNames"] == [f"{n}{s}" for n in shape.parameters for s in "+-"]
+    with pytest.raises(InvalidInput):
+        export_clone_glb(SimpleNamespace(name="c", shape=None, appearance=None), np.zeros((3, 6)), 25.0)
