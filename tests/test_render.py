@@ -268,3 +268,12 @@ def test_texture_patch_upload_matches_pyrenders_own_upload(renderer, clone):
     assert np.abs(a - b).max() <= 2
     c = renderer.render(clone, center + 2.0).astype(int)
     assert np.abs(a - c).max() > 20  # and the patch does change the picture
+
+
+def test_empty_or_non_finite_trajectories_are_invalid(tmp_path, renderer, clone):
+    k = len(clone.parameters)
+    for frames in (np.zeros((0, k)), np.full((10, k), np.nan)):
+        with pytest.raises(InvalidInput) as exc:
+            render_mp4(clone, Trajectories(frames, 50.0), tmp_path / "f.mp4", size=SIZE, renderer=renderer)
+        assert exc.value.errors[0].field == "frames"
+    assert not any(tmp_path.iterdir())

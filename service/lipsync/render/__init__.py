@@ -21,6 +21,7 @@ from typing import IO, Any
 
 import numpy as np
 
+from ..errors import FieldError, InvalidInput
 from .encode import (
     DEFAULT_PRESET,
     AudioSource,
@@ -108,6 +109,11 @@ def render_mp4(clone: Any, synthesis: Any, out: str | os.PathLike[str] | IO[byte
     frames = np.asarray(synthesis.frames, np.float64)
     rate = float(synthesis.frame_rate)
     n = frame_count(len(frames), rate, opts.fps)
+    if frames.ndim != 2 or n == 0 or not np.all(np.isfinite(frames)) or not rate > 0:
+        raise InvalidInput("nothing to render: the trajectories are empty or not finite",
+                           [FieldError("frames", f"shape {frames.shape} at {rate} Hz gives {n} video frames"
+                                                 if frames.ndim == 2 and n == 0 else
+                                                 "expected finite (T, K) values, T > 0")])
     work = Path(tempfile.mkdtemp(prefix="lipsync-render-"))
     try:
         audio = None if audio_wav is None else check_wav(audio_wav, len(frames) / rate, work)
