@@ -398,8 +398,9 @@ class StreamSession:
             events = azure_events(gestures)
             if not final:
                 horizon = float(times[-1]) if len(times) else -1.0
+                # An event is sent once the frames up to its onset are out: gestures before the
+                # stable limit no longer move, and a later phone can only merge into it.
                 ready = [e for e in events if e.offset <= horizon]
-                # A later phone may still merge with the last ready event: hold it until one follows.
                 events = events[: max(len(ready), self._events_sent)]
             new = events[self._events_sent:]
             self._events_sent = len(events)
