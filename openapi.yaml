@@ -12,52 +12,6 @@ paths:
       - v1
       summary: Articulatory trajectories for timed phones
       operationId: trajectories_v1_trajectories_post
-      parameters:
-      - name: speaker
-        in: query
-        required: false
-        schema:
-          anyOf:
-          - type: string
-          - type: 'null'
-          description: speaker id (raw label bodies; fills an unset JSON field)
-          title: Speaker
-        description: speaker id (raw label bodies; fills an unset JSON field)
-      - name: system
-        in: query
-        required: false
-        schema:
-          anyOf:
-          - enum:
-            - phmm
-            - hmm
-            - conc
-            - tda
-            type: string
-          - type: 'null'
-          description: phmm | hmm | conc | tda
-          title: System
-        description: phmm | hmm | conc | tda
-      - name: phone_set
-        in: query
-        required: false
-        schema:
-          anyOf:
-          - type: string
-          - type: 'null'
-          description: phone set of the label symbols
-          title: Phone Set
-        description: phone set of the label symbols
-      - name: frame_rate
-        in: query
-        required: false
-        schema:
-          anyOf:
-          - type: number
-          - type: 'null'
-          description: output frame rate (Hz)
-          title: Frame Rate
-        description: output frame rate (Hz)
       responses:
         '200':
           description: Successful Response
@@ -127,6 +81,36 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+      parameters:
+      - name: speaker
+        in: query
+        required: false
+        schema:
+          type: string
+        description: speaker id (raw label bodies; fills an unset JSON field)
+      - name: system
+        in: query
+        required: false
+        schema:
+          type: string
+          enum:
+          - phmm
+          - hmm
+          - conc
+          - tda
+        description: trajectory formation system (raw label bodies; fills an unset JSON field)
+      - name: phone_set
+        in: query
+        required: false
+        schema:
+          type: string
+        description: phone set of the symbols (raw label bodies; fills an unset JSON field)
+      - name: frame_rate
+        in: query
+        required: false
+        schema:
+          type: number
+        description: output frame rate (Hz) (raw label bodies; fills an unset JSON field)
       requestBody:
         required: true
         content:
@@ -197,52 +181,6 @@ paths:
       - v1
       summary: Acoustic and predicted gestural boundaries per phone
       operationId: boundaries_v1_boundaries_post
-      parameters:
-      - name: speaker
-        in: query
-        required: false
-        schema:
-          anyOf:
-          - type: string
-          - type: 'null'
-          description: speaker id (raw label bodies; fills an unset JSON field)
-          title: Speaker
-        description: speaker id (raw label bodies; fills an unset JSON field)
-      - name: system
-        in: query
-        required: false
-        schema:
-          anyOf:
-          - enum:
-            - phmm
-            - hmm
-            - conc
-            - tda
-            type: string
-          - type: 'null'
-          description: phmm | hmm | conc | tda
-          title: System
-        description: phmm | hmm | conc | tda
-      - name: phone_set
-        in: query
-        required: false
-        schema:
-          anyOf:
-          - type: string
-          - type: 'null'
-          description: phone set of the label symbols
-          title: Phone Set
-        description: phone set of the label symbols
-      - name: frame_rate
-        in: query
-        required: false
-        schema:
-          anyOf:
-          - type: number
-          - type: 'null'
-          description: output frame rate (Hz)
-          title: Frame Rate
-        description: output frame rate (Hz)
       responses:
         '200':
           description: Successful Response
@@ -298,6 +236,36 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+      parameters:
+      - name: speaker
+        in: query
+        required: false
+        schema:
+          type: string
+        description: speaker id (raw label bodies; fills an unset JSON field)
+      - name: system
+        in: query
+        required: false
+        schema:
+          type: string
+          enum:
+          - phmm
+          - hmm
+          - conc
+          - tda
+        description: trajectory formation system (raw label bodies; fills an unset JSON field)
+      - name: phone_set
+        in: query
+        required: false
+        schema:
+          type: string
+        description: phone set of the symbols (raw label bodies; fills an unset JSON field)
+      - name: frame_rate
+        in: query
+        required: false
+        schema:
+          type: number
+        description: output frame rate (Hz) (raw label bodies; fills an unset JSON field)
       requestBody:
         required: true
         content:
@@ -368,72 +336,6 @@ paths:
       - v1
       summary: Talking-face MP4
       operationId: render_v1_render_post
-      parameters:
-      - name: speaker
-        in: query
-        required: false
-        schema:
-          anyOf:
-          - type: string
-          - type: 'null'
-          description: speaker id (raw label bodies; fills an unset JSON field)
-          title: Speaker
-        description: speaker id (raw label bodies; fills an unset JSON field)
-      - name: system
-        in: query
-        required: false
-        schema:
-          anyOf:
-          - enum:
-            - phmm
-            - hmm
-            - conc
-            - tda
-            type: string
-          - type: 'null'
-          description: phmm | hmm | conc | tda
-          title: System
-        description: phmm | hmm | conc | tda
-      - name: phone_set
-        in: query
-        required: false
-        schema:
-          anyOf:
-          - type: string
-          - type: 'null'
-          description: phone set of the label symbols
-          title: Phone Set
-        description: phone set of the label symbols
-      - name: frame_rate
-        in: query
-        required: false
-        schema:
-          anyOf:
-          - type: number
-          - type: 'null'
-          description: output frame rate (Hz)
-          title: Frame Rate
-        description: output frame rate (Hz)
-      - name: size
-        in: query
-        required: false
-        schema:
-          anyOf:
-          - type: integer
-          - type: 'null'
-          description: pixels, 256-1080 (raw label bodies)
-          title: Size
-        description: pixels, 256-1080 (raw label bodies)
-      - name: fps
-        in: query
-        required: false
-        schema:
-          anyOf:
-          - type: number
-          - type: 'null'
-          description: video frame rate (raw label bodies)
-          title: Fps
-        description: video frame rate (raw label bodies)
       responses:
         '200':
           description: the video
@@ -490,6 +392,48 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+      parameters:
+      - name: speaker
+        in: query
+        required: false
+        schema:
+          type: string
+        description: speaker id (raw label bodies; fills an unset JSON field)
+      - name: system
+        in: query
+        required: false
+        schema:
+          type: string
+          enum:
+          - phmm
+          - hmm
+          - conc
+          - tda
+        description: trajectory formation system (raw label bodies; fills an unset JSON field)
+      - name: phone_set
+        in: query
+        required: false
+        schema:
+          type: string
+        description: phone set of the symbols (raw label bodies; fills an unset JSON field)
+      - name: frame_rate
+        in: query
+        required: false
+        schema:
+          type: number
+        description: output frame rate (Hz) (raw label bodies; fills an unset JSON field)
+      - name: size
+        in: query
+        required: false
+        schema:
+          type: integer
+        description: frame side in pixels, 256-1080 (raw label bodies; fills an unset JSON field)
+      - name: fps
+        in: query
+        required: false
+        schema:
+          type: number
+        description: 'video frame rate: 25, 30, 50 or 60 (raw label bodies; fills an unset JSON field)'
       requestBody:
         required: true
         content:
@@ -1017,24 +961,6 @@ components:
         speaker: jd3
         start: 0.0
         system: phmm
-    DurationPhone:
-      additionalProperties: false
-      examples:
-      - duration: 0.037
-        phone: dh
-      properties:
-        phone:
-          title: Phone
-          type: string
-        duration:
-          description: seconds; phones given this way follow each other from 0
-          title: Duration
-          type: number
-      required:
-      - phone
-      - duration
-      title: DurationPhone
-      type: object
     Labels:
       additionalProperties: false
       examples:
@@ -1069,30 +995,46 @@ components:
       - text
       title: Labels
       type: object
-    TimedPhone:
+    PhoneIn:
       additionalProperties: false
+      description: 'One phone: timed (``start`` and ``end``, seconds from the start of the audio) or by
+
+        ``duration`` (phones given so follow each other from 0). All phones of a request use one form.'
       examples:
       - end: 0.257
         phone: dh
         start: 0.22
+      - duration: 0.037
+        phone: dh
       properties:
         phone:
           description: symbol in the request's phone set
           title: Phone
           type: string
         start:
-          description: seconds from the start of the audio
+          anyOf:
+          - type: number
+          - type: 'null'
+          default: null
+          description: onset (s)
           title: Start
-          type: number
         end:
-          description: seconds from the start of the audio
+          anyOf:
+          - type: number
+          - type: 'null'
+          default: null
+          description: offset (s)
           title: End
-          type: number
+        duration:
+          anyOf:
+          - type: number
+          - type: 'null'
+          default: null
+          description: duration (s), instead of start and end
+          title: Duration
       required:
       - phone
-      - start
-      - end
-      title: TimedPhone
+      title: PhoneIn
       type: object
     TrajectoryIn:
       additionalProperties: false
@@ -1160,9 +1102,7 @@ components:
         phones:
           anyOf:
           - items:
-              oneOf:
-              - $ref: '#/components/schemas/TimedPhone'
-              - $ref: '#/components/schemas/DurationPhone'
+              $ref: '#/components/schemas/PhoneIn'
             type: array
           - type: 'null'
           default: null
@@ -1229,9 +1169,7 @@ components:
         phones:
           anyOf:
           - items:
-              oneOf:
-              - $ref: '#/components/schemas/TimedPhone'
-              - $ref: '#/components/schemas/DurationPhone'
+              $ref: '#/components/schemas/PhoneIn'
             type: array
           - type: 'null'
           default: null
@@ -1300,9 +1238,7 @@ components:
         phones:
           anyOf:
           - items:
-              oneOf:
-              - $ref: '#/components/schemas/TimedPhone'
-              - $ref: '#/components/schemas/DurationPhone'
+              $ref: '#/components/schemas/PhoneIn'
             type: array
           - type: 'null'
           default: null

@@ -35,13 +35,17 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def utterance(seconds: float = 5.0) -> list[dict[str, float | str]]:
+def utterance(seconds: float = 5.0, seed: int | None = None) -> list[dict[str, float | str]]:
+    """About ``seconds`` of phones (80 ms each); with ``seed``, durations jittered by up to 20 ms so
+    that every seed is a different utterance (no synthesis-cache hits)."""
     cycle = ["dh", "ah", "k", "ae", "t", "s", "ae", "t", "aa", "n", "dh", "ah", "m", "ae", "t", "pau"]
+    rng = np.random.default_rng(seed) if seed is not None else None
     out, t, i = [], 0.0, 0
     while t < seconds - 1e-9:
-        d = min(0.08, seconds - t)
+        d = 0.08 if rng is None else 0.08 + float(rng.uniform(-0.02, 0.02))
+        d = min(d, seconds - t)
         out.append({"phone": cycle[i % len(cycle)], "start": round(t, 4), "end": round(t + d, 4)})
-        t += d
+        t = round(t + d, 4)
         i += 1
     return out
 
@@ -113,8 +117,12 @@ def raw_request(method: str, path: str, body: bytes = b"", ctype: str = "applica
     return head.encode() + body
 
 
-async def closed_loop(port: int, raw: bytes, n: int, concurrency: int) -> tuple[float, np.ndarray]:
-    """``n`` requests over ``concurrency`` connections, each sending its next request on the last reply."""
+async def closed_loop(
+    port: int, raws: bytes | list[bytes], n: int, concurrency: int
+) -> tuple[float, np.ndarray]:
+    """``n`` requests (cycling through ``raws``) over ``concurrency`` connections, each sending its
+    next request on the last reply."""
+    pool = [raws] if isinstance(raws, bytes) else raws
     conns = [await Conn.open(port) for _ in range(concurrency)]
     lat: list[float] = []
     remaining = n
@@ -123,6 +131,7 @@ async def closed_loop(port: int, raw: bytes, n: int, concurrency: int) -> tuple[
         nonlocal remaining
         while remaining > 0:
             remaining -= 1
+            raw = pool[remaining % len(pool)]
             t = time.perf_counter()
             status, _ = await c.request(raw)
             lat.append(time.perf_counter() - t)
@@ -136,7 +145,7 @@ async def closed_loop(port: int, raw: bytes, n: int, concurrency: int) -> tuple[
     return n / wall, np.array(lat)
 
 
-async def open_loop(port: int, raw: bytes, rate: float, n: int, pool: int = 32) -> np.ndarray:
+async def open_loop(port: int, raws: list[bytes], rate: float, n: int, pool: int = 32) -> np.ndarray:
     """``n`` requests sent at ``rate`` per second on schedule; latency from the scheduled time."""
     free: asyncio.Queue[Conn] = asyncio.Queue()
     for _ in range(pool):
@@ -150,7 +159,7 @@ async def open_loop(port: int, raw: bytes, rate: float, n: int, pool: int = 32) 
         if delay > 0:
             await asyncio.sleep(delay)
         c = await free.get()
-        status, _ = await c.request(raw)
+        status, _ = await c.request(raws[i % len(raws)])
         lat.append(time.perf_counter() - scheduled)
         free.put_nowait(c)
         assert status == 200, status
@@ -215,54 +224,66 @@ def main() -> None:
             raise SystemExit("the server did not become ready")
         speaker = httpx.get(f"http://127.0.0.1:{port}/v1/speakers").json()["default"]
         phones = utterance(5.0)
-        traj = raw_request(
-            "POST", "/v1/trajectories", json.dumps({"speaker": speaker, "phones": phones}).encode()
-        )
-        noop = raw_request("GET", "/v1/noop")
+
+        def traj_request(ph: list[dict[str, float | str]]) -> bytes:
+            return raw_request(
+                "POST", "/v1/trajectories", json.dumps({"speaker": speaker, "phones": ph}).encode()
+            )
+
         n, c = args.requests, args.concurrency
+        repeated = [traj_request(phones)]
+        seeds = iter(range(10**9))  # every distinct request is used once: no cache hits
+        noop = raw_request("GET", "/v1/noop")
         print(
             f"server: lipsync serve --models {models} (speaker {speaker}), cpus {os.cpu_count()}; "
-            f"{n} requests, {c} connections"
+            f"{n} requests x {args.rounds} rounds, {c} connections; 5-s utterance = {len(phones)} phones"
         )
 
+        def distinct(k: int) -> list[bytes]:
+            return [traj_request(utterance(5.0, next(seeds))) for _ in range(k)]
+
         asyncio.run(closed_loop(port, noop, min(500, n), c))  # warm-up
-        asyncio.run(closed_loop(port, traj, min(200, n), c))
-        # Interleaved rounds, medians reported: the CPUs are shared, so load from elsewhere hits both
-        # endpoints alike instead of whichever phase it happens to coincide with.
-        noop_runs, traj_runs = [], []
+        asyncio.run(closed_loop(port, distinct(100), 100, c))
+        # Interleaved rounds, medians reported: the CPUs are shared, so load from elsewhere hits every
+        # endpoint alike instead of whichever phase it happens to coincide with.
+        runs: dict[str, list[tuple[float, np.ndarray]]] = {"noop": [], "distinct": [], "repeated": []}
         for _ in range(args.rounds):
-            noop_runs.append(asyncio.run(closed_loop(port, noop, n, c)))
-            traj_runs.append(asyncio.run(closed_loop(port, traj, n, c)))
-        rps_noop = float(np.median([r for r, _ in noop_runs]))
-        rps_traj = float(np.median([r for r, _ in traj_runs]))
-        lat_noop = np.concatenate([lat for _, lat in noop_runs])
-        lat_traj = np.concatenate([lat for _, lat in traj_runs])
-        print(
-            f"GET /v1/noop             {rps_noop:8.0f} req/s  p50 {ms(lat_noop, 50):6.2f} ms  "
-            f"p99 {ms(lat_noop, 99):6.2f} ms  (rounds: {', '.join(f'{r:.0f}' for r, _ in noop_runs)})"
-        )
-        print(
-            f"POST /v1/trajectories 5s {rps_traj:8.0f} req/s  p50 {ms(lat_traj, 50):6.2f} ms  "
-            f"p99 {ms(lat_traj, 99):6.2f} ms  = {100 * rps_traj / rps_noop:.0f} % of no-op (target >= 50 %)  "
-            f"(rounds: {', '.join(f'{r:.0f}' for r, _ in traj_runs)})"
-        )
-        rate = rps_noop / 2
-        lat_open = asyncio.run(open_loop(port, traj, rate, min(n, int(rate * 5))))
-        print(
-            f"trajectories at {rate:.0f} req/s (half the no-op): p50 {ms(lat_open, 50):6.2f} ms  "
-            f"p99 {ms(lat_open, 99):6.2f} ms (target p99 < 20 ms)"
-        )
+            runs["noop"].append(asyncio.run(closed_loop(port, noop, n, c)))
+            runs["distinct"].append(asyncio.run(closed_loop(port, distinct(n), n, c)))
+            runs["repeated"].append(asyncio.run(closed_loop(port, repeated, n, c)))
+        rps = {k: float(np.median([r for r, _ in v])) for k, v in runs.items()}
+        lat = {k: np.concatenate([x for _, x in v]) for k, v in runs.items()}
+        labels = {
+            "noop": "GET /v1/noop",
+            "distinct": "POST /v1/trajectories, distinct 5-s utterances",
+            "repeated": "POST /v1/trajectories, one 5-s utterance repeated (synthesis cache)",
+        }
+        for k, label in labels.items():
+            ratio = "" if k == "noop" else f"  = {100 * rps[k] / rps['noop']:.0f} % of no-op (target >= 50 %)"
+            rounds = ", ".join(f"{r:.0f}" for r, _ in runs[k])
+            print(
+                f"{label:70s} {rps[k]:7.0f} req/s  p50 {ms(lat[k], 50):6.2f} ms  p99 {ms(lat[k], 99):6.2f} ms"
+                f"{ratio}  [rounds {rounds}]"
+            )
+        rate = rps["noop"] / 2
+        count = min(n, int(rate * 5))
+        for k, raws in (("distinct", distinct(count)), ("repeated", repeated)):
+            lo = asyncio.run(open_loop(port, raws, rate, count))
+            print(
+                f"open loop at {rate:.0f} req/s (half the no-op), {k}: p50 {ms(lo, 50):7.2f} ms  "
+                f"p99 {ms(lo, 99):7.2f} ms (target p99 < 20 ms)"
+            )
 
         render_body = {"speaker": speaker, "phones": phones, "size": 512, "fps": 25}
         times = []
+        r = None
         with httpx.Client(timeout=300) as client:
-            r = None
-        for _ in range(args.renders):
-            t = time.perf_counter()
-            r = client.post(f"http://127.0.0.1:{port}/v1/render", json=render_body)
-            times.append(time.perf_counter() - t)
-            if r.status_code != 200:
-                raise SystemExit(f"render failed: {r.status_code} {r.text[:300]}")
+            for _ in range(args.renders):
+                t = time.perf_counter()
+                r = client.post(f"http://127.0.0.1:{port}/v1/render", json=render_body)
+                times.append(time.perf_counter() - t)
+                if r.status_code != 200:
+                    raise SystemExit(f"render failed: {r.status_code} {r.text[:300]}")
         arr = np.array(times)
         if r is not None:
             print(

@@ -156,3 +156,21 @@ def test_docs_print_the_status_table() -> None:
     text = (Path(__file__).resolve().parents[1] / "docs" / "service.md").read_text()
     found = re.findall(r"^\| `(\w+)` \| (\d+) \| `(\w+)` \|$", text, flags=re.M)
     assert {name: (int(http), code) for name, http, code in found} == STATUS_TABLE
+
+
+def test_synthesis_cache(service_models: Path) -> None:
+    svc = LipsyncService(Settings(models=service_models, workers=0, synthesis_cache=2), start_renderer=False)
+    req = TrajectoryRequest(phones=timed(PHONES))
+    a = svc.trajectories(req)
+    b = svc.trajectories(req)
+    assert b.frames is a.frames and not a.frames.flags.writeable
+
+    def count(result: str) -> float:
+        return svc.metrics.synthesis_cache.labels(result)._value.get()
+
+    assert (count("hit"), count("miss")) == (1, 1)
+    svc.trajectories(TrajectoryRequest(phones=timed(PHONES), system="hmm"))
+    svc.trajectories(TrajectoryRequest(phones=timed(PHONES), system="conc"))  # evicts the first
+    assert svc.trajectories(req).frames is not a.frames and count("miss") == 4
+    off = LipsyncService(Settings(models=service_models, workers=0, synthesis_cache=0), start_renderer=False)
+    assert off.trajectories(req).frames is not off.trajectories(req).frames

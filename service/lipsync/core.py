@@ -23,12 +23,13 @@ import multiprocessing
 import tempfile
 import threading
 import wave
+from collections import OrderedDict
 from collections.abc import Iterator, Mapping, Sequence
 from concurrent.futures import Executor, Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram
@@ -86,6 +87,20 @@ class PhoneSpec:
     duration: float | None = None
 
 
+class PhoneLike(Protocol):
+    """What the core reads of an input phone (:class:`PhoneSpec`, or a wire model with the same
+    attributes, which saves a copy per phone)."""
+
+    @property
+    def phone(self) -> str: ...
+    @property
+    def start(self) -> float | None: ...
+    @property
+    def end(self) -> float | None: ...
+    @property
+    def duration(self) -> float | None: ...
+
+
 @dataclass(frozen=True)
 class LabelText:
     format: str
@@ -96,7 +111,7 @@ class LabelText:
 class Utterance:
     """What every operation takes: exactly one of ``phones`` and ``labels``."""
 
-    phones: Sequence[PhoneSpec] | None = None
+    phones: Sequence[PhoneLike] | None = None
     labels: LabelText | None = None
     speaker: str | None = None
     system: str = "phmm"
@@ -149,6 +164,9 @@ class Trajectory:
     parameters: list[str]
     start: float
     frames: np.ndarray
+    #: wire encodings of ``frames`` kept with a cached synthesis (e.g. REST's JSON), so a repeated
+    #: utterance is encoded once; shared by every Trajectory of that cache entry.
+    memo: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
 
 
 @dataclass(frozen=True)
@@ -328,6 +346,9 @@ class Metrics:
         )
         self.render_queue = Gauge(
             "lipsync_render_queue_length", "Renders waiting or running", registry=self.registry
+        )
+        self.synthesis_cache = Counter(
+            "lipsync_synthesis_cache_total", "Synthesis cache look-ups", ["result"], registry=self.registry
         )
         self.frames_rendered = Counter(
             "lipsync_frames_rendered_total", "Video frames rendered", registry=self.registry
@@ -558,6 +579,9 @@ class LipsyncService:
             render_dirs, workers, self.settings.render_queue, self.metrics, options, self.settings.retry_after
         )
         self.draining = False
+        self._cache_size = self.settings.synthesis_cache
+        self._cache: OrderedDict[tuple[Any, ...], tuple[Any, dict[str, Any]]] = OrderedDict()
+        self._cache_lock = threading.Lock()
         if start_renderer:
             self.pool.start()
 
@@ -654,7 +678,7 @@ class LipsyncService:
         validate_segments(segments, field=where, max_duration=s.max_duration, max_phones=s.max_phones)
         return Prepared(speaker, clone, req.system, tuple(segments), rate, req)
 
-    def _from_phones(self, phones: Sequence[PhoneSpec]) -> list[Segment]:
+    def _from_phones(self, phones: Sequence[PhoneLike]) -> list[Segment]:
         s = self.settings
         if len(phones) > s.max_phones:
             raise InvalidInput(
@@ -668,6 +692,11 @@ class LipsyncService:
                 for i, p in enumerate(phones)
                 for k in ("start", "end")
                 if getattr(p, k) is None
+            ]
+            errors += [
+                FieldError(f"phones/{i}/duration", "give start and end, or duration, not both")
+                for i, p in enumerate(phones)
+                if p.duration is not None
             ]
             if errors:
                 raise InvalidInput("timed phones need both start and end", errors)
@@ -722,6 +751,34 @@ class LipsyncService:
     # -- operations --------------------------------------------------------------------------------
 
     def _synthesize(self, p: Prepared) -> Any:
+        return self._synthesize_entry(p)[0]
+
+    def _synthesize_entry(self, p: Prepared) -> tuple[Any, dict[str, Any]]:
+        """The control model's synthesis and its memo dict, memoised (LRU, ``settings.synthesis_cache``
+        entries): the models are deterministic, and front ends repeat prompts. Cached frames are
+        read-only."""
+        if not self._cache_size:
+            return self._synthesize_uncached(p), {}
+        # plain tuples hash and compare in C, several times faster than the Segment dataclasses
+        key = (p.speaker, p.system, tuple((g.phone, g.start, g.end) for g in p.segments))
+        with self._cache_lock:
+            hit = self._cache.get(key)
+            if hit is not None:
+                self._cache.move_to_end(key)
+        self.metrics.synthesis_cache.labels("hit" if hit is not None else "miss").inc()
+        if hit is not None:
+            return hit
+        syn = self._synthesize_uncached(p)
+        if isinstance(syn.frames, np.ndarray):
+            syn.frames.setflags(write=False)
+        entry: tuple[Any, dict[str, Any]] = (syn, {})
+        with self._cache_lock:
+            self._cache[key] = entry
+            while len(self._cache) > self._cache_size:
+                self._cache.popitem(last=False)
+        return entry
+
+    def _synthesize_uncached(self, p: Prepared) -> Any:
         try:
             return p.clone.control.synthesize(list(p.segments), system=p.system)
         except np.linalg.LinAlgError as exc:
@@ -735,12 +792,13 @@ class LipsyncService:
     def trajectories(self, req: TrajectoryRequest | Prepared) -> Trajectory:
         r"""``req`` may be already :meth:`prepare`\ d (handlers prepare inline, then synthesize)."""
         p = req if isinstance(req, Prepared) else self.prepare(req)
-        syn = self._synthesize(p)
+        syn, memo = self._synthesize_entry(p)
         frames = np.asarray(syn.frames, dtype=np.float64)
         rate_in = float(syn.frame_rate)
         if abs(p.frame_rate - rate_in) > 1e-9:
             frames = resample_frames(frames, rate_in, p.frame_rate, int(round(p.duration * p.frame_rate)))
-        return Trajectory(p.speaker, p.system, p.frame_rate, p.clone.parameters, 0.0, frames)
+            memo = {}
+        return Trajectory(p.speaker, p.system, p.frame_rate, p.clone.parameters, 0.0, frames, memo)
 
     def trajectory_chunks(self, req: TrajectoryRequest, chunk_frames: int = 0) -> Iterator[TrajectoryChunk]:
         """The trajectory in chunks of ``chunk_frames`` (0: 50). The control models in use are

@@ -42,6 +42,9 @@ class Settings(BaseSettings):
     inline_max_duration: float = Field(
         default=20.0, ge=0, description="utterances up to this long (s) are synthesized on the event loop"
     )
+    synthesis_cache: int = Field(
+        default=256, ge=0, description="syntheses kept (LRU) for repeated utterances"
+    )
     request_timeout: float = Field(
         default=10.0, gt=0, description="time limit of trajectory/boundary requests (s)"
     )

@@ -18,7 +18,7 @@ from concurrent.futures import ThreadPoolExecutor
 from typing import Any, TypeVar
 
 import numpy as np
-from fastapi import FastAPI, Query, Request
+from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.responses import JSONResponse, Response
@@ -188,19 +188,34 @@ def _raw_labels_model(model: type[M], fmt: str, body: bytes, query: dict[str, An
         raise validation_error(exc.errors(include_url=False, include_context=False)) from None
 
 
+#: query parameters of the POST endpoints (for raw label bodies; they fill unset JSON fields)
+QUERY_FIELDS = ("speaker", "system", "phone_set", "frame_rate")
+RENDER_QUERY_FIELDS = (*QUERY_FIELDS, "size", "fps")
+
+
+def _query(request: Request, model: type[BaseModel]) -> dict[str, str]:
+    names = RENDER_QUERY_FIELDS if model is schemas.RenderIn else QUERY_FIELDS
+    q = request.query_params
+    return {k: q[k] for k in names if q.get(k)} if q else {}
+
+
 def _merge_query(obj: M, query: dict[str, Any]) -> M:
-    """Query parameters fill the fields a JSON body leaves unset."""
-    missing = {k: v for k, v in query.items() if v is not None and k not in obj.model_fields_set}
-    return obj.model_copy(update=missing) if missing else obj
+    """Query parameters fill the fields a JSON body leaves unset (validated like body fields)."""
+    missing = {k: v for k, v in query.items() if k not in obj.model_fields_set}
+    if not missing:
+        return obj
+    try:
+        return type(obj).model_validate({**missing, **obj.model_dump(exclude_unset=True)})
+    except ValidationError as exc:
+        raise validation_error(exc.errors(include_url=False, include_context=False)) from None
 
 
-async def read_utterance(
-    request: Request, model: type[M], query: dict[str, Any], limit: int
-) -> tuple[M, bytes | None]:
-    """The request model from a JSON body, a raw label body, or (render) multipart; plus the
-    uploaded audio bytes of a multipart body."""
+async def read_utterance(request: Request, model: type[M], limit: int) -> tuple[M, bytes | None]:
+    """The request model from a JSON body, a raw label body, or (render) multipart, with the query
+    parameters; plus the uploaded audio bytes of a multipart body. Parsed here rather than by
+    FastAPI's parameter machinery, which cost about as much as a no-op request."""
     mtype = _media_type(request)
-    query = {k: v for k, v in query.items() if v is not None}
+    query = _query(request, model)
     if mtype in ("application/json", "") or mtype.endswith("+json") and mtype not in core.LABEL_CONTENT_TYPES:
         return _merge_query(parse_json_model(model, await read_body(request, limit)), query), None
     if mtype in core.LABEL_CONTENT_TYPES:
@@ -298,7 +313,10 @@ def trajectory_json(t: core.Trajectory) -> bytes:
         },
         separators=(",", ":"),
     )
-    return (head[:-1] + ',"frames":' + frames_json(t.frames) + "}").encode()
+    frames = t.memo.get("frames_json")
+    if frames is None:
+        frames = t.memo["frames_json"] = frames_json(t.frames)
+    return (head[:-1] + ',"frames":' + frames + "}").encode()
 
 
 def _json(obj: Any, status: int = 200) -> Response:
@@ -345,6 +363,29 @@ _RAW_LABEL_EXAMPLES = {
 }
 
 
+_QUERY_DOC: dict[str, tuple[dict[str, Any], str]] = {
+    "speaker": ({"type": "string"}, "speaker id"),
+    "system": ({"type": "string", "enum": ["phmm", "hmm", "conc", "tda"]}, "trajectory formation system"),
+    "phone_set": ({"type": "string"}, "phone set of the symbols"),
+    "frame_rate": ({"type": "number"}, "output frame rate (Hz)"),
+    "size": ({"type": "integer"}, "frame side in pixels, 256-1080"),
+    "fps": ({"type": "number"}, "video frame rate: 25, 30, 50 or 60"),
+}
+
+
+def _query_doc(names: tuple[str, ...]) -> list[dict[str, Any]]:
+    return [
+        {
+            "name": n,
+            "in": "query",
+            "required": False,
+            "schema": _QUERY_DOC[n][0],
+            "description": f"{_QUERY_DOC[n][1]} (raw label bodies; fills an unset JSON field)",
+        }
+        for n in names
+    ]
+
+
 def _request_body(schema_name: str, multipart: bool = False) -> dict[str, Any]:
     content: dict[str, Any] = {
         "application/json": {"schema": {"$ref": f"#/components/schemas/{schema_name}"}}
@@ -362,7 +403,8 @@ def _request_body(schema_name: str, multipart: bool = False) -> dict[str, Any]:
                 },
             }
         }
-    return {"requestBody": {"required": True, "content": content}}
+    names = RENDER_QUERY_FIELDS if multipart else QUERY_FIELDS
+    return {"parameters": _query_doc(names), "requestBody": {"required": True, "content": content}}
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -462,13 +504,6 @@ def create_app(source: core.LipsyncService | Settings | None = None) -> FastAPI:
             return await _limited(fn, p)
         return await _limited(fn, req)
 
-    common_query = {
-        "speaker": Query(None, description="speaker id (raw label bodies; fills an unset JSON field)"),
-        "system": Query(None, description="phmm | hmm | conc | tda"),
-        "phone_set": Query(None, description="phone set of the label symbols"),
-        "frame_rate": Query(None, description="output frame rate (Hz)"),
-    }
-
     @app.post(
         "/v1/trajectories",
         tags=["v1"],
@@ -488,22 +523,11 @@ def create_app(source: core.LipsyncService | Settings | None = None) -> FastAPI:
         },
         openapi_extra=_request_body("TrajectoryIn"),
     )
-    async def trajectories(
-        request: Request,
-        speaker: str | None = common_query["speaker"],
-        system: schemas.System | None = common_query["system"],
-        phone_set: str | None = common_query["phone_set"],
-        frame_rate: float | None = common_query["frame_rate"],
-    ) -> Response:
+    async def trajectories(request: Request) -> Response:
         _auth(request)
         service = _service()
         csv = wants_csv(request)
-        body, _ = await read_utterance(
-            request,
-            schemas.TrajectoryIn,
-            {"speaker": speaker, "system": system, "phone_set": phone_set, "frame_rate": frame_rate},
-            settings.max_body_bytes,
-        )
+        body, _ = await read_utterance(request, schemas.TrajectoryIn, settings.max_body_bytes)
         t = await _run(service.trajectories, body.to_domain())
         if csv:
             return Response(trajectory_csv(t), media_type="text/csv")
@@ -520,21 +544,10 @@ def create_app(source: core.LipsyncService | Settings | None = None) -> FastAPI:
         },
         openapi_extra=_request_body("BoundaryIn"),
     )
-    async def boundaries(
-        request: Request,
-        speaker: str | None = common_query["speaker"],
-        system: schemas.System | None = common_query["system"],
-        phone_set: str | None = common_query["phone_set"],
-        frame_rate: float | None = common_query["frame_rate"],
-    ) -> Response:
+    async def boundaries(request: Request) -> Response:
         _auth(request)
         service = _service()
-        body, _ = await read_utterance(
-            request,
-            schemas.BoundaryIn,
-            {"speaker": speaker, "system": system, "phone_set": phone_set, "frame_rate": frame_rate},
-            settings.max_body_bytes,
-        )
+        body, _ = await read_utterance(request, schemas.BoundaryIn, settings.max_body_bytes)
         b = await _run(service.boundaries, body.to_domain())
         return _json(
             {
@@ -568,30 +581,10 @@ def create_app(source: core.LipsyncService | Settings | None = None) -> FastAPI:
         },
         openapi_extra=_request_body("RenderIn", multipart=True),
     )
-    async def render(
-        request: Request,
-        speaker: str | None = common_query["speaker"],
-        system: schemas.System | None = common_query["system"],
-        phone_set: str | None = common_query["phone_set"],
-        frame_rate: float | None = common_query["frame_rate"],
-        size: int | None = Query(None, description="pixels, 256-1080 (raw label bodies)"),
-        fps: float | None = Query(None, description="video frame rate (raw label bodies)"),
-    ) -> Response:
+    async def render(request: Request) -> Response:
         _auth(request)
         service = _service()
-        body, audio = await read_utterance(
-            request,
-            schemas.RenderIn,
-            {
-                "speaker": speaker,
-                "system": system,
-                "phone_set": phone_set,
-                "frame_rate": frame_rate,
-                "size": size,
-                "fps": fps,
-            },
-            settings.max_body_bytes,
-        )
+        body, audio = await read_utterance(request, schemas.RenderIn, settings.max_body_bytes)
         req = body.to_domain(audio)
         result = await service.render_async(req, executor)
         return Response(

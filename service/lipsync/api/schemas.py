@@ -3,9 +3,9 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Literal
+from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag
+from pydantic import BaseModel, ConfigDict, Field
 
 from .. import core
 
@@ -26,21 +26,20 @@ _PHONES_EXAMPLE = [
 _HTK_EXAMPLE = "0 2200000 pau\n2200000 2570000 dh\n2570000 3300000 ah\n3300000 5000000 pau\n"
 
 
-class TimedPhone(BaseModel):
+class PhoneIn(BaseModel):
+    """One phone: timed (``start`` and ``end``, seconds from the start of the audio) or by
+    ``duration`` (phones given so follow each other from 0). All phones of a request use one form."""
+
     model_config = ConfigDict(
-        extra="forbid", json_schema_extra=_examples([{"phone": "dh", "start": 0.22, "end": 0.257}])
+        extra="forbid",
+        json_schema_extra=_examples(
+            [{"phone": "dh", "start": 0.22, "end": 0.257}, {"phone": "dh", "duration": 0.037}]
+        ),
     )
     phone: str = Field(description="symbol in the request's phone set")
-    start: float = Field(description="seconds from the start of the audio")
-    end: float = Field(description="seconds from the start of the audio")
-
-
-class DurationPhone(BaseModel):
-    model_config = ConfigDict(
-        extra="forbid", json_schema_extra=_examples([{"phone": "dh", "duration": 0.037}])
-    )
-    phone: str
-    duration: float = Field(description="seconds; phones given this way follow each other from 0")
+    start: float | None = Field(None, description="onset (s)")
+    end: float | None = Field(None, description="offset (s)")
+    duration: float | None = Field(None, description="duration (s), instead of start and end")
 
 
 class Labels(BaseModel):
@@ -52,20 +51,6 @@ class Labels(BaseModel):
         "(MFA phones tier), festival (utt.save.segs), espeak (JSON events)"
     )
     text: str
-
-
-def _phone_kind(v: Any) -> str:
-    """Which phone form an entry is: by duration when it has one, else timed (so that a fault is
-    reported against the form the caller meant, not both)."""
-    if isinstance(v, dict):
-        return "duration" if "duration" in v else "timed"
-    return "duration" if isinstance(v, DurationPhone) else "timed"
-
-
-PhoneIn = Annotated[
-    Annotated[TimedPhone, Tag("timed")] | Annotated[DurationPhone, Tag("duration")],
-    Discriminator(_phone_kind),
-]
 
 
 class UtteranceIn(BaseModel):
@@ -82,14 +67,7 @@ class UtteranceIn(BaseModel):
     labels: Labels | None = Field(None, description="instead of phones: a TTS front end's label text")
 
     def utterance_fields(self) -> dict[str, Any]:
-        phones = None
-        if self.phones is not None:
-            phones = [
-                core.PhoneSpec(p.phone, start=p.start, end=p.end)
-                if isinstance(p, TimedPhone)
-                else core.PhoneSpec(p.phone, duration=p.duration)
-                for p in self.phones
-            ]
+        phones = self.phones  # PhoneIn has PhoneSpec's attributes: no copy per phone
         labels = core.LabelText(self.labels.format, self.labels.text) if self.labels is not None else None
         return {
             "phones": phones,
