@@ -129,8 +129,15 @@ class _CloneScene:
         # float product (one pass: cast, flip and RGBA packing).
         self.upload_view = self.upload_buf[::-1, :, :3]
 
-    def upload(self, face: np.ndarray, mouth: np.ndarray, params: np.ndarray) -> None:
-        """Write one frame's vertices (V, 3), (M, 3) and texture patch into the GL objects."""
+    def fill_texture(self, params: np.ndarray) -> None:
+        """Compute the texture patch for ``params`` (K,) into the upload buffer (CPU only, so it can
+        run while llvmpipe still rasterises the previous frame)."""
+        if self.box[1] > self.box[0] and self.box[3] > self.box[2]:
+            self.app.texture_patch(params, out=self.upload_view)
+
+    def upload(self, face: np.ndarray, mouth: np.ndarray) -> None:
+        """Write one frame's vertices (V, 3), (M, 3) and the filled texture patch into the GL
+        objects (GL copies client memory before returning, so the buffer is free again after)."""
         from OpenGL import GL as gl
 
         self.face_data[:, :3] = face
@@ -143,7 +150,6 @@ class _CloneScene:
         r0, r1, c0, c1 = self.box
         if r1 > r0 and c1 > c0:
             # Rows r0..r1 of the texture image are GL rows S-r1..S-r0.
-            self.app.texture_patch(params, out=self.upload_view)
             gl.glBindTexture(gl.GL_TEXTURE_2D, self.texture._texid)
             gl.glPixelStorei(gl.GL_UNPACK_ALIGNMENT, 1)
             gl.glTexSubImage2D(gl.GL_TEXTURE_2D, 0, c0, self.tex_size - r1, c1 - c0, r1 - r0,
@@ -237,15 +243,21 @@ class _GLState:
         self.scenes[key] = (clone.appearance, cs)
         return self._activate(cs, options)
 
-    def draw(self, cs: _CloneScene) -> np.ndarray:
+    def draw(self, cs: _CloneScene, meanwhile: Any = None) -> np.ndarray:
+        """Draw the scene and return the (S, S, 4) RGBA frame. ``meanwhile()`` runs between
+        issuing the draw and waiting for it: llvmpipe rasterises on its own threads after the flush."""
         from OpenGL import GL as gl
 
         flags = self.pr.RenderFlags.FLAT
         if self.osmesa:
             self.renderer._forward_pass(self.scene, flags)
+            if meanwhile is not None:
+                meanwhile()
             gl.glFinish()
             return np.array(self.offscreen._platform._buffer, dtype=np.uint8, copy=True)
         out: np.ndarray = self.renderer._forward_pass(self.scene, flags | self.pr.RenderFlags.OFFSCREEN)
+        if meanwhile is not None:
+            meanwhile()
         return out
 
     def close(self) -> None:
@@ -378,14 +390,18 @@ class Renderer:
                     st = self._gl(options)
                     cs = st.scene_for(clone, options)
                     mouth = clone.appearance.mouth
+                    cs.fill_texture(params[0])
                     for start in range(0, len(params), chunk):
                         p = params[start:start + chunk]
                         face = np.asarray(clone.shape.reconstruct(p), np.float64)
                         mv = mouth.frame_vertices(face)
                         face32 = face.astype(np.float32)
                         for j in range(len(p)):
-                            cs.upload(face32[j], mv[j], p[j])
-                            if not put(st.draw(cs)):
+                            i = start + j
+                            cs.upload(face32[j], mv[j])
+                            nxt = None if i + 1 == len(params) else params[i + 1]
+                            frame = st.draw(cs, None if nxt is None else (lambda q=nxt: cs.fill_texture(q)))
+                            if not put(frame):
                                 return
                 put(_SENTINEL)
             except BaseException as exc:  # handed to the consumer, which re-raises it
