@@ -484,11 +484,17 @@ def create_app(source: core.LipsyncService | Settings | None = None) -> FastAPI:
     async def _limited(fn: Callable[..., T], *args: Any) -> T:
         """Run ``fn`` off the event loop under the request time limit."""
         loop = asyncio.get_running_loop()
+        limit = settings.request_timeout
+        t0 = loop.time()
         fut: Awaitable[T] = loop.run_in_executor(executor, functools.partial(fn, *args))
         try:
-            return await asyncio.wait_for(fut, settings.request_timeout)
+            result = await asyncio.wait_for(fut, limit)
         except (TimeoutError, asyncio.TimeoutError):
-            raise DeadlineExceeded(f"the request took longer than {settings.request_timeout} s") from None
+            raise DeadlineExceeded(f"the request took longer than {limit} s") from None
+        # The worker holds the GIL while it computes, so the timer may only fire once it is done.
+        if loop.time() - t0 > limit:
+            raise DeadlineExceeded(f"the request took longer than {limit} s")
+        return result
 
     async def _run(fn: Callable[[Any], T], req: core.Utterance) -> T:
         """Small requests (the usual case: a sentence, a few ms of work) run on the event loop, which
