@@ -174,3 +174,19 @@ def test_synthesis_cache(service_models: Path) -> None:
     assert svc.trajectories(req).frames is not a.frames and count("miss") == 4
     off = LipsyncService(Settings(models=service_models, workers=0, synthesis_cache=0), start_renderer=False)
     assert off.trajectories(req).frames is not off.trajectories(req).frames
+
+
+DEFAULT_MODELS = Path(__file__).resolve().parents[1] / "models"
+
+
+@pytest.mark.skipif(not (DEFAULT_MODELS / "jd3" / "manifest.json").is_file(), reason="models/jd3 not committed yet")
+def test_default_settings_serve_the_committed_clone() -> None:
+    svc = LipsyncService(Settings(workers=0), start_renderer=False)
+    assert svc.default_speaker == "jd3"
+    info = svc.speaker("jd3")
+    assert info.parameters and info.frame_rate > 0 and "phmm" in info.systems
+    t = svc.trajectories(TrajectoryRequest(phones=timed(PHONES)))
+    assert t.frames.shape == (round(0.5 * info.frame_rate), len(info.parameters))
+    assert np.all(np.isfinite(t.frames))
+    b = svc.boundaries(BoundaryRequest(phones=timed(PHONES)))
+    assert [p.phone for p in b.phones] == [p["phone"] for p in PHONES]
