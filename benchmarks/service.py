@@ -259,7 +259,11 @@ def main() -> None:
             "repeated": "POST /v1/trajectories, one 5-s utterance repeated (synthesis cache)",
         }
         for k, label in labels.items():
-            ratio = "" if k == "noop" else f"  = {100 * rps[k] / rps['noop']:.0f} % of no-op (target >= 50 %)"
+            # each round's ratio pairs phases run back to back, which cancels most of the drift
+            paired = [t / n0 for (t, _), (n0, _) in zip(runs[k], runs["noop"], strict=True)]
+            ratio = (
+                "" if k == "noop" else f"  = {100 * float(np.median(paired)):.0f} % of no-op (target >= 50 %)"
+            )
             rounds = ", ".join(f"{r:.0f}" for r, _ in runs[k])
             print(
                 f"{label:70s} {rps[k]:7.0f} req/s  p50 {ms(lat[k], 50):6.2f} ms  p99 {ms(lat[k], 99):6.2f} ms"
