@@ -40,7 +40,8 @@ def utterance(seconds: float = 5.0, seed: int | None = None) -> list[dict[str, f
     that every seed is a different utterance (no synthesis-cache hits)."""
     cycle = ["dh", "ah", "k", "ae", "t", "s", "ae", "t", "aa", "n", "dh", "ah", "m", "ae", "t", "pau"]
     rng = np.random.default_rng(seed) if seed is not None else None
-    out, t, i = [], 0.0, 0
+    out: list[dict[str, float | str]] = []
+    t, i = 0.0, 0
     while t < seconds - 1e-9:
         d = 0.08 if rng is None else 0.08 + float(rng.uniform(-0.02, 0.02))
         d = min(d, seconds - t)
