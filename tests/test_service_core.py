@@ -179,7 +179,9 @@ def test_synthesis_cache(service_models: Path) -> None:
 DEFAULT_MODELS = Path(__file__).resolve().parents[1] / "models"
 
 
-@pytest.mark.skipif(not (DEFAULT_MODELS / "jd3" / "manifest.json").is_file(), reason="models/jd3 not there yet")
+@pytest.mark.skipif(
+    not (DEFAULT_MODELS / "jd3" / "manifest.json").is_file(), reason="models/jd3 not there yet"
+)
 def test_default_settings_serve_the_committed_clone() -> None:
     svc = LipsyncService(Settings(workers=0), start_renderer=False)
     assert svc.default_speaker == "jd3"
