@@ -266,3 +266,35 @@ def test_refuses_a_clone_that_fails_its_check(service_models: Path, tmp_path: Pa
     )
     assert proc.returncode == 2
     assert b"sha256" in proc.stderr and b"control.npz" in proc.stderr
+
+
+def test_a_dead_worker_is_replaced(service_models: Path) -> None:
+    """A render worker killed mid-render: that request gets 503, the pool restarts, the next renders."""
+    svc = LipsyncService(Settings(models=service_models, workers=1))
+    try:
+        with running_uvicorn(svc) as base:
+            wait_ready(base)
+            result: dict = {}
+
+            def render() -> None:
+                result["r"] = httpx.post(
+                    base + "/v1/render", json={"phones": long_phones(4.0), "size": 512}, timeout=120
+                )
+
+            t = threading.Thread(target=render)
+            t.start()
+            deadline = time.monotonic() + 10
+            while svc.pool.in_flight == 0 and time.monotonic() < deadline:
+                time.sleep(0.01)
+            time.sleep(0.3)
+            executor = svc.pool._executor
+            assert executor is not None
+            for proc in list(executor._processes.values()):  # type: ignore[attr-defined]
+                proc.kill()
+            t.join(60)
+            assert result["r"].status_code == 503, result["r"].text
+            wait_ready(base)
+            again = httpx.post(base + "/v1/render", json={"phones": PHONES, "size": 256}, timeout=120)
+            assert again.status_code == 200 and again.content[4:8] == b"ftyp"
+    finally:
+        svc.close()
