@@ -189,12 +189,23 @@ class AppearanceModel:
         return 3.0 * np.tensordot(np.abs(self.scale), np.abs(self.coefficients).max(axis=-1), axes=1)
 
     def prune(self, threshold: float, sigma: float = 2.0) -> None:
-        """Zero the coefficients of texels whose :meth:`reach`, averaged over a Gaussian of ``sigma``
-        texels, is below ``threshold`` levels: there the regression fits sensor noise (spatially
-        incoherent, so the average removes it) rather than articulation (coherent). A hard-threshold
-        shrinkage; a static texel also costs nothing per frame."""
-        smooth = ndimage.gaussian_filter(self.reach(), sigma)
-        self.coefficients[:, smooth < threshold] = 0.0
+        """Zero, parameter by parameter, the coefficients whose reach ``3 s_k max_c |C_k|``
+        averaged over a Gaussian of ``sigma`` texels is below ``threshold`` levels: there the
+        regression fits sensor noise (spatially incoherent, so the average removes it) rather than
+        that parameter's articulation (coherent). A hard-threshold shrinkage; it also leaves each
+        parameter a compact support (the lips parameters around the lips, lar1 on the neck...).
+        Supports smaller than ``(S/32)^2`` texels are dropped too: they are specks at the borders
+        of visibility, seen in few images. Measured on the virtual speaker, the held-out PSNR is
+        the same as with one threshold on the summed reach (+0.1 dB), for half the active texels."""
+        min_area = max(4, (self.size // 32) ** 2)
+        for k in range(len(self.parameters)):
+            reach = 3.0 * abs(float(self.scale[k])) * np.abs(self.coefficients[k]).max(axis=-1)
+            keep = ndimage.gaussian_filter(reach, sigma) >= threshold
+            labels, n = ndimage.label(keep)
+            if n:
+                sizes = np.bincount(labels.ravel(), minlength=n + 1)
+                keep &= sizes[labels] >= min_area
+            self.coefficients[k][~keep] = 0.0
         self._patch = self._patch_mean = self._patch_coef = None
 
     def texture_float(self, params: np.ndarray) -> np.ndarray:
@@ -213,14 +224,14 @@ class AppearanceModel:
             return rgb
         return np.concatenate([rgb, np.full(rgb.shape[:2] + (1,), 255, np.uint8)], axis=-1)
 
-    def patch_box(self, threshold: float = 0.5) -> tuple[int, int, int, int]:
-        """(row0, row1, col0, col1): the smallest box holding every texel whose colour can change by
-        more than ``threshold`` levels within three standard deviations of the parameters; outside
-        it the texture is :meth:`static_texture`. Lets the renderer update only that part."""
+    def patch_box(self) -> tuple[int, int, int, int]:
+        """(row0, row1, col0, col1): the smallest box holding every texel with a non-zero
+        coefficient; outside it the texture is :meth:`static_texture` whatever the parameters. Lets
+        the renderer update only that part."""
         if self._patch is None:
-            reach = self.reach()
-            rows = np.flatnonzero((reach > threshold).any(axis=1))
-            cols = np.flatnonzero((reach > threshold).any(axis=0))
+            active = np.any(self.coefficients != 0, axis=(0, 3))
+            rows = np.flatnonzero(active.any(axis=1))
+            cols = np.flatnonzero(active.any(axis=0))
             if len(rows) == 0:
                 self._patch = (0, 0, 0, 0)
             else:
@@ -229,9 +240,12 @@ class AppearanceModel:
 
     def texture_patch(self, params: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """(r1-r0, c1-c0, 3) uint8: the texture inside :meth:`patch_box` for ``params`` (K,).
-        One BLAS matrix-vector product over the box. ``out`` may be any (h, w, 3) uint8 view (e.g.
-        the flipped RGB channels of an RGBA upload buffer): the cast writes straight into it."""
+        One BLAS matrix-vector product over the box. (Per-parameter row bands with ``saxpy`` were
+        tried: no faster, since jaw1 and jaw2 span most of the box and an axpy moves 3x the data a
+        product does.) ``out`` may be any (h, w, 3) uint8 view (e.g. the flipped RGB channels of an
+        RGBA upload buffer): the cast writes straight into it."""
         r0, r1, c0, c1 = self.patch_box()
+        h, w = r1 - r0, c1 - c0
         if self._patch_coef is None:
             self._patch_mean = np.ascontiguousarray(self.mean[r0:r1, c0:c1], np.float32).reshape(-1) + 0.5
             self._patch_coef = np.ascontiguousarray(self.coefficients[:, r0:r1, c0:c1], np.float32).reshape(
@@ -242,8 +256,8 @@ class AppearanceModel:
         flat += self._patch_mean
         np.clip(flat, 0, 255, out=flat)
         if out is None:
-            out = np.empty((r1 - r0, c1 - c0, 3), np.uint8)
-        np.copyto(out, flat.reshape(r1 - r0, c1 - c0, 3), casting="unsafe")
+            out = np.empty((h, w, 3), np.uint8)
+        np.copyto(out, flat.reshape(h, w, 3), casting="unsafe")
         return out
 
     # -- bundle ---------------------------------------------------------------------------------
