@@ -29,25 +29,48 @@ from . import schemas
 
 STREAM_MEDIA_TYPES = ("application/x-ndjson", "text/event-stream")
 
-_NDJSON_EXAMPLE = ('{"speaker":"jd3","target":"arkit","frame_rate":60}\n'
-                   '{"phones":[{"phone":"pau","start":0,"end":0.22}]}\n'
-                   '{"phone":"dh","start":0.22,"end":0.257}\n{"end":true}\n')
+_NDJSON_EXAMPLE = (
+    '{"speaker":"jd3","target":"arkit","frame_rate":60}\n'
+    '{"phones":[{"phone":"pau","start":0,"end":0.22}]}\n'
+    '{"phone":"dh","start":0.22,"end":0.257}\n{"end":true}\n'
+)
 
-_PHONE_SCHEMA = {"type": "object", "required": ["phone"], "properties": {
-    "phone": {"type": "string"}, "start": {"type": "number"}, "end": {"type": "number"},
-    "duration": {"type": "number"}}}
+_PHONE_SCHEMA = {
+    "type": "object",
+    "required": ["phone"],
+    "properties": {
+        "phone": {"type": "string"},
+        "start": {"type": "number"},
+        "end": {"type": "number"},
+        "duration": {"type": "number"},
+    },
+}
 
 #: The options line (or the whole body as one JSON object).
-_STREAM_BODY_SCHEMA = {"type": "object", "properties": {
-    "speaker": {"type": "string"}, "system": {"type": "string", "enum": ["phmm", "hmm"]},
-    "phone_set": {"type": "string"}, "frame_rate": {"type": "number"},
-    "target": {"type": "string", "enum": ["parameters", "arkit", "oculus", "azure"]},
-    "lookahead_s": {"type": "number"}, "phones": {"type": "array", "items": _PHONE_SCHEMA},
-    "end": {"type": "boolean"}}}
+_STREAM_BODY_SCHEMA = {
+    "type": "object",
+    "properties": {
+        "speaker": {"type": "string"},
+        "system": {"type": "string", "enum": ["phmm", "hmm"]},
+        "phone_set": {"type": "string"},
+        "frame_rate": {"type": "number"},
+        "target": {"type": "string", "enum": ["parameters", "arkit", "oculus", "azure"]},
+        "lookahead_s": {"type": "number"},
+        "phones": {"type": "array", "items": _PHONE_SCHEMA},
+        "end": {"type": "boolean"},
+    },
+}
 
-_STREAM_BODY_EXAMPLE = {"target": "oculus", "frame_rate": 60, "phones": [
-    {"phone": "pau", "start": 0.0, "end": 0.22}, {"phone": "dh", "start": 0.22, "end": 0.257},
-    {"phone": "ah", "start": 0.257, "end": 0.33}, {"phone": "pau", "start": 0.33, "end": 0.5}]}
+_STREAM_BODY_EXAMPLE = {
+    "target": "oculus",
+    "frame_rate": 60,
+    "phones": [
+        {"phone": "pau", "start": 0.0, "end": 0.22},
+        {"phone": "dh", "start": 0.22, "end": 0.257},
+        {"phone": "ah", "start": 0.257, "end": 0.33},
+        {"phone": "pau", "start": 0.33, "end": 0.5},
+    ],
+}
 
 _EXPORT_QUERY = {
     "format": Query("gltf", description="gltf (binary glTF 2.0, .glb)"),
@@ -63,21 +86,37 @@ _EXPORT_QUERY = {
 
 
 def events_json(events: Iterable[Any]) -> list[dict[str, Any]]:
-    return [{"viseme_id": e.viseme_id, "offset": round(e.offset, 6),
-             "audio_offset_ticks": e.audio_offset_ticks} for e in events]
+    return [
+        {"viseme_id": e.viseme_id, "offset": round(e.offset, 6), "audio_offset_ticks": e.audio_offset_ticks}
+        for e in events
+    ]
 
 
 def header_json(live: Any) -> dict[str, Any]:
     s = live.session
-    return {"type": "header", "speaker": live.speaker, "system": live.system, "target": s.target,
-            "frame_rate": s.fps, "names": live.names, "start": 0.0,
-            "lookahead_s": s.engine.lookahead_s, "lookahead_phones": s.engine.lookahead_phones}
+    return {
+        "type": "header",
+        "speaker": live.speaker,
+        "system": live.system,
+        "target": s.target,
+        "frame_rate": s.fps,
+        "names": live.names,
+        "start": 0.0,
+        "lookahead_s": s.engine.lookahead_s,
+        "lookahead_phones": s.engine.lookahead_phones,
+    }
 
 
 def chunk_json(chunk: Any) -> dict[str, Any]:
     out = chunk.output
-    return {"type": "frames", "first_frame": chunk.first_frame, "times": out.times.round(6).tolist(),
-            "frames": out.frames.round(5).tolist(), "events": events_json(out.events), "final": chunk.final}
+    return {
+        "type": "frames",
+        "first_frame": chunk.first_frame,
+        "times": out.times.round(6).tolist(),
+        "frames": out.frames.round(5).tolist(),
+        "events": events_json(out.events),
+        "final": chunk.final,
+    }
 
 
 def phone_specs(items: Any, offset: int = 0) -> list[Any]:
@@ -118,8 +157,9 @@ def stream_options(obj: Any) -> Any:
     from ..streaming import StreamOptions
 
     if not isinstance(obj, dict):
-        raise InvalidInput("the first line must be a JSON object of options",
-                           [FieldError("body", "not an object")])
+        raise InvalidInput(
+            "the first line must be a JSON object of options", [FieldError("body", "not an object")]
+        )
     extra = set(obj) - set(_OPTION_KEYS) - {"phones", "end"}
     if extra:
         raise InvalidInput("unknown option(s)", [FieldError(k, "unknown field") for k in sorted(extra)])
@@ -129,9 +169,14 @@ def stream_options(obj: Any) -> Any:
     for k in ("frame_rate", "lookahead_s"):
         if obj.get(k) is not None and not isinstance(obj[k], (int, float)):
             raise InvalidInput(f"{k} must be a number", [FieldError(k, "must be a number")])
-    return StreamOptions(speaker=obj.get("speaker"), system=obj.get("system") or "phmm",
-                         phone_set=obj.get("phone_set"), frame_rate=obj.get("frame_rate"),
-                         target=obj.get("target") or "parameters", lookahead_s=obj.get("lookahead_s"))
+    return StreamOptions(
+        speaker=obj.get("speaker"),
+        system=obj.get("system") or "phmm",
+        phone_set=obj.get("phone_set"),
+        frame_rate=obj.get("frame_rate"),
+        target=obj.get("target") or "parameters",
+        lookahead_s=obj.get("lookahead_s"),
+    )
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -147,8 +192,10 @@ async def json_lines(chunks: AsyncIterator[bytes], limit: int) -> AsyncIterator[
     async for chunk in chunks:
         size += len(chunk)
         if size > limit:
-            raise PayloadTooLarge(f"the stream exceeds the limit of {limit} bytes",
-                                  [FieldError("body", f"at most {limit} bytes")])
+            raise PayloadTooLarge(
+                f"the stream exceeds the limit of {limit} bytes",
+                [FieldError("body", f"at most {limit} bytes")],
+            )
         buf += chunk
         while b"\n" in buf:
             line, buf = buf.split(b"\n", 1)
@@ -178,8 +225,15 @@ def wants_sse(accept: str | None) -> bool:
     return bool(accept) and "text/event-stream" in str(accept).lower()
 
 
-def add_routes(app: Any, *, service_ref: Callable[[], Any], auth: Callable[[Any], None],
-               limited: Callable[..., Awaitable[Any]], settings: Any, executor: Any) -> None:
+def add_routes(
+    app: Any,
+    *,
+    service_ref: Callable[[], Any],
+    auth: Callable[[Any], None],
+    limited: Callable[..., Awaitable[Any]],
+    settings: Any,
+    executor: Any,
+) -> None:
     """Add ``POST /v1/trajectories/stream`` and ``POST /v1/export`` to a FastAPI ``app``;
     ``service_ref()`` gives the service (or raises), ``auth(request)`` checks the token,
     ``limited(fn, *args)`` runs ``fn`` off the loop under the request time limit."""
@@ -199,20 +253,28 @@ def add_routes(app: Any, *, service_ref: Callable[[], Any], auth: Callable[[Any]
         summary="Live trajectories: phones in as they are produced, frames out as soon as fixed",
         response_class=Response,
         responses={
-            200: {"description": "header, frames and error messages",
-                  "content": {mt: {"schema": {"type": "string"}} for mt in STREAM_MEDIA_TYPES}},
+            200: {
+                "description": "header, frames and error messages",
+                "content": {mt: {"schema": {"type": "string"}} for mt in STREAM_MEDIA_TYPES},
+            },
             **rest._error_responses(400, 401, 404, 413, 415, 422, 503, 504),
         },
         description=(
             "Send the body as JSON lines (`application/x-ndjson`, chunked) while the TTS produces "
-            "phones; the first line holds the options, each further line `{\"phones\": [...]}` or one "
-            "phone, and `{\"end\": true}` ends. Example body:\n\n```\n" + _NDJSON_EXAMPLE + "```\n\n"
+            'phones; the first line holds the options, each further line `{"phones": [...]}` or one '
+            'phone, and `{"end": true}` ends. Example body:\n\n```\n' + _NDJSON_EXAMPLE + "```\n\n"
             "A single `application/json` object (options and every phone) is accepted too. The "
             "response streams `header`, `frames` and `error` messages as server-sent events "
             "(`Accept: text/event-stream`) or JSON lines. See docs/avatars.md."
         ),
-        openapi_extra={"requestBody": {"required": True, "content": {
-            "application/json": {"schema": _STREAM_BODY_SCHEMA, "example": _STREAM_BODY_EXAMPLE}}}},
+        openapi_extra={
+            "requestBody": {
+                "required": True,
+                "content": {
+                    "application/json": {"schema": _STREAM_BODY_SCHEMA, "example": _STREAM_BODY_EXAMPLE}
+                },
+            }
+        },
     )
     async def trajectories_stream(request: Request) -> Response:
         auth(request)
@@ -224,13 +286,15 @@ def add_routes(app: Any, *, service_ref: Callable[[], Any], auth: Callable[[Any]
 
             raise UnsupportedMediaType(
                 f"content type {mtype!r} is not accepted here",
-                [FieldError("content-type", "application/x-ndjson or application/json")])
+                [FieldError("content-type", "application/x-ndjson or application/json")],
+            )
         lines = json_lines(request.stream(), settings.max_body_bytes)
         try:
             first = await lines.__anext__()
         except StopAsyncIteration:
-            raise InvalidInput("the stream is empty",
-                               [FieldError("body", "the first line holds the options")]) from None
+            raise InvalidInput(
+                "the stream is empty", [FieldError("body", "the first line holds the options")]
+            ) from None
         opts = stream_options(first)
         live = await limited(service.open_stream, opts)
         loop = asyncio.get_running_loop()
@@ -248,8 +312,9 @@ def add_routes(app: Any, *, service_ref: Callable[[], Any], auth: Callable[[Any]
                 if not ended:
                     async for obj in lines:
                         if not isinstance(obj, dict):
-                            raise InvalidInput("each line must be a JSON object",
-                                               [FieldError("body", "not an object")])
+                            raise InvalidInput(
+                                "each line must be a JSON object", [FieldError("body", "not an object")]
+                            )
                         if "phones" in obj or "phone" in obj:
                             specs = phone_specs(obj.get("phones", obj if "phone" in obj else []), n)
                             n += len(specs)
@@ -264,8 +329,10 @@ def add_routes(app: Any, *, service_ref: Callable[[], Any], auth: Callable[[Any]
                 yield encode({"type": "error", "problem": exc.problem()})
 
         return DuplexStreamingResponse(
-            body(), media_type="text/event-stream" if sse else "application/x-ndjson",
-            headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"})
+            body(),
+            media_type="text/event-stream" if sse else "application/x-ndjson",
+            headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"},
+        )
 
     @app.post(
         "/v1/export",
@@ -273,8 +340,10 @@ def add_routes(app: Any, *, service_ref: Callable[[], Any], auth: Callable[[Any]
         summary="The clone's mesh, morph targets and the utterance's animation as binary glTF 2.0",
         response_class=Response,
         responses={
-            200: {"description": "a .glb file",
-                  "content": {"model/gltf-binary": {"schema": {"type": "string", "format": "binary"}}}},
+            200: {
+                "description": "a .glb file",
+                "content": {"model/gltf-binary": {"schema": {"type": "string", "format": "binary"}}},
+            },
             **rest._error_responses(400, 401, 404, 413, 415, 422, 503, 504),
         },
         openapi_extra=rest._request_body("TrajectoryIn"),
@@ -292,13 +361,17 @@ def add_routes(app: Any, *, service_ref: Callable[[], Any], auth: Callable[[Any]
         if format.lower() not in ("gltf", "glb"):
             raise InvalidInput(f"unknown export format {format!r}", [FieldError("format", "must be gltf")])
         body, _ = await rest.read_utterance(
-            request, schemas.TrajectoryIn,
+            request,
+            schemas.TrajectoryIn,
             {"speaker": speaker, "system": system, "phone_set": phone_set, "frame_rate": frame_rate},
             settings.max_body_bytes,
         )
         data = await limited(service.export_gltf, body.to_domain())
-        return Response(data, media_type="model/gltf-binary",
-                        headers={"Content-Disposition": 'attachment; filename="lipsync.glb"'})
+        return Response(
+            data,
+            media_type="model/gltf-binary",
+            headers={"Content-Disposition": 'attachment; filename="lipsync.glb"'},
+        )
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -315,24 +388,39 @@ def grpc_stream_utterance(service: Any, requests: Iterable[Any], pb: Any) -> Ite
     it = iter(requests)
     first = next(it, None)
     if first is None or not first.HasField("options"):
-        raise InvalidInput("the first message must carry the options",
-                           [FieldError("options", "required first")])
+        raise InvalidInput(
+            "the first message must carry the options", [FieldError("options", "required first")]
+        )
     o = first.options
-    live = service.open_stream(StreamOptions(
-        speaker=o.speaker or None, system=o.system or "phmm", phone_set=o.phone_set or None,
-        frame_rate=o.frame_rate or None, target=o.target or "parameters",
-        lookahead_s=o.lookahead_s if o.HasField("lookahead_s") else None))
+    live = service.open_stream(
+        StreamOptions(
+            speaker=o.speaker or None,
+            system=o.system or "phmm",
+            phone_set=o.phone_set or None,
+            frame_rate=o.frame_rate or None,
+            target=o.target or "parameters",
+            lookahead_s=o.lookahead_s if o.HasField("lookahead_s") else None,
+        )
+    )
     sent_header = False
 
     def message(chunk: Any) -> Any:
         nonlocal sent_header
         out = chunk.output
-        msg = pb.TrajectoryChunk(first_frame=chunk.first_frame, num_frames=out.frames.shape[0],
-                                 values=out.frames.ravel().tolist(), last=chunk.final,
-                                 times=out.times.tolist(), target=out.target,
-                                 visemes=[pb.VisemeEvent(viseme_id=e.viseme_id, offset=e.offset,
-                                                         audio_offset_ticks=e.audio_offset_ticks)
-                                          for e in out.events])
+        msg = pb.TrajectoryChunk(
+            first_frame=chunk.first_frame,
+            num_frames=out.frames.shape[0],
+            values=out.frames.ravel().tolist(),
+            last=chunk.final,
+            times=out.times.tolist(),
+            target=out.target,
+            visemes=[
+                pb.VisemeEvent(
+                    viseme_id=e.viseme_id, offset=e.offset, audio_offset_ticks=e.audio_offset_ticks
+                )
+                for e in out.events
+            ],
+        )
         if not sent_header:
             msg.speaker, msg.system = live.speaker, live.system
             msg.frame_rate, msg.start = live.session.fps, 0.0
@@ -341,8 +429,12 @@ def grpc_stream_utterance(service: Any, requests: Iterable[Any], pb: Any) -> Ite
         return msg
 
     def specs(phones: Iterable[Any]) -> list[Any]:
-        return [PhoneSpec(p.phone, duration=p.duration) if p.HasField("duration")
-                else PhoneSpec(p.phone, start=p.start, end=p.end) for p in phones]
+        return [
+            PhoneSpec(p.phone, duration=p.duration)
+            if p.HasField("duration")
+            else PhoneSpec(p.phone, start=p.start, end=p.end)
+            for p in phones
+        ]
 
     req = first
     while True:
