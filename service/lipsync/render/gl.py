@@ -366,6 +366,8 @@ class Renderer:
         if params.shape[1] != k:
             raise InvalidInput(f"trajectories have {params.shape[1]} parameters, the clone {k}",
                                [FieldError("frames", f"expected (T, {k})")])
+        if len(params) == 0:
+            return
         out: queue.Queue[Any] = queue.Queue(maxsize=depth)
         cancel = threading.Event()
         options = self._options if options is None else options
