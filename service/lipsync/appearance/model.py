@@ -141,6 +141,14 @@ class RegressionAccumulator:
         return mean.astype(np.float32), slopes.astype(np.float32), seen.reshape(s, s)
 
 
+def coarsen(coefficients: np.ndarray, step: int) -> np.ndarray:
+    """Block means (K, S/step, S/step, 3) of per-texel coefficients (K, S, S, 3)."""
+    if step == 1:
+        return coefficients
+    k, s, _, c = coefficients.shape
+    return coefficients.reshape(k, s // step, step, s // step, step, c).mean(axis=(2, 4)).astype(np.float32)
+
+
 def fill_unseen(mean: np.ndarray, seen: np.ndarray) -> np.ndarray:
     """Copy the nearest seen texel into unseen ones (mean (S, S, 3), seen (S, S)), so that texture
     filtering near the layout's borders never blends in black."""
@@ -162,11 +170,14 @@ def psnr(reference: np.ndarray, estimate: np.ndarray, weight: np.ndarray) -> flo
 class AppearanceModel:
     """Texture model ``T(p) = mean + sum_k (p_k - center_k) coefficients_k`` (module docstring).
 
-    ``parameters`` (K names); ``mean`` (S, S, 3) float32 in [0, 255]; ``coefficients`` (K, S, S, 3)
-    float32 (levels per parameter unit); ``center`` (K,) and ``scale`` (K,) the training mean and
-    standard deviation of the parameters; ``mouth`` the layered inner mouth; ``report`` figures
-    (PSNR...). Texel row 0 is ``v = 1`` of the shape model's uv. In the bundle the mean is uint8 and
-    the coefficients int8 with one scale per parameter (the quantisation error is in the report)."""
+    ``parameters`` (K names); ``mean`` (S, S, 3) float32 in [0, 255]; ``coefficients``
+    (K, S/step, S/step, 3) float32 (levels per parameter unit) on a grid of ``step`` x ``step``
+    texel blocks (``step`` = 1: per texel; 2: the articulation-driven change, smooth shading, is
+    held at half the resolution of the mean, which keeps the skin detail: 4x less data to read per
+    frame); ``center`` (K,) and ``scale`` (K,) the training mean and standard deviation of the
+    parameters; ``mouth`` the layered inner mouth; ``report`` figures (PSNR...). Texel row 0 is
+    ``v = 1`` of the shape model's uv. In the bundle the mean is uint8 and the coefficients int8 with
+    one scale per parameter (the quantisation error is in the report)."""
 
     parameters: list[str]
     mean: np.ndarray
@@ -175,18 +186,28 @@ class AppearanceModel:
     scale: np.ndarray
     mouth: MouthGeometry
     report: dict[str, Any] = field(default_factory=dict)
+    step: int = 1
     _patch: tuple[int, int, int, int] | None = field(default=None, init=False, repr=False)
     _patch_mean: np.ndarray | None = field(default=None, init=False, repr=False)
     _patch_coef: np.ndarray | None = field(default=None, init=False, repr=False)
+    _patch_work: np.ndarray | None = field(default=None, init=False, repr=False)
 
     @property
     def size(self) -> int:
         return int(self.mean.shape[0])
 
+    def _up(self, grid: np.ndarray) -> np.ndarray:
+        """Coefficient-grid array (..., S/step, S/step[, C]) -> texels (nearest, block copies)."""
+        if self.step == 1:
+            return grid
+        axis = -3 if grid.ndim >= 3 and grid.shape[-1] == 3 else -2
+        return np.repeat(np.repeat(grid, self.step, axis=axis), self.step, axis=axis + 1)
+
     def reach(self) -> np.ndarray:
         """(S, S) float32: the largest colour change (levels, any channel) each texel can show within
         three standard deviations of every parameter: ``3 sum_k s_k max_c |C_k(x, c)|``."""
-        return 3.0 * np.tensordot(np.abs(self.scale), np.abs(self.coefficients).max(axis=-1), axes=1)
+        peak = np.abs(self.coefficients).max(axis=-1)
+        return self._up(3.0 * np.tensordot(np.abs(self.scale), peak, axes=1))
 
     def prune(self, threshold: float, sigma: float = 2.0) -> None:
         """Zero, parameter by parameter, the coefficients whose reach ``3 s_k max_c |C_k|``
@@ -197,7 +218,7 @@ class AppearanceModel:
         Supports smaller than ``(S/32)^2`` texels are dropped too: they are specks at the borders
         of visibility, seen in few images. Measured on the virtual speaker, the held-out PSNR is
         the same as with one threshold on the summed reach (+0.1 dB), for half the active texels."""
-        min_area = max(4, (self.size // 32) ** 2)
+        min_area = max(4, (self.size // (32 * self.step)) ** 2)
         for k in range(len(self.parameters)):
             reach = 3.0 * abs(float(self.scale[k])) * np.abs(self.coefficients[k]).max(axis=-1)
             keep = ndimage.gaussian_filter(reach, sigma) >= threshold
@@ -206,12 +227,12 @@ class AppearanceModel:
                 sizes = np.bincount(labels.ravel(), minlength=n + 1)
                 keep &= sizes[labels] >= min_area
             self.coefficients[k][~keep] = 0.0
-        self._patch = self._patch_mean = self._patch_coef = None
+        self._patch = self._patch_mean = self._patch_coef = self._patch_work = None
 
     def texture_float(self, params: np.ndarray) -> np.ndarray:
         """(S, S, 3) float32 texture for ``params`` (K,), unclipped."""
         d = np.asarray(params, np.float32) - self.center.astype(np.float32)
-        return self.mean + np.tensordot(d, self.coefficients, axes=1)
+        return self.mean + self._up(np.tensordot(d, self.coefficients, axes=1))
 
     def texture(self, params: np.ndarray) -> np.ndarray:
         """(S, S, 3) uint8 texture for ``params`` (K,)."""
@@ -232,10 +253,12 @@ class AppearanceModel:
             active = np.any(self.coefficients != 0, axis=(0, 3))
             rows = np.flatnonzero(active.any(axis=1))
             cols = np.flatnonzero(active.any(axis=0))
+            st = self.step
             if len(rows) == 0:
                 self._patch = (0, 0, 0, 0)
-            else:
-                self._patch = (int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1)
+            else:  # whole coefficient blocks, in texels
+                self._patch = (int(rows[0]) * st, (int(rows[-1]) + 1) * st,
+                               int(cols[0]) * st, (int(cols[-1]) + 1) * st)
         return self._patch
 
     def texture_patch(self, params: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
@@ -245,19 +268,29 @@ class AppearanceModel:
         product does.) ``out`` may be any (h, w, 3) uint8 view (e.g. the flipped RGB channels of an
         RGBA upload buffer): the cast writes straight into it."""
         r0, r1, c0, c1 = self.patch_box()
-        h, w = r1 - r0, c1 - c0
+        h, w, st = r1 - r0, c1 - c0, self.step
         if self._patch_coef is None:
-            self._patch_mean = np.ascontiguousarray(self.mean[r0:r1, c0:c1], np.float32).reshape(-1) + 0.5
-            self._patch_coef = np.ascontiguousarray(self.coefficients[:, r0:r1, c0:c1], np.float32).reshape(
-                len(self.parameters), -1)
-        assert self._patch_mean is not None
+            self._patch_mean = np.ascontiguousarray(self.mean[r0:r1, c0:c1], np.float32) + 0.5
+            grid = self.coefficients[:, r0 // st:r1 // st, c0 // st:c1 // st]
+            self._patch_coef = np.ascontiguousarray(grid, np.float32).reshape(len(self.parameters), -1)
+            self._patch_work = np.empty((h, w, 3), np.float32)
+        assert self._patch_mean is not None and self._patch_work is not None
         d = np.asarray(params, np.float32) - self.center.astype(np.float32)
-        flat = d @ self._patch_coef
-        flat += self._patch_mean
-        np.clip(flat, 0, 255, out=flat)
+        delta = d @ self._patch_coef
+        work = self._patch_work
+        if st == 1:
+            np.add(delta.reshape(h, w, 3), self._patch_mean, out=work)
+        else:
+            # Widen each block row to full width (a small array), then add it to its st texel rows:
+            # broadcasting over whole rows keeps numpy's inner loop long (a 5-D broadcast with
+            # 2-wide inner axes measured slower than no blocks at all).
+            wide = np.repeat(delta.reshape(h // st, w // st, 3), st, axis=1)
+            np.add(self._patch_mean.reshape(h // st, st, w * 3), wide.reshape(h // st, 1, w * 3),
+                   out=work.reshape(h // st, st, w * 3))
+        np.clip(work, 0, 255, out=work)
         if out is None:
             out = np.empty((h, w, 3), np.uint8)
-        np.copyto(out, flat.reshape(h, w, 3), casting="unsafe")
+        np.copyto(out, work, casting="unsafe")
         return out
 
     # -- bundle ---------------------------------------------------------------------------------
@@ -275,6 +308,7 @@ class AppearanceModel:
             **self.mouth.arrays(),
         }
         section = {"parameters": list(self.parameters), "texture_size": self.size,
+                   "coefficient_step": self.step,
                    "storage": "mean uint8; coefficients int8 x coefficient_scale (K,)",
                    "report": self.report}
         return section, arrays
@@ -284,14 +318,17 @@ class AppearanceModel:
         params = [str(p) for p in section["parameters"]]
         q = arrays["coefficients"]
         k = len(params)
+        step = int(section.get("coefficient_step", 1))
         if q.ndim != 4 or q.shape[0] != k or q.shape[-1] != 3:
-            raise ValueError(f"appearance coefficients have shape {q.shape}, expected ({k}, S, S, 3)")
-        if arrays["mean"].shape != q.shape[1:]:
-            raise ValueError(f"appearance mean {arrays['mean'].shape} does not match coefficients {q.shape}")
+            raise ValueError(f"appearance coefficients have shape {q.shape}, "
+                             f"expected ({k}, S/step, S/step, 3)")
+        m = arrays["mean"].shape
+        if step < 1 or len(m) != 3 or (m[0], m[1]) != (q.shape[1] * step, q.shape[2] * step):
+            raise ValueError(f"appearance mean {m} does not match coefficients {q.shape} at step {step}")
         coef = q.astype(np.float32) * arrays["coefficient_scale"].astype(np.float32)[:, None, None, None]
         return cls(parameters=params, mean=arrays["mean"].astype(np.float32), coefficients=coef,
                    center=arrays["center"].astype(np.float32), scale=arrays["scale"].astype(np.float32),
-                   mouth=MouthGeometry.from_arrays(arrays), report=dict(section.get("report", {})))
+                   mouth=MouthGeometry.from_arrays(arrays), report=dict(section.get("report", {})), step=step)
 
 
 def fit_appearance(parameters: Sequence[str], samples: Sequence[tuple[np.ndarray, np.ndarray]],

@@ -21,7 +21,15 @@ import numpy as np
 from scipy import ndimage
 
 from .camera import Camera, framing_camera
-from .model import AppearanceModel, RegressionAccumulator, ShapeFree, fill_unseen, psnr, triangle_visibility
+from .model import (
+    AppearanceModel,
+    RegressionAccumulator,
+    ShapeFree,
+    coarsen,
+    fill_unseen,
+    psnr,
+    triangle_visibility,
+)
 from .mouth import build_mouth
 from .raster import rasterize
 
@@ -170,13 +178,16 @@ def ambient_occlusion(n_vertices: int, triangles: np.ndarray, loop: np.ndarray) 
 
 def build_default_appearance(shape_model: Any, params_samples: np.ndarray, *, mesh: Any = None,
                              texture_size: int = 512, image_size: int = 512, holdout: float = 0.15,
-                             prune: float = 1.5, max_images: int = 96, seed: int = 0) -> AppearanceModel:
+                             prune: float = 1.5, max_images: int = 96, coefficient_step: int = 2,
+                             seed: int = 0) -> AppearanceModel:
     """The default clone's appearance model from the virtual speaker.
 
     ``shape_model``: :class:`lipsync.shape.ShapeModel` (``parameters``, ``reconstruct(params (T, K))
     -> (T, V, 3)``, ``triangles``, ``uv``); ``params_samples`` (N, K): one parameter vector per
     allophone (from the corpus) or sampled. A fraction ``holdout`` of them (every k-th) is held out
-    and its texture PSNR reported in ``model.report``. At most ``max_images`` samples, evenly
+    and its texture PSNR reported in ``model.report``. The coefficients are kept on blocks of
+    ``coefficient_step`` texels (block means of the per-texel fit; the mean stays per texel).
+    At most ``max_images`` samples, evenly
     spaced, are photographed (seven unknowns per texel need far fewer than one image per phone
     occurrence; each 512 px image costs ~0.5 s here). Coefficients whose effect stays under
     ``prune`` levels are zeroed (:meth:`AppearanceModel.prune`). ``mesh`` (a :class:`FaceMesh` with
@@ -230,15 +241,20 @@ def build_default_appearance(shape_model: Any, params_samples: np.ndarray, *, me
     mean, coef, seen = acc.solve(scale)
     assert acc.center is not None
     mouth = build_mouth(neutral, tris, loop, carrier)
+    if texture_size % coefficient_step:
+        raise ValueError(f"texture_size {texture_size} is not a multiple of "
+                         f"coefficient_step {coefficient_step}")
     model = AppearanceModel(parameters=list(shape_model.parameters), mean=fill_unseen(mean, seen),
-                            coefficients=coef, center=acc.center.astype(np.float32),
-                            scale=scale.astype(np.float32), mouth=mouth)
+                            coefficients=coarsen(coef, coefficient_step),
+                            center=acc.center.astype(np.float32),
+                            scale=scale.astype(np.float32), mouth=mouth, step=coefficient_step)
     model.prune(prune)
     r0, r1, c0, c1 = model.patch_box()
     report: dict[str, Any] = {"source": "virtual speaker (procedural skin, studio lighting)",
                               "images": int(train.sum()), "held_out": int(test.sum()),
                               "texture_size": texture_size, "image_size": image_size,
                               "sensor_noise_levels": 1.0, "prune_levels": prune,
+                              "coefficient_step": coefficient_step,
                               "dynamic_fraction": round(float((model.reach() > 0).mean()), 3),
                               "dynamic_box": [r0, r1, c0, c1]}
     # Quantised as in the bundle, so the figures are those of the stored model.
