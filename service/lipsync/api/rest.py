@@ -86,8 +86,6 @@ def validation_error(errors: Sequence[Any], prefix: str = "") -> InvalidInput:
             loc = loc[1:]
         elif loc and loc[0] in ("query", "path", "header"):
             loc = loc[1:]
-        # union members add their class names to the location; they say nothing to a caller
-        loc = [x for x in loc if x not in ("timed", "duration") or len(loc) < 3]
         out.append(
             FieldError("/".join([prefix] + loc if prefix else loc) or "body", str(e.get("msg", "invalid")))
         )
