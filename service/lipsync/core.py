@@ -664,7 +664,7 @@ class LipsyncService:
             )
         if req.phones is not None:
             raw = self._from_phones(req.phones)
-            phone_set = req.phone_set or str(clone.meta.get("phone_set", "arpabet"))
+            phone_set = req.phone_set or "arpabet"  # a superset of the internal symbols
             where = "phones"
         else:
             assert req.labels is not None
