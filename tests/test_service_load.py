@@ -298,3 +298,29 @@ def test_a_dead_worker_is_replaced(service_models: Path) -> None:
             assert again.status_code == 200 and again.content[4:8] == b"ftyp"
     finally:
         svc.close()
+
+
+DEFAULT_MODELS = Path(__file__).resolve().parents[1] / "models"
+
+
+@pytest.mark.skipif(
+    not (DEFAULT_MODELS / "jd3" / "manifest.json").is_file(), reason="models/jd3 not there yet"
+)
+def test_the_default_clone_end_to_end() -> None:
+    """Default settings (models/jd3): trajectories, boundaries and a render with audio over HTTP."""
+    svc = LipsyncService(Settings(workers=1))
+    try:
+        with running_uvicorn(svc) as base:
+            wait_ready(base)
+            assert httpx.get(base + "/v1/speakers").json()["default"] == "jd3"
+            t = httpx.post(base + "/v1/trajectories", json={"phones": PHONES}).json()
+            assert len(t["frames"]) == 25 and len(t["frames"][0]) == len(t["parameters"])
+            b = httpx.post(base + "/v1/boundaries", json={"phones": PHONES}).json()
+            assert [p["phone"] for p in b["phones"]] == [p["phone"] for p in PHONES]
+            audio = base64.b64encode(write_wav(0.5)).decode()
+            r = httpx.post(
+                base + "/v1/render", json={"phones": PHONES, "audio": audio, "size": 256}, timeout=120
+            )
+            assert r.status_code == 200 and r.content[4:8] == b"ftyp", r.text[:300]
+    finally:
+        svc.close()
