@@ -277,3 +277,21 @@ def test_empty_or_non_finite_trajectories_are_invalid(tmp_path, renderer, clone)
             render_mp4(clone, Trajectories(frames, 50.0), tmp_path / "f.mp4", size=SIZE, renderer=renderer)
         assert exc.value.errors[0].field == "frames"
     assert not any(tmp_path.iterdir())
+
+
+def test_float_wav_is_accepted(tmp_path):
+    import struct
+
+    from lipsync.render import check_wav
+
+    rate, n = 16000, 8000
+    data = np.zeros(n, np.float32).tobytes()
+    fmt = struct.pack("<HHIIHH", 3, 1, rate, rate * 4, 4, 32)
+    body = (b"WAVE" + b"fmt " + struct.pack("<I", len(fmt)) + fmt
+            + b"data" + struct.pack("<I", len(data)) + data)
+    path = tmp_path / "f.wav"
+    path.write_bytes(b"RIFF" + struct.pack("<I", len(body)) + body)
+    info = check_wav(path, 0.5, tmp_path)
+    assert abs(info.duration - 0.5) < 1e-9 and info.sample_rate == rate
+    with pytest.raises(BadAudio):
+        check_wav(path, 2.0, tmp_path)
