@@ -200,3 +200,39 @@ def test_clone_with_rigs_saves_checks_and_loads(tmp_path: Any) -> None:
     fitted = rigs_for(bare)
     assert fitted is not None and rigs_for(bare) is fitted
     np.testing.assert_allclose(fitted.arkit_matrix, clone.rigs.arkit_matrix, atol=1e-5)
+
+
+def test_default_clone_bilabials_close_and_open_vowels_open() -> None:
+    """On the default clone (models/jd3, its control model's PHMM trajectories): mid-phone frames of
+    /m p b/ close and press the lips (ARKit) and are PP (Oculus); those of /aa/ open the jaw more and
+    are aa."""
+    from pathlib import Path
+
+    import lipsync
+    from lipsync.clone import load_clone
+    from lipsync.rigs import convert_trajectory
+
+    path = Path(lipsync.__file__).resolve().parents[2] / "models" / "jd3"
+    if not (path / "manifest.json").is_file():
+        pytest.skip("models/jd3 is not in this checkout")
+    clone = load_clone(path)
+    segs = from_durations([("pau", 0.3), ("m", 0.09), ("aa", 0.2), ("p", 0.09), ("aa", 0.2), ("b", 0.09),
+                           ("aa", 0.2), ("pau", 0.3)])
+    syn = clone.control.synthesize(segs, "phmm")
+    end = segs[-1].end
+    ark = convert_trajectory(clone, "arkit", syn.frames, syn.frame_rate, 60.0, end, syn.gestures)
+    ocu = convert_trajectory(clone, "oculus", syn.frames, syn.frame_rate, 60.0, end, syn.gestures)
+
+    def mid(k: int, out: Any, name: str) -> float:
+        g = syn.gestures[k]
+        q = 0.25 * (g.end - g.start)
+        sel = (out.times >= g.start + q) & (out.times <= g.end - q)
+        return float(out.frames[sel, out.names.index(name)].mean())
+
+    for b in (1, 3, 5):  # m p b
+        for v in (2, 4, 6):  # aa
+            assert mid(b, ark, "mouthClose") > mid(v, ark, "mouthClose") + 0.2
+            assert mid(b, ark, "mouthPressLeft") > 0.5 > mid(v, ark, "mouthPressLeft")
+            assert mid(v, ark, "jawOpen") > mid(b, ark, "jawOpen") + 0.1
+            assert mid(b, ocu, "PP") > 0.5 and mid(v, ocu, "PP") == 0.0
+            assert mid(v, ocu, "aa") > 0.5 and mid(b, ocu, "aa") < 0.1
