@@ -116,12 +116,26 @@ def build_cmd(
     appearance: Annotated[bool, typer.Option(help="add the appearance model")] = True,
     rigs: Annotated[bool, typer.Option(help="add rig maps when lipsync.rigs is available")] = True,
     iterations: Annotated[int, typer.Option(help="PHMM phasing iterations")] = 4,
+    tolerance: Annotated[
+        float,
+        typer.Option(
+            help="stop phasing once boundaries move less than this (frames); 0 runs every iteration"
+        ),
+    ] = 0.0,
 ) -> None:
     """Train the control model (PHMM) on the corpus and write the clone with its shape model,
     appearance model and rig maps."""
     from ..clone.build import build_clone
 
-    path = build_clone(corpus, out, name=name, appearance=appearance, rigs=rigs, iterations=iterations)
+    path = build_clone(
+        corpus,
+        out,
+        name=name,
+        appearance=appearance,
+        rigs=rigs,
+        iterations=iterations,
+        tolerance_frames=tolerance,
+    )
     typer.echo(f"wrote {path}")
 
 

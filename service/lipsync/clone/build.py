@@ -49,6 +49,7 @@ def build_clone(
     appearance: bool = True,
     rigs: bool = True,
     iterations: int = 4,
+    tolerance_frames: float = 0.0,
     progress: bool = True,
 ) -> Path:
     """Train and write the clone at ``out`` (atomically, :func:`lipsync.clone.save_clone`)."""
@@ -62,7 +63,11 @@ def build_clone(
         raise ValueError(
             f"corpus parameters {corpus.parameters} differ from the shape model's {shape.parameters}"
         )
-    control = train(corpus, TrainConfig(n_iterations=iterations), progress=progress)
+    # tolerance 0: every phasing iteration runs, so the report can show each one (they converge
+    # within one or two, as in the paper's Figure 9).
+    control = train(
+        corpus, TrainConfig(n_iterations=iterations, tolerance_frames=tolerance_frames), progress=progress
+    )
     app = None
     if appearance:
         from ..appearance.speaker import build_default_appearance

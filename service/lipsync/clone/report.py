@@ -143,6 +143,44 @@ def render(
             f"{[round(1000 * x, 1) for x in lags] if lags else 'n/a'}.",
             "",
         ]
+    systems = ev["systems"]
+    best = max(systems, key=lambda k: systems[k]["mean_correlation"])
+    reading = [f"Best mean correlation: **{best}** ({systems[best]['mean_correlation']:.3f})."]
+    if "hmm" in systems and "phmm" in systems:
+        d = systems["phmm"]["mean_correlation"] - systems["hmm"]["mean_correlation"]
+        reading.append(f"PHMM vs HMM: {d:+.3f} in mean r.")
+    b = ev.get("boundaries") or {}
+    if "acoustic_mae_ms" in b and "phmm_mae_ms" in b:
+        reading.append(
+            "PHMM moves the boundaries toward VTL's gesture onsets by only "
+            f"{b['acoustic_mae_ms'] - b['phmm_mae_ms']:.1f} ms of the "
+            f"{b['acoustic_mae_ms']:.1f} ms mean gap."
+        )
+        iters = [v for k, v in sorted(b.items()) if k.startswith("phmm_iter")]
+        if len(iters) > 1:
+            reading.append(
+                f"Iterations after the first change the boundary error by at most "
+                f"{max(abs(v - iters[0]) for v in iters[1:]):.1f} ms (the paper: asymptote within one "
+                "or two iterations)."
+            )
+    if best == "conc":
+        reading.append(
+            "Concatenation wins on this speaker: VTL is deterministic (the same phone sequence always "
+            "gives the same movement), which favours reusing recorded diphones; real speakers' "
+            "variability is absent here."
+        )
+    lines += ["Reading:", "", *[f"- {r}" for r in reading], ""]
+    app = clone_meta.get("appearance_report") or {}
+    if app:
+        lines += [
+            "## Appearance model",
+            "",
+            f"{app.get('images')} training images ({app.get('source')}), "
+            f"{app.get('held_out')} held out: texture PSNR {app.get('psnr_held_out_db')} dB on the held-out "
+            f"images ({app.get('psnr_held_out_mean_only_db')} dB for the mean texture alone); from the "
+            "clone's manifest (`appearance.report`).",
+            "",
+        ]
     if plot:
         lines += [
             "### Figure 7",
@@ -182,6 +220,7 @@ def main() -> None:
     manifest = json.loads((clone / "manifest.json").read_text())
     meta = {
         "control_report": manifest.get("control", {}).get("report", {}),
+        "appearance_report": manifest.get("appearance", {}).get("report", {}),
         "n_vertices": manifest.get("files", {})
         .get("shape.npz", {})
         .get("arrays", {})
