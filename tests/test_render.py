@@ -295,3 +295,14 @@ def test_float_wav_is_accepted(tmp_path):
     assert abs(info.duration - 0.5) < 1e-9 and info.sample_rate == rate
     with pytest.raises(BadAudio):
         check_wav(path, 2.0, tmp_path)
+
+
+def test_labels_duration_sets_the_frame_count_at_60_fps(tmp_path, renderer, clone):
+    # 0.309 s of labels: 15 trajectory frames at 50 Hz (0.300 s) would give 18 frames at 60 fps,
+    # the labels' own end gives round(0.309 * 60) = 19.
+    syn = Trajectories(frames=syllables(0.3).frames, frame_rate=50.0)
+    out = tmp_path / "g.mp4"
+    res = render_mp4(clone, syn, out, size=SIZE, fps=60, renderer=renderer, duration=0.309)
+    assert res.frames == 19 == probe(out).frames
+    with pytest.raises(InvalidInput):
+        render_mp4(clone, syn, out, size=SIZE, fps=60, renderer=renderer, duration=-1.0)

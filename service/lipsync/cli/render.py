@@ -61,7 +61,8 @@ def _render(model: Path | None, segments: Any, out: Path, *, audio: Path | None,
     t0 = time.perf_counter()
     syn = clone.control.synthesize(segments, system)
     t1 = time.perf_counter()
-    res = render_mp4(clone, syn, out, size=size, fps=fps, framing=framing, background=bg, audio_wav=audio)
+    res = render_mp4(clone, syn, out, size=size, fps=fps, framing=framing, background=bg, audio_wav=audio,
+                     duration=segments[-1].end)
     typer.echo(f"wrote {out}: {res.frames} frames at {res.fps} fps ({res.duration:.2f} s, {res.size} px"
                f"{', with audio' if res.audio else ''}); synthesis {t1 - t0:.2f} s, render+encode "
                f"{res.seconds:.2f} s ({res.duration / max(res.seconds, 1e-9):.1f}x real time)", err=True)

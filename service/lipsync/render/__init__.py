@@ -94,21 +94,28 @@ def render_mp4(clone: Any, synthesis: Any, out: str | os.PathLike[str] | IO[byte
                size: int = DEFAULT_SIZE,
                fps: int = 50, framing: str = "face", background: tuple[int, int, int] = DEFAULT_BACKGROUND,
                audio_wav: AudioSource | None = None, renderer: Renderer | None = None,
-               preset: str = DEFAULT_PRESET, crf: int = 20) -> RenderResult:
+               preset: str = DEFAULT_PRESET, crf: int = 20,
+               duration: float | None = None) -> RenderResult:
     """Render ``synthesis`` (``frames`` (T, K) at ``frame_rate`` Hz) of ``clone`` to an MP4 at
     ``out`` (a path, written to a temporary sibling and renamed, or a binary file object).
 
-    The video has ``round(T / frame_rate * fps)`` frames (trajectories linearly resampled), so its
-    duration equals the labels' within one frame. ``audio_wav`` (path, bytes or file; PCM WAV within
-    :data:`lipsync.render.encode.AUDIO_TOLERANCE` s of that duration, else
-    :class:`lipsync.errors.BadAudio`) is muxed as AAC, padded/trimmed to the video; both start at 0.
+    The video has ``round(duration * fps)`` frames (trajectories linearly resampled), so its
+    duration equals the labels' within half a frame; ``duration`` is the labels' end (s), by
+    default ``T / frame_rate`` (itself within half a trajectory frame of it, so pass the labels'
+    end where known: at 60 fps the two roundings could add up to more than one video frame).
+    ``audio_wav`` (path, bytes or file; a WAV within :data:`lipsync.render.encode.AUDIO_TOLERANCE`
+    s of that duration, else :class:`lipsync.errors.BadAudio`) is muxed as AAC, padded/trimmed to
+    the video; both start at 0.
     Bad options raise :class:`lipsync.errors.InvalidInput` naming the field. ``preset`` and ``crf``
     are x264's speed/size trade-off and quality (see docs/rendering.md for measured figures)."""
     t0 = time.perf_counter()
     opts = validate_options(size=size, fps=fps, framing=framing, background=background)
     frames = np.asarray(synthesis.frames, np.float64)
     rate = float(synthesis.frame_rate)
-    n = frame_count(len(frames), rate, opts.fps)
+    if duration is not None and not (np.isfinite(duration) and 0 < duration <= len(frames) / rate + 1.0):
+        raise InvalidInput("the duration does not fit the trajectories",
+                           [FieldError("duration", f"{duration!r} s for {len(frames)} frames at {rate} Hz")])
+    n = frame_count(len(frames), rate, opts.fps) if duration is None else int(round(duration * opts.fps))
     if frames.ndim != 2 or n == 0 or not np.all(np.isfinite(frames)) or not rate > 0:
         raise InvalidInput("nothing to render: the trajectories are empty or not finite",
                            [FieldError("frames", f"shape {frames.shape} at {rate} Hz gives {n} video frames"
@@ -116,7 +123,8 @@ def render_mp4(clone: Any, synthesis: Any, out: str | os.PathLike[str] | IO[byte
                                                  "expected finite (T, K) values, T > 0")])
     work = Path(tempfile.mkdtemp(prefix="lipsync-render-"))
     try:
-        audio = None if audio_wav is None else check_wav(audio_wav, len(frames) / rate, work)
+        labels_end = len(frames) / rate if duration is None else float(duration)
+        audio = None if audio_wav is None else check_wav(audio_wav, labels_end, work)
         params = resample(frames, rate, opts.fps, n)
         r = renderer or shared_renderer()
         tmp, final = temp_target(out)
