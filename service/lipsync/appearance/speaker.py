@@ -31,7 +31,7 @@ from .model import (
     triangle_visibility,
 )
 from .mouth import build_mouth
-from .raster import rasterize
+from .raster import bilinear, rasterize
 
 SKIN = np.array([0.86, 0.66, 0.55])
 LIP = np.array([0.72, 0.38, 0.40])
@@ -116,8 +116,6 @@ class VirtualSpeaker:
         uv = pix[m, 3:5]
         ao, lipw, pos = pix[m, 5], pix[m, 6], pix[m, 7:10]
         s = self.albedo.shape[0]
-        from .raster import bilinear
-
         alb = bilinear(self.albedo, uv[:, 0] * s, (1 - uv[:, 1]) * s)
         view = camera.view_dirs(pos)
         diffuse = np.full(len(n), AMBIENT)
