@@ -59,11 +59,13 @@ class TrainConfig:
     ``max_shift_s``: how far forced alignment may move a boundary from the acoustic one;
     ``tolerance_frames``: stop once the training boundaries move less than this on average;
     ``align_passes``: forced alignments per iteration, each but the last followed by re-estimation on
-    the aligned segmentation (embedded training); ``align_with``: ``"phone"`` aligns with the
-    context-independent models (unbiased), ``"context"`` with the context-dependent ones, whose
-    right-only context drags boundaries late (measured: +17 ms of spurious lag at zero true lag);
+    the aligned segmentation (embedded training); ``align_with``: ``"context"`` aligns with the
+    context-dependent models as the paper does (best trajectories on the VocalTractLab corpus), whose
+    right-only context drags boundaries late (+17 ms of lag where the truth is 0 on the synthetic
+    corpus); ``"phone"`` aligns with the context-independent models (no such drift);
     ``class_backoff``: between a missing ``phone+next`` model and the context-independent one, try a
-    ``phone+@viseme-of-next`` model (built where it has ``min_context_count`` samples)."""
+    ``phone+@viseme-of-next`` model (built where it has ``min_context_count`` samples); ``lag_prior``:
+    shrink each context's lag towards its phone's with a prior worth this many samples."""
 
     systems: tuple[str, ...] = ALL_SYSTEMS
     n_iterations: int = 4
@@ -77,8 +79,9 @@ class TrainConfig:
     align_skip: float = 0.02
     tolerance_frames: float = 1.0
     align_passes: int = 3
-    align_with: str = "phone"
+    align_with: str = "context"
     class_backoff: bool = False
+    lag_prior: float = 0.0
 
     def __post_init__(self) -> None:
         bad = [s for s in self.systems if s not in ALL_SYSTEMS]
@@ -501,7 +504,8 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: bool = 
             if r + 1 < config.align_passes:  # embedded re-estimation on the aligned segmentation
                 ms, _ = fit([np.concatenate([[0.0], frame_to_time(ends[occ_offset[u]:occ_offset[u + 1]], fr)])
                              for u in range(len(acoustic))])
-        lag = estimate_lags(frame_to_time(ends, fr), acoustic_end_s, occ_model, occ_phone, is_last, M, P)
+        lag = estimate_lags(frame_to_time(ends, fr), acoustic_end_s, occ_model, occ_phone, is_last, M, P,
+                            config.lag_prior)
         new = [shift_boundaries(acoustic[u], lag[occ_model[occ_offset[u]:occ_offset[u + 1] - 1]],
                                 config.min_phone_s) for u in range(len(acoustic))]
         move = float(np.mean(np.abs(np.concatenate([a[1:-1] - b[1:-1] for a, b in zip(new, current,

@@ -95,27 +95,32 @@ def align_utterances(obs: FloatArray, utt_offset: IntArray, occ_offset: IntArray
 
 
 def estimate_lags(aligned_end_s: FloatArray, acoustic_end_s: FloatArray, occ_model: IntArray,
-                  occ_phone: IntArray, is_last: NDArray[np.bool_], n_models: int, n_phones: int
-                  ) -> FloatArray:
+                  occ_phone: IntArray, is_last: NDArray[np.bool_], n_models: int, n_phones: int,
+                  prior: float = 0.0) -> FloatArray:
     """The phasing model: lag (M,) in seconds of each model's right boundary (sec. 4.3, step (3)).
 
     ``aligned_end_s``, ``acoustic_end_s`` (O,): aligned and acoustic right boundaries of each phone
     occurrence; ``occ_model``, ``occ_phone`` (O,); ``is_last`` (O,) marks utterance-final phones (their
     right boundary is the utterance end, never moved). A context-dependent model's lag is the mean over its
     occurrences; a context-independent one's (ids ``< n_phones``) the mean over all occurrences of the
-    phone, as it is the back-off of every context of that phone.
+    phone, as it is the back-off of every context of that phone. ``prior`` > 0 shrinks a
+    context-dependent lag towards its phone's: ``(Σ dev + prior · lag_phone) / (n + prior)``, the
+    posterior mean under a prior worth ``prior`` samples (for models built from few samples).
     """
     dev = (aligned_end_s - acoustic_end_s)[~is_last]
     mdl = occ_model[~is_last]
     ph = occ_phone[~is_last]
     lags = np.zeros(n_models)
-    cnt = np.bincount(mdl, minlength=n_models)
-    s = np.bincount(mdl, weights=dev, minlength=n_models)
-    cd = cnt > 0
-    lags[cd] = s[cd] / cnt[cd]
     pc = np.bincount(ph, minlength=n_phones)
     ps = np.bincount(ph, weights=dev, minlength=n_phones)
     ci = np.zeros(n_phones)
     ci[pc > 0] = ps[pc > 0] / pc[pc > 0]
+    cnt = np.bincount(mdl, minlength=n_models).astype(np.float64)
+    s = np.bincount(mdl, weights=dev, minlength=n_models)
+    # the phone of each model: that of any of its occurrences
+    model_phone = np.zeros(n_models, dtype=np.int64)
+    model_phone[mdl] = ph
+    cd = cnt > 0
+    lags[cd] = (s[cd] + prior * ci[model_phone[cd]]) / (cnt[cd] + prior)
     lags[:n_phones] = ci
     return lags
