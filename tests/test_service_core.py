@@ -56,13 +56,28 @@ def test_phone_gestures_skips_the_models_gap_pauses() -> None:
         phone_gestures(segs, gestures[:2])
 
 
+def float_wav(seconds: float, rate: int = 16000) -> bytes:
+    """An IEEE-float (format 3) mono WAV, which the stdlib ``wave`` module cannot read."""
+    import struct
+
+    data = (0.1 * np.sin(np.arange(int(seconds * rate)) / 20)).astype("<f4").tobytes()
+    fmt = struct.pack("<HHIIHH", 3, 1, rate, rate * 4, 4, 32)
+    body = (
+        b"WAVE" + b"fmt " + struct.pack("<I", len(fmt)) + fmt + b"data" + struct.pack("<I", len(data)) + data
+    )
+    return b"RIFF" + struct.pack("<I", len(body)) + body
+
+
 def test_check_wav() -> None:
-    assert check_wav(write_wav(0.5)) == pytest.approx(0.5)
+    assert check_wav(write_wav(0.5), 0.5) == pytest.approx(0.5)
+    assert check_wav(float_wav(0.5), 0.5) == pytest.approx(0.5)
     with pytest.raises(BadAudio) as info:
-        check_wav(b"RIFF\x00\x00\x00\x00WAVEnope")
+        check_wav(b"RIFF\x00\x00\x00\x00WAVEnope", 0.5)
     assert info.value.errors[0].field == "audio"
     with pytest.raises(BadAudio):
-        check_wav(write_wav(0.0))
+        check_wav(write_wav(0.0), 0.5)
+    with pytest.raises(BadAudio):  # does not fit the labels
+        check_wav(write_wav(3.0), 0.5)
 
 
 def test_discover_clones(service_models: Path, tmp_path: Path) -> None:

@@ -17,12 +17,10 @@ import asyncio
 import base64
 import binascii
 import functools
-import io
 import math
 import multiprocessing
 import tempfile
 import threading
-import wave
 from collections import OrderedDict
 from collections.abc import Iterator, Mapping, Sequence
 from concurrent.futures import Executor, Future, ProcessPoolExecutor
@@ -271,16 +269,14 @@ def decode_base64_audio(text: str, field_name: str = "audio") -> bytes:
         raise BadAudio("the audio is not valid base64", [FieldError(field_name, str(exc))]) from exc
 
 
-def check_wav(data: bytes, field_name: str = "audio") -> float:
-    """Duration (s) of a PCM WAV given as bytes; anything else raises :class:`BadAudio`."""
-    try:
-        with wave.open(io.BytesIO(data), "rb") as w:
-            rate, n = w.getframerate(), w.getnframes()
-    except (wave.Error, EOFError, ValueError) as exc:
-        raise BadAudio("the audio is not a PCM WAV file", [FieldError(field_name, str(exc))]) from exc
-    if rate <= 0 or n <= 0:
-        raise BadAudio("the audio is empty", [FieldError(field_name, "no samples")])
-    return n / rate
+def check_wav(data: bytes, expected: float, field_name: str = "audio") -> float:
+    """Duration (s) of a WAV given as bytes (PCM, float or extensible: :func:`lipsync.render.check_wav`,
+    the renderer's own reader) that lasts ``expected`` seconds within the renderer's tolerance; anything
+    else raises :class:`BadAudio`. Checked before a render is admitted, so a bad file is a quick 422."""
+    from .render import check_wav as render_check_wav  # no GL is loaded by this import
+
+    with tempfile.TemporaryDirectory(prefix="lipsync-wav-") as tmp:
+        return float(render_check_wav(data, expected, Path(tmp), field=field_name).duration)
 
 
 def discover_clones(models: Path) -> dict[str, Path]:
@@ -835,8 +831,6 @@ class LipsyncService:
         opts = {"framing": s.framing, "background": s.background}
         validate_options(size=size, fps=fps, **{k: v for k, v in opts.items() if v is not None})
         p = self.prepare(req)
-        if req.audio is not None:
-            check_wav(req.audio)
         if not _can_render(p.clone):
             raise InvalidInput(
                 f"speaker {p.speaker!r} has no shape and appearance model to render with",
@@ -852,6 +846,8 @@ class LipsyncService:
         p, size, fps = self._render_args(req)
         syn = self._synthesize(p)
         frames = _Frames(np.asarray(syn.frames, dtype=np.float64), float(syn.frame_rate))
+        if req.audio is not None:
+            check_wav(req.audio, frames.frames.shape[0] / frames.frame_rate)
         return self.pool.submit(p.speaker, frames, size, fps, req.audio)
 
     @staticmethod
