@@ -15,8 +15,8 @@ HTTP/1.1 connection per utterance sending JSON lines chunked to ``POST /v1/traje
 "first frame" is then from sending the first phone line to receiving the first ``frames`` message.
 
 Usage: ``nice -n 10 python3 benchmarks/streaming.py [--clone DIR] [--utterances 20]
-[--lookahead-phones 1] [--lookahead-s 0.2] [--http]`` (without ``--clone``: a control model trained
-on the synthetic corpus, ``lipsync.control.synthetic``, about a second).
+[--lookahead-phones 1] [--lookahead-s 0.2] [--tolerance 1e-3] [--http]`` (without ``--clone``: a
+control model trained on the synthetic corpus, ``lipsync.control.synthetic``, about a second).
 """
 
 from __future__ import annotations
@@ -37,6 +37,7 @@ def main() -> None:
     ap.add_argument("--lookahead-phones", type=int, default=1)
     ap.add_argument("--lookahead-s", type=float, default=0.2)
     ap.add_argument("--system", default="phmm")
+    ap.add_argument("--tolerance", type=float, default=1e-3, help="adaptive look-ahead (<= 0: off)")
     ap.add_argument("--http", action="store_true", help="measure through the REST stream endpoint")
     args = ap.parse_args()
     if args.http:
@@ -65,7 +66,8 @@ def main() -> None:
         segs = utt.segments
         offline = model.synthesize(segs, args.system).frames
         eng = StreamingSynthesizer(stats_fn, model.frame_rate, lookahead_phones=args.lookahead_phones,
-                                   lookahead_s=args.lookahead_s)
+                                   lookahead_s=args.lookahead_s,
+                                   tolerance=args.tolerance if args.tolerance > 0 else None)
         t0 = time.perf_counter()
         got_first = False
         parts = []
@@ -92,7 +94,8 @@ def main() -> None:
         return float(np.percentile(xs, p))
 
     print(f"cpus={os.cpu_count()} utterances={len(utts)} frame_rate={model.frame_rate:g} "
-          f"system={args.system} lookahead_phones={args.lookahead_phones} lookahead_s={args.lookahead_s}")
+          f"system={args.system} lookahead_phones={args.lookahead_phones} lookahead_s={args.lookahead_s} "
+          f"tolerance={args.tolerance}")
     print(f"first frame after first phone: p50 {q(first_ms, 50):.2f} ms  p95 {q(first_ms, 95):.2f} ms  "
           f"max {max(first_ms):.2f} ms")
     print(f"per chunk (feed/finish call):  p50 {q(chunk_ms, 50):.2f} ms  p95 {q(chunk_ms, 95):.2f} ms  "

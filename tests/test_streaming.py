@@ -236,3 +236,28 @@ def test_live_stream_normalizes_and_indexes_faults(control: object) -> None:
     assert n == round(0.78 * 50) and len(c2) > 0
     with pytest.raises(InvalidInput):
         live.feed([P(phone="pau", start=None, end=None, duration=0.3)] * 9)
+
+
+def test_streaming_equals_offline_on_the_default_clone() -> None:
+    """models/jd3 models the utterance-initial pause (rest posture, prephonatory gesture) with very
+    high dynamic precisions: a fixed MLPG look-ahead is not enough there, the adaptive one is."""
+    from pathlib import Path
+
+    import lipsync
+    from lipsync.clone import load_clone
+    from lipsync.control.synthetic import make_corpus
+    from lipsync.streaming import control_statistics
+
+    path = Path(lipsync.__file__).resolve().parents[2] / "models" / "jd3"
+    if not (path / "manifest.json").is_file():
+        pytest.skip("models/jd3 is not in this checkout")
+    model = load_clone(path).control
+    worst = 0.0
+    for utt in make_corpus(6, seed=1234).utterances:
+        offline = model.synthesize(utt.segments, "phmm").frames
+        eng = StreamingSynthesizer(control_statistics(model), model.frame_rate)  # tolerance 1e-3
+        chunks = [eng.feed([s]) for s in utt.segments] + [eng.finish()]
+        frames = np.concatenate([c.frames for c in chunks])
+        worst = max(worst, float(np.abs(frames - offline).max()))
+        assert sum(len(c) for c in chunks[:-1]) > 0.4 * len(frames)
+    assert worst < 1e-2

@@ -152,7 +152,10 @@ class StreamingSynthesizer:
 
     ``statistics(segments) -> Statistics`` gives the per-frame statistics of a segment list (the
     control model's, :func:`control_statistics`); ``lookahead_phones`` (>= 1) and ``lookahead_s``
-    (seconds of frames kept unfixed at the end of each window) bound the latency. Call :meth:`feed`
+    (seconds of frames kept unfixed at the end of each window, at least) set the latency; with
+    ``tolerance`` (parameter units, ``None`` = off) a frame also waits until the window truncated at
+    the stable limit and the window extended past it agree there to within ``tolerance``, at most
+    ``max_lookahead_s`` before the stable limit. Call :meth:`feed`
     with each new batch of phones (acoustic times, in order), then :meth:`finish`; each returns a
     :class:`FrameChunk` of the frames fixed by that call (possibly empty). The concatenated chunks
     have ``round(end_of_last_phone * frame_rate)`` frames, like ``ControlModel.synthesize``.
@@ -162,6 +165,8 @@ class StreamingSynthesizer:
     frame_rate: float
     lookahead_phones: int = 1
     lookahead_s: float = 0.2
+    tolerance: float | None = 1e-3
+    max_lookahead_s: float = 1.0
     windows: Sequence[FloatArray] = WINDOWS
     segments: list[Segment] = field(default_factory=list)
     _fixed: list[FloatArray] = field(default_factory=list)
@@ -248,29 +253,48 @@ class StreamingSynthesizer:
         self._last = stats
         T = stats.mean.shape[0]
         D = stats.mean.shape[1] // len(self.windows)
-        if final:
-            target, end = T, T
-        else:
-            stable = min(self.stable_frames(stats), T)
-            target = max(0, stable - self.lookahead_frames)
-            # The provisional statistics after the stable limit are the best guess of what follows:
-            # keep them in the window so the look-ahead frames are not truncated at `stable`.
-            end = T
         start = self._n_fixed
-        if target <= start:
+        stable = T if final else min(self.stable_frames(stats), T)
+        # At least `lookahead_s` of frames before the stable limit stay unfixed.
+        hi = T if final else max(0, stable - self.lookahead_frames)
+        if hi <= start:
             return self._chunk(start, np.zeros((0, D)), final)
         a = start - self._u if start >= self._u else 0
         known = self._tail(start - a, D)
-        try:
-            c = mlpg_conditioned(stats.mean[a:end], stats.precision[a:end], known, self.windows)
-        except np.linalg.LinAlgError as exc:
-            # A window of a frame or two has no MLPG solution: the input is too short, as offline.
-            raise InvalidInput(f"the utterance is too short to synthesize ({T} frames)",
-                               [FieldError("phones", f"too short for the control model: {exc}")]) from exc
+        # The provisional statistics after the stable limit are the best guess of what follows:
+        # keep them in the window so the look-ahead frames are not truncated at `stable`.
+        c = self._solve(stats, a, T, known, T)
+        target = hi
+        if not final and self.tolerance is not None:
+            # Adaptive look-ahead: a frame is fixed only once the solution there no longer depends
+            # on what follows the stable limit, i.e. the window truncated at `stable` agrees with
+            # the window extended by the provisional statistics to within `tolerance`. Long,
+            # strongly smoothed segments (a pause's rest posture, whose prephonatory gesture
+            # anticipates the next phones) need more than `lookahead_s`; `max_lookahead_s` caps it.
+            n = min(hi, stable) - start
+            try:
+                trunc = mlpg_conditioned(stats.mean[a:stable], stats.precision[a:stable], known, self.windows)
+                diff = np.abs(c[:n] - trunc[:n]).max(axis=1)
+                bad = np.flatnonzero(diff > self.tolerance)
+                ok = int(bad[0]) if len(bad) else n
+            except np.linalg.LinAlgError:
+                ok = 0  # too few frames before the limit to tell: wait for more
+            cap = stable - int(math.ceil(self.max_lookahead_s * self.frame_rate))
+            target = max(start + ok, min(hi, cap))
+        if target <= start:
+            return self._chunk(start, np.zeros((0, D)), final)
         frames = np.ascontiguousarray(c[: target - start])
         self._fixed.append(frames)
         self._n_fixed = target
         return self._chunk(start, frames, final)
+
+    def _solve(self, stats: Statistics, a: int, end: int, known: FloatArray, T: int) -> FloatArray:
+        try:
+            return mlpg_conditioned(stats.mean[a:end], stats.precision[a:end], known, self.windows)
+        except np.linalg.LinAlgError as exc:
+            # A window of a frame or two has no MLPG solution: the input is too short, as offline.
+            raise InvalidInput(f"the utterance is too short to synthesize ({T} frames)",
+                               [FieldError("phones", f"too short for the control model: {exc}")]) from exc
 
     def _tail(self, m: int, D: int) -> FloatArray:
         if m == 0 or not self._fixed:
