@@ -122,6 +122,9 @@ def build_cmd(
             help="stop phasing once boundaries move less than this (frames); 0 runs every iteration"
         ),
     ] = 0.0,
+    min_context_count: Annotated[
+        int, typer.Option(help="samples needed for a context-dependent model (the paper: 10)")
+    ] = 10,
 ) -> None:
     """Train the control model (PHMM) on the corpus and write the clone with its shape model,
     appearance model and rig maps."""
@@ -135,6 +138,7 @@ def build_cmd(
         rigs=rigs,
         iterations=iterations,
         tolerance_frames=tolerance,
+        min_context_count=min_context_count,
     )
     typer.echo(f"wrote {path}")
 

@@ -50,6 +50,7 @@ def build_clone(
     rigs: bool = True,
     iterations: int = 4,
     tolerance_frames: float = 0.0,
+    min_context_count: int = 10,
     progress: bool = True,
 ) -> Path:
     """Train and write the clone at ``out`` (atomically, :func:`lipsync.clone.save_clone`)."""
@@ -66,7 +67,10 @@ def build_clone(
     # tolerance 0: every phasing iteration runs, so the report can show each one (they converge
     # within one or two, as in the paper's Figure 9).
     control = train(
-        corpus, TrainConfig(n_iterations=iterations, tolerance_frames=tolerance_frames), progress=progress
+        corpus,
+        TrainConfig(n_iterations=iterations, tolerance_frames=tolerance_frames,
+                    min_context_count=min_context_count),
+        progress=progress,
     )
     app = None
     if appearance:
@@ -95,6 +99,7 @@ def build_clone(
         "report": {
             "corpus": corpus.name,
             "train_utterances": len(corpus.utterances),
+            "min_context_count": min_context_count,
             "shape_model": {
                 k: recording.get("shape_model", {}).get(k) for k in ("variance_explained_total", "held_out")
             },
