@@ -656,8 +656,9 @@ def main(argv: Sequence[str] | None = None) -> None:
     if rigs is None:
         raise SystemExit(f"{args[0]}: no rigs and no shape model")
     print(describe(rigs))
-    print(f"\nopen_ref = {rigs.open_ref:.2f} mm, close_ref = {rigs.close_ref:.2f} mm, "
-          f"box = {rigs.report.get('box')}")
+    box = ", ".join(f"{n} [{lo:.2f}, {hi:.2f}]" for n, (lo, hi) in zip(rigs.parameters, rigs.report.get("box", []),
+                                                                       strict=False))
+    print(f"\nopen_ref = {rigs.open_ref:.2f} mm, close_ref = {rigs.close_ref:.2f} mm, range: {box}")
 
 
 if __name__ == "__main__":
