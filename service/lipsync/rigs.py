@@ -656,8 +656,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     if rigs is None:
         raise SystemExit(f"{args[0]}: no rigs and no shape model")
     print(describe(rigs))
-    box = ", ".join(f"{n} [{lo:.2f}, {hi:.2f}]" for n, (lo, hi) in zip(rigs.parameters, rigs.report.get("box", []),
-                                                                       strict=False))
+    ranges = zip(rigs.parameters, rigs.report.get("box", []), strict=False)
+    box = ", ".join(f"{n} [{lo:.2f}, {hi:.2f}]" for n, (lo, hi) in ranges)
     print(f"\nopen_ref = {rigs.open_ref:.2f} mm, close_ref = {rigs.close_ref:.2f} mm, range: {box}")
 
 
