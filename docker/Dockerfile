@@ -27,6 +27,9 @@ RUN pip install --upgrade "pip>=24" \
  && pip install . \
  && pip install --no-deps pyrender==0.1.45 \
  && python -c "import lipsync, pyrender, imageio_ffmpeg; print(imageio_ffmpeg.get_ffmpeg_exe())"
+# The default clone, readable by the non-root user whatever the modes of the checkout it came from.
+COPY models/jd3 /opt/lipsync/models/jd3
+RUN chmod -R a+rX,go-w /opt/lipsync
 
 FROM python:${PYTHON_VERSION}-slim-bookworm AS runtime
 LABEL org.opencontainers.image.title="lipsync" \
@@ -46,7 +49,7 @@ RUN groupadd --system --gid 10001 lipsync \
 COPY --from=builder /opt/venv /opt/venv
 # The default clone; compose and k8s may mount another one read-only over this path. With a
 # read-only root file system only /tmp is written (renders, caches: XDG_CACHE_HOME below).
-COPY --chown=root:root models/jd3 /opt/lipsync/models/jd3
+COPY --from=builder /opt/lipsync /opt/lipsync
 ENV PATH=/opt/venv/bin:$PATH \
     PYTHONUNBUFFERED=1 \
     PYTHONDONTWRITEBYTECODE=1 \
