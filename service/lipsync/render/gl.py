@@ -314,6 +314,12 @@ def _check_clone(clone: Any) -> None:
         raise InvalidInput("the clone's shape and appearance models have different parameters",
                            [FieldError("clone/appearance", f"{clone.appearance.parameters} vs "
                                                            f"{clone.shape.parameters}")])
+    n_vertices = len(clone.shape.uv)
+    mouth = clone.appearance.mouth
+    if max(int(mouth.loop.max(initial=0)), int(mouth.carrier.max(initial=0))) >= n_vertices:
+        raise InvalidInput("the appearance model's inner mouth was built for another mesh",
+                           [FieldError("clone/appearance", f"mouth vertex indices exceed the shape "
+                                                           f"model's {n_vertices} vertices")])
 
 
 class Renderer:
