@@ -105,7 +105,7 @@ async def dialog(client: Any, lines: Iterable[str], out: Path, *, mode: str = "v
             video = await client.render(turn.phones, audio=turn.wav.read_bytes(), phone_set="internal")
             return video.save(out / f"turn-{turn.index:03d}.mp4")
         traj = await client.trajectories(turn.phones, phone_set="internal")
-        print(f"agent: {turn.reply}  ({len(traj.frames)} frames at {traj.frame_rate:g} Hz)")
+        print(f"face:  {len(traj.frames)} frames at {traj.frame_rate:g} Hz, on the audio clock")
         await play_on_audio_clock(traj, on_frame, realtime=realtime)
         return traj.save(out / f"turn-{turn.index:03d}.json")
 
