@@ -44,10 +44,13 @@ System = Annotated[str, typer.Option("--system", "-s", help="Control system (phm
 Framing = Annotated[str, typer.Option("--framing", help="face or head_and_shoulders.")]
 Background = Annotated[str, typer.Option("--background", help="Background colour R,G,B (0..255).")]
 Out = Annotated[Path, typer.Option("--out", "-o", help="MP4 file to write.")]
+Preset = Annotated[str, typer.Option("--preset", help="x264 preset: ultrafast (fastest, default), superfast, "
+                                     "veryfast (smallest files)...")]
 
 
 def _render(model: Path | None, segments: Any, out: Path, *, audio: Path | None, size: int, fps: int,
-            system: str, framing: str, background: str, phone_set: str, fallback: bool) -> None:
+            system: str, framing: str, background: str, phone_set: str, fallback: bool,
+            preset: str) -> None:
     from .. import phones as _phones
     from ..clone import load_clone
     from ..render import render_mp4, validate_options
@@ -62,7 +65,7 @@ def _render(model: Path | None, segments: Any, out: Path, *, audio: Path | None,
     syn = clone.control.synthesize(segments, system)
     t1 = time.perf_counter()
     res = render_mp4(clone, syn, out, size=size, fps=fps, framing=framing, background=bg, audio_wav=audio,
-                     duration=segments[-1].end)
+                     duration=segments[-1].end, preset=preset)
     typer.echo(f"wrote {out}: {res.frames} frames at {res.fps} fps ({res.duration:.2f} s, {res.size} px"
                f"{', with audio' if res.audio else ''}); synthesis {t1 - t0:.2f} s, render+encode "
                f"{res.seconds:.2f} s ({res.duration / max(res.seconds, 1e-9):.1f}x real time)", err=True)
@@ -83,6 +86,7 @@ def render_cmd(
     phone_set: Annotated[str, typer.Option("--phone-set", help="Phone set of the labels (default: the "
                                            "clone's).")] = "",
     fallback: Annotated[bool, typer.Option("--fallback", help="Map unknown phones to a class.")] = False,
+    preset: Preset = "ultrafast",
 ) -> None:
     """Render the clone articulating LABELS to an MP4 (H.264), with the audio if given."""
     from .. import labels as _labels
@@ -91,7 +95,7 @@ def render_cmd(
     try:
         segs = _labels.parse_labels(labels.read_text(), fmt)
         _render(model, segs, out, audio=audio, size=size, fps=fps, system=system, framing=framing,
-                background=background, phone_set=phone_set, fallback=fallback)
+                background=background, phone_set=phone_set, fallback=fallback, preset=preset)
     except (LipsyncError, OSError) as exc:
         raise _fail(exc) from exc
 
@@ -106,6 +110,7 @@ def say_cmd(
     framing: Framing = "face",
     background: Background = "40,44,52",
     voice: Annotated[str, typer.Option("--voice", help="Festival voice.")] = "kal_diphone",
+    preset: Preset = "ultrafast",
 ) -> None:
     """Speak TEXT with the local TTS front end (Festival: phone timings and audio) and render the
     clone saying it, audio included."""
@@ -119,7 +124,8 @@ def say_cmd(
             speech = tts.festival(text, Path(tmp) / "say.wav", voice=voice)
             typer.echo(f"festival: {len(speech.segments)} phones, {speech.duration:.2f} s", err=True)
             _render(model, speech.segments, out, audio=speech.wav, size=size, fps=fps, system=system,
-                    framing=framing, background=background, phone_set="internal", fallback=False)
+                    framing=framing, background=background, phone_set="internal", fallback=False,
+                    preset=preset)
     except (LipsyncError, OSError) as exc:
         raise _fail(exc) from exc
 

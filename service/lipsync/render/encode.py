@@ -23,9 +23,11 @@ from ..errors import BadAudio, FieldError
 AUDIO_TOLERANCE = 0.5
 
 
-#: x264 preset: "superfast" encodes ~1.5x faster than "veryfast" here for ~2.5x the bytes (still
-#: ~0.6 Mbit/s at 512 px); rendering plus encoding must stay under half real time on 2 cores.
-DEFAULT_PRESET = "superfast"
+#: x264 preset. Rendering (llvmpipe, both cores) and encoding share 2 cores, so the encoder's CPU
+#: time decides whether a 5 s utterance at 512 px is done in 2.5 s: in alternating runs "ultrafast"
+#: took 2.02-2.35 s and "superfast" 2.08-2.62 s, for 647 vs 382 KB (about 1.0 vs 0.6 Mbit/s);
+#: "veryfast" (157 KB) was slower still. Pass ``preset=`` for smaller files.
+DEFAULT_PRESET = "ultrafast"
 
 
 @dataclass(frozen=True)
