@@ -42,8 +42,9 @@ def sha256_file(path: Path) -> str:
     return h.hexdigest()
 
 
-def write_bundle(directory: str | os.PathLike[str], manifest: Mapping[str, Any],
-                 files: Mapping[str, Arrays]) -> Path:
+def write_bundle(
+    directory: str | os.PathLike[str], manifest: Mapping[str, Any], files: Mapping[str, Arrays]
+) -> Path:
     """Write ``manifest`` plus one ``<stem>.npz`` per entry of ``files`` (stem -> {name: array}).
 
     The ``format`` and ``files`` keys of the manifest are filled in here. An existing directory is
@@ -59,13 +60,17 @@ def write_bundle(directory: str | os.PathLike[str], manifest: Mapping[str, Any],
                 if arr.dtype == object:
                     raise ValueError(f"{stem}/{name}: object arrays cannot be stored without pickle")
             fname = f"{stem}.npz"
-            np.savez(tmp / fname, **{k: np.ascontiguousarray(v) for k, v in arrays.items()})
+            contiguous: dict[str, Any] = {k: np.ascontiguousarray(v) for k, v in arrays.items()}
+            np.savez(tmp / fname, **contiguous)
             entries[fname] = {
                 "sha256": sha256_file(tmp / fname),
                 "arrays": {k: {"shape": list(v.shape), "dtype": str(v.dtype)} for k, v in arrays.items()},
             }
-        full = {"format": FORMAT, **{k: v for k, v in manifest.items() if k not in ("format", "files")},
-                "files": entries}
+        full = {
+            "format": FORMAT,
+            **{k: v for k, v in manifest.items() if k not in ("format", "files")},
+            "files": entries,
+        }
         (tmp / MANIFEST).write_text(json.dumps(full, indent=2, sort_keys=False) + "\n")
         if target.exists():
             old = target.with_name(f".{target.name}.old")
@@ -92,7 +97,9 @@ def read_manifest(directory: str | os.PathLike[str]) -> dict[str, Any]:
         line = getattr(exc, "lineno", None)
         raise CloneError(f"{path}: not valid JSON", [FieldError(str(path), str(exc), line)]) from exc
     if not isinstance(manifest, dict):
-        raise CloneError(f"{path}: the manifest must be a JSON object", [FieldError(str(path), "not an object")])
+        raise CloneError(
+            f"{path}: the manifest must be a JSON object", [FieldError(str(path), "not an object")]
+        )
     return manifest
 
 
@@ -106,7 +113,9 @@ def check_bundle(directory: str | os.PathLike[str]) -> list[FieldError]:
         return list(exc.errors)
     faults: list[FieldError] = []
     if manifest.get("format") != FORMAT:
-        faults.append(FieldError("manifest.json/format", f"expected {FORMAT!r}, got {manifest.get('format')!r}"))
+        faults.append(
+            FieldError("manifest.json/format", f"expected {FORMAT!r}, got {manifest.get('format')!r}")
+        )
     files = manifest.get("files")
     if not isinstance(files, dict) or not files:
         faults.append(FieldError("manifest.json/files", "no array files are listed"))
@@ -124,15 +133,25 @@ def check_bundle(directory: str | os.PathLike[str]) -> list[FieldError]:
                 names = set(npz.files)
                 for name, spec in entry.get("arrays", {}).items():
                     if name not in names:
-                        faults.append(FieldError(f"{fname}/{name}", "array listed in the manifest is missing"))
+                        faults.append(
+                            FieldError(f"{fname}/{name}", "array listed in the manifest is missing")
+                        )
                         continue
                     arr = npz[name]
                     if list(arr.shape) != list(spec.get("shape", [])):
-                        faults.append(FieldError(f"{fname}/{name}",
-                                                 f"shape {list(arr.shape)} differs from manifest {spec.get('shape')}"))
+                        faults.append(
+                            FieldError(
+                                f"{fname}/{name}",
+                                f"shape {list(arr.shape)} differs from manifest {spec.get('shape')}",
+                            )
+                        )
                     if str(arr.dtype) != spec.get("dtype"):
-                        faults.append(FieldError(f"{fname}/{name}",
-                                                 f"dtype {arr.dtype} differs from manifest {spec.get('dtype')}"))
+                        faults.append(
+                            FieldError(
+                                f"{fname}/{name}",
+                                f"dtype {arr.dtype} differs from manifest {spec.get('dtype')}",
+                            )
+                        )
                 for extra in sorted(names - set(entry.get("arrays", {}))):
                     faults.append(FieldError(f"{fname}/{extra}", "array not listed in the manifest"))
         except (OSError, ValueError) as exc:
@@ -140,8 +159,9 @@ def check_bundle(directory: str | os.PathLike[str]) -> list[FieldError]:
     return faults
 
 
-def read_bundle(directory: str | os.PathLike[str], verify: bool = True
-                ) -> tuple[dict[str, Any], dict[str, dict[str, np.ndarray]]]:
+def read_bundle(
+    directory: str | os.PathLike[str], verify: bool = True
+) -> tuple[dict[str, Any], dict[str, dict[str, np.ndarray]]]:
     """Load a bundle: (manifest, {stem: {name: array}}). With ``verify`` every fault of
     :func:`check_bundle` raises one :class:`CloneError` that lists them all."""
     root = Path(directory)

@@ -53,13 +53,17 @@ def validate_segments(
         if prev_end is not None:
             if s.start < prev_end - tolerance:
                 errors.append(
-                    FieldError(f"{where}/start", f"start {s.start} overlaps the previous phone (ends {prev_end})")
+                    FieldError(
+                        f"{where}/start", f"start {s.start} overlaps the previous phone (ends {prev_end})"
+                    )
                 )
             elif contiguous and s.start > prev_end + tolerance:
                 errors.append(FieldError(f"{where}/start", f"gap after the previous phone (ends {prev_end})"))
         prev_end = s.end
     if max_duration is not None and prev_end is not None and prev_end > max_duration:
-        errors.append(FieldError(field, f"utterance lasts {prev_end:.3f} s, over the limit of {max_duration} s"))
+        errors.append(
+            FieldError(field, f"utterance lasts {prev_end:.3f} s, over the limit of {max_duration} s")
+        )
     if errors:
         raise InvalidInput(f"{len(errors)} fault(s) in the phone segments", errors)
 

@@ -100,7 +100,9 @@ def load_clone(directory: str | os.PathLike[str], verify: bool = True) -> Clone:
     manifest, files = read_bundle(root, verify=verify)
     for key in ("name", "frame_rate", "parameters"):
         if key not in manifest:
-            raise CloneError(f"{root}: manifest lacks {key!r}", [FieldError(f"manifest.json/{key}", "missing")])
+            raise CloneError(
+                f"{root}: manifest lacks {key!r}", [FieldError(f"manifest.json/{key}", "missing")]
+            )
     if "control" not in manifest:
         raise CloneError(f"{root}: no control model", [FieldError("manifest.json/control", "missing")])
     comps: dict[str, Any] = {}
@@ -110,7 +112,8 @@ def load_clone(directory: str | os.PathLike[str], verify: bool = True) -> Clone:
         try:
             comps[name] = _component_class(name).from_bundle(manifest[name], files.get(name, {}))
         except (KeyError, ValueError, TypeError) as exc:
-            raise CloneError(f"{root}: the {name} component cannot be built: {exc}",
-                             [FieldError(f"{name}.npz", str(exc))]) from exc
+            raise CloneError(
+                f"{root}: the {name} component cannot be built: {exc}", [FieldError(f"{name}.npz", str(exc))]
+            ) from exc
     meta = {k: v for k, v in manifest.items() if k not in COMPONENTS and k != "files"}
     return Clone(meta=meta, path=root, **comps)
