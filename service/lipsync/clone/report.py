@@ -67,11 +67,13 @@ def render(
     *,
     size_mb: float,
     plot: str | None,
+    ev_paper: dict[str, Any] | None = None,
 ) -> str:
     sm = recording["shape_model"]
     cov = recording["coverage"]
     sc = recording.get("script", {})
     ctrl = clone_meta.get("control_report", {})
+    mcc = int(clone_meta.get("min_context_count", 10))
     lines = [
         "# `jd3` — the default clone",
         "",
@@ -127,6 +129,8 @@ def render(
         "context-dependent HMM on acoustic boundaries; PHMM: phased HMM (`phmm_iterN` after iteration N,",
         "`phmm` the final model); CONC: concatenation of multi-represented diphones; TDA: gestural units",
         "selected with the PHMM prediction as target; baseline(_cd): smoothed per-phone (phone+next) means.",
+        f"The shipped clone builds a context-dependent (phone+next) model wherever the training data holds "
+        f"at least **{mcc}** samples.",
         "",
         *_eval_table(ev),
         "",
@@ -170,6 +174,22 @@ def render(
             "variability is absent here."
         )
     lines += ["Reading:", "", *[f"- {r}" for r in reading], ""]
+    if ev_paper is not None:
+        lines += [
+            "### At the paper's threshold (10 samples per context-dependent model)",
+            "",
+            "The same training and test sentences, with `--min-context-count 10` (section 4.4 of the paper).",
+            "With 315 sentences many phone+next contexts have fewer than 10 samples and fall back to the",
+            "context-independent model; concatenation, which always uses the right neighbours, then wins on",
+            "this deterministic speaker. The threshold is a parameter; the shipped clone uses the one above.",
+            "",
+            *_eval_table(ev_paper),
+            "",
+            "Command: `lipsync train --corpus corpora/jd3 --out /tmp/jd3-t10 --min-context-count 10 -q && "
+            "lipsync evaluate --model /tmp/jd3-t10 --corpus corpora/jd3-test --json "
+            "models/jd3/eval_threshold10.json -q`",
+            "",
+        ]
     app = clone_meta.get("appearance_report") or {}
     if app:
         lines += [
@@ -195,11 +215,13 @@ def render(
         "# corpus + shape model (resumable)",
         "nice -n 10 lipsync clone record --out corpora/jd3 --sentences 350 --jobs 2",
         "# the clone (replaces the directory, so run the lines below after it)",
-        "nice -n 10 lipsync clone build --corpus corpora/jd3 --out models/jd3",
+        f"nice -n 10 lipsync clone build --corpus corpora/jd3 --out models/jd3 --min-context-count {mcc}",
         "# evaluation table, boundary errors, figure 7",
         "lipsync evaluate --model models/jd3 --corpus corpora/jd3-test --json models/jd3/eval.json \\",
         "    --plot models/jd3/figure7.png --utterance jd3_0000",
-        "python -m lipsync.clone.report --corpus corpora/jd3 --eval models/jd3/eval.json --clone models/jd3",
+        "python -m lipsync.clone.report --corpus corpora/jd3 --eval models/jd3/eval.json \\",
+        "    --clone models/jd3 \\",
+        "    --eval-paper models/jd3/eval_threshold10.json",
         "lipsync clone check models/jd3",
         "python benchmarks/clone_load.py models/jd3   # load time and size",
         "```",
@@ -213,12 +235,14 @@ def main() -> None:
     ap.add_argument("--eval", default="models/jd3/eval.json")
     ap.add_argument("--clone", default="models/jd3")
     ap.add_argument("--plot", default="figure7.png", help="figure path relative to the clone directory")
+    ap.add_argument("--eval-paper", default=None, help="evaluation at the paper's threshold of 10 (optional)")
     args = ap.parse_args()
     clone = Path(args.clone)
     recording = json.loads((Path(args.corpus) / "recording.json").read_text())
     ev = json.loads(Path(args.eval).read_text())
     manifest = json.loads((clone / "manifest.json").read_text())
     meta = {
+        "min_context_count": manifest.get("report", {}).get("min_context_count", 10),
         "control_report": manifest.get("control", {}).get("report", {}),
         "appearance_report": manifest.get("appearance", {}).get("report", {}),
         "n_vertices": manifest.get("files", {})
@@ -228,8 +252,14 @@ def main() -> None:
         .get("shape", [840])[0],
     }
     size = sum(p.stat().st_size for p in clone.iterdir() if p.is_file()) / 1e6
+    ev_paper = json.loads(Path(args.eval_paper).read_text()) if args.eval_paper else None
     text = render(
-        recording, ev, meta, size_mb=size, plot=args.plot if (clone / args.plot).is_file() else None
+        recording,
+        ev,
+        meta,
+        size_mb=size,
+        plot=args.plot if (clone / args.plot).is_file() else None,
+        ev_paper=ev_paper,
     )
     (clone / "REPORT.md").write_text(text)
     print(f"wrote {clone / 'REPORT.md'}")
