@@ -646,6 +646,315 @@ paths:
             text/plain:
               schema:
                 type: string
+  /v1/trajectories/stream:
+    post:
+      tags:
+      - v1
+      summary: 'Live trajectories: phones in as they are produced, frames out as soon as fixed'
+      description: 'Send the body as JSON lines (`application/x-ndjson`, chunked) while the TTS produces phones;
+        the first line holds the options, each further line `{"phones": [...]}` or one phone, and `{"end": true}`
+        ends. Example body:
+
+
+        ```
+
+        {"speaker":"jd3","target":"arkit","frame_rate":60}
+
+        {"phones":[{"phone":"pau","start":0,"end":0.22}]}
+
+        {"phone":"dh","start":0.22,"end":0.257}
+
+        {"end":true}
+
+        ```
+
+
+        A single `application/json` object (options and every phone) is accepted too. The response streams `header`,
+        `frames` and `error` messages as server-sent events (`Accept: text/event-stream`) or JSON lines. See docs/avatars.md.'
+      operationId: trajectories_stream_v1_trajectories_stream_post
+      requestBody:
+        content:
+          application/json:
+            schema:
+              properties:
+                speaker:
+                  type: string
+                system:
+                  type: string
+                  enum:
+                  - phmm
+                  - hmm
+                phone_set:
+                  type: string
+                frame_rate:
+                  type: number
+                target:
+                  type: string
+                  enum:
+                  - parameters
+                  - arkit
+                  - oculus
+                  - azure
+                lookahead_s:
+                  type: number
+                phones:
+                  items:
+                    properties:
+                      phone:
+                        type: string
+                      start:
+                        type: number
+                      end:
+                        type: number
+                      duration:
+                        type: number
+                    type: object
+                    required:
+                    - phone
+                  type: array
+                end:
+                  type: boolean
+              type: object
+            example:
+              target: oculus
+              frame_rate: 60
+              phones:
+              - phone: pau
+                start: 0.0
+                end: 0.22
+              - phone: dh
+                start: 0.22
+                end: 0.257
+              - phone: ah
+                start: 0.257
+                end: 0.33
+              - phone: pau
+                start: 0.33
+                end: 0.5
+        required: true
+      responses:
+        '200':
+          description: header, frames and error messages
+          content:
+            application/x-ndjson:
+              schema:
+                type: string
+            text/event-stream:
+              schema:
+                type: string
+        '400':
+          description: unparsable labels or JSON
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '401':
+          description: missing or wrong bearer token
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '404':
+          description: unknown speaker
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '413':
+          description: body over the size limit
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '415':
+          description: unsupported content type
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '422':
+          description: 'invalid input: unknown phones, bad segments, limits, render options, bad audio'
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '503':
+          description: overloaded (Retry-After) or not ready
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '504':
+          description: time limit exceeded
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+  /v1/export:
+    post:
+      tags:
+      - v1
+      summary: The clone's mesh, morph targets and the utterance's animation as binary glTF 2.0
+      operationId: export_v1_export_post
+      responses:
+        '200':
+          description: a .glb file
+          content:
+            model/gltf-binary:
+              schema:
+                type: string
+                format: binary
+        '400':
+          description: unparsable labels or JSON
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '401':
+          description: missing or wrong bearer token
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '404':
+          description: unknown speaker
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '413':
+          description: body over the size limit
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '415':
+          description: unsupported content type
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '422':
+          description: 'invalid input: unknown phones, bad segments, limits, render options, bad audio'
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '503':
+          description: overloaded (Retry-After) or not ready
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '504':
+          description: time limit exceeded
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+      parameters:
+      - name: speaker
+        in: query
+        required: false
+        schema:
+          type: string
+        description: speaker id (raw label bodies; fills an unset JSON field)
+      - name: system
+        in: query
+        required: false
+        schema:
+          type: string
+          enum:
+          - phmm
+          - hmm
+          - conc
+          - tda
+        description: trajectory formation system (raw label bodies; fills an unset JSON field)
+      - name: phone_set
+        in: query
+        required: false
+        schema:
+          type: string
+        description: phone set of the symbols (raw label bodies; fills an unset JSON field)
+      - name: frame_rate
+        in: query
+        required: false
+        schema:
+          type: number
+        description: output frame rate (Hz) (raw label bodies; fills an unset JSON field)
+      - name: format
+        in: query
+        required: false
+        schema:
+          type: string
+          enum:
+          - gltf
+          default: gltf
+        description: 'gltf: binary glTF 2.0 (.glb)'
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/TrajectoryIn'
+          text/x-htk-label:
+            schema:
+              type: string
+            example: '0 2200000 pau
+
+              2200000 2570000 dh
+
+              2570000 3300000 ah
+
+              3300000 5000000 pau
+
+              '
+          text/x-hts-label:
+            schema:
+              type: string
+            example: '0 2200000 x^x-pau+dh=ah@x_x/A:...
+
+              2200000 2570000 x^pau-dh+ah=pau@x_x/A:...
+
+              '
+          application/x-mbrola-pho:
+            schema:
+              type: string
+            example: '_ 220
+
+              D 37
+
+              @ 73
+
+              _ 170
+
+              '
+          text/x-textgrid:
+            schema:
+              type: string
+            example: 'File type = "ooTextFile"
+
+              Object class = "TextGrid"
+
+              ...'
+          text/x-festival-segs:
+            schema:
+              type: string
+            example: '#
+
+              0.2200 100 pau
+
+              0.2570 100 dh
+
+              0.3300 100 ah
+
+              0.5000 100 pau
+
+              '
+          application/x-espeak-events+json:
+            schema:
+              type: string
+            example: '[{"phone":"D","start":0.22,"end":0.257},{"phone":"_:","start":0.5,"end":0.5}]'
 components:
   schemas:
     BoundariesOut:
@@ -936,6 +1245,17 @@ components:
           type: array
           title: Frames
           description: one row per frame, one column per parameter
+        target:
+          type: string
+          title: Target
+          description: the request's target; `parameters` names the columns
+          default: parameters
+        events:
+          items:
+            $ref: '#/components/schemas/VisemeEventOut'
+          type: array
+          title: Events
+          description: Azure viseme events (target azure)
       type: object
       required:
       - speaker
@@ -961,6 +1281,26 @@ components:
         speaker: jd3
         start: 0.0
         system: phmm
+    VisemeEventOut:
+      properties:
+        viseme_id:
+          type: integer
+          title: Viseme Id
+          description: Azure viseme id, 0-21
+        offset:
+          type: number
+          title: Offset
+          description: audio offset (s)
+        audio_offset_ticks:
+          type: integer
+          title: Audio Offset Ticks
+          description: audio offset in 100-ns ticks (Azure's unit)
+      type: object
+      required:
+      - viseme_id
+      - offset
+      - audio_offset_ticks
+      title: VisemeEventOut
     Labels:
       additionalProperties: false
       examples:
@@ -1114,6 +1454,17 @@ components:
           - type: 'null'
           default: null
           description: 'instead of phones: a TTS front end''s label text'
+        target:
+          default: parameters
+          description: parameters (the clone's own) | arkit (52 blendshape weights) | oculus (15 viseme weights)
+            | azure (viseme id events); docs/avatars.md
+          enum:
+          - parameters
+          - arkit
+          - oculus
+          - azure
+          title: Target
+          type: string
       title: TrajectoryIn
       type: object
     BoundaryIn:

@@ -121,6 +121,9 @@ class Utterance:
 class TrajectoryRequest(Utterance):
     """Room for output options (``target``: parameters|arkit|oculus|azure) as defaulted fields."""
 
+    #: parameters (the clone's own) | arkit | oculus | azure (docs/avatars.md)
+    target: str = "parameters"
+
 
 @dataclass
 class BoundaryRequest(Utterance):
@@ -165,6 +168,10 @@ class Trajectory:
     #: wire encodings of ``frames`` kept with a cached synthesis (e.g. REST's JSON), so a repeated
     #: utterance is encoded once; shared by every Trajectory of that cache entry.
     memo: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
+    #: the request's target; ``parameters`` then names the columns (ARKit shapes, Oculus visemes)
+    target: str = "parameters"
+    #: Azure viseme events (``lipsync.rigs.VisemeEvent``) of the ``azure`` target
+    events: list[Any] = field(default_factory=list)
 
 
 @dataclass(frozen=True)
@@ -788,13 +795,78 @@ class LipsyncService:
     def trajectories(self, req: TrajectoryRequest | Prepared) -> Trajectory:
         r"""``req`` may be already :meth:`prepare`\ d (handlers prepare inline, then synthesize)."""
         p = req if isinstance(req, Prepared) else self.prepare(req)
+        from .rigs import check_target
+
+        # the output option travels with the request the Prepared came from (docs/avatars.md)
+        target = check_target(getattr(p.request, "target", None))
         syn, memo = self._synthesize_entry(p)
-        frames = np.asarray(syn.frames, dtype=np.float64)
         rate_in = float(syn.frame_rate)
-        if abs(p.frame_rate - rate_in) > 1e-9:
-            frames = resample_frames(frames, rate_in, p.frame_rate, int(round(p.duration * p.frame_rate)))
-            memo = {}
+        if target != "parameters" or abs(p.frame_rate - rate_in) > 1e-9:
+            # lipsync.resample (FIR + Catmull-Rom, the live stream's resampler too), then the rig map
+            from .rigs import convert_trajectory
+
+            out = convert_trajectory(
+                p.clone, target, syn.frames, rate_in, p.frame_rate, p.duration, list(syn.gestures)
+            )
+            return Trajectory(
+                p.speaker,
+                p.system,
+                p.frame_rate,
+                out.names,
+                0.0,
+                out.frames,
+                target=out.target,
+                events=out.events,
+            )
+        frames = np.asarray(syn.frames, dtype=np.float64)
         return Trajectory(p.speaker, p.system, p.frame_rate, p.clone.parameters, 0.0, frames, memo)
+
+    def open_stream(self, opts: Any) -> Any:
+        """A live stream (:class:`lipsync.streaming.LiveStream`) for ``opts``
+        (:class:`lipsync.streaming.StreamOptions`): feed it phones as the TTS produces them, it
+        returns frames once fixed (docs/avatars.md, "Streaming")."""
+        from .streaming import open_live_stream
+
+        s = self.settings
+        speaker = opts.speaker or self.default_speaker
+        clone = self._clone(speaker)
+        rate = clone.frame_rate if opts.frame_rate is None else float(opts.frame_rate)
+        if not (math.isfinite(rate) and s.min_frame_rate <= rate <= s.max_frame_rate):
+            raise InvalidInput(
+                f"frame rate {opts.frame_rate} is out of range",
+                [FieldError("frame_rate", f"must lie in [{s.min_frame_rate}, {s.max_frame_rate}] Hz")],
+            )
+        return open_live_stream(
+            clone,
+            opts,
+            speaker=speaker,
+            frame_rate=rate,
+            max_phones=s.max_phones,
+            max_duration=s.max_duration,
+        )
+
+    def export_gltf(self, req: TrajectoryRequest) -> bytes:
+        """Binary glTF 2.0 of the clone's mesh, morph targets and the utterance's animation."""
+        from .export_gltf import export_clone_glb
+        from .rigs import convert_trajectory
+
+        p = self.prepare(req)
+        if getattr(p.clone, "shape", None) is None:
+            raise InvalidInput(
+                f"speaker {p.speaker!r} has no shape model to export",
+                [FieldError("speaker", "clone without a shape component")],
+            )
+        syn = self._synthesize(p)
+        out = convert_trajectory(
+            p.clone,
+            "parameters",
+            syn.frames,
+            float(syn.frame_rate),
+            p.frame_rate,
+            p.duration,
+            list(syn.gestures),
+        )
+        return export_clone_glb(p.clone, out.frames, p.frame_rate)
 
     def trajectory_chunks(self, req: TrajectoryRequest, chunk_frames: int = 0) -> Iterator[TrajectoryChunk]:
         """The trajectory in chunks of ``chunk_frames`` (0: 50). The control models in use are

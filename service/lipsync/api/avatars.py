@@ -21,7 +21,7 @@ import json
 from collections.abc import AsyncIterator, Awaitable, Callable, Iterable, Iterator
 from typing import Any
 
-from fastapi import Query, Request
+from fastapi import Request
 from fastapi.responses import Response, StreamingResponse
 
 from ..errors import FieldError, InvalidInput, LipsyncError, PayloadTooLarge
@@ -72,13 +72,18 @@ _STREAM_BODY_EXAMPLE = {
     ],
 }
 
-_EXPORT_QUERY = {
-    "format": Query("gltf", description="gltf (binary glTF 2.0, .glb)"),
-    "speaker": Query(None, description="speaker id (raw label bodies; fills an unset JSON field)"),
-    "system": Query(None, description="phmm | hmm | conc | tda"),
-    "phone_set": Query(None, description="phone set of the label symbols"),
-    "frame_rate": Query(None, description="animation frame rate (Hz)"),
+_FORMAT_PARAM = {
+    "name": "format",
+    "in": "query",
+    "required": False,
+    "schema": {"type": "string", "enum": ["gltf"], "default": "gltf"},
+    "description": "gltf: binary glTF 2.0 (.glb)",
 }
+
+
+def _export_doc(body_doc: dict[str, Any]) -> dict[str, Any]:
+    """The trajectory request's OpenAPI body and query parameters, plus ``format``."""
+    return {**body_doc, "parameters": [*body_doc.get("parameters", []), _FORMAT_PARAM]}
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -346,26 +351,16 @@ def add_routes(
             },
             **rest._error_responses(400, 401, 404, 413, 415, 422, 503, 504),
         },
-        openapi_extra=rest._request_body("TrajectoryIn"),
+        openapi_extra=_export_doc(rest._request_body("TrajectoryIn")),
     )
-    async def export(
-        request: Request,
-        format: str = _EXPORT_QUERY["format"],
-        speaker: str | None = _EXPORT_QUERY["speaker"],
-        system: schemas.System | None = _EXPORT_QUERY["system"],
-        phone_set: str | None = _EXPORT_QUERY["phone_set"],
-        frame_rate: float | None = _EXPORT_QUERY["frame_rate"],
-    ) -> Response:
+    async def export(request: Request) -> Response:
         auth(request)
         service = service_ref()
-        if format.lower() not in ("gltf", "glb"):
-            raise InvalidInput(f"unknown export format {format!r}", [FieldError("format", "must be gltf")])
-        body, _ = await rest.read_utterance(
-            request,
-            schemas.TrajectoryIn,
-            {"speaker": speaker, "system": system, "phone_set": phone_set, "frame_rate": frame_rate},
-            settings.max_body_bytes,
-        )
+        fmt = request.query_params.get("format", "gltf")
+        if fmt.lower() not in ("gltf", "glb"):
+            raise InvalidInput(f"unknown export format {fmt!r}", [FieldError("format", "must be gltf")])
+        # The body as /v1/trajectories reads it (JSON or raw labels; query parameters fill it).
+        body, _ = await rest.read_utterance(request, schemas.TrajectoryIn, settings.max_body_bytes)
         data = await limited(service.export_gltf, body.to_domain())
         return Response(
             data,

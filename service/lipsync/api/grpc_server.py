@@ -183,9 +183,20 @@ class LipsyncServicer(pb_grpc.LipsyncServicer):
     def Trajectories(self, request: pb.TrajectoryRequest, context: grpc.ServicerContext) -> pb.Trajectory:
         self._check_size(request)
         t0 = time.perf_counter()
-        t = self.service.trajectories(core.TrajectoryRequest(**utterance_fields(request.utterance)))
+        t = self.service.trajectories(
+            core.TrajectoryRequest(
+                **utterance_fields(request.utterance), target=request.target or "parameters"
+            )
+        )
         self._after(context, t0, self.settings.request_timeout)
         return pb.Trajectory(
+            target=t.target,
+            visemes=[
+                pb.VisemeEvent(
+                    viseme_id=e.viseme_id, offset=e.offset, audio_offset_ticks=e.audio_offset_ticks
+                )
+                for e in t.events
+            ],
             speaker=t.speaker,
             system=t.system,
             frame_rate=t.frame_rate,
@@ -200,7 +211,9 @@ class LipsyncServicer(pb_grpc.LipsyncServicer):
         self, request: pb.TrajectoryRequest, context: grpc.ServicerContext
     ) -> Iterator[pb.TrajectoryChunk]:
         self._check_size(request)
-        req = core.TrajectoryRequest(**utterance_fields(request.utterance))
+        req = core.TrajectoryRequest(
+            **utterance_fields(request.utterance), target=request.target or "parameters"
+        )
         first = True
         for chunk in self.service.trajectory_chunks(req, request.chunk_frames):
             msg = pb.TrajectoryChunk(
@@ -220,6 +233,14 @@ class LipsyncServicer(pb_grpc.LipsyncServicer):
                 msg.parameters.extend(h.parameters)
                 first = False
             yield msg
+
+    @_handled("StreamUtterance", streaming=True)
+    def StreamUtterance(
+        self, request_iterator: Iterator[Any], context: grpc.ServicerContext
+    ) -> Iterator[pb.TrajectoryChunk]:
+        from .avatars import grpc_stream_utterance
+
+        yield from grpc_stream_utterance(self.service, request_iterator, pb)
 
     @_handled("Boundaries")
     def Boundaries(self, request: pb.BoundaryRequest, context: grpc.ServicerContext) -> pb.BoundaryResponse:
@@ -302,6 +323,10 @@ class BearerAuth(grpc.ServerInterceptor):
         def deny(request: Any, context: grpc.ServicerContext) -> Any:
             abort(context, exc)
 
+        if handler is not None and handler.request_streaming and handler.response_streaming:
+            return grpc.stream_stream_rpc_method_handler(
+                deny, handler.request_deserializer, handler.response_serializer
+            )
         if handler is not None and handler.response_streaming:
             return grpc.unary_stream_rpc_method_handler(
                 deny, handler.request_deserializer, handler.response_serializer

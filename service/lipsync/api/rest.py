@@ -40,7 +40,7 @@ from ..errors import (
     UnsupportedMediaType,
 )
 from ..settings import Settings
-from . import schemas
+from . import avatars, schemas
 
 log = logging.getLogger("lipsync.api.rest")
 
@@ -308,6 +308,8 @@ def trajectory_json(t: core.Trajectory) -> bytes:
             "frame_rate": t.frame_rate,
             "parameters": t.parameters,
             "start": t.start,
+            "target": t.target,
+            "events": avatars.events_json(t.events),
         },
         separators=(",", ":"),
     )
@@ -658,6 +660,11 @@ def create_app(source: core.LipsyncService | Settings | None = None) -> FastAPI:
         s: core.LipsyncService | None = app.state.service
         data = generate_latest(s.metrics.registry) if s is not None else b""
         return Response(data, media_type=CONTENT_TYPE_LATEST)
+
+    # live stream and glTF export (docs/avatars.md)
+    avatars.add_routes(
+        app, service_ref=_service, auth=_auth, limited=_limited, settings=settings, executor=executor
+    )
 
     # request models that only openapi_extra references must still be components
     base_openapi = app.openapi

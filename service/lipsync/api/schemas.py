@@ -90,8 +90,14 @@ class TrajectoryIn(UtteranceIn):
         ),
     )
 
+    target: Literal["parameters", "arkit", "oculus", "azure"] = Field(
+        "parameters",
+        description="parameters (the clone's own) | arkit (52 blendshape weights) | oculus (15 viseme "
+        "weights) | azure (viseme id events); docs/avatars.md",
+    )
+
     def to_domain(self) -> core.TrajectoryRequest:
-        return core.TrajectoryRequest(**self.utterance_fields())
+        return core.TrajectoryRequest(**self.utterance_fields(), target=self.target)
 
 
 class BoundaryIn(UtteranceIn):
@@ -118,6 +124,12 @@ class RenderIn(UtteranceIn):
         return core.RenderRequest(**self.utterance_fields(), size=self.size, fps=self.fps, audio=audio)
 
 
+class VisemeEventOut(BaseModel):
+    viseme_id: int = Field(description="Azure viseme id, 0-21")
+    offset: float = Field(description="audio offset (s)")
+    audio_offset_ticks: int = Field(description="audio offset in 100-ns ticks (Azure's unit)")
+
+
 class TrajectoryOut(BaseModel):
     model_config = ConfigDict(
         json_schema_extra=_examples(
@@ -139,6 +151,10 @@ class TrajectoryOut(BaseModel):
     parameters: list[str]
     start: float = Field(description="time (s) of the first frame; frame t is at start + t / frame_rate")
     frames: list[list[float]] = Field(description="one row per frame, one column per parameter")
+    target: str = Field("parameters", description="the request's target; `parameters` names the columns")
+    events: list[VisemeEventOut] = Field(
+        default_factory=list, description="Azure viseme events (target azure)"
+    )
 
 
 class PhoneBoundaryOut(BaseModel):

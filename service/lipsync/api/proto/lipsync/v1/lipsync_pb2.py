@@ -24,7 +24,7 @@ _sym_db = _symbol_database.Default()
 
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x18lipsync/v1/lipsync.proto\x12\nlipsync.v1\"V\n\x05Phone\x12\r\n\x05phone\x18\x01 \x01(\t\x12\r\n\x05start\x18\x02 \x01(\x01\x12\x0b\n\x03\x65nd\x18\x03 \x01(\x01\x12\x15\n\x08\x64uration\x18\x04 \x01(\x01H\x00\x88\x01\x01\x42\x0b\n\t_duration\"&\n\x06Labels\x12\x0e\n\x06\x66ormat\x18\x01 \x01(\t\x12\x0c\n\x04text\x18\x02 \x01(\t\".\n\tPhoneList\x12!\n\x06phones\x18\x01 \x03(\x0b\x32\x11.lipsync.v1.Phone\"\xab\x01\n\tUtterance\x12\x0f\n\x07speaker\x18\x01 \x01(\t\x12\x0e\n\x06system\x18\x02 \x01(\t\x12\x11\n\tphone_set\x18\x03 \x01(\t\x12\x12\n\nframe_rate\x18\x04 \x01(\x01\x12\'\n\x06phones\x18\x05 \x01(\x0b\x32\x15.lipsync.v1.PhoneListH\x00\x12$\n\x06labels\x18\x06 \x01(\x0b\x32\x12.lipsync.v1.LabelsH\x00\x42\x07\n\x05input\"S\n\x11TrajectoryRequest\x12(\n\tutterance\x18\x01 \x01(\x0b\x32\x15.lipsync.v1.Utterance\x12\x14\n\x0c\x63hunk_frames\x18\x02 \x01(\r\"\x88\x01\n\nTrajectory\x12\x0f\n\x07speaker\x18\x01 \x01(\t\x12\x0e\n\x06system\x18\x02 \x01(\t\x12\x12\n\nframe_rate\x18\x03 \x01(\x01\x12\x12\n\nparameters\x18\x04 \x03(\t\x12\r\n\x05start\x18\x05 \x01(\x01\x12\x12\n\nnum_frames\x18\x06 \x01(\r\x12\x0e\n\x06values\x18\x07 \x03(\x01\"\xb0\x01\n\x0fTrajectoryChunk\x12\x0f\n\x07speaker\x18\x01 \x01(\t\x12\x0e\n\x06system\x18\x02 \x01(\t\x12\x12\n\nframe_rate\x18\x03 \x01(\x01\x12\x12\n\nparameters\x18\x04 \x03(\t\x12\r\n\x05start\x18\x05 \x01(\x01\x12\x13\n\x0b\x66irst_frame\x18\x06 \x01(\r\x12\x12\n\nnum_frames\x18\x07 \x01(\r\x12\x0e\n\x06values\x18\x08 \x03(\x01\x12\x0c\n\x04last\x18\t \x01(\x08\";\n\x0f\x42oundaryRequest\x12(\n\tutterance\x18\x01 \x01(\x0b\x32\x15.lipsync.v1.Utterance\"s\n\rPhoneBoundary\x12\r\n\x05phone\x18\x01 \x01(\t\x12\r\n\x05start\x18\x02 \x01(\x01\x12\x0b\n\x03\x65nd\x18\x03 \x01(\x01\x12\x15\n\rgesture_start\x18\x04 \x01(\x01\x12\x13\n\x0bgesture_end\x18\x05 \x01(\x01\x12\x0b\n\x03lag\x18\x06 \x01(\x01\"^\n\x10\x42oundaryResponse\x12\x0f\n\x07speaker\x18\x01 \x01(\t\x12\x0e\n\x06system\x18\x02 \x01(\t\x12)\n\x06phones\x18\x03 \x03(\x0b\x32\x19.lipsync.v1.PhoneBoundary\"|\n\rRenderRequest\x12(\n\tutterance\x18\x01 \x01(\x0b\x32\x15.lipsync.v1.Utterance\x12\x0c\n\x04size\x18\x02 \x01(\r\x12\x0b\n\x03\x66ps\x18\x03 \x01(\x01\x12\x11\n\taudio_wav\x18\x04 \x01(\x0c\x12\x13\n\x0b\x63hunk_bytes\x18\x05 \x01(\r\"$\n\x05Video\x12\x0b\n\x03mp4\x18\x01 \x01(\x0c\x12\x0e\n\x06\x66rames\x18\x02 \x01(\r\"\x1a\n\nVideoChunk\x12\x0c\n\x04\x64\x61ta\x18\x01 \x01(\x0c\"\x15\n\x13ListSpeakersRequest\"V\n\x14ListSpeakersResponse\x12\x17\n\x0f\x64\x65\x66\x61ult_speaker\x18\x01 \x01(\t\x12%\n\x08speakers\x18\x02 \x03(\x0b\x32\x13.lipsync.v1.Speaker\"\x1f\n\x11GetSpeakerRequest\x12\n\n\x02id\x18\x01 \x01(\t\"\xa7\x01\n\x07Speaker\x12\n\n\x02id\x18\x01 \x01(\t\x12\x0c\n\x04name\x18\x02 \x01(\t\x12\x12\n\nframe_rate\x18\x03 \x01(\x01\x12\x12\n\nparameters\x18\x04 \x03(\t\x12\r\n\x05units\x18\x05 \x03(\t\x12\x11\n\tphone_set\x18\x06 \x01(\t\x12\x0f\n\x07systems\x18\x07 \x03(\t\x12\x12\n\ncan_render\x18\x08 \x01(\x08\x12\x13\n\x0breport_json\x18\t \x01(\t2\xff\x03\n\x07Lipsync\x12Q\n\x0cListSpeakers\x12\x1f.lipsync.v1.ListSpeakersRequest\x1a .lipsync.v1.ListSpeakersResponse\x12@\n\nGetSpeaker\x12\x1d.lipsync.v1.GetSpeakerRequest\x1a\x13.lipsync.v1.Speaker\x12\x45\n\x0cTrajectories\x12\x1d.lipsync.v1.TrajectoryRequest\x1a\x16.lipsync.v1.Trajectory\x12R\n\x12StreamTrajectories\x12\x1d.lipsync.v1.TrajectoryRequest\x1a\x1b.lipsync.v1.TrajectoryChunk0\x01\x12G\n\nBoundaries\x12\x1b.lipsync.v1.BoundaryRequest\x1a\x1c.lipsync.v1.BoundaryResponse\x12\x36\n\x06Render\x12\x19.lipsync.v1.RenderRequest\x1a\x11.lipsync.v1.Video\x12\x43\n\x0cStreamRender\x12\x19.lipsync.v1.RenderRequest\x1a\x16.lipsync.v1.VideoChunk0\x01\x62\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x18lipsync/v1/lipsync.proto\x12\nlipsync.v1\"V\n\x05Phone\x12\r\n\x05phone\x18\x01 \x01(\t\x12\r\n\x05start\x18\x02 \x01(\x01\x12\x0b\n\x03\x65nd\x18\x03 \x01(\x01\x12\x15\n\x08\x64uration\x18\x04 \x01(\x01H\x00\x88\x01\x01\x42\x0b\n\t_duration\"&\n\x06Labels\x12\x0e\n\x06\x66ormat\x18\x01 \x01(\t\x12\x0c\n\x04text\x18\x02 \x01(\t\".\n\tPhoneList\x12!\n\x06phones\x18\x01 \x03(\x0b\x32\x11.lipsync.v1.Phone\"\xab\x01\n\tUtterance\x12\x0f\n\x07speaker\x18\x01 \x01(\t\x12\x0e\n\x06system\x18\x02 \x01(\t\x12\x11\n\tphone_set\x18\x03 \x01(\t\x12\x12\n\nframe_rate\x18\x04 \x01(\x01\x12\'\n\x06phones\x18\x05 \x01(\x0b\x32\x15.lipsync.v1.PhoneListH\x00\x12$\n\x06labels\x18\x06 \x01(\x0b\x32\x12.lipsync.v1.LabelsH\x00\x42\x07\n\x05input\"c\n\x11TrajectoryRequest\x12(\n\tutterance\x18\x01 \x01(\x0b\x32\x15.lipsync.v1.Utterance\x12\x14\n\x0c\x63hunk_frames\x18\x02 \x01(\r\x12\x0e\n\x06target\x18\x10 \x01(\t\"\xc2\x01\n\nTrajectory\x12\x0f\n\x07speaker\x18\x01 \x01(\t\x12\x0e\n\x06system\x18\x02 \x01(\t\x12\x12\n\nframe_rate\x18\x03 \x01(\x01\x12\x12\n\nparameters\x18\x04 \x03(\t\x12\r\n\x05start\x18\x05 \x01(\x01\x12\x12\n\nnum_frames\x18\x06 \x01(\r\x12\x0e\n\x06values\x18\x07 \x03(\x01\x12\x0e\n\x06target\x18\x10 \x01(\t\x12(\n\x07visemes\x18\x11 \x03(\x0b\x32\x17.lipsync.v1.VisemeEvent\"\xf9\x01\n\x0fTrajectoryChunk\x12\x0f\n\x07speaker\x18\x01 \x01(\t\x12\x0e\n\x06system\x18\x02 \x01(\t\x12\x12\n\nframe_rate\x18\x03 \x01(\x01\x12\x12\n\nparameters\x18\x04 \x03(\t\x12\r\n\x05start\x18\x05 \x01(\x01\x12\x13\n\x0b\x66irst_frame\x18\x06 \x01(\r\x12\x12\n\nnum_frames\x18\x07 \x01(\r\x12\x0e\n\x06values\x18\x08 \x03(\x01\x12\x0c\n\x04last\x18\t \x01(\x08\x12\x0e\n\x06target\x18\x10 \x01(\t\x12(\n\x07visemes\x18\x11 \x03(\x0b\x32\x17.lipsync.v1.VisemeEvent\x12\r\n\x05times\x18\x12 \x03(\x01\"L\n\x0bVisemeEvent\x12\x11\n\tviseme_id\x18\x01 \x01(\r\x12\x0e\n\x06offset\x18\x02 \x01(\x01\x12\x1a\n\x12\x61udio_offset_ticks\x18\x03 \x01(\x03\"\x91\x01\n\rStreamOptions\x12\x0f\n\x07speaker\x18\x01 \x01(\t\x12\x0e\n\x06system\x18\x02 \x01(\t\x12\x11\n\tphone_set\x18\x03 \x01(\t\x12\x12\n\nframe_rate\x18\x04 \x01(\x01\x12\x0e\n\x06target\x18\x05 \x01(\t\x12\x18\n\x0blookahead_s\x18\x06 \x01(\x01H\x00\x88\x01\x01\x42\x0e\n\x0c_lookahead_s\"t\n\x16StreamUtteranceRequest\x12*\n\x07options\x18\x01 \x01(\x0b\x32\x19.lipsync.v1.StreamOptions\x12!\n\x06phones\x18\x02 \x03(\x0b\x32\x11.lipsync.v1.Phone\x12\x0b\n\x03\x65nd\x18\x03 \x01(\x08\";\n\x0f\x42oundaryRequest\x12(\n\tutterance\x18\x01 \x01(\x0b\x32\x15.lipsync.v1.Utterance\"s\n\rPhoneBoundary\x12\r\n\x05phone\x18\x01 \x01(\t\x12\r\n\x05start\x18\x02 \x01(\x01\x12\x0b\n\x03\x65nd\x18\x03 \x01(\x01\x12\x15\n\rgesture_start\x18\x04 \x01(\x01\x12\x13\n\x0bgesture_end\x18\x05 \x01(\x01\x12\x0b\n\x03lag\x18\x06 \x01(\x01\"^\n\x10\x42oundaryResponse\x12\x0f\n\x07speaker\x18\x01 \x01(\t\x12\x0e\n\x06system\x18\x02 \x01(\t\x12)\n\x06phones\x18\x03 \x03(\x0b\x32\x19.lipsync.v1.PhoneBoundary\"|\n\rRenderRequest\x12(\n\tutterance\x18\x01 \x01(\x0b\x32\x15.lipsync.v1.Utterance\x12\x0c\n\x04size\x18\x02 \x01(\r\x12\x0b\n\x03\x66ps\x18\x03 \x01(\x01\x12\x11\n\taudio_wav\x18\x04 \x01(\x0c\x12\x13\n\x0b\x63hunk_bytes\x18\x05 \x01(\r\"$\n\x05Video\x12\x0b\n\x03mp4\x18\x01 \x01(\x0c\x12\x0e\n\x06\x66rames\x18\x02 \x01(\r\"\x1a\n\nVideoChunk\x12\x0c\n\x04\x64\x61ta\x18\x01 \x01(\x0c\"\x15\n\x13ListSpeakersRequest\"V\n\x14ListSpeakersResponse\x12\x17\n\x0f\x64\x65\x66\x61ult_speaker\x18\x01 \x01(\t\x12%\n\x08speakers\x18\x02 \x03(\x0b\x32\x13.lipsync.v1.Speaker\"\x1f\n\x11GetSpeakerRequest\x12\n\n\x02id\x18\x01 \x01(\t\"\xa7\x01\n\x07Speaker\x12\n\n\x02id\x18\x01 \x01(\t\x12\x0c\n\x04name\x18\x02 \x01(\t\x12\x12\n\nframe_rate\x18\x03 \x01(\x01\x12\x12\n\nparameters\x18\x04 \x03(\t\x12\r\n\x05units\x18\x05 \x03(\t\x12\x11\n\tphone_set\x18\x06 \x01(\t\x12\x0f\n\x07systems\x18\x07 \x03(\t\x12\x12\n\ncan_render\x18\x08 \x01(\x08\x12\x13\n\x0breport_json\x18\t \x01(\t2\xd7\x04\n\x07Lipsync\x12Q\n\x0cListSpeakers\x12\x1f.lipsync.v1.ListSpeakersRequest\x1a .lipsync.v1.ListSpeakersResponse\x12@\n\nGetSpeaker\x12\x1d.lipsync.v1.GetSpeakerRequest\x1a\x13.lipsync.v1.Speaker\x12\x45\n\x0cTrajectories\x12\x1d.lipsync.v1.TrajectoryRequest\x1a\x16.lipsync.v1.Trajectory\x12R\n\x12StreamTrajectories\x12\x1d.lipsync.v1.TrajectoryRequest\x1a\x1b.lipsync.v1.TrajectoryChunk0\x01\x12G\n\nBoundaries\x12\x1b.lipsync.v1.BoundaryRequest\x1a\x1c.lipsync.v1.BoundaryResponse\x12\x36\n\x06Render\x12\x19.lipsync.v1.RenderRequest\x1a\x11.lipsync.v1.Video\x12\x43\n\x0cStreamRender\x12\x19.lipsync.v1.RenderRequest\x1a\x16.lipsync.v1.VideoChunk0\x01\x12V\n\x0fStreamUtterance\x12\".lipsync.v1.StreamUtteranceRequest\x1a\x1b.lipsync.v1.TrajectoryChunk(\x01\x30\x01\x62\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
@@ -40,31 +40,37 @@ if not _descriptor._USE_C_DESCRIPTORS:
   _globals['_UTTERANCE']._serialized_start=217
   _globals['_UTTERANCE']._serialized_end=388
   _globals['_TRAJECTORYREQUEST']._serialized_start=390
-  _globals['_TRAJECTORYREQUEST']._serialized_end=473
-  _globals['_TRAJECTORY']._serialized_start=476
-  _globals['_TRAJECTORY']._serialized_end=612
-  _globals['_TRAJECTORYCHUNK']._serialized_start=615
-  _globals['_TRAJECTORYCHUNK']._serialized_end=791
-  _globals['_BOUNDARYREQUEST']._serialized_start=793
-  _globals['_BOUNDARYREQUEST']._serialized_end=852
-  _globals['_PHONEBOUNDARY']._serialized_start=854
-  _globals['_PHONEBOUNDARY']._serialized_end=969
-  _globals['_BOUNDARYRESPONSE']._serialized_start=971
-  _globals['_BOUNDARYRESPONSE']._serialized_end=1065
-  _globals['_RENDERREQUEST']._serialized_start=1067
-  _globals['_RENDERREQUEST']._serialized_end=1191
-  _globals['_VIDEO']._serialized_start=1193
-  _globals['_VIDEO']._serialized_end=1229
-  _globals['_VIDEOCHUNK']._serialized_start=1231
-  _globals['_VIDEOCHUNK']._serialized_end=1257
-  _globals['_LISTSPEAKERSREQUEST']._serialized_start=1259
-  _globals['_LISTSPEAKERSREQUEST']._serialized_end=1280
-  _globals['_LISTSPEAKERSRESPONSE']._serialized_start=1282
-  _globals['_LISTSPEAKERSRESPONSE']._serialized_end=1368
-  _globals['_GETSPEAKERREQUEST']._serialized_start=1370
-  _globals['_GETSPEAKERREQUEST']._serialized_end=1401
-  _globals['_SPEAKER']._serialized_start=1404
-  _globals['_SPEAKER']._serialized_end=1571
-  _globals['_LIPSYNC']._serialized_start=1574
-  _globals['_LIPSYNC']._serialized_end=2085
+  _globals['_TRAJECTORYREQUEST']._serialized_end=489
+  _globals['_TRAJECTORY']._serialized_start=492
+  _globals['_TRAJECTORY']._serialized_end=686
+  _globals['_TRAJECTORYCHUNK']._serialized_start=689
+  _globals['_TRAJECTORYCHUNK']._serialized_end=938
+  _globals['_VISEMEEVENT']._serialized_start=940
+  _globals['_VISEMEEVENT']._serialized_end=1016
+  _globals['_STREAMOPTIONS']._serialized_start=1019
+  _globals['_STREAMOPTIONS']._serialized_end=1164
+  _globals['_STREAMUTTERANCEREQUEST']._serialized_start=1166
+  _globals['_STREAMUTTERANCEREQUEST']._serialized_end=1282
+  _globals['_BOUNDARYREQUEST']._serialized_start=1284
+  _globals['_BOUNDARYREQUEST']._serialized_end=1343
+  _globals['_PHONEBOUNDARY']._serialized_start=1345
+  _globals['_PHONEBOUNDARY']._serialized_end=1460
+  _globals['_BOUNDARYRESPONSE']._serialized_start=1462
+  _globals['_BOUNDARYRESPONSE']._serialized_end=1556
+  _globals['_RENDERREQUEST']._serialized_start=1558
+  _globals['_RENDERREQUEST']._serialized_end=1682
+  _globals['_VIDEO']._serialized_start=1684
+  _globals['_VIDEO']._serialized_end=1720
+  _globals['_VIDEOCHUNK']._serialized_start=1722
+  _globals['_VIDEOCHUNK']._serialized_end=1748
+  _globals['_LISTSPEAKERSREQUEST']._serialized_start=1750
+  _globals['_LISTSPEAKERSREQUEST']._serialized_end=1771
+  _globals['_LISTSPEAKERSRESPONSE']._serialized_start=1773
+  _globals['_LISTSPEAKERSRESPONSE']._serialized_end=1859
+  _globals['_GETSPEAKERREQUEST']._serialized_start=1861
+  _globals['_GETSPEAKERREQUEST']._serialized_end=1892
+  _globals['_SPEAKER']._serialized_start=1895
+  _globals['_SPEAKER']._serialized_end=2062
+  _globals['_LIPSYNC']._serialized_start=2065
+  _globals['_LIPSYNC']._serialized_end=2664
 # @@protoc_insertion_point(module_scope)

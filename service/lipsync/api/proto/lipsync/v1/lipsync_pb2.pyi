@@ -49,15 +49,17 @@ class Utterance(_message.Message):
     def __init__(self, speaker: _Optional[str] = ..., system: _Optional[str] = ..., phone_set: _Optional[str] = ..., frame_rate: _Optional[float] = ..., phones: _Optional[_Union[PhoneList, _Mapping]] = ..., labels: _Optional[_Union[Labels, _Mapping]] = ...) -> None: ...
 
 class TrajectoryRequest(_message.Message):
-    __slots__ = ("utterance", "chunk_frames")
+    __slots__ = ("utterance", "chunk_frames", "target")
     UTTERANCE_FIELD_NUMBER: _ClassVar[int]
     CHUNK_FRAMES_FIELD_NUMBER: _ClassVar[int]
+    TARGET_FIELD_NUMBER: _ClassVar[int]
     utterance: Utterance
     chunk_frames: int
-    def __init__(self, utterance: _Optional[_Union[Utterance, _Mapping]] = ..., chunk_frames: _Optional[int] = ...) -> None: ...
+    target: str
+    def __init__(self, utterance: _Optional[_Union[Utterance, _Mapping]] = ..., chunk_frames: _Optional[int] = ..., target: _Optional[str] = ...) -> None: ...
 
 class Trajectory(_message.Message):
-    __slots__ = ("speaker", "system", "frame_rate", "parameters", "start", "num_frames", "values")
+    __slots__ = ("speaker", "system", "frame_rate", "parameters", "start", "num_frames", "values", "target", "visemes")
     SPEAKER_FIELD_NUMBER: _ClassVar[int]
     SYSTEM_FIELD_NUMBER: _ClassVar[int]
     FRAME_RATE_FIELD_NUMBER: _ClassVar[int]
@@ -65,6 +67,8 @@ class Trajectory(_message.Message):
     START_FIELD_NUMBER: _ClassVar[int]
     NUM_FRAMES_FIELD_NUMBER: _ClassVar[int]
     VALUES_FIELD_NUMBER: _ClassVar[int]
+    TARGET_FIELD_NUMBER: _ClassVar[int]
+    VISEMES_FIELD_NUMBER: _ClassVar[int]
     speaker: str
     system: str
     frame_rate: float
@@ -72,10 +76,12 @@ class Trajectory(_message.Message):
     start: float
     num_frames: int
     values: _containers.RepeatedScalarFieldContainer[float]
-    def __init__(self, speaker: _Optional[str] = ..., system: _Optional[str] = ..., frame_rate: _Optional[float] = ..., parameters: _Optional[_Iterable[str]] = ..., start: _Optional[float] = ..., num_frames: _Optional[int] = ..., values: _Optional[_Iterable[float]] = ...) -> None: ...
+    target: str
+    visemes: _containers.RepeatedCompositeFieldContainer[VisemeEvent]
+    def __init__(self, speaker: _Optional[str] = ..., system: _Optional[str] = ..., frame_rate: _Optional[float] = ..., parameters: _Optional[_Iterable[str]] = ..., start: _Optional[float] = ..., num_frames: _Optional[int] = ..., values: _Optional[_Iterable[float]] = ..., target: _Optional[str] = ..., visemes: _Optional[_Iterable[_Union[VisemeEvent, _Mapping]]] = ...) -> None: ...
 
 class TrajectoryChunk(_message.Message):
-    __slots__ = ("speaker", "system", "frame_rate", "parameters", "start", "first_frame", "num_frames", "values", "last")
+    __slots__ = ("speaker", "system", "frame_rate", "parameters", "start", "first_frame", "num_frames", "values", "last", "target", "visemes", "times")
     SPEAKER_FIELD_NUMBER: _ClassVar[int]
     SYSTEM_FIELD_NUMBER: _ClassVar[int]
     FRAME_RATE_FIELD_NUMBER: _ClassVar[int]
@@ -85,6 +91,9 @@ class TrajectoryChunk(_message.Message):
     NUM_FRAMES_FIELD_NUMBER: _ClassVar[int]
     VALUES_FIELD_NUMBER: _ClassVar[int]
     LAST_FIELD_NUMBER: _ClassVar[int]
+    TARGET_FIELD_NUMBER: _ClassVar[int]
+    VISEMES_FIELD_NUMBER: _ClassVar[int]
+    TIMES_FIELD_NUMBER: _ClassVar[int]
     speaker: str
     system: str
     frame_rate: float
@@ -94,7 +103,46 @@ class TrajectoryChunk(_message.Message):
     num_frames: int
     values: _containers.RepeatedScalarFieldContainer[float]
     last: bool
-    def __init__(self, speaker: _Optional[str] = ..., system: _Optional[str] = ..., frame_rate: _Optional[float] = ..., parameters: _Optional[_Iterable[str]] = ..., start: _Optional[float] = ..., first_frame: _Optional[int] = ..., num_frames: _Optional[int] = ..., values: _Optional[_Iterable[float]] = ..., last: _Optional[bool] = ...) -> None: ...
+    target: str
+    visemes: _containers.RepeatedCompositeFieldContainer[VisemeEvent]
+    times: _containers.RepeatedScalarFieldContainer[float]
+    def __init__(self, speaker: _Optional[str] = ..., system: _Optional[str] = ..., frame_rate: _Optional[float] = ..., parameters: _Optional[_Iterable[str]] = ..., start: _Optional[float] = ..., first_frame: _Optional[int] = ..., num_frames: _Optional[int] = ..., values: _Optional[_Iterable[float]] = ..., last: _Optional[bool] = ..., target: _Optional[str] = ..., visemes: _Optional[_Iterable[_Union[VisemeEvent, _Mapping]]] = ..., times: _Optional[_Iterable[float]] = ...) -> None: ...
+
+class VisemeEvent(_message.Message):
+    __slots__ = ("viseme_id", "offset", "audio_offset_ticks")
+    VISEME_ID_FIELD_NUMBER: _ClassVar[int]
+    OFFSET_FIELD_NUMBER: _ClassVar[int]
+    AUDIO_OFFSET_TICKS_FIELD_NUMBER: _ClassVar[int]
+    viseme_id: int
+    offset: float
+    audio_offset_ticks: int
+    def __init__(self, viseme_id: _Optional[int] = ..., offset: _Optional[float] = ..., audio_offset_ticks: _Optional[int] = ...) -> None: ...
+
+class StreamOptions(_message.Message):
+    __slots__ = ("speaker", "system", "phone_set", "frame_rate", "target", "lookahead_s")
+    SPEAKER_FIELD_NUMBER: _ClassVar[int]
+    SYSTEM_FIELD_NUMBER: _ClassVar[int]
+    PHONE_SET_FIELD_NUMBER: _ClassVar[int]
+    FRAME_RATE_FIELD_NUMBER: _ClassVar[int]
+    TARGET_FIELD_NUMBER: _ClassVar[int]
+    LOOKAHEAD_S_FIELD_NUMBER: _ClassVar[int]
+    speaker: str
+    system: str
+    phone_set: str
+    frame_rate: float
+    target: str
+    lookahead_s: float
+    def __init__(self, speaker: _Optional[str] = ..., system: _Optional[str] = ..., phone_set: _Optional[str] = ..., frame_rate: _Optional[float] = ..., target: _Optional[str] = ..., lookahead_s: _Optional[float] = ...) -> None: ...
+
+class StreamUtteranceRequest(_message.Message):
+    __slots__ = ("options", "phones", "end")
+    OPTIONS_FIELD_NUMBER: _ClassVar[int]
+    PHONES_FIELD_NUMBER: _ClassVar[int]
+    END_FIELD_NUMBER: _ClassVar[int]
+    options: StreamOptions
+    phones: _containers.RepeatedCompositeFieldContainer[Phone]
+    end: bool
+    def __init__(self, options: _Optional[_Union[StreamOptions, _Mapping]] = ..., phones: _Optional[_Iterable[_Union[Phone, _Mapping]]] = ..., end: _Optional[bool] = ...) -> None: ...
 
 class BoundaryRequest(_message.Message):
     __slots__ = ("utterance",)

@@ -69,6 +69,11 @@ class LipsyncStub:
                 request_serializer=lipsync_dot_v1_dot_lipsync__pb2.RenderRequest.SerializeToString,
                 response_deserializer=lipsync_dot_v1_dot_lipsync__pb2.VideoChunk.FromString,
                 _registered_method=True)
+        self.StreamUtterance = channel.stream_stream(
+                '/lipsync.v1.Lipsync/StreamUtterance',
+                request_serializer=lipsync_dot_v1_dot_lipsync__pb2.StreamUtteranceRequest.SerializeToString,
+                response_deserializer=lipsync_dot_v1_dot_lipsync__pb2.TrajectoryChunk.FromString,
+                _registered_method=True)
 
 
 class LipsyncServicer:
@@ -118,6 +123,14 @@ class LipsyncServicer:
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def StreamUtterance(self, request_iterator, context):
+        """Live: the first message carries the options, then phones as the TTS produces them; frames come
+        back as soon as they are fixed (docs/avatars.md). The first chunk carries the header fields.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
 
 def add_LipsyncServicer_to_server(servicer, server):
     rpc_method_handlers = {
@@ -155,6 +168,11 @@ def add_LipsyncServicer_to_server(servicer, server):
                     servicer.StreamRender,
                     request_deserializer=lipsync_dot_v1_dot_lipsync__pb2.RenderRequest.FromString,
                     response_serializer=lipsync_dot_v1_dot_lipsync__pb2.VideoChunk.SerializeToString,
+            ),
+            'StreamUtterance': grpc.stream_stream_rpc_method_handler(
+                    servicer.StreamUtterance,
+                    request_deserializer=lipsync_dot_v1_dot_lipsync__pb2.StreamUtteranceRequest.FromString,
+                    response_serializer=lipsync_dot_v1_dot_lipsync__pb2.TrajectoryChunk.SerializeToString,
             ),
     }
     generic_handler = grpc.method_handlers_generic_handler(
@@ -346,6 +364,33 @@ class Lipsync:
             '/lipsync.v1.Lipsync/StreamRender',
             lipsync_dot_v1_dot_lipsync__pb2.RenderRequest.SerializeToString,
             lipsync_dot_v1_dot_lipsync__pb2.VideoChunk.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def StreamUtterance(request_iterator,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.stream_stream(
+            request_iterator,
+            target,
+            '/lipsync.v1.Lipsync/StreamUtterance',
+            lipsync_dot_v1_dot_lipsync__pb2.StreamUtteranceRequest.SerializeToString,
+            lipsync_dot_v1_dot_lipsync__pb2.TrajectoryChunk.FromString,
             options,
             channel_credentials,
             insecure,

@@ -1,0 +1,283 @@
+"""Avatar outputs through the service: the `target` field (REST and gRPC), the live trajectory
+stream (REST JSON lines / SSE, full duplex over a real uvicorn; gRPC bidirectional) and the glTF
+export, over a clone with control + shape + rigs."""
+
+from __future__ import annotations
+
+import io
+import json
+import socket
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from avatar_support import build_face_clone
+from lipsync.core import LipsyncService
+from lipsync.settings import Settings
+from service_support import PHONES, running_uvicorn
+
+PHONES2 = [
+    {"phone": "pau", "start": 0.0, "end": 0.25},
+    {"phone": "m", "start": 0.25, "end": 0.33},
+    {"phone": "aa", "start": 0.33, "end": 0.5},
+    {"phone": "p", "start": 0.5, "end": 0.58},
+    {"phone": "iy", "start": 0.58, "end": 0.72},
+    {"phone": "b", "start": 0.72, "end": 0.8},
+    {"phone": "uw", "start": 0.8, "end": 0.95},
+    {"phone": "pau", "start": 0.95, "end": 1.25},
+]
+
+
+@pytest.fixture(scope="module")
+def face_service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LipsyncService]:
+    root = tmp_path_factory.mktemp("face-models")
+    build_face_clone(root / "face")
+    svc = LipsyncService(Settings(models=root, workers=0), start_renderer=False)
+    yield svc
+    svc.close()
+
+
+@pytest.fixture(scope="module")
+def client(face_service: LipsyncService) -> Any:
+    from fastapi.testclient import TestClient
+    from lipsync.api.rest import create_app
+
+    with TestClient(create_app(face_service)) as c:
+        yield c
+
+
+def _lines(text: str) -> list[dict[str, Any]]:
+    return [json.loads(x) for x in text.splitlines() if x.strip()]
+
+
+def _offline(client: Any, **kw: Any) -> dict[str, Any]:
+    r = client.post("/v1/trajectories", json={"phones": PHONES2, **kw})
+    assert r.status_code == 200, r.text
+    return r.json()
+
+
+# --- target ---------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("fps", [None, 24.0, 60.0, 120.0])
+def test_targets_shapes_and_ranges(client: Any, fps: float | None) -> None:
+    kw = {} if fps is None else {"frame_rate": fps}
+    base = _offline(client, **kw)
+    T = len(base["frames"])
+    assert T == int(1.25 * (fps or 50.0) + 0.5) and base["parameters"][0] == "jaw1"
+    ark = _offline(client, target="arkit", **kw)
+    a = np.array(ark["frames"])
+    assert a.shape == (T, 52) and a.min() >= 0 and a.max() <= 1 and ark["parameters"][17] == "jawOpen"
+    assert ark["target"] == "arkit" and np.all(a[:, ark["parameters"].index("tongueOut")] == 0)
+    ocu = _offline(client, target="oculus", **kw)
+    o = np.array(ocu["frames"])
+    assert o.shape == (T, 15) and o.min() >= 0 and o.max() <= 1
+    np.testing.assert_allclose(o.sum(axis=1), 1.0, atol=1e-4)
+    az = _offline(client, target="azure", **kw)
+    assert az["frames"] == [] or np.array(az["frames"]).shape[1] == 0
+    ids = [e["viseme_id"] for e in az["events"]]
+    assert ids[0] == 0 and 21 in ids and all(0 <= i <= 21 for i in ids)
+    offs = [e["offset"] for e in az["events"]]
+    assert offs == sorted(offs)
+
+
+def test_unknown_target_is_422(client: Any) -> None:
+    r = client.post("/v1/trajectories", json={"phones": PHONES, "target": "fbx"})
+    assert r.status_code == 422
+    assert any("target" in e["field"] for e in r.json()["errors"])
+
+
+def test_target_over_grpc(face_service: LipsyncService) -> None:
+    import grpc
+    from lipsync.api.grpc_server import GrpcServer
+    from lipsync.api.proto.lipsync.v1 import lipsync_pb2 as pb
+    from lipsync.api.proto.lipsync.v1 import lipsync_pb2_grpc as pb_grpc
+
+    server = GrpcServer(face_service, "127.0.0.1", 0).start()
+    try:
+        with grpc.insecure_channel(f"127.0.0.1:{server.port}") as ch:
+            stub = pb_grpc.LipsyncStub(ch)
+            u = pb.Utterance(phones=pb.PhoneList(phones=[pb.Phone(**p) for p in PHONES2]), frame_rate=60.0)
+            t = stub.Trajectories(pb.TrajectoryRequest(utterance=u, target="arkit"))
+            assert len(t.parameters) == 52 and t.num_frames == 75 and t.target == "arkit"
+            v = np.array(t.values).reshape(t.num_frames, 52)
+            assert v.min() >= 0 and v.max() <= 1
+            az = stub.Trajectories(pb.TrajectoryRequest(utterance=u, target="azure"))
+            assert [e.viseme_id for e in az.visemes][:2] == [0, 21]
+            # the bidirectional stream: phones in, frames out, equal to the offline trajectories
+            off = stub.Trajectories(pb.TrajectoryRequest(utterance=u))
+
+            def requests() -> Iterator[Any]:
+                yield pb.StreamUtteranceRequest(options=pb.StreamOptions(frame_rate=60.0, lookahead_s=0.3))
+                for p in PHONES2:
+                    yield pb.StreamUtteranceRequest(phones=[pb.Phone(**p)])
+                yield pb.StreamUtteranceRequest(end=True)
+
+            chunks = list(stub.StreamUtterance(requests()))
+            assert chunks[0].parameters[0] == "jaw1" and chunks[0].frame_rate == 60.0 and chunks[-1].last
+            vals = np.concatenate(
+                [np.array(c.values).reshape(c.num_frames, 6) for c in chunks if c.num_frames]
+            )
+            times = np.concatenate([np.array(c.times) for c in chunks])
+            np.testing.assert_allclose(times, np.arange(off.num_frames) / 60.0, atol=1e-9)
+            assert np.abs(vals - np.array(off.values).reshape(off.num_frames, 6)).max() < 5e-3
+            assert sum(c.num_frames for c in chunks[:-1]) > 0
+
+            # a fault in the stream is the usual status + problem
+            def bad() -> Iterator[Any]:
+                yield pb.StreamUtteranceRequest(options=pb.StreamOptions(target="nope"))
+
+            with pytest.raises(grpc.RpcError) as info:
+                list(stub.StreamUtterance(bad()))
+            assert info.value.code() == grpc.StatusCode.INVALID_ARGUMENT
+    finally:
+        server.stop(1)
+
+
+# --- REST stream ----------------------------------------------------------------------------------
+
+
+def test_stream_ndjson_equals_offline(client: Any) -> None:
+    off = np.array(_offline(client, frame_rate=60.0)["frames"])
+    body = json.dumps({"frame_rate": 60.0, "lookahead_s": 0.3}) + "\n"
+    body += "".join(json.dumps(p) + "\n" for p in PHONES2) + '{"end": true}\n'
+    r = client.post("/v1/trajectories/stream", content=body, headers={"content-type": "application/x-ndjson"})
+    assert r.status_code == 200 and r.headers["content-type"].startswith("application/x-ndjson")
+    msgs = _lines(r.text)
+    assert msgs[0]["type"] == "header" and msgs[0]["names"][0] == "jaw1" and msgs[0]["frame_rate"] == 60.0
+    frames = [m for m in msgs if m["type"] == "frames"]
+    assert frames[-1]["final"] and len(frames) > 2
+    got = np.concatenate([np.array(m["frames"]).reshape(-1, 6) for m in frames])
+    times = np.concatenate([m["times"] for m in frames])
+    np.testing.assert_allclose(times, np.arange(len(off)) / 60.0, atol=1e-6)
+    assert np.abs(got - off).max() < 5e-3
+
+
+def test_stream_sse_with_target_and_errors(client: Any) -> None:
+    body = (
+        json.dumps({"target": "oculus", "phones": PHONES2[:3]})
+        + "\n"
+        + json.dumps({"phones": [{"phone": "qq", "start": 0.5, "end": 0.6}]})
+        + "\n"
+    )
+    r = client.post(
+        "/v1/trajectories/stream",
+        content=body,
+        headers={"content-type": "application/x-ndjson", "accept": "text/event-stream"},
+    )
+    assert r.status_code == 200 and r.headers["content-type"].startswith("text/event-stream")
+    events = [blk for blk in r.text.split("\n\n") if blk.strip()]
+    kinds = [blk.split("\n")[0] for blk in events]
+    assert kinds[0] == "event: header" and kinds[-1] == "event: error"
+    err = json.loads(events[-1].split("data: ", 1)[1])["problem"]
+    assert err["status"] == 422 and err["errors"][0]["field"] == "phones/3"
+    # options faults are plain problem responses before the stream starts
+    r = client.post(
+        "/v1/trajectories/stream",
+        content='{"speaker": "nobody"}\n',
+        headers={"content-type": "application/x-ndjson"},
+    )
+    assert r.status_code == 404
+    r = client.post(
+        "/v1/trajectories/stream",
+        content='{"target": "x"}\n',
+        headers={"content-type": "application/x-ndjson"},
+    )
+    assert r.status_code == 422
+
+
+def test_stream_is_full_duplex_over_uvicorn(face_service: LipsyncService) -> None:
+    """Frames come back while the request body is still open (chunked upload on a raw socket)."""
+    with running_uvicorn(face_service) as url:
+        host, port = url.split("//")[1].split(":")
+        s = socket.create_connection((host, int(port)), timeout=10)
+        f = s.makefile("rb")
+        s.sendall(
+            b"POST /v1/trajectories/stream HTTP/1.1\r\nHost: x\r\nContent-Type: application/x-ndjson\r\n"
+            b"Transfer-Encoding: chunked\r\n\r\n"
+        )
+
+        def send_line(obj: dict[str, Any]) -> None:
+            data = json.dumps(obj).encode() + b"\n"
+            s.sendall(b"%x\r\n%s\r\n" % (len(data), data))
+
+        send_line({"lookahead_s": 0.1})
+        for p in PHONES2[:5]:
+            send_line(p)
+        status = f.readline()
+        assert b"200" in status
+        while f.readline() not in (b"\r\n", b""):
+            pass
+        got: list[dict[str, Any]] = []
+        while not any(m.get("type") == "frames" for m in got):
+            size = int(f.readline().strip(), 16)
+            got += _lines(f.read(size).decode())
+            f.readline()
+        assert got[0]["type"] == "header"
+        first = next(m for m in got if m["type"] == "frames")
+        assert not first["final"] and first["times"][0] == 0.0  # before the body ended
+        for p in PHONES2[5:]:
+            send_line(p)
+        s.sendall(b"0\r\n\r\n")
+        rest = b""
+        while True:
+            line = f.readline()
+            size = int(line.strip() or b"0", 16)
+            if size == 0:
+                break
+            rest += f.read(size)
+            f.readline()
+        msgs = got + _lines(rest.decode())
+        assert msgs[-1]["type"] == "frames" and msgs[-1]["final"]
+        s.close()
+
+
+# --- glTF export ----------------------------------------------------------------------------------
+
+
+def test_export_gltf_round_trip(client: Any) -> None:
+    import pygltflib
+
+    r = client.post("/v1/export?format=gltf", json={"phones": PHONES2, "frame_rate": 30.0})
+    assert r.status_code == 200 and r.headers["content-type"] == "model/gltf-binary"
+    gltf = pygltflib.GLTF2.load_from_bytes(r.content)
+    anim = gltf.animations[0]
+    assert len(anim.channels) == 1 and anim.channels[0].target.path == "weights"
+    acc = gltf.accessors[anim.samplers[0].input]
+    assert acc.count == int(1.25 * 30 + 0.5) and acc.max[0] == pytest.approx((acc.count - 1) / 30.0, rel=1e-6)
+    assert len(gltf.meshes[0].primitives[0].targets) == 12
+    import trimesh
+
+    scene = trimesh.load(io.BytesIO(r.content), file_type="glb")
+    assert sum(len(g.vertices) for g in scene.geometry.values()) == 840
+    assert client.post("/v1/export?format=obj", json={"phones": PHONES2}).status_code == 422
+
+
+def test_export_needs_a_shape_model_and_embeds_the_texture(tmp_path: Path) -> None:
+    import pygltflib
+    from fastapi.testclient import TestClient
+    from lipsync.api.rest import create_app
+    from service_support import build_tiny_clone
+
+    build_tiny_clone(tmp_path / "bare", face=False)
+    build_tiny_clone(tmp_path / "tiny")
+    svc = LipsyncService(Settings(models=tmp_path, workers=0), start_renderer=False)
+    try:
+        with TestClient(create_app(svc)) as c:
+            r = c.post("/v1/export", json={"phones": PHONES, "speaker": "bare"})
+            assert r.status_code == 422 and r.json()["errors"][0]["field"] == "speaker"
+            # ARKit needs a shape model (or stored rigs); Oculus and Azure work from the phones alone
+            r = c.post("/v1/trajectories", json={"phones": PHONES, "speaker": "bare", "target": "arkit"})
+            assert r.status_code == 422
+            r = c.post("/v1/trajectories", json={"phones": PHONES, "speaker": "bare", "target": "oculus"})
+            assert r.status_code == 200
+            # a clone with an appearance model: its texture is in the file
+            r = c.post("/v1/export?format=gltf", json={"phones": PHONES, "speaker": "tiny"})
+            assert r.status_code == 200
+            gltf = pygltflib.GLTF2.load_from_bytes(r.content)
+            assert len(gltf.images) == 1 and gltf.images[0].mimeType == "image/png"
+            assert gltf.materials[0].pbrMetallicRoughness.baseColorTexture.index == 0
+    finally:
+        svc.close()
