@@ -18,7 +18,7 @@ def test_resample_follows_the_audio_clock(fps: float) -> None:
     n = int(round(duration * rate))
     x = _signal(np.arange(n) / rate)
     times, y = resample(x, rate, fps, duration)
-    assert len(times) == int(round(duration * fps)) and y.shape == (len(times), 2)
+    assert len(times) == int(duration * fps + 0.5) and y.shape == (len(times), 2)  # halves round up
     np.testing.assert_allclose(times, np.arange(len(times)) / fps)
     inner = (times > 0.1) & (times < duration - 0.1)
     # slow articulatory movements (<= 3 Hz) survive the anti-aliasing filter and the cubic

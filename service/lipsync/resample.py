@@ -81,8 +81,9 @@ def catmull_rom(p0: np.ndarray, p1: np.ndarray, p2: np.ndarray, p3: np.ndarray, 
 
 class Resampler:
     """Incremental resampler from ``rate`` to ``fps`` (checked by :func:`check_fps` unless
-    ``check=False``: the caller enforces its own range) on the audio clock. :meth:`push` source frames (n, D) in order, get every output frame that they determine;
-    :meth:`finish` gives the rest. Output frame ``j`` has timestamp ``j / fps``."""
+    ``check=False``: the caller enforces its own range) on the audio clock. :meth:`push` source
+    frames (n, D) in order, get every output frame that they determine; :meth:`finish` gives the
+    rest. Output frame ``j`` has timestamp ``j / fps``."""
 
     def __init__(self, rate: float, fps: float, check: bool = True) -> None:
         self.rate = float(rate)
