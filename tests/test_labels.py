@@ -278,3 +278,12 @@ def test_read_htk_file_errors_name_the_file(tmp_path: Path) -> None:
     with pytest.raises(LabelParseError) as e:
         read_htk_file(path)
     assert e.value.errors[0].field == "bad.lab" and e.value.errors[0].line == 2
+
+
+def test_festival_zero_length_segments_are_dropped_but_backward_times_rejected() -> None:
+    segs = parse_labels("#\n0.2200 100 pau\n0.2871 100 hh\n0.2871 100 ax\n0.4111 100 l\n", "festival")
+    assert [s.phone for s in segs] == ["pau", "hh", "l"]
+    assert segs[2].start == pytest.approx(0.2871)
+    with pytest.raises(LabelParseError) as exc:
+        parse_labels("#\n0.2200 100 pau\n0.1000 100 hh\n", "festival")
+    assert exc.value.errors[0].line == 3

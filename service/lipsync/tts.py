@@ -77,36 +77,17 @@ def _scheme_string(text: str) -> str:
 
 
 def parse_festival_segs(text: str, source: str = "segs") -> list[Segment]:
-    """Segments from Festival's ``utt.save.segs`` output: a ``#`` header line, then one
-    ``end_time 100 phone`` line per phone (times in seconds, each phone starting where the previous
-    one ends, the first at 0)."""
+    """Segments from Festival's ``utt.save.segs`` output (:func:`lipsync.labels.parse_labels` with
+    format ``festival``: zero-length segments dropped, times in seconds from 0). ``source`` names the
+    file in the error."""
     from .errors import LabelParseError
+    from .labels import parse_labels
 
-    out: list[Segment] = []
-    t0 = 0.0
-    body = False
-    for lineno, line in enumerate(text.splitlines(), 1):
-        s = line.strip()
-        if not s:
-            continue
-        if s == "#":
-            body = True
-            continue
-        if not body:
-            continue
-        parts = s.split()
-        try:
-            end = float(parts[0])
-            phone = parts[2]
-        except (IndexError, ValueError) as exc:
-            raise LabelParseError(f"{source}: bad Festival segment line",
-                                  [FieldError(source, f"cannot parse {s!r}", lineno)]) from exc
-        if end <= t0:
-            # Festival can emit zero-length segments; they carry no time, drop them.
-            continue
-        out.append(Segment(phone, t0, end))
-        t0 = end
-    return out
+    try:
+        return parse_labels(text, "festival")
+    except LabelParseError as exc:
+        raise LabelParseError(f"{source}: {exc.detail}",
+                              [FieldError(source, e.reason, e.line) for e in exc.errors]) from exc
 
 
 def festival_batch(texts: Sequence[str], out_dir: str | os.PathLike[str], names: Sequence[str] | None = None,
