@@ -17,7 +17,8 @@ from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.linalg import solveh_banded
+from scipy.linalg import LinAlgError, solveh_banded
+from scipy.linalg.lapack import dpbsv
 
 from .features import WINDOWS, half_width
 
@@ -70,7 +71,16 @@ def mlpg(mean: FloatArray, precision: FloatArray, windows: Sequence[FloatArray] 
     u1, T, D = band.shape
     flat_band = band.transpose(0, 2, 1).reshape(u1, D * T)  # dimension-major: block d = columns dT..dT+T
     flat_rhs = rhs.T.reshape(D * T)
-    c = solveh_banded(flat_band, flat_rhs, lower=False, check_finite=False)
+    if flat_rhs.size == 0 or u1 == 2:  # solveh_banded: the tridiagonal case goes to ptsv instead
+        c = solveh_banded(flat_band, flat_rhs, lower=False, check_finite=False)
+        return np.asarray(c.reshape(D, T).T)
+    # LAPACK's banded Cholesky directly: the routine solveh_banded calls (u > 1 here), without its
+    # validation and batching wrappers, which cost more than the solve on a sentence (docs/service.md).
+    _, c, info = dpbsv(flat_band, flat_rhs, lower=0, overwrite_ab=1, overwrite_b=1)
+    if info > 0:
+        raise LinAlgError(f"{info}th leading minor not positive definite")
+    if info < 0:
+        raise ValueError(f"illegal value in {-info}th argument of internal pbsv")
     return np.asarray(c.reshape(D, T).T)
 
 
