@@ -89,6 +89,20 @@ def test_render_mp4(url: str) -> None:
     assert frames and float(frames[0].split()[-1]) >= 2 * round(0.5 * 25)
 
 
+def test_render_frame_count_follows_the_labels_at_60_fps(url: str, tmp_path: Path) -> None:
+    """The labels end at 0.55 s: round(0.55 * 60) = 33 video frames, whatever the 50 Hz trajectory's
+    length (28 frames = 0.56 s would give 34)."""
+    import imageio_ffmpeg
+
+    phones = [*PHONES[:-1], {"phone": "pau", "start": 0.33, "end": 0.55}]
+    r = httpx.post(url + "/v1/render", json={"phones": phones, "size": 256, "fps": 60}, timeout=120)
+    assert r.status_code == 200, r.text
+    path = tmp_path / "v.mp4"
+    path.write_bytes(r.content)
+    frames, _secs = imageio_ffmpeg.count_frames_and_secs(str(path))
+    assert frames == 33
+
+
 def test_audio_of_the_wrong_length_is_a_4xx(url: str) -> None:
     audio = base64.b64encode(write_wav(3.0)).decode()
     r = httpx.post(url + "/v1/render", json={"phones": PHONES, "size": 256, "audio": audio}, timeout=120)

@@ -370,10 +370,12 @@ _WORKER: dict[str, Any] = {}
 
 @dataclass(frozen=True)
 class _Frames:
-    """The part of a synthesis the renderer reads: ``frames`` (T, K) at ``frame_rate`` Hz."""
+    """The part of a synthesis the renderer reads: ``frames`` (T, K) at ``frame_rate`` Hz, and the
+    labels' end ``duration`` (s), which fixes the video's frame count at any fps."""
 
     frames: np.ndarray
     frame_rate: float
+    duration: float | None = None
 
 
 @dataclass(frozen=True)
@@ -435,6 +437,7 @@ def _worker_render(
                 size=size,
                 fps=fps,
                 audio_wav=audio,
+                duration=synthesis.duration,
                 **_render_options(_WORKER["options"]),
             )
             data = out.read_bytes()
@@ -917,7 +920,7 @@ class LipsyncService:
             raise Unavailable("the server is shutting down")
         p, size, fps = self._render_args(req)
         syn = self._synthesize(p)
-        frames = _Frames(np.asarray(syn.frames, dtype=np.float64), float(syn.frame_rate))
+        frames = _Frames(np.asarray(syn.frames, dtype=np.float64), float(syn.frame_rate), p.duration)
         if req.audio is not None:
             check_wav(req.audio, frames.frames.shape[0] / frames.frame_rate)
         return self.pool.submit(p.speaker, frames, size, fps, req.audio)
