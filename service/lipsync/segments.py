@@ -10,6 +10,8 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numpy as np
+
 from .errors import FieldError, InvalidInput
 
 
@@ -35,9 +37,11 @@ def validate_segments(
 ) -> None:
     """Raise :class:`InvalidInput` listing every fault: non-finite, negative or zero-length
     segments, unordered or overlapping ones, gaps (when ``contiguous``), and the overall limits."""
-    errors: list[FieldError] = []
     if not segments:
         raise InvalidInput("no phones were given", [FieldError(field, "at least one phone is required")])
+    if _all_valid(segments, max_duration, max_phones, contiguous, tolerance):
+        return
+    errors: list[FieldError] = []
     if max_phones is not None and len(segments) > max_phones:
         errors.append(FieldError(field, f"{len(segments)} phones exceed the limit of {max_phones}"))
     prev_end: float | None = None
@@ -66,6 +70,36 @@ def validate_segments(
         )
     if errors:
         raise InvalidInput(f"{len(errors)} fault(s) in the phone segments", errors)
+
+
+def _all_valid(
+    segments: Sequence[Segment],
+    max_duration: float | None,
+    max_phones: int | None,
+    contiguous: bool,
+    tolerance: float,
+) -> bool:
+    """Whether :func:`validate_segments` would find no fault, by whole-array comparisons (the usual
+    case, on every request: several times cheaper than the per-segment loop, which then only runs to
+    list the faults). Starts and ends are (N,) arrays."""
+    n = len(segments)
+    if max_phones is not None and n > max_phones:
+        return False
+    try:
+        start = np.fromiter([s.start for s in segments], np.float64, n)
+        end = np.fromiter([s.end for s in segments], np.float64, n)
+    except (TypeError, ValueError):
+        return False
+    with np.errstate(invalid="ignore"):
+        ok = bool(
+            np.isfinite(start).all()
+            and np.isfinite(end).all()
+            and (start >= 0).all()
+            and (end > start).all()
+            and (start[1:] >= end[:-1] - tolerance).all()
+            and (not contiguous or (start[1:] <= end[:-1] + tolerance).all())
+        )
+    return ok and (max_duration is None or float(end[-1]) <= max_duration)
 
 
 def from_durations(phones: Sequence[tuple[str, float]], start: float = 0.0) -> list[Segment]:
