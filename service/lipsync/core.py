@@ -691,6 +691,13 @@ class LipsyncService:
                 f"{len(phones)} phones exceed the limit of {s.max_phones}",
                 [FieldError("phones", f"at most {s.max_phones} phones")],
             )
+        if all(p.duration is None for p in phones):
+            # the usual request (every phone timed) in one pass; a missing start or end (float(None))
+            # falls through to the checks below, which name every fault
+            try:
+                return [Segment(p.phone, float(p.start), float(p.end)) for p in phones]  # type: ignore[arg-type]
+            except TypeError:
+                pass
         timed = [p.start is not None or p.end is not None for p in phones]
         if all(timed):
             errors = [
