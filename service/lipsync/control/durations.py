@@ -36,8 +36,7 @@ def fit_real(mean: FloatArray, var: FloatArray, n_frames: NDArray[np.integer] | 
     f = np.maximum(mu[:, None, :] + bp[:, :, None] * var[:, None, :], 0.0).sum(axis=2)
     k = (f <= budget[:, None] + 1e-12).sum(axis=1)  # active states: the k smallest breakpoints (k ≥ 1)
     order = np.argsort(-mu / var, axis=1, kind="stable")
-    rank = np.empty_like(order)
-    np.put_along_axis(rank, order, np.arange(S)[None, :].repeat(P, 0), axis=1)
+    rank = order.argsort(axis=1)  # the inverse permutation (unique); cheaper than put_along_axis
     active = rank < k[:, None]
     rho = (budget - np.where(active, mu, 0.0).sum(1)) / np.where(active, var, 0.0).sum(1)
     e = np.maximum(mu + rho[:, None] * var, 0.0)

@@ -277,7 +277,8 @@ class ControlModel:
         dur = fit_state_durations(ms.dur_mean[ids], ms.dur_var[ids], np.diff(f))
         keys = (ids[:, None] * self._S + np.arange(self._S)[None, :]).ravel()
         idx = np.repeat(keys, dur.ravel())
-        gestures = [Segment(p, float(a), float(b)) for p, a, b in zip(phones, g[:-1], g[1:], strict=True)]
+        gl = g.tolist()  # Python floats at once: the same values as float() of each element, cheaper
+        gestures = [Segment(p, a, b) for p, a, b in zip(phones, gl[:-1], gl[1:], strict=True)]
         return self._flat_mean[k][idx], self._flat_prec[k][idx], gestures
 
     def synthesize(self, segments: Sequence[Segment], system: str = "phmm") -> Synthesis:

@@ -34,7 +34,7 @@ def shift_boundaries(acoustic: FloatArray, lags: FloatArray, min_dur: float) -> 
     m = min(min_dur, (b[-1] - b[0]) / N)
     i = np.arange(N + 1) * m
     c = np.maximum.accumulate(b - i)
-    c = np.clip(c, b[0], b[-1] - N * m)
+    c = np.minimum(np.maximum(c, b[0]), b[-1] - N * m)  # np.clip, without its wrapper's cost
     return np.asarray(c + i)
 
 

@@ -56,7 +56,7 @@ def segment_frames(boundaries: FloatArray, frame_rate: float, n_frames: int) -> 
     ``[0, n_frames]`` with the last one at ``n_frames``. Inversely, a boundary found before frame ``k`` is
     best estimated at ``(k - 1/2) / fr`` (:func:`frame_to_time`)."""
     f = np.ceil(np.asarray(boundaries, dtype=np.float64) * frame_rate - 1e-6).astype(np.int64)
-    f = np.clip(f, 0, n_frames)
+    f = np.minimum(np.maximum(f, 0), n_frames)  # np.clip, without its wrapper's cost
     f[0] = 0
     f[-1] = n_frames
     return np.maximum.accumulate(f)
