@@ -67,11 +67,16 @@ def run(settings: Any, log_level: str = "info") -> None:
     """Build the service (refusing clones that fail their check), start gRPC, run uvicorn until a
     signal, then drain both and stop the render pool."""
     import uvicorn
+    from threadpoolctl import threadpool_limits
 
     from ..api.grpc_server import GrpcServer
     from ..api.rest import create_app
     from ..core import LipsyncService
 
+    # The server's linear algebra is per request and small (a sentence's MLPG); OpenBLAS threads only
+    # spin against the event loop and the load on the other core (docs/service.md, "Benchmarks").
+    # Render workers are spawned processes and keep their own setting.
+    threadpool_limits(limits=1, user_api="blas")
     service = LipsyncService(settings)
     grpc_server = None
     if settings.grpc_port >= 0:
