@@ -18,6 +18,7 @@ __version__ = "0.1.0"
 from .models import (  # noqa: E402
     LABEL_FORMATS,
     SYSTEMS,
+    TARGETS,
     Boundaries,
     FieldProblem,
     Labels,
@@ -32,6 +33,7 @@ from .models import (  # noqa: E402
     TrajectoryChunk,
     TransportError,
     Video,
+    VisemeEvent,
     guess_format,
     read_labels,
 )
@@ -50,10 +52,10 @@ def __getattr__(name: str) -> Any:
 
 
 __all__ = [
-    "LABEL_FORMATS", "NO_RETRY", "SYSTEMS", "AsyncGrpcClient", "AsyncLipsyncClient", "Boundaries",
+    "LABEL_FORMATS", "NO_RETRY", "SYSTEMS", "TARGETS", "AsyncGrpcClient", "AsyncLipsyncClient", "Boundaries",
     "FieldProblem", "GrpcClient", "Labels", "LipsyncClient", "LipsyncClientError", "Phone", "PhoneBoundary",
     "PhoneDuration",
     "ProblemError", "RetryPolicy", "Speaker", "Speakers", "Trajectories", "TrajectoryChunk", "TransportError",
-    "Video",
+    "Video", "VisemeEvent",
     "guess_format", "parse_retry_after", "read_labels",
 ]

@@ -5,6 +5,7 @@
     lipsync-client --grpc localhost:50051 say "Hello." -o hello.csv        # trajectories as CSV
     lipsync-client render labels.lab --audio speech.wav -o out.mp4
     lipsync-client trajectories labels.TextGrid -o traj.json
+    lipsync-client trajectories labels.lab --target arkit --frame-rate 60 -o arkit.csv
     lipsync-client boundaries labels.pho
     lipsync-client speakers [ID]
 
@@ -30,6 +31,7 @@ from . import __version__
 from .models import (
     LABEL_FORMATS,
     SYSTEMS,
+    TARGETS,
     Labels,
     LipsyncClientError,
     PhoneDuration,
@@ -39,6 +41,11 @@ from .models import (
 from .retry import RetryPolicy
 
 OUTPUT_KINDS = {".mp4": "video", ".csv": "trajectories", ".json": "trajectories"}
+
+TARGET_HELP = (
+    "columns: parameters (the clone's), arkit (52 blendshapes), oculus (15 visemes), "
+    "azure (viseme events; CSV: one row per event)"
+)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -91,6 +98,7 @@ def build_parser() -> argparse.ArgumentParser:
     t = sub.add_parser("trajectories", help="articulatory trajectories of timed phones (JSON or CSV)")
     utterance_options(t)
     t.add_argument("--frame-rate", type=float, help="output frame rate (Hz; default: the clone's)")
+    t.add_argument("--target", choices=TARGETS, default="parameters", help=TARGET_HELP)
     t.add_argument("-o", "--output", help="file (.csv or .json); default: JSON on stdout")
 
     b = sub.add_parser("boundaries", help="acoustic and gestural boundaries of timed phones (JSON)")
@@ -117,6 +125,9 @@ def build_parser() -> argparse.ArgumentParser:
     y.add_argument("--size", type=int, help="pixels, 256-1080 (default 512)")
     y.add_argument("--fps", type=float, help="video frame rate (default 25)")
     y.add_argument("--frame-rate", type=float, help="trajectory frame rate (Hz; .csv / .json only)")
+    y.add_argument(
+        "--target", choices=TARGETS, default="parameters", help=TARGET_HELP + " (.csv / .json only)"
+    )
     y.add_argument("--boundaries", action="store_true", help="write the gestural boundaries (JSON) instead")
     y.add_argument("--wav", help="also keep the TTS audio in this WAV file")
     y.add_argument("-o", "--output", required=True, help="out.mp4 (video with the audio), .csv or .json")
@@ -203,6 +214,8 @@ def cmd_say(client: Any, args: argparse.Namespace) -> None:
     kind = "boundaries" if args.boundaries else OUTPUT_KINDS.get(Path(args.output).suffix.lower())
     if kind is None:
         raise UsageError(f"-o {args.output}: the output is .mp4, .csv or .json")
+    if args.target != "parameters" and kind != "trajectories":
+        raise UsageError("--target applies to trajectories (-o .csv or .json), not to videos or boundaries")
     with tempfile.TemporaryDirectory(prefix="lipsync-say-") as tmp:
         wav = Path(args.wav) if args.wav else Path(tmp) / "say.wav"
         speech = speak(args.text, args.tts, args.voice, wav)
@@ -221,11 +234,14 @@ def cmd_say(client: Any, args: argparse.Namespace) -> None:
         elif kind == "boundaries":
             _emit(client.boundaries(**common).to_json(), args.output)
         else:
-            traj = client.trajectories(frame_rate=args.frame_rate, **common)
+            traj = client.trajectories(frame_rate=args.frame_rate, target=args.target, **common)
             traj.save(args.output)
-            print(
-                f"wrote {args.output} ({len(traj.frames)} frames x {len(traj.parameters)})", file=sys.stderr
+            what = (
+                f"{len(traj.events)} viseme events"
+                if traj.target == "azure"
+                else f"{len(traj.frames)} frames x {len(traj.parameters)}"
             )
+            print(f"wrote {args.output} ({what})", file=sys.stderr)
 
 
 def run(args: argparse.Namespace) -> None:
@@ -247,6 +263,7 @@ def run(args: argparse.Namespace) -> None:
                 system=args.system,
                 phone_set=args.phone_set,
                 frame_rate=args.frame_rate,
+                target=args.target,
                 **_input(args),
             )
             if args.output:

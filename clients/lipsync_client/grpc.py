@@ -15,7 +15,16 @@ import asyncio
 import json
 import os
 import time
-from collections.abc import AsyncIterator, Awaitable, Callable, Iterator, Mapping, Sequence
+from collections.abc import (
+    AsyncIterable,
+    AsyncIterator,
+    Awaitable,
+    Callable,
+    Iterable,
+    Iterator,
+    Mapping,
+    Sequence,
+)
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -37,6 +46,7 @@ from .models import (
     TrajectoryChunk,
     TransportError,
     Video,
+    VisemeEvent,
     to_phone,
 )
 from .retry import RetryPolicy, parse_retry_after
@@ -93,24 +103,112 @@ def _utterance(
         speaker=speaker or "", system=system, phone_set=phone_set or "", frame_rate=float(frame_rate or 0.0)
     )
     if phones is not None:
-        items = []
-        for p in map(to_phone, phones):
-            if isinstance(p, PhoneDuration):
-                items.append(pb.Phone(phone=p.phone, duration=p.duration))
-            else:
-                items.append(pb.Phone(phone=p.phone, start=p.start, end=p.end))
-        u.phones.CopyFrom(pb.PhoneList(phones=items))
+        u.phones.CopyFrom(pb.PhoneList(phones=[_pb_phone(p) for p in phones]))
     else:
         assert labels is not None
         u.labels.CopyFrom(pb.Labels(format=labels.format, text=labels.text))
     return u
 
 
-def _trajectories(t: pb.Trajectory) -> Trajectories:
+def _pb_phone(phone: PhoneLike) -> pb.Phone:
+    p = to_phone(phone)
+    if isinstance(p, PhoneDuration):
+        return pb.Phone(phone=p.phone, duration=p.duration)
+    return pb.Phone(phone=p.phone, start=p.start, end=p.end)
+
+
+def _events(visemes: Iterable[pb.VisemeEvent]) -> list[VisemeEvent]:
+    return [VisemeEvent(v.viseme_id, v.offset, v.audio_offset_ticks) for v in visemes]
+
+
+def _trajectories(t: pb.Trajectory, target: str) -> Trajectories:
     d = len(t.parameters)
     return Trajectories(
-        t.speaker, t.system, t.frame_rate, list(t.parameters), t.start, _rows(t.values, t.num_frames, d)
+        t.speaker,
+        t.system,
+        t.frame_rate,
+        list(t.parameters),
+        t.start,
+        _rows(t.values, t.num_frames, d),
+        t.target or target,
+        _events(t.visemes),
     )
+
+
+def _no_azure_chunks(target: str) -> None:
+    # StreamTrajectories chunks have no viseme field the server fills: an azure stream would be empty.
+    if target == "azure":
+        raise ValueError(
+            "stream_trajectories carries no viseme events: use trajectories() or stream_utterance() "
+            "for target 'azure'"
+        )
+
+
+def _stream_options(
+    speaker: str | None,
+    system: str,
+    phone_set: str | None,
+    frame_rate: float | None,
+    target: str,
+    lookahead_s: float | None,
+) -> pb.StreamUtteranceRequest:
+    opts = pb.StreamOptions(
+        speaker=speaker or "",
+        system=system,
+        phone_set=phone_set or "",
+        frame_rate=float(frame_rate or 0.0),
+        target=target,
+    )
+    if lookahead_s is not None:
+        opts.lookahead_s = float(lookahead_s)
+    return pb.StreamUtteranceRequest(options=opts)
+
+
+def _utterance_requests(
+    first: pb.StreamUtteranceRequest, phones: Iterable[PhoneLike]
+) -> Iterator[pb.StreamUtteranceRequest]:
+    """The options, then one message per phone as the iterable gives it (so the server can fix
+    frames while the TTS is still producing), then ``end``."""
+    yield first
+    for p in phones:
+        yield pb.StreamUtteranceRequest(phones=[_pb_phone(p)])
+    yield pb.StreamUtteranceRequest(end=True)
+
+
+async def _utterance_requests_async(
+    first: pb.StreamUtteranceRequest,
+    phones: Iterable[PhoneLike] | AsyncIterable[PhoneLike],
+    answered: asyncio.Event,
+    ended: list[bool],
+) -> AsyncIterator[pb.StreamUtteranceRequest]:
+    """:func:`_utterance_requests` for ``grpc.aio``, which reports a write that races the server's
+    end of the call as INTERNAL in place of the server's status (grpc/grpc#36066). So the first
+    phone travels with the options, and the rest waits for the server's first answer (one round
+    trip): a refused option (speaker, target, frame rate) then always arrives as its problem."""
+
+    async def items() -> AsyncIterator[PhoneLike]:
+        if isinstance(phones, AsyncIterable):
+            async for p in phones:
+                yield p
+        else:
+            for p in phones:
+                yield p
+
+    it = items()
+    head = await anext(it, None)
+    if head is None:
+        first.end = True
+        yield first
+        return
+    first.phones.append(_pb_phone(head))
+    yield first
+    await answered.wait()
+    async for p in it:
+        if ended:
+            return
+        yield pb.StreamUtteranceRequest(phones=[_pb_phone(p)])
+    if not ended:
+        yield pb.StreamUtteranceRequest(end=True)
 
 
 def _rows(values: Sequence[float], n: int, d: int) -> list[list[float]]:
@@ -119,9 +217,11 @@ def _rows(values: Sequence[float], n: int, d: int) -> list[list[float]]:
 
 
 class _ChunkReader:
-    """Turns TrajectoryChunk messages into :class:`TrajectoryChunk`, carrying the first one's header."""
+    """Turns TrajectoryChunk messages into :class:`TrajectoryChunk`, carrying the first one's header;
+    ``target`` is the request's (StreamTrajectories chunks leave theirs empty)."""
 
-    def __init__(self) -> None:
+    def __init__(self, target: str = "parameters") -> None:
+        self.target = target
         self.header: tuple[str, str, float, list[str], float] | None = None
 
     def __call__(self, m: pb.TrajectoryChunk) -> TrajectoryChunk:
@@ -137,6 +237,8 @@ class _ChunkReader:
             rate,
             params,
             start,
+            m.target or self.target,
+            _events(m.visemes),
         )
 
 
@@ -348,15 +450,51 @@ class GrpcClient(_Base):
         phone_set: str | None = None,
         frame_rate: float | None = None,
         chunk_frames: int = 0,
+        target: str = "parameters",
     ) -> Iterator[TrajectoryChunk]:
-        """The trajectory in chunks of ``chunk_frames`` frames (0: the server's 50) as they are made."""
+        """The trajectory in chunks of ``chunk_frames`` frames (0: the server's 50) as they are made;
+        ``target`` as in :meth:`trajectories` except ``azure`` (ValueError: these chunks carry no
+        events)."""
+        _no_azure_chunks(target)
         req = pb.TrajectoryRequest(
             utterance=_utterance(phones, labels, speaker, system, phone_set, frame_rate),
             chunk_frames=chunk_frames,
+            target=target,
         )
-        read = _ChunkReader()
+        read = _ChunkReader(target)
         for m in self.stream("StreamTrajectories", req):
             yield read(m)
+
+    def stream_utterance(
+        self,
+        phones: Iterable[PhoneLike],
+        *,
+        speaker: str | None = None,
+        system: str = "phmm",
+        phone_set: str | None = None,
+        frame_rate: float | None = None,
+        target: str = "parameters",
+        lookahead_s: float | None = None,
+        timeout: float | None = None,
+    ) -> Iterator[TrajectoryChunk]:
+        """Live synthesis (``StreamUtterance``, docs/avatars.md): each phone is sent as ``phones``
+        yields it (a TTS front end's generator), and chunks of fixed frames (with the Azure
+        ``events`` now known, target ``azure``) are yielded as they arrive; the last has ``last``.
+        ``lookahead_s`` trades latency for agreement with :meth:`trajectories` (server default
+        0.2 s). Not retried (the phones are consumed as sent); ``timeout`` (default the client's)
+        is the deadline of the whole stream."""
+        first = _stream_options(speaker, system, phone_set, frame_rate, target, lookahead_s)
+        responses = self._stub.StreamUtterance(
+            _utterance_requests(first, phones), timeout=timeout or self.timeout, metadata=self.metadata
+        )
+        read = _ChunkReader(target)
+        try:
+            for m in responses:
+                yield read(m)
+        except grpc.RpcError as exc:
+            raise self._fail(exc, 1, "StreamUtterance") from exc
+        finally:
+            responses.cancel()  # a consumer that stops early ends the call (no-op once it is done)
 
     def stream_render(
         self,
@@ -402,11 +540,12 @@ class GrpcClient(_Base):
         system: str = "phmm",
         phone_set: str | None = None,
         frame_rate: float | None = None,
+        target: str = "parameters",
     ) -> Trajectories:
         req = pb.TrajectoryRequest(
-            utterance=_utterance(phones, labels, speaker, system, phone_set, frame_rate)
+            utterance=_utterance(phones, labels, speaker, system, phone_set, frame_rate), target=target
         )
-        return _trajectories(self.call("Trajectories", req))
+        return _trajectories(self.call("Trajectories", req), target)
 
     def boundaries(
         self,
@@ -520,14 +659,49 @@ class AsyncGrpcClient(_Base):
         phone_set: str | None = None,
         frame_rate: float | None = None,
         chunk_frames: int = 0,
+        target: str = "parameters",
     ) -> AsyncIterator[TrajectoryChunk]:
+        _no_azure_chunks(target)
         req = pb.TrajectoryRequest(
             utterance=_utterance(phones, labels, speaker, system, phone_set, frame_rate),
             chunk_frames=chunk_frames,
+            target=target,
         )
-        read = _ChunkReader()
+        read = _ChunkReader(target)
         async for m in self.stream("StreamTrajectories", req):
             yield read(m)
+
+    async def stream_utterance(
+        self,
+        phones: Iterable[PhoneLike] | AsyncIterable[PhoneLike],
+        *,
+        speaker: str | None = None,
+        system: str = "phmm",
+        phone_set: str | None = None,
+        frame_rate: float | None = None,
+        target: str = "parameters",
+        lookahead_s: float | None = None,
+        timeout: float | None = None,
+    ) -> AsyncIterator[TrajectoryChunk]:
+        """:meth:`GrpcClient.stream_utterance`; ``phones`` may be an async iterable."""
+        first = _stream_options(speaker, system, phone_set, frame_rate, target, lookahead_s)
+        answered, ended = asyncio.Event(), list[bool]()
+        call = self._stub.StreamUtterance(
+            _utterance_requests_async(first, phones, answered, ended),
+            timeout=timeout or self.timeout,
+            metadata=self.metadata,
+        )
+        read = _ChunkReader(target)
+        try:
+            async for m in call:
+                answered.set()
+                yield read(m)
+        except grpc.RpcError as exc:
+            raise self._fail(exc, 1, "StreamUtterance") from exc
+        finally:
+            ended.append(True)
+            answered.set()
+            call.cancel()
 
     async def stream_render(
         self,
@@ -571,11 +745,12 @@ class AsyncGrpcClient(_Base):
         system: str = "phmm",
         phone_set: str | None = None,
         frame_rate: float | None = None,
+        target: str = "parameters",
     ) -> Trajectories:
         req = pb.TrajectoryRequest(
-            utterance=_utterance(phones, labels, speaker, system, phone_set, frame_rate)
+            utterance=_utterance(phones, labels, speaker, system, phone_set, frame_rate), target=target
         )
-        return _trajectories(await self.call("Trajectories", req))
+        return _trajectories(await self.call("Trajectories", req), target)
 
     async def boundaries(
         self,

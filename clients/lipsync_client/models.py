@@ -26,6 +26,11 @@ if TYPE_CHECKING:
 System = Literal["phmm", "hmm", "conc", "tda"]
 SYSTEMS: tuple[str, ...] = ("phmm", "hmm", "conc", "tda")
 
+#: Output targets of a trajectory request (docs/avatars.md): the clone's own parameters, the 52 ARKit
+#: blendshape weights, the 15 Oculus viseme weights, or Azure viseme events (no columns).
+Target = Literal["parameters", "arkit", "oculus", "azure"]
+TARGETS: tuple[str, ...] = ("parameters", "arkit", "oculus", "azure")
+
 #: Label formats the service accepts (``lipsync.labels.FORMATS``).
 LABEL_FORMATS: tuple[str, ...] = ("htk", "hts", "mbrola", "textgrid", "festival", "espeak")
 
@@ -168,9 +173,11 @@ def utterance_body(
     system: str = "phmm",
     phone_set: str | None = None,
     frame_rate: float | None = None,
+    target: str = "parameters",
 ) -> dict[str, Any]:
     """The request body every operation shares (``UtteranceIn`` in openapi.yaml); ``None`` fields are
-    left out so that the server's defaults apply."""
+    left out so that the server's defaults apply, and so is the default ``target`` (a server without
+    targets, whose bodies forbid unknown fields, still answers)."""
     if (phones is None) == (labels is None):
         raise ValueError("give exactly one of phones and labels")
     body: dict[str, Any] = {"system": system}
@@ -181,6 +188,8 @@ def utterance_body(
     for key, value in (("speaker", speaker), ("phone_set", phone_set), ("frame_rate", frame_rate)):
         if value is not None:
             body[key] = value
+    if target != "parameters":
+        body["target"] = target
     return body
 
 
@@ -188,9 +197,26 @@ def utterance_body(
 
 
 @dataclass(frozen=True)
+class VisemeEvent:
+    """An Azure viseme event (target ``azure``): ``viseme_id`` 0-21 (the Azure/SAPI table, 0 silence)
+    from ``offset`` seconds on the audio clock; ``audio_offset_ticks`` is the same offset in 100-ns
+    ticks, Azure's ``VisemeReceived.audio_offset`` unit."""
+
+    viseme_id: int
+    offset: float
+    audio_offset_ticks: int
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> VisemeEvent:
+        return cls(int(data["viseme_id"]), float(data["offset"]), int(data["audio_offset_ticks"]))
+
+
+@dataclass(frozen=True)
 class Trajectories:
-    """Articulatory parameter trajectories: ``frames`` (T, D), row t at ``start + t / frame_rate`` s,
-    one column per name in ``parameters``."""
+    """Trajectories of one ``target``: ``frames`` (T, D), row t at ``start + t / frame_rate`` s, one
+    column per name in ``parameters`` (the clone's parameters, the 52 ARKit blendshape names or the
+    15 Oculus visemes; none for ``azure``, whose result is ``events``, :class:`VisemeEvent` in time
+    order)."""
 
     speaker: str
     system: str
@@ -198,12 +224,21 @@ class Trajectories:
     parameters: list[str]
     start: float
     frames: list[list[float]]
+    target: str = "parameters"
+    events: list[VisemeEvent] = field(default_factory=list)
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> Trajectories:
         return cls(str(data["speaker"]), str(data["system"]), float(data["frame_rate"]),
                    [str(p) for p in data["parameters"]], float(data.get("start", 0.0)),
-                   [[float(v) for v in row] for row in data["frames"]])
+                   [[float(v) for v in row] for row in data["frames"]],
+                   str(data.get("target") or "parameters"),
+                   [VisemeEvent.from_json(e) for e in data.get("events") or []])
+
+    @property
+    def names(self) -> list[str]:
+        """The column names (``parameters``, whatever the target)."""
+        return self.parameters
 
     @property
     def times(self) -> list[float]:
@@ -224,9 +259,15 @@ class Trajectories:
         return json.dumps(asdict(self))
 
     def to_csv(self) -> str:
-        """Header ``time,<parameters...>``, one row per frame."""
+        """Header ``time,<parameters...>``, one row per frame; for ``azure`` (no columns) the events
+        instead: header ``viseme_id,offset,audio_offset_ticks``, one row per event."""
         buf = io.StringIO()
         w = csv.writer(buf, lineterminator="\n")
+        if self.target == "azure":
+            w.writerow(["viseme_id", "offset", "audio_offset_ticks"])
+            for e in self.events:
+                w.writerow([e.viseme_id, f"{e.offset:.6f}", e.audio_offset_ticks])
+            return buf.getvalue()
         w.writerow(["time", *self.parameters])
         for t, row in zip(self.times, self.frames, strict=True):
             w.writerow([f"{t:.6f}", *(repr(v) for v in row)])
@@ -242,7 +283,9 @@ class Trajectories:
 @dataclass(frozen=True)
 class TrajectoryChunk:
     """Frames ``first_frame .. first_frame + len(frames) - 1`` of a streamed trajectory, ``frames``
-    (n, D); the header (``speaker`` ... ``start``) is the stream's, repeated on every chunk."""
+    (n, D); the header (``speaker`` ... ``start``, ``target``) is the stream's, repeated on every
+    chunk. ``events``: the Azure viseme events this chunk made known (``stream_utterance`` with
+    target ``azure``; empty otherwise)."""
 
     first_frame: int
     frames: list[list[float]]
@@ -252,6 +295,8 @@ class TrajectoryChunk:
     frame_rate: float
     parameters: list[str]
     start: float
+    target: str = "parameters"
+    events: list[VisemeEvent] = field(default_factory=list)
 
     @property
     def times(self) -> list[float]:

@@ -226,9 +226,19 @@ class LipsyncClient(_Base):
         system: str = "phmm",
         phone_set: str | None = None,
         frame_rate: float | None = None,
+        target: str = "parameters",
     ) -> Trajectories:
+        """Trajectories of ``target`` (docs/avatars.md): ``parameters`` (the clone's), ``arkit`` (52
+        blendshape weights), ``oculus`` (15 viseme weights) or ``azure`` (viseme ``events``, no
+        columns); ``frame_rate`` resamples (24-120 Hz)."""
         body = utterance_body(
-            phones, labels, speaker=speaker, system=system, phone_set=phone_set, frame_rate=frame_rate
+            phones,
+            labels,
+            speaker=speaker,
+            system=system,
+            phone_set=phone_set,
+            frame_rate=frame_rate,
+            target=target,
         )
         return Trajectories.from_json(self.request("POST", "/v1/trajectories", json=body).json())
 
@@ -241,10 +251,19 @@ class LipsyncClient(_Base):
         system: str = "phmm",
         phone_set: str | None = None,
         frame_rate: float | None = None,
+        target: str = "parameters",
     ) -> str:
-        """The trajectories as the server writes them in CSV (``Accept: text/csv``)."""
+        """The trajectories as the server writes them in CSV (``Accept: text/csv``): header
+        ``time,<column names of the target>``; ``azure`` has no columns (its events are only in
+        :meth:`trajectories`)."""
         body = utterance_body(
-            phones, labels, speaker=speaker, system=system, phone_set=phone_set, frame_rate=frame_rate
+            phones,
+            labels,
+            speaker=speaker,
+            system=system,
+            phone_set=phone_set,
+            frame_rate=frame_rate,
+            target=target,
         )
         return self.request("POST", "/v1/trajectories", json=body, headers={"Accept": "text/csv"}).text
 
@@ -367,9 +386,16 @@ class AsyncLipsyncClient(_Base):
         system: str = "phmm",
         phone_set: str | None = None,
         frame_rate: float | None = None,
+        target: str = "parameters",
     ) -> Trajectories:
         body = utterance_body(
-            phones, labels, speaker=speaker, system=system, phone_set=phone_set, frame_rate=frame_rate
+            phones,
+            labels,
+            speaker=speaker,
+            system=system,
+            phone_set=phone_set,
+            frame_rate=frame_rate,
+            target=target,
         )
         return Trajectories.from_json((await self.request("POST", "/v1/trajectories", json=body)).json())
 
@@ -382,9 +408,16 @@ class AsyncLipsyncClient(_Base):
         system: str = "phmm",
         phone_set: str | None = None,
         frame_rate: float | None = None,
+        target: str = "parameters",
     ) -> str:
         body = utterance_body(
-            phones, labels, speaker=speaker, system=system, phone_set=phone_set, frame_rate=frame_rate
+            phones,
+            labels,
+            speaker=speaker,
+            system=system,
+            phone_set=phone_set,
+            frame_rate=frame_rate,
+            target=target,
         )
         r = await self.request("POST", "/v1/trajectories", json=body, headers={"Accept": "text/csv"})
         return r.text
