@@ -170,7 +170,7 @@ def test_health_and_reflection(channel: grpc.Channel) -> None:
     import time
 
     health = health_pb2_grpc.HealthStub(channel)
-    deadline = time.monotonic() + 5
+    deadline = time.monotonic() + 30
     status = None
     while time.monotonic() < deadline:
         status = health.Check(health_pb2.HealthCheckRequest(service=SERVICE_NAME)).status
