@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from lipsync.appearance import framing_camera
 from lipsync.errors import BadAudio, InvalidInput
-from lipsync.render import Renderer, probe, render_mp4, resample, validate_options, wav_bytes
+from lipsync.render import Renderer, probe, render_mp4, validate_options, wav_bytes
 from lipsync.render.demo import Trajectories, demo_clone, syllables
 
 SIZE = 256
@@ -55,14 +55,6 @@ def test_out_of_range_options_name_the_field(kwargs, field):
 def test_valid_options_pass():
     o = validate_options(size=1080, fps=60, framing="head_and_shoulders", background=(1, 2, 3))
     assert (o.size, o.fps, o.framing, o.background) == (1080, 60, "head_and_shoulders", (1, 2, 3))
-
-
-def test_resample_keeps_duration_and_values():
-    frames = np.arange(50, dtype=float)[:, None] * np.ones((1, 2))  # 1 s at 50 Hz, value = frame index
-    out = resample(frames, 50, 25)
-    assert out.shape == (25, 2)
-    np.testing.assert_allclose(out[:, 0], np.arange(25) * 2.0)
-    assert resample(frames, 50, 60).shape == (60, 2)
 
 
 def test_frames_are_not_blank(renderer, clone):

@@ -22,6 +22,7 @@ from typing import IO, Any
 import numpy as np
 
 from ..errors import FieldError, InvalidInput
+from ..resample import frame_count, resample
 from .encode import (
     DEFAULT_PRESET,
     AudioSource,
@@ -41,14 +42,12 @@ from .options import (
     MAX_SIZE,
     MIN_SIZE,
     RenderOptions,
-    frame_count,
-    resample,
     validate_options,
 )
 
 __all__ = [
     "DEFAULT_BACKGROUND", "DEFAULT_SIZE", "FPS_CHOICES", "MAX_SIZE", "MIN_SIZE", "MediaInfo", "RenderOptions",
-    "RenderResult", "Renderer", "check_wav", "frame_count", "probe", "render_mp4", "resample",
+    "RenderResult", "Renderer", "check_wav", "probe", "render_mp4",
     "shared_renderer", "validate_options", "warm_up", "wav_bytes",
 ]
 
@@ -99,7 +98,8 @@ def render_mp4(clone: Any, synthesis: Any, out: str | os.PathLike[str] | IO[byte
     """Render ``synthesis`` (``frames`` (T, K) at ``frame_rate`` Hz) of ``clone`` to an MP4 at
     ``out`` (a path, written to a temporary sibling and renamed, or a binary file object).
 
-    The video has ``round(duration * fps)`` frames (trajectories linearly resampled), so its
+    The video has ``round(duration * fps)`` frames, halves rounding up (trajectories resampled by
+    :func:`lipsync.resample.resample`), so its
     duration equals the labels' within half a frame; ``duration`` is the labels' end (s), by
     default ``T / frame_rate`` (itself within half a trajectory frame of it, so pass the labels'
     end where known: at 60 fps the two roundings could add up to more than one video frame).
@@ -115,7 +115,9 @@ def render_mp4(clone: Any, synthesis: Any, out: str | os.PathLike[str] | IO[byte
     if duration is not None and not (np.isfinite(duration) and 0 < duration <= len(frames) / rate + 1.0):
         raise InvalidInput("the duration does not fit the trajectories",
                            [FieldError("duration", f"{duration!r} s for {len(frames)} frames at {rate} Hz")])
-    n = frame_count(len(frames), rate, opts.fps) if duration is None else int(round(duration * opts.fps))
+    # One resampler for the whole product (lipsync.resample, the one the API's frame_rate uses), so a
+    # rendered face and the trajectories a client asked at that rate move alike.
+    n = frame_count(len(frames) / rate if duration is None else float(duration), opts.fps) if rate > 0 else 0
     if frames.ndim != 2 or n == 0 or not np.all(np.isfinite(frames)) or not rate > 0:
         raise InvalidInput("nothing to render: the trajectories are empty or not finite",
                            [FieldError("frames", f"shape {frames.shape} at {rate} Hz gives {n} video frames"
@@ -125,7 +127,7 @@ def render_mp4(clone: Any, synthesis: Any, out: str | os.PathLike[str] | IO[byte
     try:
         labels_end = len(frames) / rate if duration is None else float(duration)
         audio = None if audio_wav is None else check_wav(audio_wav, labels_end, work)
-        params = resample(frames, rate, opts.fps, n)
+        _, params = resample(frames, rate, opts.fps, n / opts.fps, check=False)
         r = renderer or shared_renderer()
         tmp, final = temp_target(out)
         try:

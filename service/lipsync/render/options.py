@@ -57,23 +57,3 @@ def validate_options(size: object = DEFAULT_SIZE, fps: object = 50, framing: obj
     if errors:
         raise InvalidInput(f"{len(errors)} invalid render option(s)", errors)
     return RenderOptions(size=size_i, fps=fps_i, framing=str(framing), background=bg)
-
-
-def frame_count(n_frames: int, frame_rate: float, fps: float) -> int:
-    """Video frames for ``n_frames`` trajectory frames at ``frame_rate`` Hz shown at ``fps``: the
-    same duration, rounded to a whole video frame (so within half a frame of the labels)."""
-    return int(round(n_frames / float(frame_rate) * fps))
-
-
-def resample(frames: np.ndarray, frame_rate: float, fps: float, n_out: int | None = None) -> np.ndarray:
-    """Linear interpolation of trajectories (T, K) at ``frame_rate`` Hz to (N, K) at ``fps``:
-    video frame ``i`` shows time ``i / fps`` (its start, as players do), frame ``t`` of the input
-    holds time ``t / frame_rate``; times past the last input frame hold it."""
-    frames = np.asarray(frames, np.float64)
-    if n_out is None:
-        n_out = frame_count(len(frames), frame_rate, fps)
-    if len(frames) == 0 or n_out == 0:
-        return np.zeros((n_out, frames.shape[1] if frames.ndim == 2 else 0))
-    src = np.arange(len(frames)) / float(frame_rate)
-    dst = np.arange(n_out) / float(fps)
-    return np.stack([np.interp(dst, src, frames[:, k]) for k in range(frames.shape[1])], axis=1)
