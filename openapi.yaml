@@ -1355,21 +1355,18 @@ components:
           anyOf:
           - type: number
           - type: 'null'
-          default: null
           description: onset (s)
           title: Start
         end:
           anyOf:
           - type: number
           - type: 'null'
-          default: null
           description: offset (s)
           title: End
         duration:
           anyOf:
           - type: number
           - type: 'null'
-          default: null
           description: duration (s), instead of start and end
           title: Duration
       required:

@@ -171,6 +171,12 @@ async def open_loop(port: int, raws: list[bytes], rate: float, n: int, pool: int
     return np.array(lat)
 
 
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU time of process ``pid`` and its threads (Linux ``/proc``), in seconds."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def ms(a: np.ndarray, q: float) -> float:
     return float(np.percentile(a, q) * 1000)
 
@@ -248,10 +254,20 @@ def main() -> None:
         # Interleaved rounds, medians reported: the CPUs are shared, so load from elsewhere hits every
         # endpoint alike instead of whichever phase it happens to coincide with.
         runs: dict[str, list[tuple[float, np.ndarray]]] = {"noop": [], "distinct": [], "repeated": []}
+        # CPU time per request of the server process and of this load generator: what each request
+        # costs whatever else shares the cores (the throughput ratio also pays for the client)
+        cpu: dict[str, list[tuple[float, float]]] = {k: [] for k in runs}
+
+        def measured(k: int | str, raws: bytes | list[bytes]) -> None:
+            key = str(k)
+            s0, c0 = cpu_seconds(server.pid), time.process_time()
+            runs[key].append(asyncio.run(closed_loop(port, raws, n, c)))
+            cpu[key].append(((cpu_seconds(server.pid) - s0) / n, (time.process_time() - c0) / n))
+
         for _ in range(args.rounds):
-            runs["noop"].append(asyncio.run(closed_loop(port, noop, n, c)))
-            runs["distinct"].append(asyncio.run(closed_loop(port, distinct(n), n, c)))
-            runs["repeated"].append(asyncio.run(closed_loop(port, repeated, n, c)))
+            measured("noop", noop)
+            measured("distinct", distinct(n))
+            measured("repeated", repeated)
         rps = {k: float(np.median([r for r, _ in v])) for k, v in runs.items()}
         lat = {k: np.concatenate([x for _, x in v]) for k, v in runs.items()}
         labels = {
@@ -270,6 +286,10 @@ def main() -> None:
                 f"{label:70s} {rps[k]:7.0f} req/s  p50 {ms(lat[k], 50):6.2f} ms  p99 {ms(lat[k], 99):6.2f} ms"
                 f"{ratio}  [rounds {rounds}]"
             )
+        for k, label in labels.items():
+            srv = 1e3 * float(np.median([a for a, _ in cpu[k]]))
+            cli = 1e3 * float(np.median([b for _, b in cpu[k]]))
+            print(f"CPU per request, {label:55s} server {srv:6.3f} ms  load generator {cli:6.3f} ms")
         rate = rps["noop"] / 2
         count = min(n, int(rate * 5))
         for k, raws in (("distinct", distinct(count)), ("repeated", repeated)):

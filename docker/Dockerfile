@@ -55,6 +55,7 @@ ENV PATH=/opt/venv/bin:$PATH \
     PYTHONDONTWRITEBYTECODE=1 \
     PYOPENGL_PLATFORM=osmesa \
     XDG_CACHE_HOME=/tmp/.cache \
+    NUMBA_CACHE_DIR=/tmp/.cache/numba \
     MPLCONFIGDIR=/tmp/.matplotlib \
     LIPSYNC_MODELS=/opt/lipsync/models \
     LIPSYNC_HOST=0.0.0.0 \

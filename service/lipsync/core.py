@@ -100,6 +100,24 @@ class PhoneLike(Protocol):
 
 
 @dataclass(frozen=True)
+class TimedPhones:
+    """Phones that are all timed, as parallel sequences of symbols and ``start`` / ``end`` seconds:
+    what a wire handler builds without an object per phone (the usual request; the checks run on
+    whole arrays)."""
+
+    phones: Sequence[str]
+    start: Sequence[float]
+    end: Sequence[float]
+
+    def __len__(self) -> int:
+        return len(self.phones)
+
+    def specs(self) -> list[PhoneSpec]:
+        """The same phones as :class:`PhoneSpec` objects."""
+        return [PhoneSpec(p, a, b) for p, a, b in zip(self.phones, self.start, self.end, strict=True)]
+
+
+@dataclass(frozen=True)
 class LabelText:
     format: str
     text: str
@@ -109,7 +127,7 @@ class LabelText:
 class Utterance:
     """What every operation takes: exactly one of ``phones`` and ``labels``."""
 
-    phones: Sequence[PhoneLike] | None = None
+    phones: Sequence[PhoneLike] | TimedPhones | None = None
     labels: LabelText | None = None
     speaker: str | None = None
     system: str = "phmm"
@@ -140,19 +158,36 @@ class RenderRequest(Utterance):
 
 @dataclass(frozen=True)
 class Prepared:
-    """A request after validation: internal phones, a served speaker, a system it offers."""
+    """A request after validation: internal phones with their ``starts`` / ``ends`` (N,) seconds,
+    ordered and non-overlapping, a served speaker, a system it offers."""
 
     speaker: str
     clone: Clone
     system: str
-    segments: tuple[Segment, ...]
+    phones: tuple[str, ...]
+    starts: np.ndarray
+    ends: np.ndarray
     frame_rate: float
     #: the request it came from (output options such as a future ``target`` are read from it)
     request: Utterance | None = None
 
+    @classmethod
+    def of_segments(cls, speaker: str, clone: Clone, system: str, segments: Sequence[Segment],
+                    frame_rate: float, request: Utterance | None = None) -> Prepared:
+        n = len(segments)
+        return cls(speaker, clone, system, tuple(g.phone for g in segments),
+                   np.fromiter((g.start for g in segments), np.float64, n),
+                   np.fromiter((g.end for g in segments), np.float64, n), frame_rate, request)
+
+    @functools.cached_property
+    def segments(self) -> tuple[Segment, ...]:
+        """The phones as :class:`Segment` objects (made on first use: trajectories never need them)."""
+        return tuple(Segment(p, a, b) for p, a, b in
+                     zip(self.phones, self.starts.tolist(), self.ends.tolist(), strict=True))
+
     @property
     def duration(self) -> float:
-        return self.segments[-1].end
+        return float(self.ends[-1])
 
 
 @dataclass(frozen=True)
@@ -588,6 +623,13 @@ class LipsyncService:
         self._cache_size = self.settings.synthesis_cache
         self._cache: OrderedDict[tuple[Any, ...], tuple[Any, dict[str, Any]]] = OrderedDict()
         self._cache_lock = threading.Lock()
+        self._systems_of: dict[int, list[str]] = {}  # id(clone) -> its systems; clones live as long
+        #: phone set -> {symbol: internal phone} of the symbols seen that stand for one phone
+        self._symbols: dict[str, dict[str, str]] = {}
+        for clone in self.clones.values():  # compiled kernels and tables before the first request
+            warm = getattr(clone.control, "warm_up", None)
+            if warm is not None:
+                warm()
         if start_renderer:
             self.pool.start()
 
@@ -639,10 +681,12 @@ class LipsyncService:
                 [FieldError(field_name, f"unknown speaker {sid!r}")],
             ) from None
 
-    @staticmethod
-    def _systems(clone: Clone) -> list[str]:
-        systems = getattr(clone.control, "systems", SYSTEMS)
-        return list(systems)
+    def _systems(self, clone: Clone) -> list[str]:
+        """The systems a clone offers (fixed once loaded: computed once per clone)."""
+        systems = self._systems_of.get(id(clone))
+        if systems is None:
+            systems = self._systems_of[id(clone)] = list(getattr(clone.control, "systems", SYSTEMS))
+        return systems
 
     # -- normalisation -----------------------------------------------------------------------------
 
@@ -668,8 +712,12 @@ class LipsyncService:
                 "give exactly one of 'phones' and 'labels'",
                 [FieldError("phones", "exactly one of phones and labels is required")],
             )
+        if isinstance(req.phones, TimedPhones):
+            fast = self._prepare_timed(req.phones, req.phone_set or "arpabet")
+            if fast is not None:
+                return Prepared(speaker, clone, req.system, fast[0], fast[1], fast[2], rate, req)
         if req.phones is not None:
-            raw = self._from_phones(req.phones)
+            raw = self._from_phones(req.phones.specs() if isinstance(req.phones, TimedPhones) else req.phones)
             phone_set = req.phone_set or "arpabet"  # a superset of the internal symbols
             where = "phones"
         else:
@@ -682,7 +730,41 @@ class LipsyncService:
             # Front ends end with a zero-length pause event (espeak); it carries no time.
             segments = [g for g in segments if not (g.phone == "pau" and g.end == g.start)]
         validate_segments(segments, field=where, max_duration=s.max_duration, max_phones=s.max_phones)
-        return Prepared(speaker, clone, req.system, tuple(segments), rate, req)
+        return Prepared.of_segments(speaker, clone, req.system, segments, rate, req)
+
+    def _prepare_timed(self, tp: TimedPhones, phone_set: str
+                       ) -> tuple[tuple[str, ...], np.ndarray, np.ndarray] | None:
+        """Internal phones, starts and ends of timed phones whose symbols each stand for one internal
+        phone and whose times pass every check, by whole-array operations; ``None`` sends the
+        request down the per-segment path, which splits symbols and names every fault."""
+        s = self.settings
+        n = len(tp.phones)
+        if n > s.max_phones:
+            return None
+        table = self._symbols.get(phone_set)
+        if table is None:
+            table = self._symbols.setdefault(phone_set, {})
+        try:
+            internal = tuple([table[q] for q in tp.phones])
+        except (KeyError, TypeError):
+            for q in tp.phones:  # learn the one-to-one symbols of this request, then try once more
+                hit = _expansion(q, phone_set) if isinstance(q, str) else None
+                if hit is None or len(hit) != 1:
+                    return None
+                table[q] = hit[0]
+            internal = tuple([table[q] for q in tp.phones])
+        try:
+            start = np.array(tp.start, dtype=np.float64)
+            end = np.array(tp.end, dtype=np.float64)
+        except (TypeError, ValueError):
+            return None
+        if start.shape != (n,) or end.shape != (n,):
+            return None
+        from .control.kernels import times_ok
+
+        if not times_ok(start, end, float(s.max_duration), 1e-6):
+            return None
+        return internal, start, end
 
     def _from_phones(self, phones: Sequence[PhoneLike]) -> list[Segment]:
         s = self.settings
@@ -772,8 +854,8 @@ class LipsyncService:
         read-only."""
         if not self._cache_size:
             return self._synthesize_uncached(p), {}
-        # plain tuples hash and compare in C, several times faster than the Segment dataclasses
-        key = (p.speaker, p.system, tuple((g.phone, g.start, g.end) for g in p.segments))
+        # a tuple of strings and two byte strings: hashed and compared in C
+        key = (p.speaker, p.system, p.phones, p.starts.tobytes(), p.ends.tobytes())
         with self._cache_lock:
             hit = self._cache.get(key)
             if hit is not None:
@@ -793,7 +875,11 @@ class LipsyncService:
 
     def _synthesize_uncached(self, p: Prepared) -> Any:
         try:
-            return p.clone.control.synthesize(list(p.segments), system=p.system)
+            control = p.clone.control
+            timed = getattr(control, "synthesize_timed", None)  # a control model without it: segments
+            if timed is not None:
+                return timed(p.phones, p.starts, p.ends, system=p.system)
+            return control.synthesize(list(p.segments), system=p.system)
         except np.linalg.LinAlgError as exc:
             # MLPG has no solution for an utterance of a frame or two: the input, not the server.
             frames = round(p.duration * p.clone.frame_rate)
@@ -828,7 +914,9 @@ class LipsyncService:
                 target=out.target,
                 events=out.events,
             )
-        frames = np.asarray(syn.frames, dtype=np.float64)
+        frames = syn.frames
+        if frames.dtype != np.float64:  # not asarray(dtype=): it makes a new view of numba's arrays
+            frames = frames.astype(np.float64)
         return Trajectory(p.speaker, p.system, p.frame_rate, p.clone.parameters, 0.0, frames, memo)
 
     def open_stream(self, opts: Any) -> Any:

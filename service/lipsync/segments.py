@@ -90,6 +90,16 @@ def _all_valid(
         end = np.fromiter([s.end for s in segments], np.float64, n)
     except (TypeError, ValueError):
         return False
+    return times_valid(start, end, max_duration, contiguous, tolerance)
+
+
+def times_valid(start: np.ndarray, end: np.ndarray, max_duration: float | None = None,
+                contiguous: bool = False, tolerance: float = 1e-6) -> bool:
+    """Whether segments with ``start`` / ``end`` (N,) seconds, N >= 1, pass :func:`validate_segments`:
+    finite, non-negative, each longer than zero, none overlapping the previous one (by more than
+    ``tolerance``), no gap when ``contiguous``, ending by ``max_duration``. Whole-array comparisons."""
+    if len(start) == 0:
+        return False
     with np.errstate(invalid="ignore"):
         ok = bool(
             np.isfinite(start).all()

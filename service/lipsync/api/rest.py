@@ -281,23 +281,21 @@ def trajectory_csv(t: core.Trajectory) -> str:
     return "\n".join(lines) + "\n"
 
 
-@functools.lru_cache(maxsize=64)
-def _row_format(width: int) -> str:
-    return "[" + ",".join(["%de-5"] * width) + "]"
-
-
-def frames_json(frames: np.ndarray) -> str:
-    """``frames`` (T, D) as a JSON array of rows, 5 decimals. Each number is written as an integer
-    mantissa with exponent ``e-5`` (``-20457e-5`` = -0.20457, valid JSON that every parser reads as
-    that float): integer formatting is about 7x cheaper than Python's shortest float repr, which was
-    most of the cost of a trajectory response (benchmarks/service.py)."""
+def frames_json(frames: np.ndarray) -> bytes:
+    """``frames`` (T, D) as a JSON array of rows, each number with 5 decimals (``-0.20457``), written
+    by a compiled formatter (:func:`lipsync.control.kernels.fixed_json`): Python's float repr was
+    most of the cost of a trajectory response (docs/service.md)."""
     if frames.size == 0:
-        return "[]" if frames.shape[0] == 0 else "[" + ",".join(["[]"] * frames.shape[0]) + "]"
+        return b"[]" if frames.shape[0] == 0 else b"[" + b",".join([b"[]"] * frames.shape[0]) + b"]"
+    from ..control.kernels import fixed_json
+
+    out = fixed_json(np.ascontiguousarray(frames, dtype=np.float64), 5)
+    if len(out):
+        return out.tobytes()
     if not np.all(np.isfinite(frames)):
         raise ValueError("non-finite trajectory values")
-    q = np.rint(frames * 1e5).astype(np.int64)
-    fmt = "[" + ",".join([_row_format(frames.shape[1])] * frames.shape[0]) + "]"
-    return fmt % tuple(q.ravel().tolist())
+    # beyond the formatter's integers; never an articulator
+    return json.dumps(np.round(frames, 5).tolist(), separators=(",", ":")).encode()
 
 
 def trajectory_json(t: core.Trajectory) -> bytes:
@@ -316,7 +314,7 @@ def trajectory_json(t: core.Trajectory) -> bytes:
     frames = t.memo.get("frames_json")
     if frames is None:
         frames = t.memo["frames_json"] = frames_json(t.frames)
-    return (head[:-1] + ',"frames":' + frames + "}").encode()
+    return head[:-1].encode() + b',"frames":' + frames + b"}"
 
 
 def _json(obj: Any, status: int = 200) -> Response:

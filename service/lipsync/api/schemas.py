@@ -3,9 +3,10 @@
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, with_config
+from typing_extensions import NotRequired, TypedDict
 
 from .. import core
 
@@ -26,20 +27,35 @@ _PHONES_EXAMPLE = [
 _HTK_EXAMPLE = "0 2200000 pau\n2200000 2570000 dh\n2570000 3300000 ah\n3300000 5000000 pau\n"
 
 
-class PhoneIn(BaseModel):
-    """One phone: timed (``start`` and ``end``, seconds from the start of the audio) or by
-    ``duration`` (phones given so follow each other from 0). All phones of a request use one form."""
-
-    model_config = ConfigDict(
+# A TypedDict rather than a model: pydantic then makes no object per phone (half the parse time).
+@with_config(
+    ConfigDict(
         extra="forbid",
         json_schema_extra=_examples(
             [{"phone": "dh", "start": 0.22, "end": 0.257}, {"phone": "dh", "duration": 0.037}]
         ),
     )
-    phone: str = Field(description="symbol in the request's phone set")
-    start: float | None = Field(None, description="onset (s)")
-    end: float | None = Field(None, description="offset (s)")
-    duration: float | None = Field(None, description="duration (s), instead of start and end")
+)
+class PhoneIn(TypedDict):
+    """One phone: timed (``start`` and ``end``, seconds from the start of the audio) or by
+    ``duration`` (phones given so follow each other from 0). All phones of a request use one form."""
+
+    phone: Annotated[str, Field(description="symbol in the request's phone set")]
+    start: NotRequired[Annotated[float | None, Field(description="onset (s)")]]
+    end: NotRequired[Annotated[float | None, Field(description="offset (s)")]]
+    duration: NotRequired[
+        Annotated[float | None, Field(description="duration (s), instead of start and end")]
+    ]
+
+
+def domain_phones(phones: list[PhoneIn]) -> core.TimedPhones | list[core.PhoneSpec]:
+    """Timed phones as :class:`core.TimedPhones` (three lists, no object per phone); any other form
+    as :class:`core.PhoneSpec` objects, which the core checks one by one."""
+    start = [p.get("start") for p in phones]
+    end = [p.get("end") for p in phones]
+    if None in start or None in end or any("duration" in p for p in phones):
+        return [core.PhoneSpec(p["phone"], p.get("start"), p.get("end"), p.get("duration")) for p in phones]
+    return core.TimedPhones([p["phone"] for p in phones], start, end)  # type: ignore[arg-type]
 
 
 class Labels(BaseModel):
@@ -67,7 +83,7 @@ class UtteranceIn(BaseModel):
     labels: Labels | None = Field(None, description="instead of phones: a TTS front end's label text")
 
     def utterance_fields(self) -> dict[str, Any]:
-        phones = self.phones  # PhoneIn has PhoneSpec's attributes: no copy per phone
+        phones = domain_phones(self.phones) if self.phones is not None else None
         labels = core.LabelText(self.labels.format, self.labels.text) if self.labels is not None else None
         return {
             "phones": phones,

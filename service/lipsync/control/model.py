@@ -10,20 +10,20 @@ from __future__ import annotations
 
 import hashlib
 import math
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.linalg import LinAlgError
 
 from ..errors import FieldError, InvalidInput
 from ..segments import Segment, validate_segments
 from . import baseline as _baseline
 from .conc import UnitDictionary, Weights, build_units, render, select
 from .durations import fit_state_durations
-from .features import dynamic_features
-from .mlpg import mlpg
+from .features import WINDOWS, dynamic_features
 from .phmm import align_utterances, estimate_lags, shift_boundaries
 from .tda import prediction_cost
 from .training import (
@@ -42,6 +42,7 @@ if TYPE_CHECKING:
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
+_WINDOWS = np.ascontiguousarray(np.stack(WINDOWS))
 
 PAUSE = "pau"
 #: The utterance-initial pause is modelled as a phone of its own: the rest posture before speech and the
@@ -96,6 +97,41 @@ class TrainConfig:
                                                                    "min_context_count >= 1, n_states >= 1")])
 
 
+class Gestures(Sequence[Segment]):
+    """Segments of ``phones`` (N,) between ``bounds`` (N+1,) seconds, made on first access: a
+    trajectory request never reads them, and making 60 segments cost as much as the synthesis."""
+
+    __slots__ = ("_phones", "_bounds", "_items")
+
+    def __init__(self, phones: Sequence[str], bounds: FloatArray) -> None:
+        self._phones = phones
+        self._bounds = bounds
+        self._items: list[Segment] | None = None
+
+    def _list(self) -> list[Segment]:
+        if self._items is None:
+            b = self._bounds.tolist()  # Python floats, as float() of each element
+            self._items = [Segment(p, a, e) for p, a, e in zip(self._phones, b[:-1], b[1:], strict=True)]
+        return self._items
+
+    def __len__(self) -> int:
+        return len(self._phones)
+
+    def __getitem__(self, i: Any) -> Any:
+        return self._list()[i]
+
+    def __iter__(self) -> Iterator[Segment]:
+        return iter(self._list())
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, Sequence) and self._list() == list(other)
+
+    __hash__ = None  # type: ignore[assignment]
+
+    def __repr__(self) -> str:
+        return f"Gestures({self._list()!r})"
+
+
 @dataclass
 class Synthesis:
     """Generated trajectories ``frames`` (T, D) at ``frame_rate`` with the gestural boundaries used
@@ -103,7 +139,7 @@ class Synthesis:
 
     frames: np.ndarray
     frame_rate: float
-    gestures: list[Segment]
+    gestures: Sequence[Segment]
     system: str = "phmm"
 
 
@@ -134,6 +170,31 @@ def complete_segments(segments: Sequence[Segment]) -> tuple[list[str], FloatArra
         phones.append(s.phone)
         bounds.append(max(s.end, bounds[-1]))
     return phones, np.array(bounds)
+
+
+def complete_timed(phones: Sequence[str], starts: FloatArray, ends: FloatArray
+                   ) -> tuple[list[str], FloatArray]:
+    """:func:`complete_segments` of validated segments given as phones (N,) and ``starts`` / ``ends``
+    (N,) seconds, by array operations: returns phones with the gaps as pauses and boundaries from 0."""
+    e = np.maximum.accumulate(np.asarray(ends, dtype=np.float64))
+    prev = np.empty_like(e)
+    prev[0] = 0.0
+    prev[1:] = e[:-1]
+    gap = np.asarray(starts, dtype=np.float64) > prev + 1e-6
+    if not gap.any():
+        bounds = np.empty(len(e) + 1)
+        bounds[0] = 0.0
+        bounds[1:] = e
+        return list(phones), bounds
+    out: list[str] = []
+    b: list[float] = [0.0]
+    for p, g, a, z in zip(phones, gap.tolist(), np.asarray(starts).tolist(), e.tolist(), strict=True):
+        if g:
+            out.append(PAUSE)
+            b.append(a)
+        out.append(p)
+        b.append(z)
+    return out, np.array(b)
 
 
 @dataclass
@@ -167,7 +228,12 @@ class ControlModel:
         S = self.n_states
         self._flat_mean = [m.means.reshape(-1, m.means.shape[2]) for m in self.iterations]
         self._flat_prec = [1.0 / m.variances.reshape(-1, m.variances.shape[2]) for m in self.iterations]
+        self._flat_mean = [np.ascontiguousarray(m, dtype=np.float64) for m in self._flat_mean]
+        self._dur = [(np.ascontiguousarray(m.dur_mean, dtype=np.float64),
+                      np.ascontiguousarray(m.dur_var, dtype=np.float64)) for m in self.iterations]
         self._backoff: dict[str, int] = {}
+        self._contexts: IntArray | None = None
+        self._terms: dict[int, tuple[FloatArray, FloatArray]] = {}
         self._has_classes = any("+@" in c for c in self.contexts)
         self._S = S
         self._store64 = None if self.store is None else np.asarray(self.store, dtype=np.float64)
@@ -226,18 +292,52 @@ class ControlModel:
                 best, best_score = i, score
         return best
 
+    def warm_up(self) -> None:
+        """Compile the synthesis kernels and build the look-up tables of the HMM and PHMM systems now
+        rather than on the first request (:mod:`lipsync.control.kernels`)."""
+        from .kernels import warm_up
+
+        warm_up()
+        self._context_table()
+        for k in sorted({0, self.n_phmm_iterations}):
+            self._state_terms(k)
+
+    def _state_terms(self, k: int) -> tuple[FloatArray, FloatArray]:
+        """:func:`lipsync.control.kernels.state_terms` of model set ``k`` (made on first use)."""
+        terms = self._terms.get(k)
+        if terms is None:
+            from .kernels import state_terms
+
+            terms = self._terms[k] = state_terms(self._flat_mean[k], self._flat_prec[k], _WINDOWS)
+        return terms
+
+    def _context_table(self) -> IntArray:
+        """Model ids (P+1, P+1) of :meth:`model_ids` for every phone pair: ``[i, j]`` is phone ``i``
+        followed by phone ``j``; row ``P`` is the utterance-initial pause, column ``P`` the end."""
+        if self._contexts is None:
+            rows = [*self.phones, INITIAL_PAUSE]
+            cols = [*self.phones, END]
+            self._contexts = np.array([[self._model_id(p, q) for q in cols] for p in rows], dtype=np.int64)
+        return self._contexts
+
+    def _model_id(self, p: str, q: str) -> int:
+        cd = self.context_ids.get(f"{p}+{q}")
+        if cd is None and self._has_classes:
+            cd = self.context_ids.get(class_key(p, q))
+        return cd if cd is not None else self.phone_id(p)
+
     def model_ids(self, phones: Sequence[str]) -> IntArray:
         """Model id (N,) of each phone in its context (figure 6: the phone and its following phone),
         backing off to the context-independent model, then to the closest phone."""
         phones = model_phones(phones)
-        out = np.empty(len(phones), dtype=np.int64)
-        for i, p in enumerate(phones):
-            q = phones[i + 1] if i + 1 < len(phones) else END
-            cd = self.context_ids.get(f"{p}+{q}")
+        ctx = self.context_ids
+        out: list[int] = []
+        for p, q in zip(phones, [*phones[1:], END], strict=True):
+            cd = ctx.get(f"{p}+{q}")
             if cd is None and self._has_classes:
-                cd = self.context_ids.get(class_key(p, q))
-            out[i] = cd if cd is not None else self.phone_id(p)
-        return out
+                cd = ctx.get(class_key(p, q))
+            out.append(cd if cd is not None else self.phone_id(p))
+        return np.array(out, dtype=np.int64)
 
     def _iteration(self, system: str) -> int:
         if system == "hmm":
@@ -281,6 +381,49 @@ class ControlModel:
         gestures = [Segment(p, a, b) for p, a, b in zip(phones, gl[:-1], gl[1:], strict=True)]
         return self._flat_mean[k][idx], self._flat_prec[k][idx], gestures
 
+    def _synthesize_hmm(self, phones: Sequence[str], bounds: FloatArray, system: str) -> Synthesis:
+        """:meth:`frame_statistics` followed by :func:`~lipsync.control.mlpg.mlpg`, in one compiled
+        kernel (:mod:`lipsync.control.kernels`; the same numbers to rounding, several times faster),
+        for phones (N,) between contiguous ``bounds`` (N+1,) from 0."""
+        from .kernels import hmm_trajectory
+
+        k = self._iteration(system)
+        ids, g = self.gestural_boundaries(phones, bounds, system)
+        T = int(math.floor(bounds[-1] * self.frame_rate + 0.5))
+        gestures = Gestures(phones, g)
+        if T == 0:
+            return Synthesis(np.zeros((0, len(self.parameters))), self.frame_rate, gestures, system)
+        f = segment_frames(g, self.frame_rate, T)
+        frames, info = hmm_trajectory(*self._state_terms(k), *self._dur[k], ids, f)
+        if info:
+            raise LinAlgError(f"{info}th leading minor not positive definite")
+        return Synthesis(frames, self.frame_rate, gestures, system)
+
+    def synthesize_timed(self, phones: Sequence[str], starts: FloatArray, ends: FloatArray,
+                         system: str = "phmm") -> Synthesis:
+        """:meth:`synthesize` of phones (N,) with ``starts`` / ``ends`` (N,) seconds that already
+        passed :func:`lipsync.segments.validate_segments`, without an object per phone: for the HMM
+        systems and phones the model knows, one compiled call
+        (:func:`lipsync.control.kernels.timed_trajectory`)."""
+        if system == "hmm" or system.startswith("phmm"):
+            k = self._iteration(system)
+            get = self.phone_ids.get
+            pid = [get(p) for p in phones]
+            if None in pid or PAUSE not in self.phone_ids:  # a phone the model backs off from
+                return self._synthesize_hmm(*complete_timed(phones, starts, ends), system)
+            from .kernels import timed_trajectory
+
+            frames, g, seq, info = timed_trajectory(
+                np.array(pid, dtype=np.int64), np.asarray(starts, dtype=np.float64),
+                np.asarray(ends, dtype=np.float64), self._context_table(), self.phone_ids[PAUSE],
+                self.lags[k], k > 0, self.min_phone_s, self.frame_rate, *self._state_terms(k), *self._dur[k])
+            if info:
+                raise LinAlgError(f"{info}th leading minor not positive definite")
+            names = self.phones
+            return Synthesis(frames, self.frame_rate, Gestures([names[i] for i in seq.tolist()], g), system)
+        s, e = np.asarray(starts).tolist(), np.asarray(ends).tolist()
+        return self.synthesize([Segment(p, a, b) for p, a, b in zip(phones, s, e, strict=True)], system)
+
     def synthesize(self, segments: Sequence[Segment], system: str = "phmm") -> Synthesis:
         """Trajectories for timed phones ``segments`` (acoustic boundaries, seconds) with ``system``:
         ``frames`` (T, D), ``T = round(end * frame_rate)``. A training utterance given to ``conc`` or
@@ -289,9 +432,8 @@ class ControlModel:
             raise InvalidInput(f"unknown system {system!r}",
                                [FieldError("system", f"choose from {self.systems}")])
         if system == "hmm" or system.startswith("phmm"):
-            mean, prec, gestures = self.frame_statistics(segments, system)
-            frames = mlpg(mean, prec) if len(mean) else np.zeros((0, len(self.parameters)))
-            return Synthesis(frames, self.frame_rate, gestures, system)
+            self._iteration(system)
+            return self._synthesize_hmm(*complete_segments(segments), system)
         phones, bounds = complete_segments(segments)
         T = int(math.floor(bounds[-1] * self.frame_rate + 0.5))
         acoustic = [Segment(p, float(a), float(b))

@@ -1,0 +1,368 @@
+"""Compiled synthesis kernel of the HMM systems: state durations, state-to-frame expansion, MLPG.
+
+One call does what :func:`lipsync.durations.fit_state_durations`, the expansion of
+``ControlModel.frame_statistics`` and :func:`lipsync.control.mlpg.mlpg` do as NumPy code, in one pass
+of compiled loops (numba). Why: on a sentence those steps cost about a hundred NumPy calls, and LAPACK's
+banded Cholesky (``dpbsv``) makes a few BLAS calls per unknown: 0.3–0.4 ms of which the arithmetic is
+a few microseconds (docs/service.md). The NumPy functions stay the reference:
+``tests/test_kernels.py`` checks this kernel against them and against a dense solve.
+
+This module imports numba, so ``lipsync.control.model`` imports it only when it first synthesizes;
+each function compiles on its first call (``cache=True`` keeps the machine code in ``__pycache__``
+beside this file, or in ``NUMBA_CACHE_DIR``, for the next process: about 2 s the first time, tens of
+ms after). ``NUMBA_DISABLE_JIT=1`` runs the same code as plain Python.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any, TypeVar
+
+import numba
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+F = TypeVar("F", bound=Callable[..., Any])
+
+
+def _jit(fn: F) -> F:
+    """``numba.njit``, with its machine code cached on disk where numba finds a writable place (a
+    read-only file system without ``NUMBA_CACHE_DIR`` has none: then each process compiles)."""
+    try:
+        return numba.njit(cache=True, nogil=True)(fn)  # type: ignore[return-value]
+    except RuntimeError:
+        return numba.njit(nogil=True)(fn)  # type: ignore[return-value]
+
+
+@_jit
+def fit_durations(dur_mean: FloatArray, dur_var: FloatArray, ids: IntArray, seg_frames: IntArray
+                   ) -> IntArray:
+    """Integer ML state durations (N, S) of phones ``ids`` (N,) whose segments start at frames
+    ``seg_frames`` (N+1,): ``d_i = μ_i + ρ σ_i²`` with ``ρ`` such that ``Σ d_i = n`` (Yoshimura et al.
+    1998, eq. (8)–(9)), each state at least one frame where ``n ≥ S``, found by water-filling over the
+    breakpoints ``-μ_i/σ_i²``; then the running total is rounded so every phone keeps its frame count.
+    The same operations, in the same order, as :func:`lipsync.control.durations.fit_real` and
+    ``round_preserving_sum``."""
+    N = ids.shape[0]
+    S = dur_mean.shape[1]
+    real = np.empty((N, S))
+    mu = np.empty(S)
+    var = np.empty(S)
+    r = np.empty(S)
+    order = np.empty(S, dtype=np.int64)
+    for i in range(N):
+        n = float(seg_frames[i + 1] - seg_frames[i])
+        floor = 1.0 if n >= S else 0.0
+        budget = n - S * floor
+        for s in range(S):
+            var[s] = max(dur_var[ids[i], s], 1e-6)
+            mu[s] = dur_mean[ids[i], s] - floor
+            r[s] = -mu[s] / var[s]
+        for s in range(S):  # stable insertion sort of the breakpoints
+            order[s] = s
+            j = s
+            while j > 0 and r[order[j - 1]] > r[order[j]]:
+                order[j - 1], order[j] = order[j], order[j - 1]
+                j -= 1
+        k = 0  # states active at the solution: those of the k smallest breakpoints
+        for j in range(S):
+            f = 0.0
+            for s in range(S):
+                f += max(mu[s] + r[order[j]] * var[s], 0.0)
+            if f <= budget + 1e-12:
+                k += 1
+        sm = 0.0
+        sv = 0.0
+        for s in range(S):
+            rank = 0
+            while order[rank] != s:
+                rank += 1
+            if rank < k:
+                sm += mu[s]
+                sv += var[s]
+            else:
+                sm += 0.0
+                sv += 0.0
+        rho = (budget - sm) / sv
+        for s in range(S):
+            real[i, s] = floor + max(mu[s] + rho * var[s], 0.0)
+    out = np.empty((N, S), dtype=np.int64)
+    cum = 0.0
+    prev = 0.0
+    for i in range(N):
+        for s in range(S):
+            cum += real[i, s]
+            c = math.floor(cum + 0.5 + 1e-9)
+            out[i, s] = max(int(c - prev), 0)
+            prev = c
+    return out
+
+
+@_jit
+def solve_band(band: FloatArray, rhs: FloatArray) -> int:
+    """In place: Cholesky ``A_d = U_dᵀ U_d`` of ``D`` symmetric banded systems given as ``band``
+    (T, u+1, D) with ``band[t, o, d] = A_d[t, t+o]``, then ``rhs`` (T, D) overwritten by the solutions
+    ``A_d⁻¹ rhs[:, d]``. The ``D`` systems are independent and interleaved (``d`` innermost) so that
+    their sequential chains of divisions and square roots overlap. Returns 0, or ``d*T + j + 1`` for
+    the first ``j`` where a leading minor of order ``j+1`` is not positive (LAPACK ``dpbtrf``'s
+    ``info``, per system)."""
+    T, w, D = band.shape
+    u = w - 1
+    inv = np.empty((T, D))  # 1 / U[j, j]
+    for j in range(T):
+        for d in range(D):
+            s = band[j, 0, d]
+            for k in range(max(0, j - u), j):
+                s -= band[k, j - k, d] * band[k, j - k, d]
+            if not s > 0.0:
+                return d * T + j + 1
+            inv[j, d] = 1.0 / math.sqrt(s)
+        for o in range(1, min(u, T - 1 - j) + 1):
+            i = j + o
+            for d in range(D):
+                s = band[j, o, d]
+                for k in range(max(0, i - u), j):
+                    s -= band[k, j - k, d] * band[k, i - k, d]
+                band[j, o, d] = s * inv[j, d]
+    for j in range(T):  # U^T y = rhs
+        for k in range(max(0, j - u), j):
+            for d in range(D):
+                rhs[j, d] -= band[k, j - k, d] * rhs[k, d]
+        for d in range(D):
+            rhs[j, d] *= inv[j, d]
+    for j in range(T - 1, -1, -1):  # U x = y
+        for o in range(1, min(u, T - 1 - j) + 1):
+            for d in range(D):
+                rhs[j, d] -= band[j, o, d] * rhs[j + o, d]
+        for d in range(D):
+            rhs[j, d] *= inv[j, d]
+    return 0
+
+
+def state_terms(mean: FloatArray, prec: FloatArray, windows: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """What one frame in each state adds to ``R = Wᵀ U⁻¹ W`` and ``r = Wᵀ U⁻¹ M`` (Tokuda et al.
+    2000, eq. (16)): ``band`` (R, 2L+1, 2L+1, D) with ``band[s, a, o, d] = Σ_k w_k[a] w_k[a+o]
+    p_s[k, d]`` (zero where ``a+o > 2L``) and ``rhs`` (R, 2L+1, D) with ``rhs[s, a, d] = Σ_k w_k[a]
+    p_s[k, d] m_s[k, d]``, for state rows ``mean``/``prec`` (R, K*D) and ``windows`` (K, 2L+1). A frame
+    ``t`` in state ``s`` adds ``band[s, a, o]`` to ``R[t+a-L, t+a-L+o]`` and ``rhs[s, a]`` to
+    ``r[t+a-L]``. NumPy; computed once per model set."""
+    R, KD = mean.shape
+    K, width = windows.shape
+    D = KD // K
+    p = prec.reshape(R, K, D)
+    pm = p * mean.reshape(R, K, D)
+    pair = np.zeros((K, width, width))
+    for a in range(width):
+        for o in range(width - a):
+            pair[:, a, o] = windows[:, a] * windows[:, a + o]
+    band = np.einsum("kao,rkd->raod", pair, p)
+    rhs = np.einsum("ka,rkd->rad", windows, pm)
+    return np.ascontiguousarray(band), np.ascontiguousarray(rhs)
+
+
+@_jit
+def hmm_trajectory(band_terms: FloatArray, rhs_terms: FloatArray, dur_mean: FloatArray, dur_var: FloatArray,
+                   ids: IntArray, seg_frames: IntArray) -> tuple[FloatArray, int]:
+    """Static trajectories (T, D) for phones ``ids`` (N,) over frames ``seg_frames`` (N+1,), and 0 or
+    (as :func:`solve_band`) the failing unknown where a system is not positive definite.
+
+    ``band_terms``/``rhs_terms``: :func:`state_terms` of the state rows (``model*S + state``);
+    ``dur_mean``/``dur_var`` (M, S) state durations in frames. Fits the state durations
+    (:func:`fit_durations`), sums the terms of each frame's state into ``R = Wᵀ U⁻¹ W`` and
+    ``r = Wᵀ U⁻¹ M`` (Tokuda et al. 2000, eq. (16)), a frame whose windows would reach outside
+    ``[0, T)`` left out (the convention of :func:`lipsync.control.mlpg.build_band`), and solves
+    ``R c = r`` (:func:`solve_band`).
+    """
+    T = seg_frames[-1]
+    width = band_terms.shape[1]
+    L = width // 2
+    D = band_terms.shape[3]
+    dur = fit_durations(dur_mean, dur_var, ids, seg_frames)
+    S = dur.shape[1]
+    band = np.zeros((T, width, D))
+    rhs = np.zeros((T, D))
+    t = 0
+    for i in range(ids.shape[0]):
+        for s in range(S):
+            row = ids[i] * S + s
+            for _ in range(dur[i, s]):
+                if L <= t < T - L:
+                    for a in range(width):
+                        ia = t + a - L
+                        for d in range(D):
+                            rhs[ia, d] += rhs_terms[row, a, d]
+                        for o in range(width - a):
+                            for d in range(D):
+                                band[ia, o, d] += band_terms[row, a, o, d]
+                t += 1
+    info = solve_band(band, rhs)
+    return rhs, info
+
+
+@_jit
+def timed_trajectory(pid: IntArray, starts: FloatArray, ends: FloatArray, contexts: IntArray, pause: int,
+                     lags: FloatArray, shift: bool, min_dur: float, frame_rate: float, band_terms: FloatArray,
+                     rhs_terms: FloatArray, dur_mean: FloatArray, dur_var: FloatArray
+                     ) -> tuple[FloatArray, FloatArray, IntArray, int]:
+    """From validated timed phones to trajectories, all of ``ControlModel.synthesize`` for an HMM
+    system in one call: returns ``(frames (T, D), gestural boundaries (N'+1,) s, phone ids (N',),
+    info)`` where the N' phones are the N input phones ``pid`` (N,) with a pause (``pause``) in each
+    gap, and ``info`` is :func:`hmm_trajectory`'s.
+
+    The steps, each the same arithmetic as its NumPy reference: gaps become pauses
+    (``lipsync.control.model.complete_segments``); the model of each phone in context is
+    ``contexts[row, next]`` (``contexts`` (P+1, P+1): rows the phones and, last, the utterance-initial
+    pause; columns the phones and, last, the end; ``ControlModel.model_ids``); the acoustic boundaries
+    shifted by the models' ``lags`` (M,) s when ``shift``, each phone kept ``min_dur`` s
+    (``lipsync.control.phmm.shift_boundaries``, sec. 4.3); their frames
+    (``lipsync.control.training.segment_frames``); then :func:`hmm_trajectory`.
+    """
+    N = pid.shape[0]
+    n = N
+    e = 0.0
+    for i in range(N):
+        if starts[i] > e + 1e-6:
+            n += 1
+        e = max(e, ends[i])
+    seq = np.empty(n, dtype=np.int64)
+    b = np.empty(n + 1)
+    b[0] = 0.0
+    j = 0
+    e = 0.0
+    for i in range(N):
+        if starts[i] > e + 1e-6:
+            seq[j] = pause
+            b[j + 1] = starts[i]
+            j += 1
+        e = max(e, ends[i])
+        seq[j] = pid[i]
+        b[j + 1] = max(ends[i], b[j])
+        j += 1
+    P = contexts.shape[1] - 1
+    ids = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        row = P if (i == 0 and seq[0] == pause) else seq[i]
+        ids[i] = contexts[row, seq[i + 1] if i + 1 < n else P]
+    g = b.copy()
+    if shift and n >= 2:
+        for i in range(1, n):
+            g[i] += lags[ids[i - 1]]
+        m = min(min_dur, (g[n] - g[0]) / n)
+        lo, hi = g[0], g[n] - n * m
+        c = -np.inf
+        for i in range(n + 1):
+            c = max(c, g[i] - i * m)
+            g[i] = min(max(c, lo), hi) + i * m
+    T = int(math.floor(b[n] * frame_rate + 0.5))
+    f = np.empty(n + 1, dtype=np.int64)
+    prev = 0
+    for i in range(n + 1):
+        k = int(math.ceil(g[i] * frame_rate - 1e-6))
+        k = min(max(k, 0), T)
+        if i == 0:
+            k = 0
+        elif i == n:
+            k = T
+        prev = max(prev, k)
+        f[i] = prev
+    if T == 0:
+        return np.zeros((0, band_terms.shape[3])), g, seq, 0
+    frames, info = hmm_trajectory(band_terms, rhs_terms, dur_mean, dur_var, ids, f)
+    return frames, g, seq, info
+
+
+@_jit
+def fixed_json(x: FloatArray, decimals: int) -> NDArray[np.uint8]:
+    """``x`` (T, D) as the ASCII bytes of a JSON array of rows, each number rounded half-even to
+    ``decimals`` places and written with exactly that many (``-0.20457``, ``1.00000``): what
+    ``json.dumps(np.round(x, decimals).tolist())`` gives up to trailing zeros, several times faster
+    than any float formatter (shortest round-trip repr is not needed for a fixed precision). An
+    empty array where ``x`` holds a number that is not finite or not below ``1e12`` in magnitude
+    (beyond the integers used here)."""
+    T, D = x.shape
+    for t in range(T):
+        for d in range(D):
+            if not abs(x[t, d]) < 1e12:
+                return np.empty(0, dtype=np.uint8)
+    scale = 10.0 ** decimals
+    out = np.empty(2 + T * (3 + D * (24 + decimals)), dtype=np.uint8)
+    digits = np.empty(24, dtype=np.uint8)
+    ten = np.uint64(10)
+    unit = np.uint64(10 ** decimals)
+    n = 0
+    out[n] = 91  # [
+    n += 1
+    for t in range(T):
+        if t:
+            out[n] = 44  # ,
+            n += 1
+        out[n] = 91
+        n += 1
+        for d in range(D):
+            if d:
+                out[n] = 44
+                n += 1
+            v = np.rint(x[t, d] * scale)
+            if v < 0.0:
+                out[n] = 45  # -
+                n += 1
+                v = -v
+            q = np.uint64(v)  # unsigned: division by the constant 10 compiles to a multiplication
+            ip = q // unit
+            fr = q - ip * unit
+            m = 0
+            while m == 0 or ip > 0:  # integer digits, least significant first
+                digits[m] = 48 + ip % ten
+                ip //= ten
+                m += 1
+            for j in range(m - 1, -1, -1):
+                out[n] = digits[j]
+                n += 1
+            if decimals > 0:
+                out[n] = 46  # .
+                for j in range(decimals, 0, -1):
+                    out[n + j] = 48 + fr % ten
+                    fr //= ten
+                n += decimals + 1
+        out[n] = 93  # ]
+        n += 1
+    out[n] = 93
+    n += 1
+    return out[:n]
+
+
+@_jit
+def times_ok(start: FloatArray, end: FloatArray, max_duration: float, tolerance: float) -> bool:
+    """:func:`lipsync.segments.times_valid` (not contiguous) in one pass: every time finite, starts
+    non-negative, every segment longer than zero, none starting more than ``tolerance`` before the
+    previous one ends, the last ending by ``max_duration``; ``start`` / ``end`` (N,), N >= 1."""
+    n = start.shape[0]
+    if n == 0:
+        return False
+    for i in range(n):
+        a = start[i]
+        b = end[i]
+        if not (math.isfinite(a) and math.isfinite(b) and a >= 0.0 and b > a):
+            return False
+        if i and not a >= end[i - 1] - tolerance:
+            return False
+    return end[n - 1] <= max_duration
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) every kernel with the argument types the service passes,
+    so that the first request does not pay for it (about 3 s uncached)."""
+    D, S, W = 2, 3, 3
+    band_terms = np.zeros((4 * S, W, W, D))
+    band_terms[:, 1, 0, :] = 1.0
+    rhs_terms = np.zeros((4 * S, W, D))
+    dur = np.ones((4, S))
+    contexts = np.zeros((3, 3), dtype=np.int64)
+    times = np.array([0.1, 0.3])
+    timed_trajectory(np.zeros(2, dtype=np.int64), times, times + 0.1, contexts, 0, np.zeros(4), True, 0.03,
+                     50.0, band_terms, rhs_terms, dur, dur)
+    fixed_json(np.zeros((2, D)), 5)
+    times_ok(times, times + 0.1, 1.0, 1e-6)

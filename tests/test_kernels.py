@@ -1,0 +1,197 @@
+"""The compiled kernels (lipsync.control.kernels) against the NumPy code they stand in for, and the
+service's array fast path (TimedPhones) against the per-segment path."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from lipsync.control import kernels
+from lipsync.control.durations import fit_state_durations
+from lipsync.control.mlpg import mlpg, mlpg_dense
+from lipsync.control.model import (
+    ControlModel,
+    Gestures,
+    TrainConfig,
+    complete_segments,
+    complete_timed,
+    train,
+)
+from lipsync.control.synthetic import make_corpus
+from lipsync.segments import Segment, times_valid
+
+
+@pytest.fixture(scope="module")
+def model() -> ControlModel:
+    return train(make_corpus(60, seed=3), TrainConfig(n_iterations=2, min_context_count=3), progress=False)
+
+
+def _utterance(model: ControlModel, rng: np.random.Generator, n: int, gaps: bool) -> list[Segment]:
+    phones = [p for p in model.phones if not p.startswith("^")]
+    out, t = [], float(rng.uniform(0.0, 0.3)) if gaps else 0.0
+    for _ in range(n):
+        d = float(rng.uniform(0.02, 0.2))
+        out.append(Segment(str(rng.choice(phones)), round(t, 4), round(t + d, 4)))
+        t = round(t + d + (float(rng.uniform(0.0, 0.1)) if gaps and rng.random() < 0.3 else 0.0), 4)
+    return out
+
+
+def test_fit_durations_equals_the_numpy_reference() -> None:
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        M, S, N = 7, 3, int(rng.integers(1, 12))
+        mean = rng.uniform(0.5, 8.0, size=(M, S))
+        var = rng.uniform(1e-3, 6.0, size=(M, S)) * (rng.random((M, S)) < 0.9)  # some zero variances
+        ids = rng.integers(0, M, size=N)
+        n = rng.integers(0, 25, size=N)  # segments shorter than S frames too
+        frames = np.concatenate([[0], np.cumsum(n)]).astype(np.int64)
+        want = fit_state_durations(mean[ids], var[ids], n)
+        got = kernels.fit_durations(mean, var, ids.astype(np.int64), frames)
+        np.testing.assert_array_equal(got, want)
+        assert (got.sum(axis=1) == n).all()
+
+
+@pytest.mark.parametrize("T,D,seed", [(3, 1, 0), (7, 2, 1), (60, 6, 2)])
+def test_solve_band_equals_a_dense_solve(T: int, D: int, seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    band = np.zeros((T, 3, D))
+    band[:, 0] = rng.uniform(5.0, 9.0, size=(T, D))
+    band[:, 1:] = rng.uniform(-1.0, 1.0, size=(T, 2, D))
+    band[T - 1, 1:] = 0.0  # entries outside the matrix
+    band[max(T - 2, 0), 2] = 0.0
+    rhs = rng.normal(size=(T, D))
+    want = np.empty((T, D))
+    for d in range(D):
+        A = np.diag(band[:, 0, d])
+        for o in (1, 2):
+            A += np.diag(band[: T - o, o, d], o) + np.diag(band[: T - o, o, d], -o)
+        want[:, d] = np.linalg.solve(A, rhs[:, d])
+    x = rhs.copy()
+    assert kernels.solve_band(band.copy(), x) == 0
+    np.testing.assert_allclose(x, want, rtol=1e-12, atol=1e-12)
+
+
+def test_solve_band_reports_the_first_non_positive_minor() -> None:
+    band = np.zeros((5, 3, 2))
+    band[:, 0] = 1.0
+    band[3, 0, 1] = -1.0  # system 1, row 3
+    assert kernels.solve_band(band, np.zeros((5, 2))) == 1 * 5 + 3 + 1
+
+
+@pytest.mark.parametrize("system", ["hmm", "phmm", "phmm_iter1"])
+def test_compiled_synthesis_equals_frame_statistics_and_mlpg(model: ControlModel, system: str) -> None:
+    rng = np.random.default_rng(1)
+    for i in range(25):
+        segs = _utterance(model, rng, int(rng.integers(2, 30)), gaps=bool(i % 2))
+        mean, prec, gestures = model.frame_statistics(segs, system)
+        syn = model.synthesize(segs, system)
+        np.testing.assert_allclose(syn.frames, mlpg(mean, prec), rtol=0, atol=1e-9)
+        assert list(syn.gestures) == gestures
+        if i < 3:
+            np.testing.assert_allclose(syn.frames, mlpg_dense(mean, prec), atol=1e-8)
+
+
+@pytest.mark.parametrize("system", ["hmm", "phmm"])
+def test_timed_kernel_equals_the_segment_path(model: ControlModel, system: str) -> None:
+    rng = np.random.default_rng(2)
+    for i in range(40):
+        segs = _utterance(model, rng, int(rng.integers(1, 25)), gaps=bool(i % 2))
+        phones = [s.phone for s in segs]
+        starts = np.array([s.start for s in segs])
+        ends = np.array([s.end for s in segs])
+        a = model.synthesize(segs, system)
+        b = model.synthesize_timed(phones, starts, ends, system)
+        np.testing.assert_array_equal(a.frames, b.frames)
+        assert list(a.gestures) == list(b.gestures)
+        assert complete_timed(phones, starts, ends)[0] == complete_segments(segs)[0]
+        np.testing.assert_array_equal(complete_timed(phones, starts, ends)[1], complete_segments(segs)[1])
+
+
+def test_timed_path_with_a_phone_the_model_lacks_backs_off_like_synthesize(model: ControlModel) -> None:
+    segs = [Segment("pau", 0.0, 0.2), Segment("zh", 0.2, 0.3), Segment("aa", 0.3, 0.5)]
+    assert "zh" not in model.phone_ids
+    b = model.synthesize_timed([s.phone for s in segs], np.array([0.0, 0.2, 0.3]), np.array([0.2, 0.3, 0.5]))
+    np.testing.assert_array_equal(model.synthesize(segs).frames, b.frames)
+
+
+def test_gestures_are_a_lazy_list() -> None:
+    g = Gestures(["a", "b"], np.array([0.0, 0.1, 0.3]))
+    assert len(g) == 2 and g[1] == Segment("b", 0.1, 0.3) and g == [Segment("a", 0.0, 0.1), g[1]]
+    assert [s.phone for s in g] == ["a", "b"] and g[-1:] == [g[1]] and g != [g[0]]
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.floats(-1e13, 1e13, allow_nan=False), min_size=1, max_size=24), st.integers(0, 6))
+def test_fixed_json_reads_back_as_the_rounded_numbers(values: list[float], decimals: int) -> None:
+    x = np.array(values + [0.5, -0.5, -4e-6, 1e-5, -2.0, 123.456789])[:, None].repeat(2, axis=1)
+    out = kernels.fixed_json(x, decimals)
+    if np.abs(x).max() >= 1e12:
+        assert len(out) == 0
+        return
+    text = out.tobytes().decode("ascii")
+    np.testing.assert_array_equal(np.array(json.loads(text)), np.round(x, decimals))
+    assert "-0." + "0" * decimals + "," not in text and "e" not in text
+
+
+def test_fixed_json_refuses_what_it_cannot_write() -> None:
+    for bad in (np.nan, np.inf, -np.inf, 1e12):
+        assert len(kernels.fixed_json(np.array([[0.0, bad]]), 5)) == 0
+    assert kernels.fixed_json(np.zeros((0, 3)), 5).tobytes() == b"[]"
+    assert kernels.fixed_json(np.array([[1.0, -0.25]]), 2).tobytes() == b"[[1.00,-0.25]]"
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.tuples(st.sampled_from([0.0, -0.1, 0.05, 0.2, 1e-7, float("nan"), float("inf"), 130.0]),
+                          st.sampled_from([0.0, 0.05, 0.1, -0.01, 1e-7, float("inf")])),
+                min_size=1, max_size=6))
+def test_times_ok_agrees_with_times_valid(pairs: list[tuple[float, float]]) -> None:
+    start = np.cumsum([a if np.isfinite(a) else a for a, _ in pairs])
+    end = start + np.array([b for _, b in pairs])
+    assert kernels.times_ok(start, end, 120.0, 1e-6) == times_valid(start, end, 120.0)
+
+
+# --- the service's array path --------------------------------------------------------------------
+
+
+def test_timed_phones_give_what_phone_specs_give(service: object) -> None:
+    from lipsync.core import LipsyncService, PhoneSpec, TimedPhones, TrajectoryRequest
+
+    assert isinstance(service, LipsyncService)
+    rng = np.random.default_rng(4)
+    symbols = ["pau", "dh", "ah", "m", "aa", "t", "ER0", "AY1", "s"]  # arpabet with stress marks too
+    for i in range(20):
+        n = int(rng.integers(1, 15))
+        t = np.round(np.cumsum(rng.uniform(0.03, 0.15, size=2 * n)), 4)
+        starts, ends = (t[0::2], t[1::2]) if i % 2 else (np.concatenate([[0.0], t[:n - 1]]), t[:n])
+        phones = [str(rng.choice(symbols)) for _ in range(n)]
+        timed = TimedPhones(phones, starts.tolist(), ends.tolist())
+        fast = service.trajectories(TrajectoryRequest(phones=timed))
+        slow = service.trajectories(TrajectoryRequest(
+            phones=[PhoneSpec(p, float(a), float(b)) for p, a, b in zip(phones, starts, ends, strict=True)]))
+        np.testing.assert_array_equal(fast.frames, slow.frames)
+
+
+@pytest.mark.parametrize("phones,start,end,field", [
+    (["pau", "xx", "qq"], [0.0, 0.1, 0.2], [0.1, 0.2, 0.3], "phones/1"),  # unknown symbols, all listed
+    (["pau", "aa"], [0.0, 0.05], [0.1, 0.2], "phones/1/start"),  # overlap
+    (["pau", "aa"], [0.0, 0.1], [0.1, 0.1], "phones/1/end"),  # zero length
+    (["pau", "aa"], [0.0, float("nan")], [0.1, 0.2], "phones/1"),  # not finite
+    (["pau", "aa"], [0.0, 0.1], [0.1, 500.0], "phones"),  # over max_duration
+])
+def test_timed_phones_faults_are_named_like_phone_specs(
+    service: object, phones: list[str], start: list[float], end: list[float], field: str
+) -> None:
+    from lipsync.core import LipsyncService, PhoneSpec, TimedPhones, TrajectoryRequest
+    from lipsync.errors import InvalidInput
+
+    assert isinstance(service, LipsyncService)
+    faults = []
+    for ph in (TimedPhones(phones, start, end),
+               [PhoneSpec(p, a, b) for p, a, b in zip(phones, start, end, strict=True)]):
+        with pytest.raises(InvalidInput) as exc:
+            service.prepare(TrajectoryRequest(phones=ph))
+        faults.append([(e.field, e.reason) for e in exc.value.errors])
+    assert faults[0] == faults[1] and faults[0][0][0] == field
