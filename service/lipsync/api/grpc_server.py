@@ -106,9 +106,14 @@ def _handled(endpoint: str, streaming: bool = False) -> Callable[[F], F]:
 
 def utterance_fields(u: pb.Utterance) -> dict[str, Any]:
     which = u.WhichOneof("input")
-    phones = labels = None
-    if which == "phones":
-        phones = []
+    phones: core.TimedPhones | list[core.PhoneSpec] | None = None
+    labels = None
+    if which == "phones" and not any(p.HasField("duration") for p in u.phones.phones):
+        ps = u.phones.phones  # all timed: three lists, no object per phone (lipsync.core.TimedPhones)
+        phones = core.TimedPhones([p.phone for p in ps], [p.start for p in ps], [p.end for p in ps])
+    elif which == "phones":
+        specs: list[core.PhoneSpec] = []
+        phones = specs
         for p in u.phones.phones:
             if p.HasField("duration"):
                 if p.start or p.end:
@@ -116,9 +121,9 @@ def utterance_fields(u: pb.Utterance) -> dict[str, Any]:
                         "a phone has both a duration and times",
                         [FieldError("phones", "give start/end or duration, not both")],
                     )
-                phones.append(core.PhoneSpec(p.phone, duration=p.duration))
+                specs.append(core.PhoneSpec(p.phone, duration=p.duration))
             else:
-                phones.append(core.PhoneSpec(p.phone, start=p.start, end=p.end))
+                specs.append(core.PhoneSpec(p.phone, start=p.start, end=p.end))
     elif which == "labels":
         labels = core.LabelText(u.labels.format, u.labels.text)
     return {
