@@ -247,6 +247,20 @@ async def read_utterance(request: Request, model: type[M], limit: int) -> tuple[
     )
 
 
+async def read_request(
+    request: Request, model: type[schemas.TrajectoryIn] | type[schemas.BoundaryIn], limit: int
+) -> core.TrajectoryRequest | core.BoundaryRequest:
+    """The domain request of a trajectory or boundary call: a JSON body without query parameters
+    through :func:`schemas.fast_request` (msgspec) when it has the usual form, else pydantic, as
+    :func:`read_utterance` does for every other body."""
+    if not request.scope.get("query_string") and _media_type(request) == "application/json":
+        body = await read_body(request, limit)
+        fast = schemas.fast_request(model, body)
+        return fast if fast is not None else parse_json_model(model, body).to_domain()
+    obj, _ = await read_utterance(request, model, limit)
+    return obj.to_domain()
+
+
 def wants_csv(request: Request) -> bool:
     """Content negotiation for trajectories: JSON unless ``text/csv`` is preferred."""
     accept = request.headers.get("accept")
@@ -298,23 +312,36 @@ def frames_json(frames: np.ndarray) -> bytes:
     return json.dumps(np.round(frames, 5).tolist(), separators=(",", ":")).encode()
 
 
+@functools.lru_cache(maxsize=256)
+def _trajectory_head(speaker: str, system: str, frame_rate: float, parameters: tuple[str, ...], start: float,
+                     target: str) -> bytes:
+    """The JSON of a trajectory before its frames, without the closing brace (the same few heads
+    come back on every request)."""
+    head = {"speaker": speaker, "system": system, "frame_rate": frame_rate, "parameters": list(parameters),
+            "start": start, "target": target, "events": []}
+    return json.dumps(head, separators=(",", ":"))[:-1].encode()
+
+
 def trajectory_json(t: core.Trajectory) -> bytes:
-    head = json.dumps(
-        {
-            "speaker": t.speaker,
-            "system": t.system,
-            "frame_rate": t.frame_rate,
-            "parameters": t.parameters,
-            "start": t.start,
-            "target": t.target,
-            "events": avatars.events_json(t.events),
-        },
-        separators=(",", ":"),
-    )
+    if t.events:
+        head = json.dumps(
+            {
+                "speaker": t.speaker,
+                "system": t.system,
+                "frame_rate": t.frame_rate,
+                "parameters": t.parameters,
+                "start": t.start,
+                "target": t.target,
+                "events": avatars.events_json(t.events),
+            },
+            separators=(",", ":"),
+        )[:-1].encode()
+    else:
+        head = _trajectory_head(t.speaker, t.system, t.frame_rate, tuple(t.parameters), t.start, t.target)
     frames = t.memo.get("frames_json")
     if frames is None:
         frames = t.memo["frames_json"] = frames_json(t.frames)
-    return head[:-1].encode() + b',"frames":' + frames + b"}"
+    return head + b',"frames":' + frames + b"}"
 
 
 def _json(obj: Any, status: int = 200) -> Response:
@@ -531,8 +558,8 @@ def create_app(source: core.LipsyncService | Settings | None = None) -> FastAPI:
         _auth(request)
         service = _service()
         csv = wants_csv(request)
-        body, _ = await read_utterance(request, schemas.TrajectoryIn, settings.max_body_bytes)
-        t = await _run(service.trajectories, body.to_domain())
+        req = await read_request(request, schemas.TrajectoryIn, settings.max_body_bytes)
+        t = await _run(service.trajectories, req)
         if csv:
             return Response(trajectory_csv(t), media_type="text/csv")
         return Response(trajectory_json(t), media_type="application/json")
@@ -551,8 +578,8 @@ def create_app(source: core.LipsyncService | Settings | None = None) -> FastAPI:
     async def boundaries(request: Request) -> Response:
         _auth(request)
         service = _service()
-        body, _ = await read_utterance(request, schemas.BoundaryIn, settings.max_body_bytes)
-        b = await _run(service.boundaries, body.to_domain())
+        req = await read_request(request, schemas.BoundaryIn, settings.max_body_bytes)
+        b = await _run(service.boundaries, req)
         return _json(
             {
                 "speaker": b.speaker,

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
+import msgspec
 from pydantic import BaseModel, ConfigDict, Field, with_config
 from typing_extensions import NotRequired, TypedDict
 
@@ -314,3 +315,57 @@ class Ready(BaseModel):
     ready: bool
     speakers: list[str]
     renderer: str = Field(description="starting | ready | failed | disabled")
+
+
+# ---------------------------------------------------------------------------------------------------
+# fast decoding of the usual request body (msgspec), pydantic for everything else
+#
+# A trajectory or boundary request with timed phones only is decoded by msgspec straight from the
+# JSON bytes (a third of pydantic's time, which was the largest cost of a request after synthesis).
+# The Structs below accept a subset of what TrajectoryIn / BoundaryIn accept (strict types, every
+# phone with numeric start and end, no labels, no unknown field): any body they refuse goes to
+# pydantic, whose errors are the ones clients see. tests/test_rest_fast_decode.py checks that
+# whatever they accept, pydantic accepts as the same request.
+
+
+class _TimedPhone(msgspec.Struct, forbid_unknown_fields=True):
+    phone: str
+    start: float
+    end: float
+
+
+class _Fast(msgspec.Struct, forbid_unknown_fields=True):
+    phones: list[_TimedPhone]
+    speaker: str | None = None
+    system: System = "phmm"
+    phone_set: str | None = None
+    frame_rate: float | None = None
+
+
+class _FastTrajectory(_Fast, forbid_unknown_fields=True):
+    target: Literal["parameters", "arkit", "oculus", "azure"] = "parameters"
+
+
+_DECODERS: dict[type[BaseModel], msgspec.json.Decoder[Any]] = {
+    TrajectoryIn: msgspec.json.Decoder(_FastTrajectory),
+    BoundaryIn: msgspec.json.Decoder(_Fast),
+}
+
+
+def fast_request(model: type[BaseModel], body: bytes) -> core.TrajectoryRequest | core.BoundaryRequest | None:
+    """The domain request of a JSON ``body`` for ``model`` (TrajectoryIn or BoundaryIn) when it is
+    the usual form (see above), else ``None``: then parse it with pydantic."""
+    dec = _DECODERS.get(model)
+    if dec is None:
+        return None
+    try:
+        r = dec.decode(body)
+    except (msgspec.ValidationError, msgspec.DecodeError):
+        return None
+    ph = r.phones
+    phones = core.TimedPhones([p.phone for p in ph], [p.start for p in ph], [p.end for p in ph])
+    fields: dict[str, Any] = {"phones": phones, "speaker": r.speaker, "system": r.system,
+                              "phone_set": r.phone_set, "frame_rate": r.frame_rate}
+    if isinstance(r, _FastTrajectory):
+        return core.TrajectoryRequest(**fields, target=r.target)
+    return core.BoundaryRequest(**fields)

@@ -291,7 +291,12 @@ def fixed_json(x: FloatArray, decimals: int) -> NDArray[np.uint8]:
     out = np.empty(2 + T * (3 + D * (24 + decimals)), dtype=np.uint8)
     digits = np.empty(24, dtype=np.uint8)
     ten = np.uint64(10)
+    hundred = np.uint64(100)
     unit = np.uint64(10 ** decimals)
+    pairs = np.empty(200, dtype=np.uint8)  # "00" .. "99"
+    for k in range(100):
+        pairs[2 * k] = 48 + k // 10
+        pairs[2 * k + 1] = 48 + k % 10
     n = 0
     out[n] = 91  # [
     n += 1
@@ -310,8 +315,11 @@ def fixed_json(x: FloatArray, decimals: int) -> NDArray[np.uint8]:
                 out[n] = 45  # -
                 n += 1
                 v = -v
-            q = np.uint64(v)  # unsigned: division by the constant 10 compiles to a multiplication
-            ip = q // unit
+            q = np.uint64(v)  # unsigned: division by a constant compiles to a multiplication
+            if decimals == 5:  # the service's precision: a constant divisor
+                ip = q // np.uint64(100000)
+            else:
+                ip = q // unit
             fr = q - ip * unit
             m = 0
             while m == 0 or ip > 0:  # integer digits, least significant first
@@ -323,9 +331,15 @@ def fixed_json(x: FloatArray, decimals: int) -> NDArray[np.uint8]:
                 n += 1
             if decimals > 0:
                 out[n] = 46  # .
-                for j in range(decimals, 0, -1):
-                    out[n + j] = 48 + fr % ten
-                    fr //= ten
+                j = decimals
+                while j > 1:  # two digits at a time, from the right
+                    pair = fr % hundred
+                    fr //= hundred
+                    out[n + j - 1] = pairs[2 * pair]
+                    out[n + j] = pairs[2 * pair + 1]
+                    j -= 2
+                if j == 1:
+                    out[n + 1] = 48 + fr
                 n += decimals + 1
         out[n] = 93  # ]
         n += 1
