@@ -54,8 +54,9 @@ def test_fit_durations_equals_the_numpy_reference() -> None:
         assert (got.sum(axis=1) == n).all()
 
 
-@pytest.mark.parametrize("T,D,seed", [(3, 1, 0), (7, 2, 1), (60, 6, 2)])
-def test_solve_band_equals_a_dense_solve(T: int, D: int, seed: int) -> None:
+@pytest.mark.parametrize("solve", [kernels.solve_band, kernels.solve_penta])
+@pytest.mark.parametrize("T,D,seed", [(1, 1, 3), (2, 3, 4), (3, 1, 0), (7, 2, 1), (60, 6, 2)])
+def test_solve_band_equals_a_dense_solve(T: int, D: int, seed: int, solve: object) -> None:
     rng = np.random.default_rng(seed)
     band = np.zeros((T, 3, D))
     band[:, 0] = rng.uniform(5.0, 9.0, size=(T, D))
@@ -66,19 +67,20 @@ def test_solve_band_equals_a_dense_solve(T: int, D: int, seed: int) -> None:
     want = np.empty((T, D))
     for d in range(D):
         A = np.diag(band[:, 0, d])
-        for o in (1, 2):
+        for o in range(1, min(3, T)):
             A += np.diag(band[: T - o, o, d], o) + np.diag(band[: T - o, o, d], -o)
         want[:, d] = np.linalg.solve(A, rhs[:, d])
     x = rhs.copy()
-    assert kernels.solve_band(band.copy(), x) == 0
+    assert solve(band.copy(), x) == 0  # type: ignore[operator]
     np.testing.assert_allclose(x, want, rtol=1e-12, atol=1e-12)
 
 
-def test_solve_band_reports_the_first_non_positive_minor() -> None:
+@pytest.mark.parametrize("solve", [kernels.solve_band, kernels.solve_penta])
+def test_solve_band_reports_the_first_non_positive_minor(solve: object) -> None:
     band = np.zeros((5, 3, 2))
     band[:, 0] = 1.0
     band[3, 0, 1] = -1.0  # system 1, row 3
-    assert kernels.solve_band(band, np.zeros((5, 2))) == 1 * 5 + 3 + 1
+    assert solve(band, np.zeros((5, 2))) == 1 * 5 + 3 + 1  # type: ignore[operator]
 
 
 @pytest.mark.parametrize("system", ["hmm", "phmm", "phmm_iter1"])

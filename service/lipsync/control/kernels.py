@@ -142,6 +142,51 @@ def solve_band(band: FloatArray, rhs: FloatArray) -> int:
     return 0
 
 
+@_jit
+def solve_penta(band: FloatArray, rhs: FloatArray) -> int:
+    """:func:`solve_band` for ``u = 2`` (the static/Δ/ΔΔ windows of width 3), the same arithmetic
+    arranged for speed: the forward substitution ``Uᵀ y = rhs`` runs with the factorisation, and
+    the two previous rows of ``U`` and ``y`` ride along in small per-system arrays, so every step
+    reads only row ``j`` (twice as fast on a sentence). ``band`` (T, 3, D), ``rhs`` (T, D)."""
+    T, _, D = band.shape
+    a1 = np.zeros(D)  # U[j-1, j]
+    b2 = np.zeros(D)  # U[j-2, j]
+    c1 = np.zeros(D)  # U[j-1, j+1]
+    y1 = np.zeros(D)  # y[j-1]
+    y2 = np.zeros(D)  # y[j-2]
+    for j in range(T):
+        has1 = j + 1 < T
+        has2 = j + 2 < T
+        for d in range(D):
+            s = band[j, 0, d] - a1[d] * a1[d] - b2[d] * b2[d]
+            if not s > 0.0:
+                return d * T + j + 1
+            r = math.sqrt(s)
+            inv = 1.0 / r
+            n1 = (band[j, 1, d] - a1[d] * c1[d]) * inv if has1 else 0.0
+            n2 = band[j, 2, d] * inv if has2 else 0.0
+            y = (rhs[j, d] - a1[d] * y1[d] - b2[d] * y2[d]) * inv
+            band[j, 0, d] = r
+            band[j, 1, d] = n1
+            band[j, 2, d] = n2
+            rhs[j, d] = y
+            b2[d] = c1[d]
+            a1[d] = n1
+            c1[d] = n2
+            y2[d] = y1[d]
+            y1[d] = y
+    for d in range(D):  # now x[j+1], x[j+2]
+        y1[d] = 0.0
+        y2[d] = 0.0
+    for j in range(T - 1, -1, -1):  # U x = y
+        for d in range(D):
+            x = (rhs[j, d] - band[j, 1, d] * y1[d] - band[j, 2, d] * y2[d]) / band[j, 0, d]
+            rhs[j, d] = x
+            y2[d] = y1[d]
+            y1[d] = x
+    return 0
+
+
 def state_terms(mean: FloatArray, prec: FloatArray, windows: FloatArray) -> tuple[FloatArray, FloatArray]:
     """What one frame in each state adds to ``R = Wᵀ U⁻¹ W`` and ``r = Wᵀ U⁻¹ M`` (Tokuda et al.
     2000, eq. (16)): ``band`` (R, 2L+1, 2L+1, D) with ``band[s, a, o, d] = Σ_k w_k[a] w_k[a+o]
@@ -198,7 +243,7 @@ def hmm_trajectory(band_terms: FloatArray, rhs_terms: FloatArray, dur_mean: Floa
                             for d in range(D):
                                 band[ia, o, d] += band_terms[row, a, o, d]
                 t += 1
-    info = solve_band(band, rhs)
+    info = solve_penta(band, rhs) if width == 3 else solve_band(band, rhs)
     return rhs, info
 
 
