@@ -1,6 +1,7 @@
 """Throughput and latency of the REST service, loading 127.0.0.1 only, with bounded loops.
 
     python benchmarks/service.py [--models DIR] [--requests 3000] [--concurrency 8] [--rounds 3] [--renders 3]
+                                 [--no-pin]
 
 Starts ``lipsync serve`` in a subprocess (default clone models/jd3 when present, else a tiny clone
 trained on a synthetic corpus), then measures with a minimal keep-alive HTTP/1.1 client (asyncio
@@ -188,7 +189,12 @@ def main() -> None:
     ap.add_argument("--concurrency", type=int, default=8)
     ap.add_argument("--renders", type=int, default=3)
     ap.add_argument("--rounds", type=int, default=3, help="interleaved no-op / trajectories rounds")
+    ap.add_argument("--no-pin", action="store_true",
+                    help="leave the server and this load generator free to share every core (default: "
+                    "server on the first CPU, load generator on the second, when there are two)")
     args = ap.parse_args()
+    cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    pin = not args.no_pin and len(cpus) >= 2
 
     tmp = Path(tempfile.mkdtemp(prefix="lipsync-bench-"))
     models = args.models
@@ -215,7 +221,13 @@ def main() -> None:
             "warning",
         ],
         env=env,
+        # the server process (its threads and render workers inherit it) on one core, the load
+        # generator on another: the two no longer migrate across each other's caches, which halves
+        # the spread between runs; each phase still has the same two cores
+        preexec_fn=(lambda: os.sched_setaffinity(0, {cpus[0]})) if pin else None,
     )
+    if pin:
+        os.sched_setaffinity(0, {cpus[1]})
     try:
         import httpx
 
@@ -243,7 +255,8 @@ def main() -> None:
         noop = raw_request("GET", "/v1/noop")
         print(
             f"server: lipsync serve --models {models} (speaker {speaker}), cpus {os.cpu_count()}; "
-            f"{n} requests x {args.rounds} rounds, {c} connections; 5-s utterance = {len(phones)} phones"
+            f"{n} requests x {args.rounds} rounds, {c} connections; 5-s utterance = {len(phones)} phones; "
+            + (f"server on CPU {cpus[0]}, load generator on CPU {cpus[1]}" if pin else "unpinned")
         )
 
         def distinct(k: int) -> list[bytes]:

@@ -176,17 +176,27 @@ def test_docs_print_the_status_table() -> None:
 def test_synthesis_cache(service_models: Path) -> None:
     svc = LipsyncService(Settings(models=service_models, workers=0, synthesis_cache=2), start_renderer=False)
     req = TrajectoryRequest(phones=timed(PHONES))
-    a = svc.trajectories(req)
-    b = svc.trajectories(req)
-    assert b.frames is a.frames and not a.frames.flags.writeable
 
     def count(result: str) -> float:
         return svc.metrics.synthesis_cache.labels(result)._value.get()
 
-    assert (count("hit"), count("miss")) == (1, 1)
-    svc.trajectories(TrajectoryRequest(phones=timed(PHONES), system="hmm"))
-    svc.trajectories(TrajectoryRequest(phones=timed(PHONES), system="conc"))  # evicts the first
-    assert svc.trajectories(req).frames is not a.frames and count("miss") == 4
+    first = svc.trajectories(req)
+    assert first.frames.flags.writeable and not svc._cache  # seen once: not stored
+    a = svc.trajectories(req)  # the second request admits it
+    b = svc.trajectories(req)
+    assert b.frames is a.frames and a.frames is not first.frames and not a.frames.flags.writeable
+    np.testing.assert_array_equal(a.frames, first.frames)
+    assert (count("hit"), count("miss")) == (1, 2)
+    for system in ("hmm", "conc"):  # two more entries, each admitted on its second request
+        for _ in range(2):
+            svc.trajectories(TrajectoryRequest(phones=timed(PHONES), system=system))
+    assert len(svc._cache) == 2 and svc.trajectories(req).frames is not a.frames  # the first was evicted
+    assert count("miss") == 7
+    many = LipsyncService(Settings(models=service_models, workers=0, synthesis_cache=1), start_renderer=False)
+    for k in range(10):  # one-off utterances are never stored and the doorkeeper stays bounded
+        many.trajectories(TrajectoryRequest(phones=[PhoneSpec("pau", 0.0, 0.1 + 0.01 * k),
+                                                    PhoneSpec("aa", 0.1 + 0.01 * k, 0.4)]))
+    assert not many._cache and len(many._seen) == 4
     off = LipsyncService(Settings(models=service_models, workers=0, synthesis_cache=0), start_renderer=False)
     assert off.trajectories(req).frames is not off.trajectories(req).frames
 

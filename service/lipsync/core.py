@@ -623,6 +623,7 @@ class LipsyncService:
         self._cache_size = self.settings.synthesis_cache
         self._cache: OrderedDict[tuple[Any, ...], tuple[Any, dict[str, Any]]] = OrderedDict()
         self._cache_lock = threading.Lock()
+        self._seen: OrderedDict[int, None] = OrderedDict()  # hashes of utterances not (yet) cached
         self._systems_of: dict[int, list[str]] = {}  # id(clone) -> its systems; clones live as long
         #: phone set -> {symbol: internal phone} of the symbols seen that stand for one phone
         self._symbols: dict[str, dict[str, str]] = {}
@@ -850,24 +851,39 @@ class LipsyncService:
 
     def _synthesize_entry(self, p: Prepared) -> tuple[Any, dict[str, Any]]:
         """The control model's synthesis and its memo dict, memoised (LRU, ``settings.synthesis_cache``
-        entries): the models are deterministic, and front ends repeat prompts. Cached frames are
+        entries): the models are deterministic, and front ends repeat prompts. An utterance is
+        admitted on its second request (the hashes of the last ``4 x synthesis_cache`` utterances
+        seen are kept): one-off utterances, most of a dialogue, neither evict the repeated prompts
+        nor pay for entries nobody reads (each holds its frames and their JSON; on the benchmark's
+        distinct utterances storing them cost a fifth of the server's time). Cached frames are
         read-only."""
         if not self._cache_size:
             return self._synthesize_uncached(p), {}
         # a tuple of strings and two byte strings: hashed and compared in C
         key = (p.speaker, p.system, p.phones, p.starts.tobytes(), p.ends.tobytes())
+        h = hash(key)
         with self._cache_lock:
             hit = self._cache.get(key)
             if hit is not None:
                 self._cache.move_to_end(key)
+                admit = False
+            else:
+                admit = h in self._seen
+                if not admit:
+                    self._seen[h] = None
+                    while len(self._seen) > 4 * self._cache_size:
+                        self._seen.popitem(last=False)
         self.metrics.synthesis_cache.labels("hit" if hit is not None else "miss").inc()
         if hit is not None:
             return hit
         syn = self._synthesize_uncached(p)
+        if not admit:
+            return syn, {}
         if isinstance(syn.frames, np.ndarray):
             syn.frames.setflags(write=False)
         entry: tuple[Any, dict[str, Any]] = (syn, {})
         with self._cache_lock:
+            self._seen.pop(h, None)
             self._cache[key] = entry
             while len(self._cache) > self._cache_size:
                 self._cache.popitem(last=False)

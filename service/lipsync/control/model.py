@@ -99,23 +99,35 @@ class TrainConfig:
 
 class Gestures(Sequence[Segment]):
     """Segments of ``phones`` (N,) between ``bounds`` (N+1,) seconds, made on first access: a
-    trajectory request never reads them, and making 60 segments cost as much as the synthesis."""
+    trajectory request never reads them, and making 60 segments cost as much as the synthesis. The
+    phones may be given as ids (N,) into ``names`` instead (:meth:`of_ids`)."""
 
-    __slots__ = ("_phones", "_bounds", "_items")
+    __slots__ = ("_phones", "_bounds", "_items", "_ids", "_names")
 
     def __init__(self, phones: Sequence[str], bounds: FloatArray) -> None:
-        self._phones = phones
+        self._phones: Sequence[str] | None = phones
         self._bounds = bounds
         self._items: list[Segment] | None = None
+        self._ids: IntArray | None = None
+        self._names: Sequence[str] = ()
+
+    @classmethod
+    def of_ids(cls, names: Sequence[str], ids: IntArray, bounds: FloatArray) -> Gestures:
+        g = cls((), bounds)
+        g._phones, g._ids, g._names = None, ids, names
+        return g
 
     def _list(self) -> list[Segment]:
         if self._items is None:
+            if self._phones is None:
+                assert self._ids is not None
+                self._phones = [self._names[i] for i in self._ids.tolist()]
             b = self._bounds.tolist()  # Python floats, as float() of each element
             self._items = [Segment(p, a, e) for p, a, e in zip(self._phones, b[:-1], b[1:], strict=True)]
         return self._items
 
     def __len__(self) -> int:
-        return len(self._phones)
+        return len(self._bounds) - 1
 
     def __getitem__(self, i: Any) -> Any:
         return self._list()[i]
@@ -407,20 +419,21 @@ class ControlModel:
         (:func:`lipsync.control.kernels.timed_trajectory`)."""
         if system == "hmm" or system.startswith("phmm"):
             k = self._iteration(system)
-            get = self.phone_ids.get
-            pid = [get(p) for p in phones]
-            if None in pid or PAUSE not in self.phone_ids:  # a phone the model backs off from
+            try:
+                pid = np.fromiter(map(self.phone_ids.__getitem__, phones), np.int64, len(phones))
+            except KeyError:  # a phone the model backs off from: the general path
+                pid = None
+            if pid is None or PAUSE not in self.phone_ids:
                 return self._synthesize_hmm(*complete_timed(phones, starts, ends), system)
             from .kernels import timed_trajectory
 
             frames, g, seq, info = timed_trajectory(
-                np.array(pid, dtype=np.int64), np.asarray(starts, dtype=np.float64),
+                pid, np.asarray(starts, dtype=np.float64),
                 np.asarray(ends, dtype=np.float64), self._context_table(), self.phone_ids[PAUSE],
                 self.lags[k], k > 0, self.min_phone_s, self.frame_rate, *self._state_terms(k), *self._dur[k])
             if info:
                 raise LinAlgError(f"{info}th leading minor not positive definite")
-            names = self.phones
-            return Synthesis(frames, self.frame_rate, Gestures([names[i] for i in seq.tolist()], g), system)
+            return Synthesis(frames, self.frame_rate, Gestures.of_ids(self.phones, seq, g), system)
         s, e = np.asarray(starts).tolist(), np.asarray(ends).tolist()
         return self.synthesize([Segment(p, a, b) for p, a, b in zip(phones, s, e, strict=True)], system)
 
