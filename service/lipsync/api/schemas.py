@@ -328,13 +328,13 @@ class Ready(BaseModel):
 # whatever they accept, pydantic accepts as the same request.
 
 
-class _TimedPhone(msgspec.Struct, forbid_unknown_fields=True):
+class _TimedPhone(msgspec.Struct, forbid_unknown_fields=True, gc=False):  # no cycles: not GC-tracked
     phone: str
     start: float
     end: float
 
 
-class _Fast(msgspec.Struct, forbid_unknown_fields=True):
+class _Fast(msgspec.Struct, forbid_unknown_fields=True, gc=False):
     phones: list[_TimedPhone]
     speaker: str | None = None
     system: System = "phmm"
@@ -342,7 +342,7 @@ class _Fast(msgspec.Struct, forbid_unknown_fields=True):
     frame_rate: float | None = None
 
 
-class _FastTrajectory(_Fast, forbid_unknown_fields=True):
+class _FastTrajectory(_Fast, forbid_unknown_fields=True, gc=False):
     target: Literal["parameters", "arkit", "oculus", "azure"] = "parameters"
 
 

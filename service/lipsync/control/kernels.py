@@ -328,12 +328,8 @@ def fixed_json(x: FloatArray, decimals: int) -> NDArray[np.uint8]:
     empty array where ``x`` holds a number that is not finite or not below ``1e12`` in magnitude
     (beyond the integers used here)."""
     T, D = x.shape
-    for t in range(T):
-        for d in range(D):
-            if not abs(x[t, d]) < 1e12:
-                return np.empty(0, dtype=np.uint8)
     scale = 10.0 ** decimals
-    out = np.empty(2 + T * (3 + D * (24 + decimals)), dtype=np.uint8)
+    out = np.empty(2 + T * (3 + D * (14 + decimals)), dtype=np.uint8)
     digits = np.empty(24, dtype=np.uint8)
     ten = np.uint64(10)
     hundred = np.uint64(100)
@@ -355,7 +351,10 @@ def fixed_json(x: FloatArray, decimals: int) -> NDArray[np.uint8]:
             if d:
                 out[n] = 44
                 n += 1
-            v = np.rint(x[t, d] * scale)
+            v = x[t, d]
+            if not abs(v) < 1e12:  # not finite, or too large for the integers below
+                return np.empty(0, dtype=np.uint8)
+            v = np.rint(v * scale)
             if v < 0.0:
                 out[n] = 45  # -
                 n += 1
@@ -366,14 +365,18 @@ def fixed_json(x: FloatArray, decimals: int) -> NDArray[np.uint8]:
             else:
                 ip = q // unit
             fr = q - ip * unit
-            m = 0
-            while m == 0 or ip > 0:  # integer digits, least significant first
-                digits[m] = 48 + ip % ten
-                ip //= ten
-                m += 1
-            for j in range(m - 1, -1, -1):
-                out[n] = digits[j]
+            if ip < ten:  # the usual case
+                out[n] = 48 + ip
                 n += 1
+            else:
+                m = 0
+                while ip > 0:  # integer digits, least significant first
+                    digits[m] = 48 + ip % ten
+                    ip //= ten
+                    m += 1
+                for j in range(m - 1, -1, -1):
+                    out[n] = digits[j]
+                    n += 1
             if decimals > 0:
                 out[n] = 46  # .
                 j = decimals
