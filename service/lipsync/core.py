@@ -621,6 +621,8 @@ class LipsyncService:
         )
         self.draining = False
         self._cache_size = self.settings.synthesis_cache
+        self._cache_hits = self.metrics.synthesis_cache.labels("hit")  # bound once: a look-up per request
+        self._cache_misses = self.metrics.synthesis_cache.labels("miss")
         self._cache: OrderedDict[tuple[Any, ...], tuple[Any, dict[str, Any]]] = OrderedDict()
         self._cache_lock = threading.Lock()
         self._seen: OrderedDict[int, None] = OrderedDict()  # hashes of utterances not (yet) cached
@@ -873,7 +875,7 @@ class LipsyncService:
                     self._seen[h] = None
                     while len(self._seen) > 4 * self._cache_size:
                         self._seen.popitem(last=False)
-        self.metrics.synthesis_cache.labels("hit" if hit is not None else "miss").inc()
+        (self._cache_hits if hit is not None else self._cache_misses).inc()
         if hit is not None:
             return hit
         syn = self._synthesize_uncached(p)

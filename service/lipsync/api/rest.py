@@ -510,14 +510,14 @@ def create_app(source: core.LipsyncService | Settings | None = None) -> FastAPI:
         """Run ``fn`` off the event loop under the request time limit."""
         loop = asyncio.get_running_loop()
         limit = settings.request_timeout
-        t0 = loop.time()
+        t0 = time.perf_counter()  # not loop.time(): uvloop's clock moves in whole milliseconds
         fut: Awaitable[T] = loop.run_in_executor(executor, functools.partial(fn, *args))
         try:
             result = await asyncio.wait_for(fut, limit)
         except (TimeoutError, asyncio.TimeoutError):
             raise DeadlineExceeded(f"the request took longer than {limit} s") from None
-        # The worker holds the GIL while it computes, so the timer may only fire once it is done.
-        if loop.time() - t0 > limit:
+        # The worker holds the GIL for most of its work, so the timer may only fire once it is done.
+        if time.perf_counter() - t0 > limit:
             raise DeadlineExceeded(f"the request took longer than {limit} s")
         return result
 

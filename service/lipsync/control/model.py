@@ -246,6 +246,7 @@ class ControlModel:
         self._backoff: dict[str, int] = {}
         self._contexts: IntArray | None = None
         self._terms: dict[int, tuple[FloatArray, FloatArray]] = {}
+        self._kernel_args: dict[int, tuple[Any, ...]] = {}  # timed_trajectory's model arguments per set
         self._has_classes = any("+@" in c for c in self.contexts)
         self._S = S
         self._store64 = None if self.store is None else np.asarray(self.store, dtype=np.float64)
@@ -427,10 +428,13 @@ class ControlModel:
                 return self._synthesize_hmm(*complete_timed(phones, starts, ends), system)
             from .kernels import timed_trajectory
 
+            args = self._kernel_args.get(k)
+            if args is None:
+                args = self._kernel_args[k] = (
+                    self._context_table(), self.phone_ids[PAUSE], self.lags[k], k > 0, self.min_phone_s,
+                    self.frame_rate, *self._state_terms(k), *self._dur[k])
             frames, g, seq, info = timed_trajectory(
-                pid, np.asarray(starts, dtype=np.float64),
-                np.asarray(ends, dtype=np.float64), self._context_table(), self.phone_ids[PAUSE],
-                self.lags[k], k > 0, self.min_phone_s, self.frame_rate, *self._state_terms(k), *self._dur[k])
+                pid, np.asarray(starts, dtype=np.float64), np.asarray(ends, dtype=np.float64), *args)
             if info:
                 raise LinAlgError(f"{info}th leading minor not positive definite")
             return Synthesis(frames, self.frame_rate, Gestures.of_ids(self.phones, seq, g), system)
