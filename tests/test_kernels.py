@@ -197,3 +197,18 @@ def test_timed_phones_faults_are_named_like_phone_specs(
             service.prepare(TrajectoryRequest(phones=ph))
         faults.append([(e.field, e.reason) for e in exc.value.errors])
     assert faults[0] == faults[1] and faults[0][0][0] == field
+
+
+def test_kernels_compile_without_a_writable_cache_location() -> None:
+    """A read-only file system and no NUMBA_CACHE_DIR: numba has nowhere to cache, the kernels still
+    compile (per process) rather than failing at import."""
+    import subprocess
+    import sys
+
+    code = ("import numba.core.caching as c\n"  # no locator at all (numba's internals; renamed in 0.6x)
+            "(getattr(c, 'CacheImpl', None) or c._CacheImpl)._locator_classes = []\n"
+            "from lipsync.control import kernels; kernels.warm_up()\n"
+            "print(kernels.fixed_json.__class__.__name__, kernels.fixed_json._cache.__class__.__name__)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split() == ["CPUDispatcher", "NullCache"]
