@@ -222,8 +222,8 @@ def main() -> None:
         ],
         env=env,
         # the server process (its threads and render workers inherit it) on one core, the load
-        # generator on another: the two no longer migrate across each other's caches, which halves
-        # the spread between runs; each phase still has the same two cores
+        # generator on another, so the two do not migrate across each other's caches; every phase
+        # has the same two cores
         preexec_fn=(lambda: os.sched_setaffinity(0, {cpus[0]})) if pin else None,
     )
     if pin:
