@@ -311,6 +311,14 @@ def main() -> None:
                 f"open loop at {rate:.0f} req/s (half the no-op), {k}: p50 {ms(lo, 50):7.2f} ms  "
                 f"p99 {ms(lo, 99):7.2f} ms (target p99 < 20 ms)"
             )
+        # below saturation: where a distinct-utterance load still gets sentence-scale latencies
+        rate = 0.8 * rps["distinct"]
+        count = min(n, int(rate * 5))
+        lo = asyncio.run(open_loop(port, distinct(count), rate, count))
+        print(
+            f"open loop at {rate:.0f} req/s (80 % of the distinct closed loop), distinct: "
+            f"p50 {ms(lo, 50):7.2f} ms  p99 {ms(lo, 99):7.2f} ms"
+        )
 
         render_body = {"speaker": speaker, "phones": phones, "size": 512, "fps": 25}
         times = []
