@@ -1,16 +1,19 @@
-"""Compiled synthesis kernel of the HMM systems: state durations, state-to-frame expansion, MLPG.
+"""Compiled kernels of the service's hot path (numba): HMM synthesis from timed phones, and the
+fixed-point JSON of its frames.
 
-One call does what :func:`lipsync.durations.fit_state_durations`, the expansion of
-``ControlModel.frame_statistics`` and :func:`lipsync.control.mlpg.mlpg` do as NumPy code, in one pass
-of compiled loops (numba). Why: on a sentence those steps cost about a hundred NumPy calls, and LAPACK's
-banded Cholesky (``dpbsv``) makes a few BLAS calls per unknown: 0.3–0.4 ms of which the arithmetic is
-a few microseconds (docs/service.md). The NumPy functions stay the reference:
-``tests/test_kernels.py`` checks this kernel against them and against a dense solve.
+:func:`timed_trajectory` does in one call what ``ControlModel.synthesize`` does for an HMM system
+with NumPy code: pauses in the gaps, the context model of each phone, the phasing-model shift
+(:func:`lipsync.control.phmm.shift_boundaries`), frame boundaries, ML state durations
+(:func:`lipsync.control.durations.fit_state_durations`), the MLPG band and its solve
+(:func:`lipsync.control.mlpg.mlpg`). Why: on a sentence those steps cost about a hundred NumPy calls,
+and LAPACK's banded Cholesky (``dpbsv``) makes a few BLAS calls per unknown: 0.3–0.4 ms of which
+the arithmetic is a few tens of microseconds (docs/service.md). The NumPy functions stay the
+reference: ``tests/test_kernels.py`` checks these kernels against them and against a dense solve.
 
 This module imports numba, so ``lipsync.control.model`` imports it only when it first synthesizes;
 each function compiles on its first call (``cache=True`` keeps the machine code in ``__pycache__``
-beside this file, or in ``NUMBA_CACHE_DIR``, for the next process: about 2 s the first time, tens of
-ms after). ``NUMBA_DISABLE_JIT=1`` runs the same code as plain Python.
+beside this file, or in ``NUMBA_CACHE_DIR``, for the next process: 3–5 s the first time, under a
+second after). ``NUMBA_DISABLE_JIT=1`` runs the same code as plain Python.
 """
 
 from __future__ import annotations
@@ -83,9 +86,6 @@ def fit_durations(dur_mean: FloatArray, dur_var: FloatArray, ids: IntArray, seg_
             if rank < k:
                 sm += mu[s]
                 sv += var[s]
-            else:
-                sm += 0.0
-                sv += 0.0
         rho = (budget - sm) / sv
         for s in range(S):
             real[i, s] = floor + max(mu[s] + rho * var[s], 0.0)
