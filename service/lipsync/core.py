@@ -720,7 +720,7 @@ class LipsyncService:
             if fast is not None:
                 return Prepared(speaker, clone, req.system, fast[0], fast[1], fast[2], rate, req)
         if req.phones is not None:
-            raw = self._from_phones(req.phones.specs() if isinstance(req.phones, TimedPhones) else req.phones)
+            raw = self._from_phones(req.phones)
             phone_set = req.phone_set or "arpabet"  # a superset of the internal symbols
             where = "phones"
         else:
@@ -769,13 +769,15 @@ class LipsyncService:
             return None
         return internal, start, end
 
-    def _from_phones(self, phones: Sequence[PhoneLike]) -> list[Segment]:
+    def _from_phones(self, phones: Sequence[PhoneLike] | TimedPhones) -> list[Segment]:
         s = self.settings
         if len(phones) > s.max_phones:
             raise InvalidInput(
                 f"{len(phones)} phones exceed the limit of {s.max_phones}",
                 [FieldError("phones", f"at most {s.max_phones} phones")],
             )
+        if isinstance(phones, TimedPhones):  # one that failed the array checks: name its faults
+            phones = phones.specs()
         if all(p.duration is None for p in phones):
             # the usual request (every phone timed) in one pass; a missing start or end (float(None))
             # falls through to the checks below, which name every fault
