@@ -212,3 +212,15 @@ def test_kernels_compile_without_a_writable_cache_location() -> None:
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     assert r.stdout.split() == ["CPUDispatcher", "NullCache"]
+
+
+def test_unknown_phone_sets_leave_no_symbol_table_behind(service: object) -> None:
+    from lipsync.core import LipsyncService, TimedPhones, TrajectoryRequest
+    from lipsync.errors import InvalidInput
+
+    assert isinstance(service, LipsyncService)
+    for k in range(3):
+        with pytest.raises(InvalidInput):
+            service.prepare(TrajectoryRequest(phones=TimedPhones(["pau"], [0.0], [0.2]),
+                                              phone_set=f"nope{k}"))
+    assert not [s for s in service._symbols if s.startswith("nope")]

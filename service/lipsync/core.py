@@ -746,6 +746,10 @@ class LipsyncService:
             return None
         table = self._symbols.get(phone_set)
         if table is None:
+            from .phones import PHONE_SETS
+
+            if phone_set not in PHONE_SETS:  # the per-segment path names the fault; no table per typo
+                return None
             table = self._symbols.setdefault(phone_set, {})
         try:
             internal = tuple([table[q] for q in tp.phones])
