@@ -271,8 +271,7 @@ def main() -> None:
         # costs whatever else shares the cores (the throughput ratio also pays for the client)
         cpu: dict[str, list[tuple[float, float]]] = {k: [] for k in runs}
 
-        def measured(k: int | str, raws: bytes | list[bytes]) -> None:
-            key = str(k)
+        def measured(key: str, raws: bytes | list[bytes]) -> None:
             s0, c0 = cpu_seconds(server.pid), time.process_time()
             runs[key].append(asyncio.run(closed_loop(port, raws, n, c)))
             cpu[key].append(((cpu_seconds(server.pid) - s0) / n, (time.process_time() - c0) / n))

@@ -299,8 +299,6 @@ def frames_json(frames: np.ndarray) -> bytes:
     """``frames`` (T, D) as a JSON array of rows, each number with 5 decimals (``-0.20457``), written
     by a compiled formatter (:func:`lipsync.control.kernels.fixed_json`): Python's float repr was
     most of the cost of a trajectory response (docs/service.md)."""
-    if frames.size == 0:
-        return b"[]" if frames.shape[0] == 0 else b"[" + b",".join([b"[]"] * frames.shape[0]) + b"]"
     from ..control.kernels import fixed_json
 
     out = fixed_json(np.ascontiguousarray(frames, dtype=np.float64), 5)
@@ -315,33 +313,20 @@ def frames_json(frames: np.ndarray) -> bytes:
 @functools.lru_cache(maxsize=256)
 def _trajectory_head(speaker: str, system: str, frame_rate: float, parameters: tuple[str, ...], start: float,
                      target: str) -> bytes:
-    """The JSON of a trajectory before its frames, without the closing brace (the same few heads
+    """The JSON of a trajectory up to its ``events``, without the closing brace (the same few heads
     come back on every request)."""
     head = {"speaker": speaker, "system": system, "frame_rate": frame_rate, "parameters": list(parameters),
-            "start": start, "target": target, "events": []}
+            "start": start, "target": target}
     return json.dumps(head, separators=(",", ":"))[:-1].encode()
 
 
 def trajectory_json(t: core.Trajectory) -> bytes:
-    if t.events:
-        head = json.dumps(
-            {
-                "speaker": t.speaker,
-                "system": t.system,
-                "frame_rate": t.frame_rate,
-                "parameters": t.parameters,
-                "start": t.start,
-                "target": t.target,
-                "events": avatars.events_json(t.events),
-            },
-            separators=(",", ":"),
-        )[:-1].encode()
-    else:
-        head = _trajectory_head(t.speaker, t.system, t.frame_rate, tuple(t.parameters), t.start, t.target)
+    head = _trajectory_head(t.speaker, t.system, t.frame_rate, tuple(t.parameters), t.start, t.target)
+    events = json.dumps(avatars.events_json(t.events), separators=(",", ":")).encode() if t.events else b"[]"
     frames = t.memo.get("frames_json")
     if frames is None:
         frames = t.memo["frames_json"] = frames_json(t.frames)
-    return head + b',"frames":' + frames + b"}"
+    return head + b',"events":' + events + b',"frames":' + frames + b"}"
 
 
 def _json(obj: Any, status: int = 200) -> Response:

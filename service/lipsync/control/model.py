@@ -238,9 +238,9 @@ class ControlModel:
         self.phone_ids = {p: i for i, p in enumerate(self.phones)}
         self.context_ids = {c: len(self.phones) + i for i, c in enumerate(self.contexts)}
         S = self.n_states
-        self._flat_mean = [m.means.reshape(-1, m.means.shape[2]) for m in self.iterations]
+        self._flat_mean = [np.ascontiguousarray(m.means.reshape(-1, m.means.shape[2]), dtype=np.float64)
+                           for m in self.iterations]
         self._flat_prec = [1.0 / m.variances.reshape(-1, m.variances.shape[2]) for m in self.iterations]
-        self._flat_mean = [np.ascontiguousarray(m, dtype=np.float64) for m in self._flat_mean]
         self._dur = [(np.ascontiguousarray(m.dur_mean, dtype=np.float64),
                       np.ascontiguousarray(m.dur_var, dtype=np.float64)) for m in self.iterations]
         self._backoff: dict[str, int] = {}
@@ -334,6 +334,8 @@ class ControlModel:
         return self._contexts
 
     def _model_id(self, p: str, q: str) -> int:
+        """The model of phone ``p`` followed by ``q``: its context model, its class-context model,
+        else its phone's (:meth:`phone_id`, with back-off)."""
         cd = self.context_ids.get(f"{p}+{q}")
         if cd is None and self._has_classes:
             cd = self.context_ids.get(class_key(p, q))
@@ -343,14 +345,8 @@ class ControlModel:
         """Model id (N,) of each phone in its context (figure 6: the phone and its following phone),
         backing off to the context-independent model, then to the closest phone."""
         phones = model_phones(phones)
-        ctx = self.context_ids
-        out: list[int] = []
-        for p, q in zip(phones, [*phones[1:], END], strict=True):
-            cd = ctx.get(f"{p}+{q}")
-            if cd is None and self._has_classes:
-                cd = ctx.get(class_key(p, q))
-            out.append(cd if cd is not None else self.phone_id(p))
-        return np.array(out, dtype=np.int64)
+        return np.array([self._model_id(p, q) for p, q in zip(phones, [*phones[1:], END], strict=True)],
+                        dtype=np.int64)
 
     def _iteration(self, system: str) -> int:
         if system == "hmm":
@@ -449,7 +445,6 @@ class ControlModel:
             raise InvalidInput(f"unknown system {system!r}",
                                [FieldError("system", f"choose from {self.systems}")])
         if system == "hmm" or system.startswith("phmm"):
-            self._iteration(system)
             return self._synthesize_hmm(*complete_segments(segments), system)
         phones, bounds = complete_segments(segments)
         T = int(math.floor(bounds[-1] * self.frame_rate + 0.5))
