@@ -54,9 +54,17 @@ def test_fit_durations_equals_the_numpy_reference() -> None:
         assert (got.sum(axis=1) == n).all()
 
 
-@pytest.mark.parametrize("solve", [kernels.solve_band, kernels.solve_penta])
+def _dense(band: np.ndarray, d: int) -> np.ndarray:
+    """The symmetric matrix of system ``d`` of a band (T, u+1, D)."""
+    T, w, _ = band.shape
+    A = np.diag(band[:, 0, d])
+    for o in range(1, min(w, T)):
+        A += np.diag(band[: T - o, o, d], o) + np.diag(band[: T - o, o, d], -o)
+    return A
+
+
 @pytest.mark.parametrize("T,D,seed", [(1, 1, 3), (2, 3, 4), (3, 1, 0), (7, 2, 1), (60, 6, 2)])
-def test_solve_band_equals_a_dense_solve(T: int, D: int, seed: int, solve: object) -> None:
+def test_solve_band_equals_a_dense_solve(T: int, D: int, seed: int) -> None:
     rng = np.random.default_rng(seed)
     band = np.zeros((T, 3, D))
     band[:, 0] = rng.uniform(5.0, 9.0, size=(T, D))
@@ -64,23 +72,68 @@ def test_solve_band_equals_a_dense_solve(T: int, D: int, seed: int, solve: objec
     band[T - 1, 1:] = 0.0  # entries outside the matrix
     band[max(T - 2, 0), 2] = 0.0
     rhs = rng.normal(size=(T, D))
-    want = np.empty((T, D))
-    for d in range(D):
-        A = np.diag(band[:, 0, d])
-        for o in range(1, min(3, T)):
-            A += np.diag(band[: T - o, o, d], o) + np.diag(band[: T - o, o, d], -o)
-        want[:, d] = np.linalg.solve(A, rhs[:, d])
+    want = np.stack([np.linalg.solve(_dense(band, d), rhs[:, d]) for d in range(D)], axis=1)
     x = rhs.copy()
-    assert solve(band.copy(), x) == 0  # type: ignore[operator]
+    assert kernels.solve_band(band.copy(), x) == 0
     np.testing.assert_allclose(x, want, rtol=1e-12, atol=1e-12)
 
 
-@pytest.mark.parametrize("solve", [kernels.solve_band, kernels.solve_penta])
-def test_solve_band_reports_the_first_non_positive_minor(solve: object) -> None:
+def test_solve_band_reports_the_first_non_positive_minor() -> None:
     band = np.zeros((5, 3, 2))
     band[:, 0] = 1.0
     band[3, 0, 1] = -1.0  # system 1, row 3
-    assert solve(band, np.zeros((5, 2))) == 1 * 5 + 3 + 1  # type: ignore[operator]
+    assert kernels.solve_band(band, np.zeros((5, 2))) == 1 * 5 + 3 + 1
+
+
+def _random_terms(rng: np.random.Generator, R: int, D: int, W: int = 3) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`kernels.state_terms` of random states (positive precisions)."""
+    K = 3
+    windows = np.array([[0.0, 1.0, 0.0], [-0.5, 0.0, 0.5], [1.0, -2.0, 1.0]])
+    if W == 5:
+        windows = np.pad(windows, ((0, 0), (1, 1)))
+    mean = rng.normal(size=(R, K * D))
+    prec = rng.uniform(0.2, 5.0, size=(R, K * D))
+    return kernels.state_terms(mean, prec, windows)
+
+
+@pytest.mark.parametrize("T,D,seed", [(3, 1, 0), (4, 2, 1), (9, 3, 2), (80, 6, 3)])
+def test_solve_penta_equals_assemble_and_a_dense_solve(T: int, D: int, seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    band_terms, rhs_terms = _random_terms(rng, 12, D)
+    rows = np.full(T + 2, -1, dtype=np.int64)
+    rows[2:T] = rng.integers(0, 12, size=T - 2)  # frames 1 .. T-2; the edge frames add nothing
+    band, rhs = kernels.assemble(band_terms, rhs_terms, rows)
+    x, info = kernels.solve_penta(band_terms, rhs_terms, rows)
+    assert info == 0 and x.shape == (T, D)
+    want = np.stack([np.linalg.solve(_dense(band, d), rhs[:, d]) for d in range(D)], axis=1)
+    np.testing.assert_allclose(x, want, rtol=1e-10, atol=1e-10)
+    y = rhs.copy()
+    assert kernels.solve_band(band, y) == 0
+    np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12)
+
+
+def test_assemble_adds_each_frames_state_terms_at_its_place() -> None:
+    rng = np.random.default_rng(5)
+    band_terms, rhs_terms = _random_terms(rng, 4, 2, W=5)
+    rows = np.array([-1, -1, -1, -1, 3, -1, -1, -1, -1])  # T = 5, L = 2: only frame 2 (state 3) adds
+    band, rhs = kernels.assemble(band_terms, rhs_terms, rows)
+    np.testing.assert_array_equal(rhs, rhs_terms[3])  # frame 2's window covers frames 0 .. 4
+    np.testing.assert_array_equal(band[0], band_terms[3, 0])
+    np.testing.assert_array_equal(band[4, 0], band_terms[3, 4, 0])
+    assert not band[4, 1:].any()
+
+
+def test_solve_penta_reports_the_first_non_positive_minor() -> None:
+    rng = np.random.default_rng(6)
+    band_terms, rhs_terms = _random_terms(rng, 3, 2)
+    rows = np.array([-1, -1, 0, 1, 2, 0, -1, -1])  # T = 6
+    band, rhs = kernels.assemble(band_terms, rhs_terms, rows)
+    band_terms[2, :, :, 1] *= -1.0  # system 1 indefinite from the state of frame 3 on
+    band2, _ = kernels.assemble(band_terms, rhs_terms, rows)
+    want = kernels.solve_band(band2, rhs.copy())
+    assert want > 6  # system 1
+    assert kernels.solve_penta(band_terms, rhs_terms, rows)[1] == want
+    assert kernels.solve_penta(band_terms, rhs_terms, np.full(3, -1))[1] == 1  # one frame: singular
 
 
 @pytest.mark.parametrize("system", ["hmm", "phmm", "phmm_iter1"])

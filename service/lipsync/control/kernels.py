@@ -143,48 +143,115 @@ def solve_band(band: FloatArray, rhs: FloatArray) -> int:
 
 
 @_jit
-def solve_penta(band: FloatArray, rhs: FloatArray) -> int:
-    """:func:`solve_band` for ``u = 2`` (the static/Δ/ΔΔ windows of width 3), the same arithmetic
-    arranged for speed: the forward substitution ``Uᵀ y = rhs`` runs with the factorisation, and
-    the two previous rows of ``U`` and ``y`` ride along in small per-system arrays, so every step
-    reads only row ``j`` (7 against 20 µs on a sentence). ``band`` (T, 3, D), ``rhs`` (T, D)."""
-    T, _, D = band.shape
+def frame_rows(ids: IntArray, dur: IntArray, T: int, L: int) -> IntArray:
+    """The state row (``model*S + state``) of each frame of phones ``ids`` (N,) with state durations
+    ``dur`` (N, S) frames, as ``rows`` (T + 2L,) with ``rows[t + L]`` for frame ``t`` and ``-1`` where
+    a frame adds nothing to the MLPG system: the ``L`` padding frames on each side, and the frames
+    whose windows would reach outside ``[0, T)`` (the convention of
+    :func:`lipsync.control.mlpg.build_band`)."""
+    S = dur.shape[1]
+    rows = np.full(T + 2 * L, -1, dtype=np.int64)
+    t = 0
+    for i in range(ids.shape[0]):
+        for s in range(S):
+            for _ in range(dur[i, s]):
+                if L <= t < T - L:
+                    rows[t + L] = ids[i] * S + s
+                t += 1
+    return rows
+
+
+@_jit
+def assemble(band_terms: FloatArray, rhs_terms: FloatArray, rows: IntArray) -> tuple[FloatArray, FloatArray]:
+    """``R = Wᵀ U⁻¹ W`` as ``band`` (T, 2L+1, D) (``band[t, o, d] = R_d[t, t+o]``) and ``r = Wᵀ U⁻¹ M``
+    (T, D) (Tokuda et al. 2000, eq. (16)), summed frame by frame from the :func:`state_terms` of
+    each frame's state row ``rows`` (T + 2L,) (:func:`frame_rows`)."""
+    width = band_terms.shape[1]
+    L = width // 2
+    D = band_terms.shape[3]
+    T = rows.shape[0] - 2 * L
+    band = np.zeros((T, width, D))
+    rhs = np.zeros((T, D))
+    for t in range(T):
+        row = rows[t + L]
+        if row < 0:
+            continue
+        for a in range(width):
+            ia = t + a - L
+            for d in range(D):
+                rhs[ia, d] += rhs_terms[row, a, d]
+            for o in range(width - a):
+                for d in range(D):
+                    band[ia, o, d] += band_terms[row, a, o, d]
+    return band, rhs
+
+
+@_jit
+def solve_penta(band_terms: FloatArray, rhs_terms: FloatArray, rows: IntArray) -> tuple[FloatArray, int]:
+    """:func:`assemble` then :func:`solve_band` for windows of width 3 (static/Δ/ΔΔ, ``u = 2``) in one
+    sweep, without the band: row ``j`` of ``R`` and ``r`` is summed from the state terms of frames
+    ``j-1``, ``j``, ``j+1`` (the order in which :func:`assemble` adds them, so the sums are the same
+    to the bit) and factored at once, the forward substitution ``Uᵀ y = r`` riding along and the two
+    previous rows of ``U`` and ``y`` kept in small per-system arrays; then ``U x = y``. Returns
+    ``(x (T, D), 0)``, or an empty array and :func:`solve_band`'s ``info`` where a system is not
+    positive definite. Fifteen against twenty µs for a 5-s sentence (benchmarks/control.py)."""
+    D = band_terms.shape[3]
+    T = rows.shape[0] - 2
+    u = np.empty((T, 3, D))  # U[j, j], U[j, j+1], U[j, j+2]
+    y = np.empty((T, D))
     a1 = np.zeros(D)  # U[j-1, j]
     b2 = np.zeros(D)  # U[j-2, j]
     c1 = np.zeros(D)  # U[j-1, j+1]
     y1 = np.zeros(D)  # y[j-1]
     y2 = np.zeros(D)  # y[j-2]
     for j in range(T):
+        prev, cur, nxt = rows[j], rows[j + 1], rows[j + 2]  # the states of frames j-1, j, j+1
         has1 = j + 1 < T
         has2 = j + 2 < T
         for d in range(D):
-            s = band[j, 0, d] - a1[d] * a1[d] - b2[d] * b2[d]
+            r0 = 0.0  # R[j, j], R[j, j+1], R[j, j+2], r[j]
+            r1 = 0.0
+            r2 = 0.0
+            q = 0.0
+            if prev >= 0:
+                r0 += band_terms[prev, 2, 0, d]
+                q += rhs_terms[prev, 2, d]
+            if cur >= 0:
+                r0 += band_terms[cur, 1, 0, d]
+                r1 += band_terms[cur, 1, 1, d]
+                q += rhs_terms[cur, 1, d]
+            if nxt >= 0:
+                r0 += band_terms[nxt, 0, 0, d]
+                r1 += band_terms[nxt, 0, 1, d]
+                r2 += band_terms[nxt, 0, 2, d]
+                q += rhs_terms[nxt, 0, d]
+            s = r0 - a1[d] * a1[d] - b2[d] * b2[d]
             if not s > 0.0:
-                return d * T + j + 1
+                return np.empty((0, D)), d * T + j + 1
             r = math.sqrt(s)
             inv = 1.0 / r
-            n1 = (band[j, 1, d] - a1[d] * c1[d]) * inv if has1 else 0.0
-            n2 = band[j, 2, d] * inv if has2 else 0.0
-            y = (rhs[j, d] - a1[d] * y1[d] - b2[d] * y2[d]) * inv
-            band[j, 0, d] = r
-            band[j, 1, d] = n1
-            band[j, 2, d] = n2
-            rhs[j, d] = y
+            n1 = (r1 - a1[d] * c1[d]) * inv if has1 else 0.0
+            n2 = r2 * inv if has2 else 0.0
+            yj = (q - a1[d] * y1[d] - b2[d] * y2[d]) * inv
+            u[j, 0, d] = r
+            u[j, 1, d] = n1
+            u[j, 2, d] = n2
+            y[j, d] = yj
             b2[d] = c1[d]
             a1[d] = n1
             c1[d] = n2
             y2[d] = y1[d]
-            y1[d] = y
+            y1[d] = yj
     for d in range(D):  # now x[j+1], x[j+2]
         y1[d] = 0.0
         y2[d] = 0.0
     for j in range(T - 1, -1, -1):  # U x = y
         for d in range(D):
-            x = (rhs[j, d] - band[j, 1, d] * y1[d] - band[j, 2, d] * y2[d]) / band[j, 0, d]
-            rhs[j, d] = x
+            x = (y[j, d] - u[j, 1, d] * y1[d] - u[j, 2, d] * y2[d]) / u[j, 0, d]
+            y[j, d] = x
             y2[d] = y1[d]
             y1[d] = x
-    return 0
+    return y, 0
 
 
 def state_terms(mean: FloatArray, prec: FloatArray, windows: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -217,34 +284,16 @@ def hmm_trajectory(band_terms: FloatArray, rhs_terms: FloatArray, dur_mean: Floa
     ``band_terms``/``rhs_terms``: :func:`state_terms` of the state rows (``model*S + state``);
     ``dur_mean``/``dur_var`` (M, S) state durations in frames. Fits the state durations
     (:func:`fit_durations`), sums the terms of each frame's state into ``R = Wᵀ U⁻¹ W`` and
-    ``r = Wᵀ U⁻¹ M`` (Tokuda et al. 2000, eq. (16)), a frame whose windows would reach outside
-    ``[0, T)`` left out (the convention of :func:`lipsync.control.mlpg.build_band`), and solves
-    ``R c = r`` (:func:`solve_band`).
+    ``r = Wᵀ U⁻¹ M`` (:func:`frame_rows`, :func:`assemble`) and solves ``R c = r``
+    (:func:`solve_band`; :func:`solve_penta`, which does both, for windows of width 3).
     """
     T = seg_frames[-1]
-    width = band_terms.shape[1]
-    L = width // 2
-    D = band_terms.shape[3]
-    dur = fit_durations(dur_mean, dur_var, ids, seg_frames)
-    S = dur.shape[1]
-    band = np.zeros((T, width, D))
-    rhs = np.zeros((T, D))
-    t = 0
-    for i in range(ids.shape[0]):
-        for s in range(S):
-            row = ids[i] * S + s
-            for _ in range(dur[i, s]):
-                if L <= t < T - L:
-                    for a in range(width):
-                        ia = t + a - L
-                        for d in range(D):
-                            rhs[ia, d] += rhs_terms[row, a, d]
-                        for o in range(width - a):
-                            for d in range(D):
-                                band[ia, o, d] += band_terms[row, a, o, d]
-                t += 1
-    info = solve_penta(band, rhs) if width == 3 else solve_band(band, rhs)
-    return rhs, info
+    L = band_terms.shape[1] // 2
+    rows = frame_rows(ids, fit_durations(dur_mean, dur_var, ids, seg_frames), T, L)
+    if L == 1:
+        return solve_penta(band_terms, rhs_terms, rows)
+    band, rhs = assemble(band_terms, rhs_terms, rows)
+    return rhs, solve_band(band, rhs)
 
 
 @_jit
