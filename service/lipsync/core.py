@@ -33,6 +33,7 @@ import numpy as np
 from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram
 
 from .clone import Clone, check_clone, load_clone
+from .control.model import load_kernels
 from .errors import (
     BadAudio,
     CloneError,
@@ -49,6 +50,7 @@ from .segments import Segment, from_durations, validate_segments
 from .settings import Settings
 
 SYSTEMS = ("phmm", "hmm", "conc", "tda")
+_F64 = np.dtype(np.float64)
 
 #: Label formats and the phone set their symbols are read in when the request names none.
 LABEL_FORMATS: dict[str, str] = {
@@ -767,9 +769,7 @@ class LipsyncService:
             return None
         if start.shape != (n,) or end.shape != (n,):
             return None
-        from .control.kernels import times_ok
-
-        if not times_ok(start, end, float(s.max_duration), 1e-6):
+        if not load_kernels().times_ok(start, end, float(s.max_duration), 1e-6):
             return None
         return internal, start, end
 
@@ -915,10 +915,12 @@ class LipsyncService:
     def trajectories(self, req: TrajectoryRequest | Prepared) -> Trajectory:
         r"""``req`` may be already :meth:`prepare`\ d (handlers prepare inline, then synthesize)."""
         p = req if isinstance(req, Prepared) else self.prepare(req)
-        from .rigs import check_target
-
         # the output option travels with the request the Prepared came from (docs/avatars.md)
-        target = check_target(getattr(p.request, "target", None))
+        target = getattr(p.request, "target", None)
+        if target != "parameters":
+            from .rigs import check_target
+
+            target = check_target(target)
         syn, memo = self._synthesize_entry(p)
         rate_in = float(syn.frame_rate)
         if target != "parameters" or abs(p.frame_rate - rate_in) > 1e-9:
@@ -939,7 +941,7 @@ class LipsyncService:
                 events=out.events,
             )
         frames = syn.frames
-        if frames.dtype != np.float64:  # not asarray(dtype=): it makes a new view of numba's arrays
+        if frames.dtype != _F64:  # not asarray(dtype=): it makes a new view of numba's arrays
             frames = frames.astype(np.float64)
         return Trajectory(p.speaker, p.system, p.frame_rate, p.clone.parameters, 0.0, frames, memo)
 

@@ -27,6 +27,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from .. import core
+from ..control.model import load_kernels
 from ..errors import (
     DeadlineExceeded,
     FieldError,
@@ -261,10 +262,14 @@ async def read_request(
     return obj.to_domain()
 
 
+#: the Accept headers clients usually send, answered without parsing
+_JSON_ACCEPTS = frozenset(("*/*", "application/json"))
+
+
 def wants_csv(request: Request) -> bool:
     """Content negotiation for trajectories: JSON unless ``text/csv`` is preferred."""
     accept = request.headers.get("accept")
-    if not accept:
+    if not accept or accept in _JSON_ACCEPTS:
         return False
     best: tuple[float, str] | None = None
     for part in accept.split(","):
@@ -299,9 +304,7 @@ def frames_json(frames: np.ndarray) -> bytes:
     """``frames`` (T, D) as a JSON array of rows, each number with 5 decimals (``-0.20457``), written
     by a compiled formatter (:func:`lipsync.control.kernels.fixed_json`): Python's float repr was
     most of the cost of a trajectory response (docs/service.md)."""
-    from ..control.kernels import fixed_json
-
-    out = fixed_json(np.ascontiguousarray(frames, dtype=np.float64), 5)
+    out = load_kernels().fixed_json(np.ascontiguousarray(frames, dtype=np.float64), 5)
     if len(out):
         return out.tobytes()
     if not np.all(np.isfinite(frames)):
@@ -326,7 +329,7 @@ def trajectory_json(t: core.Trajectory) -> bytes:
     frames = t.memo.get("frames_json")
     if frames is None:
         frames = t.memo["frames_json"] = frames_json(t.frames)
-    return head + b',"events":' + events + b',"frames":' + frames + b"}"
+    return b"".join((head, b',"events":', events, b',"frames":', frames, b"}"))  # one copy of the frames
 
 
 def _json(obj: Any, status: int = 200) -> Response:

@@ -8,6 +8,7 @@ reference ``baseline`` / ``baseline_cd`` (smoothed per-phone / per-context means
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import math
 from collections.abc import Iterator, Sequence
@@ -43,6 +44,15 @@ if TYPE_CHECKING:
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 _WINDOWS = np.ascontiguousarray(np.stack(WINDOWS))
+
+
+@functools.cache
+def load_kernels() -> Any:
+    """:mod:`lipsync.control.kernels`, imported on the first call (it imports numba, half a second),
+    then without the cost of an import statement on every request."""
+    from . import kernels
+
+    return kernels
 
 PAUSE = "pau"
 #: The utterance-initial pause is modelled as a phone of its own: the rest posture before speech and the
@@ -246,7 +256,7 @@ class ControlModel:
         self._backoff: dict[str, int] = {}
         self._contexts: IntArray | None = None
         self._terms: dict[int, tuple[FloatArray, FloatArray]] = {}
-        self._kernel_args: dict[int, tuple[Any, ...]] = {}  # timed_trajectory's model arguments per set
+        self._kernel_args: dict[str, tuple[Any, ...]] = {}  # timed_trajectory's model arguments per system
         self._has_classes = any("+@" in c for c in self.contexts)
         self._S = S
         self._store64 = None if self.store is None else np.asarray(self.store, dtype=np.float64)
@@ -414,22 +424,20 @@ class ControlModel:
         passed :func:`lipsync.segments.validate_segments`, without an object per phone: for the HMM
         systems and phones the model knows, one compiled call
         (:func:`lipsync.control.kernels.timed_trajectory`)."""
-        if system == "hmm" or system.startswith("phmm"):
+        args = self._kernel_args.get(system)
+        if args is None and (system == "hmm" or system.startswith("phmm")):
             k = self._iteration(system)
+            args = self._kernel_args[system] = (
+                self._context_table(), self.phone_ids.get(PAUSE, -1), self.lags[k], k > 0, self.min_phone_s,
+                self.frame_rate, *self._state_terms(k), *self._dur[k])
+        if args is not None:
             try:
                 pid = np.fromiter(map(self.phone_ids.__getitem__, phones), np.int64, len(phones))
             except KeyError:  # a phone the model backs off from: the general path
                 pid = None
-            if pid is None or PAUSE not in self.phone_ids:
+            if pid is None or args[1] < 0:
                 return self._synthesize_hmm(*complete_timed(phones, starts, ends), system)
-            from .kernels import timed_trajectory
-
-            args = self._kernel_args.get(k)
-            if args is None:
-                args = self._kernel_args[k] = (
-                    self._context_table(), self.phone_ids[PAUSE], self.lags[k], k > 0, self.min_phone_s,
-                    self.frame_rate, *self._state_terms(k), *self._dur[k])
-            frames, g, seq, info = timed_trajectory(
+            frames, g, seq, info = load_kernels().timed_trajectory(
                 pid, np.asarray(starts, dtype=np.float64), np.asarray(ends, dtype=np.float64), *args)
             if info:
                 raise LinAlgError(f"{info}th leading minor not positive definite")
