@@ -364,8 +364,8 @@ def fast_request(model: type[BaseModel], body: bytes) -> core.TrajectoryRequest 
         return None
     ph = r.phones
     phones = core.TimedPhones([p.phone for p in ph], [p.start for p in ph], [p.end for p in ph])
-    fields: dict[str, Any] = {"phones": phones, "speaker": r.speaker, "system": r.system,
-                              "phone_set": r.phone_set, "frame_rate": r.frame_rate}
     if isinstance(r, _FastTrajectory):
-        return core.TrajectoryRequest(**fields, target=r.target)
-    return core.BoundaryRequest(**fields)
+        return core.TrajectoryRequest(phones=phones, speaker=r.speaker, system=r.system,
+                                      phone_set=r.phone_set, frame_rate=r.frame_rate, target=r.target)
+    return core.BoundaryRequest(phones=phones, speaker=r.speaker, system=r.system, phone_set=r.phone_set,
+                                frame_rate=r.frame_rate)
