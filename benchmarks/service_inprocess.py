@@ -1,10 +1,13 @@
 """Per-request cost of the REST app in process (no sockets) and of the control model's synthesis.
 
     python benchmarks/service_inprocess.py [--models DIR] [--speaker jd3] [--requests 500] [--repeats 3]
+                                           [--steps]
 
 Calls the ASGI app of ``lipsync.api.rest.create_app`` directly (synthesis cache off, rendering off)
 with distinct 5-second utterances (benchmarks/service.py's), then ``ControlModel.synthesize`` on the
-same utterances; prints the best of ``--repeats`` rounds in ms per request.
+same utterances; prints the best of ``--repeats`` rounds in ms per request. ``--steps`` also times
+each step of a trajectory request on its own (µs, best of 7 rounds over the same utterances): body ->
+domain request, checks, synthesis and its compiled call, frames JSON.
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ def main() -> None:
     ap.add_argument("--speaker", default="jd3")
     ap.add_argument("--requests", type=int, default=500)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--steps", action="store_true", help="time each step of a request too")
     args = ap.parse_args()
 
     from lipsync import core
@@ -88,6 +92,51 @@ def main() -> None:
     print(f"GET /v1/noop                {1e3 * noop:6.3f} ms/request")
     print(f"POST /v1/trajectories       {1e3 * traj:6.3f} ms/request")
     print(f"ControlModel.synthesize     {1e3 * best / len(segs):6.3f} ms/utterance")
+    if args.steps:
+        steps(service, bodies)
+
+
+def steps(service: Any, bodies: list[bytes]) -> None:
+    """Each step of a trajectory request alone, on the same bodies (µs per request, best of 7)."""
+    import numpy as np
+    from lipsync.api import schemas
+    from lipsync.api.rest import frames_json
+    from lipsync.control.model import load_kernels
+
+    reqs = [schemas.fast_request(schemas.TrajectoryIn, b) for b in bodies]
+    prepared = [service.prepare(r) for r in reqs]
+    control = prepared[0].clone.control
+    service.trajectories(prepared[0])  # fills the model's kernel arguments
+    args = control._kernel_args[prepared[0].system]
+    ids = control.phone_ids
+    pids = [np.fromiter(map(ids.__getitem__, p.phones), np.int64, len(p.phones)) for p in prepared]
+    frames = [service.trajectories(p).frames for p in prepared]
+    kernels = load_kernels()
+    decoder = schemas._DECODERS[schemas.TrajectoryIn]
+
+    def best(fn: Any, items: list[Any]) -> float:
+        out = float("inf")
+        for _ in range(7):
+            t0 = time.perf_counter()
+            for x in items:
+                fn(x)
+            out = min(out, (time.perf_counter() - t0) / len(items))
+        return 1e6 * out
+
+    idx = list(range(len(bodies)))
+    rows = [
+        ("body -> domain request (schemas.fast_request)",
+         best(lambda b: schemas.fast_request(schemas.TrajectoryIn, b), bodies)),
+        ("  of which msgspec's decode", best(decoder.decode, bodies)),
+        ("checks and normalisation (LipsyncService.prepare)", best(service.prepare, reqs)),
+        ("synthesis and Trajectory (LipsyncService.trajectories)", best(service.trajectories, prepared)),
+        ("  of which the compiled call (kernels.timed_trajectory)",
+         best(lambda i: kernels.timed_trajectory(pids[i], prepared[i].starts, prepared[i].ends, *args), idx)),
+        ("frames JSON (rest.frames_json)", best(frames_json, frames)),
+    ]
+    print(f"steps of a trajectory request, {len(bodies)} distinct 5-s utterances, best of 7:")
+    for name, us in rows:
+        print(f"  {name:58s} {us:6.1f} us")
 
 
 if __name__ == "__main__":
