@@ -194,7 +194,8 @@ def solve_penta(band_terms: FloatArray, rhs_terms: FloatArray, rows: IntArray) -
     to the bit) and factored at once, the forward substitution ``Uᵀ y = r`` riding along and the two
     previous rows of ``U`` and ``y`` kept in small per-system arrays; then ``U x = y``. Returns
     ``(x (T, D), 0)``, or an empty array and :func:`solve_band`'s ``info`` where a system is not
-    positive definite. Fifteen against twenty µs for a 5-s sentence (benchmarks/control.py)."""
+    positive definite. On the service benchmark's 5-s sentences the whole synthesis call takes 16 µs
+    with it, 22 µs with the band assembled first (docs/service.md, "Benchmarks")."""
     D = band_terms.shape[3]
     T = rows.shape[0] - 2
     u = np.empty((T, 3, D))  # U[j, j], U[j, j+1], U[j, j+2]
