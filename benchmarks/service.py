@@ -172,6 +172,21 @@ async def open_loop(port: int, raws: list[bytes], rate: float, n: int, pool: int
     return np.array(lat)
 
 
+def wait_ready(port: int, timeout: float = 120.0) -> str:
+    """Wait until the server on ``port`` answers ``/readyz`` with 200; its default speaker."""
+    import httpx
+
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            if httpx.get(f"http://127.0.0.1:{port}/readyz", timeout=2).status_code == 200:
+                return str(httpx.get(f"http://127.0.0.1:{port}/v1/speakers").json()["default"])
+        except httpx.HTTPError:
+            pass
+        time.sleep(0.2)
+    raise SystemExit(f"the server on port {port} did not become ready")
+
+
 def cpu_seconds(pid: int) -> float:
     """User + system CPU time of process ``pid`` and its threads (Linux ``/proc``), in seconds."""
     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
@@ -231,17 +246,7 @@ def main() -> None:
     try:
         import httpx
 
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline:
-            try:
-                if httpx.get(f"http://127.0.0.1:{port}/readyz", timeout=2).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            time.sleep(0.2)
-        else:
-            raise SystemExit("the server did not become ready")
-        speaker = httpx.get(f"http://127.0.0.1:{port}/v1/speakers").json()["default"]
+        speaker = wait_ready(port)
         phones = utterance(5.0)
 
         def traj_request(ph: list[dict[str, float | str]]) -> bytes:

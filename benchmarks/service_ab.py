@@ -20,14 +20,13 @@ import json
 import os
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from service import closed_loop, cpu_seconds, free_port, raw_request, utterance  # noqa: E402
+from service import closed_loop, cpu_seconds, free_port, raw_request, utterance, wait_ready  # noqa: E402
 
 
 def main() -> None:
@@ -53,20 +52,7 @@ def main() -> None:
             servers.append((tree, proc, port))
         if pin:
             os.sched_setaffinity(0, {cpus[1]})
-        import httpx
-
-        for tree, _, port in servers:
-            deadline = time.monotonic() + 120
-            while time.monotonic() < deadline:
-                try:
-                    if httpx.get(f"http://127.0.0.1:{port}/readyz", timeout=2).status_code == 200:
-                        break
-                except httpx.HTTPError:
-                    pass
-                time.sleep(0.2)
-            else:
-                raise SystemExit(f"the server of {tree} did not become ready")
-        speaker = httpx.get(f"http://127.0.0.1:{servers[0][2]}/v1/speakers").json()["default"]
+        speaker = [wait_ready(port) for _, _, port in servers][0]
         seeds = iter(range(10**9))
         n, c = args.requests, args.concurrency
 

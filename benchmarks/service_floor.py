@@ -24,7 +24,6 @@ import json
 import os
 import subprocess
 import sys
-import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -34,7 +33,7 @@ from fastapi.responses import Response
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from service import closed_loop, cpu_seconds, free_port, raw_request, utterance  # noqa: E402
+from service import closed_loop, cpu_seconds, free_port, raw_request, utterance, wait_ready  # noqa: E402
 
 
 def serve(models: Path, port: int) -> None:
@@ -83,19 +82,7 @@ def main() -> None:
     if pin:
         os.sched_setaffinity(0, {cpus[1]})
     try:
-        import httpx
-
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline:
-            try:
-                if httpx.get(f"http://127.0.0.1:{port}/readyz", timeout=2).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            time.sleep(0.2)
-        else:
-            raise SystemExit("the server did not become ready")
-        speaker = httpx.get(f"http://127.0.0.1:{port}/v1/speakers").json()["default"]
+        speaker = wait_ready(port)
         seeds = iter(range(1, 10**9))
         n, c = args.requests, args.concurrency
 
