@@ -162,3 +162,10 @@ def test_round_preserving_sum() -> None:
     r = round_preserving_sum(d)
     np.testing.assert_array_equal(r.sum(1), [4, 5])
     assert (r >= 1).all()
+
+
+def test_mlpg_singular_system_raises_linalg_error() -> None:
+    mean = np.zeros((4, 3))
+    prec = np.zeros((4, 3))  # no static precision: not positive definite
+    with pytest.raises(np.linalg.LinAlgError):
+        mlpg(mean, prec)

@@ -318,9 +318,7 @@ class ControlModel:
     def warm_up(self) -> None:
         """Compile the synthesis kernels and build the look-up tables of the HMM and PHMM systems now
         rather than on the first request (:mod:`lipsync.control.kernels`)."""
-        from .kernels import warm_up
-
-        warm_up()
+        load_kernels().warm_up()
         self._context_table()
         for k in sorted({0, self.n_phmm_iterations}):
             self._state_terms(k)
@@ -329,9 +327,8 @@ class ControlModel:
         """:func:`lipsync.control.kernels.state_terms` of model set ``k`` (made on first use)."""
         terms = self._terms.get(k)
         if terms is None:
-            from .kernels import state_terms
-
-            terms = self._terms[k] = state_terms(self._flat_mean[k], self._flat_prec[k], _WINDOWS)
+            kernels = load_kernels()
+            terms = self._terms[k] = kernels.state_terms(self._flat_mean[k], self._flat_prec[k], _WINDOWS)
         return terms
 
     def _context_table(self) -> IntArray:
@@ -404,8 +401,6 @@ class ControlModel:
         """:meth:`frame_statistics` followed by :func:`~lipsync.control.mlpg.mlpg`, in one compiled
         kernel (:mod:`lipsync.control.kernels`; the same numbers to rounding, several times faster),
         for phones (N,) between contiguous ``bounds`` (N+1,) from 0."""
-        from .kernels import hmm_trajectory
-
         k = self._iteration(system)
         ids, g = self.gestural_boundaries(phones, bounds, system)
         T = int(math.floor(bounds[-1] * self.frame_rate + 0.5))
@@ -413,7 +408,7 @@ class ControlModel:
         if T == 0:
             return Synthesis(np.zeros((0, len(self.parameters))), self.frame_rate, gestures, system)
         f = segment_frames(g, self.frame_rate, T)
-        frames, info = hmm_trajectory(*self._state_terms(k), *self._dur[k], ids, f)
+        frames, info = load_kernels().hmm_trajectory(*self._state_terms(k), *self._dur[k], ids, f)
         if info:
             raise LinAlgError(f"{info}th leading minor not positive definite")
         return Synthesis(frames, self.frame_rate, gestures, system)
