@@ -281,3 +281,12 @@ def test_export_needs_a_shape_model_and_embeds_the_texture(tmp_path: Path) -> No
             assert gltf.materials[0].pbrMetallicRoughness.baseColorTexture.index == 0
     finally:
         svc.close()
+
+
+def test_wire_targets_are_the_rigs_targets() -> None:
+    import typing
+
+    from lipsync.api import schemas
+    from lipsync.rigs import TARGETS
+
+    assert typing.get_args(schemas.Target) == TARGETS

@@ -693,6 +693,17 @@ class LipsyncService:
             systems = self._systems_of[id(clone)] = list(getattr(clone.control, "systems", SYSTEMS))
         return systems
 
+    def _frame_rate(self, clone: Clone, requested: float | None) -> float:
+        """The output frame rate: the clone's, or ``requested`` within the settings' range."""
+        s = self.settings
+        rate = clone.frame_rate if requested is None else float(requested)
+        if not (math.isfinite(rate) and s.min_frame_rate <= rate <= s.max_frame_rate):
+            raise InvalidInput(
+                f"frame rate {requested} is out of range",
+                [FieldError("frame_rate", f"must lie in [{s.min_frame_rate}, {s.max_frame_rate}] Hz")],
+            )
+        return rate
+
     # -- normalisation -----------------------------------------------------------------------------
 
     def prepare(self, req: Utterance) -> Prepared:
@@ -706,12 +717,7 @@ class LipsyncService:
                 f"system {req.system!r} is not offered by speaker {speaker!r}",
                 [FieldError("system", f"must be one of {', '.join(systems)}")],
             )
-        rate = clone.frame_rate if req.frame_rate is None else float(req.frame_rate)
-        if not (math.isfinite(rate) and s.min_frame_rate <= rate <= s.max_frame_rate):
-            raise InvalidInput(
-                f"frame rate {req.frame_rate} is out of range",
-                [FieldError("frame_rate", f"must lie in [{s.min_frame_rate}, {s.max_frame_rate}] Hz")],
-            )
+        rate = self._frame_rate(clone, req.frame_rate)
         if (req.phones is None) == (req.labels is None):
             raise InvalidInput(
                 "give exactly one of 'phones' and 'labels'",
@@ -954,12 +960,7 @@ class LipsyncService:
         s = self.settings
         speaker = opts.speaker or self.default_speaker
         clone = self._clone(speaker)
-        rate = clone.frame_rate if opts.frame_rate is None else float(opts.frame_rate)
-        if not (math.isfinite(rate) and s.min_frame_rate <= rate <= s.max_frame_rate):
-            raise InvalidInput(
-                f"frame rate {opts.frame_rate} is out of range",
-                [FieldError("frame_rate", f"must lie in [{s.min_frame_rate}, {s.max_frame_rate}] Hz")],
-            )
+        rate = self._frame_rate(clone, opts.frame_rate)
         return open_live_stream(
             clone,
             opts,

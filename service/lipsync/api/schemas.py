@@ -18,6 +18,7 @@ def _examples(examples: list[Any]) -> dict[str, Any]:
 
 System = Literal["phmm", "hmm", "conc", "tda"]
 LabelFormat = Literal["htk", "hts", "mbrola", "textgrid", "festival", "espeak"]
+Target = Literal["parameters", "arkit", "oculus", "azure"]  # lipsync.rigs.TARGETS
 
 _PHONES_EXAMPLE = [
     {"phone": "pau", "start": 0.0, "end": 0.22},
@@ -107,7 +108,7 @@ class TrajectoryIn(UtteranceIn):
         ),
     )
 
-    target: Literal["parameters", "arkit", "oculus", "azure"] = Field(
+    target: Target = Field(
         "parameters",
         description="parameters (the clone's own) | arkit (52 blendshape weights) | oculus (15 viseme "
         "weights) | azure (viseme id events); docs/avatars.md",
@@ -343,7 +344,7 @@ class _Fast(msgspec.Struct, forbid_unknown_fields=True, gc=False):
 
 
 class _FastTrajectory(_Fast, forbid_unknown_fields=True, gc=False):
-    target: Literal["parameters", "arkit", "oculus", "azure"] = "parameters"
+    target: Target = "parameters"
 
 
 _DECODERS: dict[type[BaseModel], msgspec.json.Decoder[Any]] = {
