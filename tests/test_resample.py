@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from lipsync.errors import InvalidInput
-from lipsync.resample import Resampler, check_fps, resample
+from lipsync.resample import Resampler, check_fps, frame_count, resample
 
 
 def _signal(t: np.ndarray) -> np.ndarray:
@@ -59,3 +59,10 @@ def test_fps_out_of_range_is_invalid_input(bad: object) -> None:
     with pytest.raises(InvalidInput) as exc:
         check_fps(bad)  # type: ignore[arg-type]
     assert exc.value.errors[0].field == "fps"
+
+
+@pytest.mark.parametrize("duration", [0.5, 1.0, 1.99, 2.0, 2.5])
+def test_resample_gives_the_duration_s_frame_count_even_below_the_source(duration: float) -> None:
+    frames = np.random.default_rng(0).normal(size=(100, 3))  # 2 s at 50 Hz
+    times, out = resample(frames, 50.0, 25.0, duration)
+    assert len(out) == len(times) == frame_count(duration, 25.0)

@@ -163,4 +163,8 @@ def resample(frames: np.ndarray, rate: float, fps: float, duration: float | None
     r = Resampler(rate, fps, check)
     t1, y1 = r.push(frames)
     t2, y2 = r.finish(duration)
-    return np.concatenate([t1, t2]), np.concatenate([y1, y2], axis=0)
+    t, y = np.concatenate([t1, t2]), np.concatenate([y1, y2], axis=0)
+    if duration is not None:  # a stream never takes back a frame it gave; a whole utterance can
+        n = frame_count(duration, fps)
+        t, y = t[:n], y[:n]
+    return t, y

@@ -476,5 +476,7 @@ def warm_up() -> None:
     times = np.array([0.1, 0.3])
     timed_trajectory(np.zeros(2, dtype=np.int64), times, times + 0.1, contexts, 0, np.zeros(4), True, 0.03,
                      50.0, band_terms, rhs_terms, dur, dur)
+    # the segment path (label requests) calls it from Python: an entry point of its own
+    hmm_trajectory(band_terms, rhs_terms, dur, dur, np.zeros(2, dtype=np.int64), np.array([0, 5, 10]))
     fixed_json(np.zeros((2, D)), 5)
     times_ok(times, times + 0.1, 1.0, 1e-6)

@@ -117,7 +117,8 @@ def render_mp4(clone: Any, synthesis: Any, out: str | os.PathLike[str] | IO[byte
                            [FieldError("duration", f"{duration!r} s for {len(frames)} frames at {rate} Hz")])
     # One resampler for the whole product (lipsync.resample, the one the API's frame_rate uses), so a
     # rendered face and the trajectories a client asked at that rate move alike.
-    n = frame_count(len(frames) / rate if duration is None else float(duration), opts.fps) if rate > 0 else 0
+    labels_end = (len(frames) / rate if duration is None else float(duration)) if rate > 0 else 0.0
+    n = frame_count(labels_end, opts.fps)
     if frames.ndim != 2 or n == 0 or not np.all(np.isfinite(frames)) or not rate > 0:
         raise InvalidInput("nothing to render: the trajectories are empty or not finite",
                            [FieldError("frames", f"shape {frames.shape} at {rate} Hz gives {n} video frames"
@@ -125,9 +126,8 @@ def render_mp4(clone: Any, synthesis: Any, out: str | os.PathLike[str] | IO[byte
                                                  "expected finite (T, K) values, T > 0")])
     work = Path(tempfile.mkdtemp(prefix="lipsync-render-"))
     try:
-        labels_end = len(frames) / rate if duration is None else float(duration)
         audio = None if audio_wav is None else check_wav(audio_wav, labels_end, work)
-        _, params = resample(frames, rate, opts.fps, n / opts.fps, check=False)
+        _, params = resample(frames, rate, opts.fps, labels_end, check=False)  # n frames
         r = renderer or shared_renderer()
         tmp, final = temp_target(out)
         try:
