@@ -104,6 +104,8 @@ def test_target_over_grpc(face_service: LipsyncService) -> None:
             assert len(t.parameters) == 52 and t.num_frames == 75 and t.target == "arkit"
             v = np.array(t.values).reshape(t.num_frames, 52)
             assert v.min() >= 0 and v.max() <= 1
+            chunks = list(stub.StreamTrajectories(pb.TrajectoryRequest(utterance=u, target="arkit")))
+            assert chunks[0].target == "arkit" and len(chunks[0].parameters) == 52
             az = stub.Trajectories(pb.TrajectoryRequest(utterance=u, target="azure"))
             assert [e.viseme_id for e in az.visemes][:2] == [0, 21]
             # the bidirectional stream: phones in, frames out, equal to the offline trajectories

@@ -218,6 +218,7 @@ class TrajectoryHeader:
     frame_rate: float
     parameters: list[str]
     start: float
+    target: str = "parameters"
 
 
 @dataclass(frozen=True)
@@ -1000,7 +1001,8 @@ class LipsyncService:
         traj = self.trajectories(req)
         n = chunk_frames if chunk_frames > 0 else 50
         total = traj.frames.shape[0]
-        header = TrajectoryHeader(traj.speaker, traj.system, traj.frame_rate, traj.parameters, traj.start)
+        header = TrajectoryHeader(traj.speaker, traj.system, traj.frame_rate, traj.parameters, traj.start,
+                                  traj.target)
         for i in range(0, max(total, 1), n):
             yield TrajectoryChunk(header, i, traj.frames[i : i + n], last=i + n >= total)
 

@@ -97,6 +97,12 @@ def events_json(events: Iterable[Any]) -> list[dict[str, Any]]:
     ]
 
 
+def events_pb(events: Iterable[Any], pb: Any) -> list[Any]:
+    """Viseme events as ``lipsync.v1.VisemeEvent`` messages of the generated module ``pb``."""
+    return [pb.VisemeEvent(viseme_id=e.viseme_id, offset=e.offset, audio_offset_ticks=e.audio_offset_ticks)
+            for e in events]
+
+
 def header_json(live: Any) -> dict[str, Any]:
     s = live.session
     return {
@@ -360,8 +366,8 @@ def add_routes(
         if fmt.lower() not in ("gltf", "glb"):
             raise InvalidInput(f"unknown export format {fmt!r}", [FieldError("format", "must be gltf")])
         # The body as /v1/trajectories reads it (JSON or raw labels; query parameters fill it).
-        body, _ = await rest.read_utterance(request, schemas.TrajectoryIn, settings.max_body_bytes)
-        data = await limited(service.export_gltf, body.to_domain())
+        req = await rest.read_request(request, schemas.TrajectoryIn, settings.max_body_bytes)
+        data = await limited(service.export_gltf, req)
         return Response(
             data,
             media_type="model/gltf-binary",
@@ -409,12 +415,7 @@ def grpc_stream_utterance(service: Any, requests: Iterable[Any], pb: Any) -> Ite
             last=chunk.final,
             times=out.times.tolist(),
             target=out.target,
-            visemes=[
-                pb.VisemeEvent(
-                    viseme_id=e.viseme_id, offset=e.offset, audio_offset_ticks=e.audio_offset_ticks
-                )
-                for e in out.events
-            ],
+            visemes=events_pb(out.events, pb),
         )
         if not sent_header:
             msg.speaker, msg.system = live.speaker, live.system

@@ -136,6 +136,14 @@ def utterance_fields(u: pb.Utterance) -> dict[str, Any]:
     }
 
 
+def _events_pb(events: list[Any]) -> list[Any]:
+    if not events:  # the usual answer: no import of the avatar routes (they import FastAPI)
+        return []
+    from .avatars import events_pb
+
+    return events_pb(events, pb)
+
+
 def _speaker(s: core.SpeakerInfo) -> pb.Speaker:
     return pb.Speaker(
         id=s.id,
@@ -196,12 +204,7 @@ class LipsyncServicer(pb_grpc.LipsyncServicer):
         self._after(context, t0, self.settings.request_timeout)
         return pb.Trajectory(
             target=t.target,
-            visemes=[
-                pb.VisemeEvent(
-                    viseme_id=e.viseme_id, offset=e.offset, audio_offset_ticks=e.audio_offset_ticks
-                )
-                for e in t.events
-            ],
+            visemes=_events_pb(t.events),
             speaker=t.speaker,
             system=t.system,
             frame_rate=t.frame_rate,
@@ -229,11 +232,12 @@ class LipsyncServicer(pb_grpc.LipsyncServicer):
             )
             if first:
                 h = chunk.header
-                msg.speaker, msg.system, msg.frame_rate, msg.start = (
+                msg.speaker, msg.system, msg.frame_rate, msg.start, msg.target = (
                     h.speaker,
                     h.system,
                     h.frame_rate,
                     h.start,
+                    h.target,
                 )
                 msg.parameters.extend(h.parameters)
                 first = False
