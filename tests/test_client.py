@@ -12,6 +12,7 @@ context. The same tests run on the four clients: REST / gRPC, sync / async.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import io
 import json
 import socket
@@ -116,15 +117,24 @@ def _stub_clone() -> Clone:
 
 @pytest.fixture(scope="module")
 def servers() -> Iterator[Servers]:
-    import uvicorn
-    from lipsync.api.grpc_server import GrpcServer
-    from lipsync.api.rest import create_app
 
     settings = Settings(workers=0, retry_after=3.0, grpc_port=0)
     service = core.LipsyncService(settings, clones={"stub": _stub_clone()}, start_renderer=False)
     service.pool.state = "ready"  # no process pool in these tests: the fake below renders
     renderer = FakeRenderer()
     service.submit_render = lambda req: renderer(service, req)  # type: ignore[method-assign]
+
+    with running(service) as (url, grpc_target):
+        yield Servers(service, url, grpc_target, renderer)
+
+
+@contextlib.contextmanager
+def running(service: core.LipsyncService) -> Iterator[tuple[str, str]]:
+    """``service`` on uvicorn (a free port, in a thread) and on gRPC (port 0): its URL and gRPC
+    target, until the block ends."""
+    import uvicorn
+    from lipsync.api.grpc_server import GrpcServer
+    from lipsync.api.rest import create_app
 
     sock = socket.socket()
     sock.bind(("127.0.0.1", 0))
@@ -139,12 +149,25 @@ def servers() -> Iterator[Servers]:
             raise RuntimeError("uvicorn did not start")
         time.sleep(0.02)
     try:
-        yield Servers(service, f"http://127.0.0.1:{port}", f"127.0.0.1:{grpc_server.port}", renderer)
+        yield f"http://127.0.0.1:{port}", f"127.0.0.1:{grpc_server.port}"
     finally:
         server.should_exit = True
         thread.join(10)
         grpc_server.stop(0)
         sock.close()
+
+
+def new_client(kind: str, url: str, grpc_target: str, **kw: Any) -> Any:
+    """A client of ``kind`` (one of :data:`KINDS`; the async ones wrapped in :class:`Sync`), its
+    sleeps recorded unless ``sleep`` is given."""
+    kw.setdefault("sleep", AsyncRecorder() if kind.endswith("async") else Recorder())
+    if kind == "rest":
+        return LipsyncClient(url, **kw)
+    if kind == "grpc":
+        return GrpcClient(grpc_target, **kw)
+    if kind == "rest-async":
+        return Sync(lambda: AsyncLipsyncClient(url, **kw))
+    return Sync(lambda: AsyncGrpcClient(grpc_target, **kw))
 
 
 class Recorder:
@@ -191,19 +214,8 @@ def make_client(request: pytest.FixtureRequest, servers: Servers) -> Iterator[Ca
 
     def make(**kw: Any) -> Any:
         kind = request.param
-        if kind.endswith("async"):
-            kw.setdefault("sleep", AsyncRecorder())
-        else:
-            kw.setdefault("sleep", Recorder())
-        c: Any
-        if kind == "rest":
-            c = LipsyncClient(servers.url, **kw)
-        elif kind == "grpc":
-            c = GrpcClient(servers.grpc_target, **kw)
-        elif kind == "rest-async":
-            c = Sync(lambda: AsyncLipsyncClient(servers.url, **kw))
-        else:
-            c = Sync(lambda: AsyncGrpcClient(servers.grpc_target, **kw))
+        kw.setdefault("sleep", AsyncRecorder() if kind.endswith("async") else Recorder())
+        c = new_client(kind, servers.url, servers.grpc_target, **kw)
         c.recorder = kw["sleep"]
         made.append(c)
         return c
@@ -351,7 +363,8 @@ def test_health_and_readiness(make_client: Callable[..., Any]) -> None:
 # --- the command line, in-process, against the same servers -------------------------------------------
 
 
-def _where(kind: str, servers: Servers) -> list[str]:
+def _where(kind: str, servers: Any) -> list[str]:
+    """CLI options reaching ``servers`` (anything with ``url`` and ``grpc_target``) by ``kind``."""
     return ["--url", servers.url] if kind == "rest" else ["--grpc", servers.grpc_target]
 
 

@@ -10,9 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import json
-import socket
 import threading
-import time
 from collections.abc import AsyncIterator, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,7 +23,6 @@ from lipsync.rigs import ARKIT_NAMES, OCULUS_NAMES
 from lipsync.settings import Settings
 from lipsync_client import (
     AsyncGrpcClient,
-    AsyncLipsyncClient,
     GrpcClient,
     LipsyncClient,
     Phone,
@@ -33,7 +30,7 @@ from lipsync_client import (
     Trajectories,
     VisemeEvent,
 )
-from test_client import KINDS, AsyncRecorder, Recorder, Sync
+from test_client import KINDS, _where, new_client, running
 
 PHONES = [
     Phone("pau", 0.0, 0.25),
@@ -57,48 +54,21 @@ class FaceServers:
 
 @pytest.fixture(scope="module")
 def servers(tmp_path_factory: pytest.TempPathFactory) -> Iterator[FaceServers]:
-    import uvicorn
     from avatar_support import build_face_clone
-    from lipsync.api.grpc_server import GrpcServer
-    from lipsync.api.rest import create_app
 
     root = tmp_path_factory.mktemp("face-models")
     build_face_clone(root / "face")
     service = core.LipsyncService(Settings(models=root, workers=0, grpc_port=0), start_renderer=False)
-    sock = socket.socket()
-    sock.bind(("127.0.0.1", 0))
-    port = sock.getsockname()[1]
-    server = uvicorn.Server(uvicorn.Config(create_app(service), log_level="warning", access_log=False))
-    thread = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, daemon=True)
-    thread.start()
-    grpc_server = GrpcServer(service, "127.0.0.1", 0).start()
-    deadline = time.monotonic() + 30
-    while not server.started:
-        if time.monotonic() > deadline or not thread.is_alive():
-            raise RuntimeError("uvicorn did not start")
-        time.sleep(0.02)
     try:
-        yield FaceServers(service, f"http://127.0.0.1:{port}", f"127.0.0.1:{grpc_server.port}")
+        with running(service) as (url, grpc_target):
+            yield FaceServers(service, url, grpc_target)
     finally:
-        server.should_exit = True
-        thread.join(10)
-        grpc_server.stop(0)
-        sock.close()
         service.close()
 
 
 @pytest.fixture(params=KINDS)
 def client(request: pytest.FixtureRequest, servers: FaceServers) -> Iterator[Any]:
-    kind = request.param
-    c: Any
-    if kind == "rest":
-        c = LipsyncClient(servers.url, sleep=Recorder())
-    elif kind == "grpc":
-        c = GrpcClient(servers.grpc_target, sleep=Recorder())
-    elif kind == "rest-async":
-        c = Sync(lambda: AsyncLipsyncClient(servers.url, sleep=AsyncRecorder()))
-    else:
-        c = Sync(lambda: AsyncGrpcClient(servers.grpc_target, sleep=AsyncRecorder()))
+    c = new_client(request.param, servers.url, servers.grpc_target)
     try:
         yield c
     finally:
@@ -194,7 +164,7 @@ def test_results_save_with_their_names_and_events(tmp_path: Path, servers: FaceS
 
 @pytest.mark.parametrize("kind", ["rest", "rest-async"])
 def test_trajectories_csv_names_the_targets_columns(kind: str, servers: FaceServers) -> None:
-    c: Any = LipsyncClient(servers.url) if kind == "rest" else Sync(lambda: AsyncLipsyncClient(servers.url))
+    c = new_client(kind, servers.url, servers.grpc_target)
     try:
         text = c.trajectories_csv(PHONES, target="oculus", frame_rate=60.0)
     finally:
@@ -321,10 +291,6 @@ def test_grpc_stream_utterance_faults_are_problems(servers: FaceServers, async_:
 
 
 # --- the command line ----------------------------------------------------------------------------------
-
-
-def _where(kind: str, servers: FaceServers) -> list[str]:
-    return ["--url", servers.url] if kind == "rest" else ["--grpc", servers.grpc_target]
 
 
 @pytest.mark.parametrize("kind", ["rest", "grpc"])
