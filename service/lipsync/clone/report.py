@@ -189,11 +189,14 @@ def render(
         lines += [
             "### At the paper's threshold (10 samples per context-dependent model)",
             "",
-            "The same training and test sentences, with `--min-context-count 10` (section 4.4 of the paper).",
-            "With 315 sentences many phone+next contexts have fewer than 10 samples and fall back to the",
+            "The same training and test sentences, with `--min-context-count 10` (section 4.4 of the paper);",
+            "trained by `lipsync train`, whose default tolerance stops the phasing loop after 1 iteration",
+            "(the shipped clone: 4). With 315 sentences many phone+next contexts have fewer than 10 samples"
+            " and fall back to the",
             "context-independent model; concatenation, which always uses the right neighbours, then wins on",
             "this deterministic speaker. The threshold is a parameter; the shipped clone uses the one above,",
-            "chosen on these held-out sentences (3, 5, 7 and 10 were compared; no separate development set).",
+            "chosen on these held-out sentences (3, 5, 7 and 10 were compared, docs/control.md; no separate"
+            " development set).",
             "",
             *_eval_table(ev_paper),
             "",
