@@ -182,11 +182,15 @@ def test_grpc_stream_trajectories_with_a_target(servers: FaceServers) -> None:
     with GrpcClient(servers.grpc_target) as c:
         chunks = list(c.stream_trajectories(PHONES, target="arkit", frame_rate=60.0, chunk_frames=20))
         whole = c.trajectories(PHONES, target="arkit", frame_rate=60.0)
-        with pytest.raises(ValueError, match="azure"):
-            list(c.stream_trajectories(PHONES, target="azure"))
+        azure = list(c.stream_trajectories(PHONES, target="azure", chunk_frames=20))
+        azure_whole = c.trajectories(PHONES, target="azure")
     assert [ch.first_frame for ch in chunks] == [0, 20, 40, 60]
     assert all(ch.target == "arkit" and ch.parameters == list(ARKIT_NAMES) for ch in chunks)
     assert [row for ch in chunks for row in ch.frames] == whole.frames
+    # azure: every viseme event with the first chunk, the same as the unary call's
+    assert azure_whole.events and azure[0].events == azure_whole.events
+    assert not any(ch.events for ch in azure[1:]) and azure[-1].last
+    assert all(ch.target == "azure" for ch in azure)
 
 
 def _gated_phones(gate: threading.Event, released: list[bool]) -> Iterator[Phone]:
@@ -335,3 +339,20 @@ def test_cli_say_target(kind: str, servers: FaceServers, tmp_path: Path,
     assert rows[0] == "viseme_id,offset,audio_offset_ticks" and len(rows) > 3
     assert all(0 <= int(r.split(",")[0]) <= 21 for r in rows[1:])
 
+
+
+def test_grpc_answers_without_a_target_read_as_parameters() -> None:
+    """An answer names its target (an older server, which knew none, answers the clone's own
+    parameters whatever was asked); a stream's later chunks take the first one's."""
+    from lipsync.api.proto.lipsync.v1 import lipsync_pb2 as pb
+    from lipsync_client.grpc import _ChunkReader, _trajectories
+
+    t = pb.Trajectory(speaker="s", system="phmm", frame_rate=50.0, parameters=["jaw1"], num_frames=1,
+                      values=[0.5])
+    assert _trajectories(t).target == "parameters"
+    read = _ChunkReader()
+    first = read(pb.TrajectoryChunk(speaker="s", system="phmm", frame_rate=60.0, parameters=["a"],
+                                    target="arkit", num_frames=1, values=[0.1]))
+    later = read(pb.TrajectoryChunk(first_frame=1, num_frames=1, values=[0.2], last=True))
+    assert (first.target, later.target) == ("arkit", "arkit")
+    assert later.parameters == ["a"] and later.frame_rate == 60.0

@@ -165,6 +165,15 @@ def test_trajectory_chunks_cover_the_trajectory(service: LipsyncService) -> None
     chunks = list(service.trajectory_chunks(req, 4))
     np.testing.assert_array_equal(np.concatenate([c.frames for c in chunks]), whole)
     assert chunks[-1].last and chunks[0].header.parameters == service.clones["tiny"].parameters
+    assert not any(c.events for c in chunks)
+
+
+def test_trajectory_chunks_of_the_azure_target_carry_the_events_first(service: LipsyncService) -> None:
+    req = TrajectoryRequest(phones=timed(PHONES), target="azure")
+    events = service.trajectories(req).events
+    chunks = list(service.trajectory_chunks(req, 4))
+    assert events and chunks[0].events == events and not any(c.events for c in chunks[1:])
+    assert chunks[0].header.target == "azure"
 
 
 def test_docs_print_the_status_table() -> None:

@@ -121,7 +121,7 @@ def _events(visemes: Iterable[pb.VisemeEvent]) -> list[VisemeEvent]:
     return [VisemeEvent(v.viseme_id, v.offset, v.audio_offset_ticks) for v in visemes]
 
 
-def _trajectories(t: pb.Trajectory, target: str) -> Trajectories:
+def _trajectories(t: pb.Trajectory) -> Trajectories:
     d = len(t.parameters)
     return Trajectories(
         t.speaker,
@@ -130,18 +130,9 @@ def _trajectories(t: pb.Trajectory, target: str) -> Trajectories:
         list(t.parameters),
         t.start,
         _rows(t.values, t.num_frames, d),
-        t.target or target,
+        t.target or "parameters",  # what a server without targets answers, whatever was asked
         _events(t.visemes),
     )
-
-
-def _no_azure_chunks(target: str) -> None:
-    # StreamTrajectories chunks have no viseme field the server fills: an azure stream would be empty.
-    if target == "azure":
-        raise ValueError(
-            "stream_trajectories carries no viseme events: use trajectories() or stream_utterance() "
-            "for target 'azure'"
-        )
 
 
 def _stream_options(
@@ -217,17 +208,17 @@ def _rows(values: Sequence[float], n: int, d: int) -> list[list[float]]:
 
 
 class _ChunkReader:
-    """Turns TrajectoryChunk messages into :class:`TrajectoryChunk`, carrying the first one's header;
-    ``target`` is the request's (StreamTrajectories chunks leave theirs empty)."""
+    """Turns TrajectoryChunk messages into :class:`TrajectoryChunk`, carrying the first one's header
+    (its ``target`` too: StreamTrajectories sets it on the first chunk only)."""
 
-    def __init__(self, target: str = "parameters") -> None:
-        self.target = target
-        self.header: tuple[str, str, float, list[str], float] | None = None
+    def __init__(self) -> None:
+        self.header: tuple[str, str, float, list[str], float, str] | None = None
 
     def __call__(self, m: pb.TrajectoryChunk) -> TrajectoryChunk:
         if self.header is None:
-            self.header = (m.speaker, m.system, m.frame_rate, list(m.parameters), m.start)
-        speaker, system, rate, params, start = self.header
+            self.header = (m.speaker, m.system, m.frame_rate, list(m.parameters), m.start,
+                           m.target or "parameters")
+        speaker, system, rate, params, start, target = self.header
         return TrajectoryChunk(
             m.first_frame,
             _rows(m.values, m.num_frames, len(params)),
@@ -237,7 +228,7 @@ class _ChunkReader:
             rate,
             params,
             start,
-            m.target or self.target,
+            m.target or target,
             _events(m.visemes),
         )
 
@@ -453,15 +444,14 @@ class GrpcClient(_Base):
         target: str = "parameters",
     ) -> Iterator[TrajectoryChunk]:
         """The trajectory in chunks of ``chunk_frames`` frames (0: the server's 50) as they are made;
-        ``target`` as in :meth:`trajectories` except ``azure`` (ValueError: these chunks carry no
-        events)."""
-        _no_azure_chunks(target)
+        ``target`` as in :meth:`trajectories`; for ``azure`` the first chunk carries every viseme
+        ``events`` (an older server sends none)."""
         req = pb.TrajectoryRequest(
             utterance=_utterance(phones, labels, speaker, system, phone_set, frame_rate),
             chunk_frames=chunk_frames,
             target=target,
         )
-        read = _ChunkReader(target)
+        read = _ChunkReader()
         for m in self.stream("StreamTrajectories", req):
             yield read(m)
 
@@ -487,7 +477,7 @@ class GrpcClient(_Base):
         responses = self._stub.StreamUtterance(
             _utterance_requests(first, phones), timeout=timeout or self.timeout, metadata=self.metadata
         )
-        read = _ChunkReader(target)
+        read = _ChunkReader()
         try:
             for m in responses:
                 yield read(m)
@@ -545,7 +535,7 @@ class GrpcClient(_Base):
         req = pb.TrajectoryRequest(
             utterance=_utterance(phones, labels, speaker, system, phone_set, frame_rate), target=target
         )
-        return _trajectories(self.call("Trajectories", req), target)
+        return _trajectories(self.call("Trajectories", req))
 
     def boundaries(
         self,
@@ -661,13 +651,13 @@ class AsyncGrpcClient(_Base):
         chunk_frames: int = 0,
         target: str = "parameters",
     ) -> AsyncIterator[TrajectoryChunk]:
-        _no_azure_chunks(target)
+        """:meth:`GrpcClient.stream_trajectories`."""
         req = pb.TrajectoryRequest(
             utterance=_utterance(phones, labels, speaker, system, phone_set, frame_rate),
             chunk_frames=chunk_frames,
             target=target,
         )
-        read = _ChunkReader(target)
+        read = _ChunkReader()
         async for m in self.stream("StreamTrajectories", req):
             yield read(m)
 
@@ -691,7 +681,7 @@ class AsyncGrpcClient(_Base):
             timeout=timeout or self.timeout,
             metadata=self.metadata,
         )
-        read = _ChunkReader(target)
+        read = _ChunkReader()
         try:
             async for m in call:
                 answered.set()
@@ -750,7 +740,7 @@ class AsyncGrpcClient(_Base):
         req = pb.TrajectoryRequest(
             utterance=_utterance(phones, labels, speaker, system, phone_set, frame_rate), target=target
         )
-        return _trajectories(await self.call("Trajectories", req), target)
+        return _trajectories(await self.call("Trajectories", req))
 
     async def boundaries(
         self,

@@ -223,12 +223,15 @@ class TrajectoryHeader:
 
 @dataclass(frozen=True)
 class TrajectoryChunk:
-    """Frames ``first_frame .. first_frame + len(frames) - 1`` of a trajectory; ``frames`` (n, D)."""
+    """Frames ``first_frame .. first_frame + len(frames) - 1`` of a trajectory; ``frames`` (n, D);
+    ``events``: the Azure viseme events this chunk makes known (target ``azure``: all of them with
+    the first chunk, since the whole utterance is synthesised before the first chunk)."""
 
     header: TrajectoryHeader
     first_frame: int
     frames: np.ndarray
     last: bool
+    events: list[Any] = field(default_factory=list)
 
 
 @dataclass(frozen=True)
@@ -1004,7 +1007,8 @@ class LipsyncService:
         header = TrajectoryHeader(traj.speaker, traj.system, traj.frame_rate, traj.parameters, traj.start,
                                   traj.target)
         for i in range(0, max(total, 1), n):
-            yield TrajectoryChunk(header, i, traj.frames[i : i + n], last=i + n >= total)
+            yield TrajectoryChunk(header, i, traj.frames[i : i + n], last=i + n >= total,
+                                  events=traj.events if i == 0 else [])
 
     def boundaries(self, req: BoundaryRequest | Prepared) -> Boundaries:
         p = req if isinstance(req, Prepared) else self.prepare(req)

@@ -229,6 +229,7 @@ class LipsyncServicer(pb_grpc.LipsyncServicer):
                 num_frames=chunk.frames.shape[0],
                 values=chunk.frames.ravel().tolist(),
                 last=chunk.last,
+                visemes=_events_pb(chunk.events),
             )
             if first:
                 h = chunk.header
