@@ -284,6 +284,9 @@ def test_festival_zero_length_segments_are_dropped_but_backward_times_rejected()
     segs = parse_labels("#\n0.2200 100 pau\n0.2871 100 hh\n0.2871 100 ax\n0.4111 100 l\n", "festival")
     assert [s.phone for s in segs] == ["pau", "hh", "l"]
     assert segs[2].start == pytest.approx(0.2871)
+    # a leading one too (it used to be refused as "0 s is not after the previous end 0 s")
+    assert [(s.phone, s.start) for s in parse_labels("#\n0.0000 100 pau\n0.2 100 hh\n", "festival")] == [
+        ("hh", 0.0)]
     with pytest.raises(LabelParseError) as exc:
         parse_labels("#\n0.2200 100 pau\n0.1000 100 hh\n", "festival")
     assert exc.value.errors[0].line == 3

@@ -191,7 +191,7 @@ def _parse_mbrola(text: str) -> list[Segment]:
 def _parse_festival(text: str) -> list[Segment]:
     """Festival ``utt.save.segs``: a header ending in a ``#`` line, then ``end_time 125 phone`` lines
     (the middle column is an xwaves colour, ignored); each segment starts where the previous ends.
-    Zero-length segments after the first are dropped; an end time that goes back is an error."""
+    Zero-length segments are dropped; an end time that goes back is an error."""
     lines = text.splitlines()
     body_start = 0
     for i, raw in enumerate(lines):
@@ -213,7 +213,7 @@ def _parse_festival(text: str) -> list[Segment]:
         if end is None:
             errors.append(FieldError(_FIELD, f"end time must be a number, got {toks[0]!r}", lineno))
             continue
-        if end == t and out:
+        if end == t:
             # Festival emits zero-length segments (a phone its duration model squeezed out): they
             # carry no time, so they are dropped rather than rejected.
             continue
