@@ -189,10 +189,9 @@ def render(
         lines += [
             "### At the paper's threshold (10 samples per context-dependent model)",
             "",
-            "The same training and test sentences, with `--min-context-count 10` (section 4.4 of the paper);",
-            "trained by `lipsync train`, whose default tolerance stops the phasing loop after 1 iteration",
-            "(the shipped clone: 4). With 315 sentences many phone+next contexts have fewer than 10 samples"
-            " and fall back to the",
+            "The same training and test sentences and the same build (`lipsync clone build`: every one of",
+            "the 4 phasing iterations), with `--min-context-count 10` (section 4.4 of the paper). With 315",
+            "sentences many phone+next contexts have fewer than 10 samples and fall back to the",
             "context-independent model; concatenation, which always uses the right neighbours, then wins on",
             "this deterministic speaker. The threshold is a parameter; the shipped clone uses the one above,",
             "chosen on these held-out sentences (3, 5, 7 and 10 were compared, docs/control.md; no separate"
@@ -200,9 +199,9 @@ def render(
             "",
             *_eval_table(ev_paper),
             "",
-            "Command: `lipsync train --corpus corpora/jd3 --out /tmp/jd3-t10 --min-context-count 10 -q && "
-            "lipsync evaluate --model /tmp/jd3-t10 --corpus corpora/jd3-test --json "
-            "models/jd3/eval_threshold10.json -q`",
+            "Command: `lipsync clone build --corpus corpora/jd3 --out /tmp/jd3-t10 --min-context-count 10 "
+            "--no-appearance --no-rigs && lipsync evaluate --model /tmp/jd3-t10 --corpus corpora/jd3-test "
+            "--json models/jd3/eval_threshold10.json -q`",
             "",
         ]
     app = clone_meta.get("appearance_report") or {}
