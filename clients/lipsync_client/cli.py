@@ -196,7 +196,7 @@ def speak(
     text: str, engine: str = "auto", voice: str | None = None, wav: str | os.PathLike[str] | None = None
 ) -> Any:
     """Run the local TTS front end: a ``lipsync.tts.Speech`` (internal phones, times, WAV file)."""
-    from lipsync import tts
+    import lipsync.tts as tts
 
     if engine == "auto":
         have = tts.available()
