@@ -1,7 +1,7 @@
 """Throughput and latency of the REST service, loading 127.0.0.1 only, with bounded loops.
 
     python benchmarks/service.py [--models DIR] [--requests 3000] [--concurrency 8] [--rounds 3] [--renders 3]
-                                 [--no-pin]
+                                 [--no-pin] [--workers 1]
 
 Starts ``lipsync serve`` in a subprocess (default clone models/jd3 when present, else a tiny clone
 trained on a synthetic corpus), then measures with a minimal keep-alive HTTP/1.1 client (asyncio
@@ -207,6 +207,8 @@ def main() -> None:
     ap.add_argument("--no-pin", action="store_true",
                     help="leave the server and this load generator free to share every core (default: "
                     "server on the first CPU, load generator on the second, when there are two)")
+    ap.add_argument("--workers", type=int, default=1,
+                    help="uvicorn worker processes of the server (lipsync serve --workers)")
     args = ap.parse_args()
     cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
     pin = not args.no_pin and len(cpus) >= 2
@@ -231,7 +233,7 @@ def main() -> None:
             "--grpc-port",
             "-1",
             "--workers",
-            "1",
+            str(args.workers),
             "--log-level",
             "warning",
         ],
@@ -259,7 +261,8 @@ def main() -> None:
         seeds = iter(range(10**9))  # every distinct request is used once: no cache hits
         noop = raw_request("GET", "/v1/noop")
         print(
-            f"server: lipsync serve --models {models} (speaker {speaker}), cpus {os.cpu_count()}; "
+            f"server: lipsync serve --models {models} --workers {args.workers} (speaker {speaker}), "
+            f"cpus {os.cpu_count()}; "
             f"{n} requests x {args.rounds} rounds, {c} connections; 5-s utterance = {len(phones)} phones; "
             + (f"server on CPU {cpus[0]}, load generator on CPU {cpus[1]}" if pin else "unpinned")
         )

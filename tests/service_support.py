@@ -194,7 +194,7 @@ def build_tiny_clone(directory: Path, *, n_utterances: int = 30, seed: int = 1, 
         "name": directory.name,
         "frame_rate": corpus.frame_rate,
         "parameters": list(corpus.parameters),
-        "units": list(corpus.units),
+        "units": dict(corpus.units),
         "phone_set": "arpabet",
         "report": {"utterances": n_utterances, "source": "lipsync.control.synthetic"},
     }

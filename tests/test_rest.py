@@ -198,7 +198,9 @@ def test_pydantic_errors_are_problems(client: TestClient) -> None:
         client.post("/v1/trajectories", json={"phones": [{"phone": "aa", "start": "x", "end": 1}]}), 422
     )
     assert body["errors"][0]["field"] == "phones/0/start"
-    assert_problem(client.post("/v1/trajectories", json={"phones": PHONES, "system": "nope"}), 422, "system")
+    body = assert_problem(client.post("/v1/trajectories", json={"phones": PHONES, "system": "nope"}), 422,
+                          "system")
+    assert "phmm_iter1, " in body["errors"][0]["reason"]  # the systems the speaker lists
     assert_problem(client.post("/v1/trajectories", json={"phones": PHONES, "bogus": 1}), 422, "bogus")
     assert_problem(
         client.post("/v1/trajectories", content=b"{not json", headers={"content-type": "application/json"}),
@@ -240,7 +242,7 @@ def test_body_limit(service_models: Path) -> None:
     )
 
 
-def test_speakers_health_metrics(client: TestClient) -> None:
+def test_speakers_health_metrics(client: TestClient, service: LipsyncService) -> None:
     r = client.get("/v1/speakers")
     assert r.status_code == 200 and r.json()["default"] == "tiny"
     s = client.get("/v1/speakers/tiny").json()
@@ -248,6 +250,9 @@ def test_speakers_health_metrics(client: TestClient) -> None:
         s["parameters"] and s["phone_set"] == "arpabet" and "phmm" in s["systems"] and s["frame_rate"] == 50.0
     )
     assert_problem(client.get("/v1/speakers/nobody"), 404)
+    # one unit per parameter, from the manifest's {name: unit} (not the names themselves)
+    units = service.clones["tiny"].meta["units"]
+    assert s["units"] == [units[p] for p in s["parameters"]] and set(s["units"]) != set(s["parameters"])
     assert client.get("/healthz").json() == {"status": "ok"}
     ready = client.get("/readyz")
     assert ready.status_code == 200 and ready.json()["ready"] is True
@@ -309,3 +314,15 @@ def test_render_without_renderer(client: TestClient) -> None:
     r = client.post("/v1/render", json={"phones": PHONES, "audio": wav})
     assert r.status_code in (422, 503)  # the tiny clone has no face, or no workers: never a 500
     assert_problem(r, r.status_code)
+
+
+def test_every_listed_system_is_served(client: TestClient) -> None:
+    """What GET /v1/speakers/{id} lists as systems, the POST endpoints take (they refused the phasing
+    iterations and baselines it listed)."""
+    systems = client.get("/v1/speakers/tiny").json()["systems"]
+    assert {"phmm", "hmm", "conc", "tda"} <= set(systems) and len(systems) > 4
+    for system in systems:
+        r = client.post("/v1/trajectories", json={"phones": PHONES, "system": system})
+        assert r.status_code == 200 and r.json()["system"] == system, (system, r.text)
+        b = client.post("/v1/boundaries", json={"phones": PHONES, "system": system})
+        assert b.status_code == 200, (system, b.text)

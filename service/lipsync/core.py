@@ -362,6 +362,16 @@ def _expansion(symbol: str, phone_set: str) -> tuple[str, ...] | None:
     return expand(symbol, phone_set)
 
 
+def _units(units: Any, parameters: Sequence[str]) -> list[str]:
+    """Each parameter's unit from a manifest's ``units``: ``{name: unit}`` (clone format 1) or a
+    list in parameter order; ``""`` where none is given."""
+    if isinstance(units, Mapping):
+        return [str(units.get(p, "")) for p in parameters]
+    if isinstance(units, Sequence) and not isinstance(units, str) and len(units) == len(parameters):
+        return [str(u) for u in units]
+    return [""] * len(parameters)
+
+
 def _can_render(clone: Clone) -> bool:
     return clone.shape is not None and clone.appearance is not None
 
@@ -673,7 +683,7 @@ class LipsyncService:
             name=clone.name,
             frame_rate=clone.frame_rate,
             parameters=clone.parameters,
-            units=[str(u) for u in meta.get("units", [""] * len(clone.parameters))],
+            units=_units(meta.get("units"), clone.parameters),
             phone_set=str(meta.get("phone_set", "arpabet")),
             systems=self._systems(clone),
             can_render=_can_render(clone) and self.pool.workers > 0,

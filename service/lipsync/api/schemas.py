@@ -16,7 +16,9 @@ def _examples(examples: list[Any]) -> dict[str, Any]:
     return {"examples": examples}
 
 
-System = Literal["phmm", "hmm", "conc", "tda"]
+#: phmm | hmm | conc | tda (the paper's systems), or another system the speaker lists
+#: (``GET /v1/speakers/{id}``: ``systems``, e.g. ``phmm_iter1``); the core checks it against the clone.
+System = str
 LabelFormat = Literal["htk", "hts", "mbrola", "textgrid", "festival", "espeak"]
 Target = Literal["parameters", "arkit", "oculus", "azure"]  # lipsync.rigs.TARGETS
 
@@ -74,7 +76,12 @@ class Labels(BaseModel):
 class UtteranceIn(BaseModel):
     model_config = ConfigDict(extra="forbid")
     speaker: str | None = Field(None, description="speaker id; default: the server's default speaker")
-    system: System = Field("phmm", description="trajectory formation system")
+    system: System = Field(
+        "phmm",
+        max_length=64,
+        description="trajectory formation system: phmm (default), hmm, conc or tda, or another one the "
+        "speaker lists (GET /v1/speakers/{id}: systems, e.g. phmm_iter1 after one phasing iteration)",
+    )
     phone_set: str | None = Field(
         None,
         description="phone set of the symbols (internal, arpabet, festival, "
