@@ -1413,12 +1413,9 @@ components:
           title: Speaker
         system:
           default: phmm
-          description: trajectory formation system
-          enum:
-          - phmm
-          - hmm
-          - conc
-          - tda
+          description: 'trajectory formation system: phmm (default), hmm, conc or tda, or another one the speaker
+            lists (GET /v1/speakers/{id}: systems, e.g. phmm_iter1 after one phasing iteration)'
+          maxLength: 64
           title: System
           type: string
         phone_set:
@@ -1491,12 +1488,9 @@ components:
           title: Speaker
         system:
           default: phmm
-          description: trajectory formation system
-          enum:
-          - phmm
-          - hmm
-          - conc
-          - tda
+          description: 'trajectory formation system: phmm (default), hmm, conc or tda, or another one the speaker
+            lists (GET /v1/speakers/{id}: systems, e.g. phmm_iter1 after one phasing iteration)'
+          maxLength: 64
           title: System
           type: string
         phone_set:
@@ -1560,12 +1554,9 @@ components:
           title: Speaker
         system:
           default: phmm
-          description: trajectory formation system
-          enum:
-          - phmm
-          - hmm
-          - conc
-          - tda
+          description: 'trajectory formation system: phmm (default), hmm, conc or tda, or another one the speaker
+            lists (GET /v1/speakers/{id}: systems, e.g. phmm_iter1 after one phasing iteration)'
+          maxLength: 64
           title: System
           type: string
         phone_set:
