@@ -240,6 +240,21 @@ def test_body_limit(service_models: Path) -> None:
     assert_problem(
         c.post("/v1/trajectories", content=chunks(), headers={"content-type": "application/json"}), 413
     )
+    # a chunked multipart render body too (its parser read all of it: 100 MB got a 422 about phones)
+    boundary = "xyzzy"
+
+    def multipart():
+        yield (f"--{boundary}\r\ncontent-disposition: form-data; name=request\r\n\r\n{{}}\r\n"
+               f"--{boundary}\r\ncontent-disposition: form-data; name=audio; filename=a.wav\r\n"
+               "content-type: audio/wav\r\n\r\n").encode()
+        for _ in range(20):
+            yield b"\0" * 500
+        yield f"\r\n--{boundary}--\r\n".encode()
+
+    assert_problem(
+        c.post("/v1/render", content=multipart(),
+               headers={"content-type": f"multipart/form-data; boundary={boundary}"}), 413, "body"
+    )
 
 
 def test_speakers_health_metrics(client: TestClient, service: LipsyncService) -> None:

@@ -109,22 +109,23 @@ class LimitsAndMetrics:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
+        declared = False
         for name, value in scope.get("headers", ()):
             if name == b"content-length":
+                declared = True
                 try:
                     too_big = int(value) > self.max_body
                 except ValueError:
                     too_big = False
                 if too_big:
-                    resp = problem_response(
-                        PayloadTooLarge(
-                            f"the body exceeds the limit of {self.max_body} bytes",
-                            [FieldError("body", f"at most {self.max_body} bytes")],
-                        )
-                    )
+                    resp = problem_response(self._too_large())
                     await resp(scope, receive, send)
                     self._observe(scope, 413, 0.0)
                     return
+        if not declared and scope.get("method") in ("POST", "PUT", "PATCH"):
+            # a chunked body declares no length: count it as it arrives, whatever reads it (the
+            # multipart parser too), and stop at the limit
+            receive = self._counting(receive)
         t0 = time.perf_counter()
         status = 500
 
@@ -138,6 +139,26 @@ class LimitsAndMetrics:
             await self.app(scope, receive, send_wrapper)
         finally:
             self._observe(scope, status, time.perf_counter() - t0)
+
+    def _too_large(self) -> PayloadTooLarge:
+        return PayloadTooLarge(
+            f"the body exceeds the limit of {self.max_body} bytes",
+            [FieldError("body", f"at most {self.max_body} bytes")],
+        )
+
+    def _counting(self, receive: Receive) -> Receive:
+        seen = 0
+
+        async def counted() -> Message:
+            nonlocal seen
+            message = await receive()
+            if message["type"] == "http.request":
+                seen += len(message.get("body", b""))
+                if seen > self.max_body:
+                    raise self._too_large()
+            return message
+
+        return counted
 
     def _observe(self, scope: Scope, status: int, seconds: float) -> None:
         service = self.service_ref()
