@@ -341,3 +341,28 @@ def test_every_listed_system_is_served(client: TestClient) -> None:
         assert r.status_code == 200 and r.json()["system"] == system, (system, r.text)
         b = client.post("/v1/boundaries", json={"phones": PHONES, "system": system})
         assert b.status_code == 200, (system, b.text)
+
+
+@pytest.mark.parametrize(
+    ("path", "end", "frame_rate"),
+    [
+        ("/v1/trajectories", 0.001, None),  # no frame of the model: was 200 with "frames": []
+        ("/v1/trajectories", 0.001, 1000.0),  # was one made-up frame of zeros
+        ("/v1/trajectories", 0.3, 1.0),  # no output frame at 1 Hz: was 200 with "frames": []
+        ("/v1/boundaries", 0.001, None),
+        ("/v1/export", 0.3, 1.0),  # was a 500 (the exporter got no frame)
+        ("/v1/export", 0.001, None),
+    ],
+)
+def test_utterances_without_a_frame_are_refused(client: TestClient, path: str, end: float,
+                                                 frame_rate: float | None) -> None:
+    body: dict = {"phones": [{"phone": "ah", "start": 0.0, "end": end}]}
+    if frame_rate is not None:
+        body["frame_rate"] = frame_rate
+    problem = assert_problem(client.post(path, json=body), 422, "phones")
+    assert "too short" in problem["detail"]
+    # the same through the per-segment path (labels)
+    labels = {"labels": {"format": "mbrola", "text": f"ah {end * 1000:g}\n"}}
+    if frame_rate is not None:
+        labels["frame_rate"] = frame_rate
+    assert_problem(client.post(path, json=labels), 422, "labels")

@@ -362,6 +362,25 @@ def _expansion(symbol: str, phone_set: str) -> tuple[str, ...] | None:
     return expand(symbol, phone_set)
 
 
+#: the fewest frames MLPG solves (static + delta + delta-delta: fewer leave the system singular)
+MIN_MODEL_FRAMES = 3
+
+
+def _check_length(duration: float, model_rate: float, rate: float, field_name: str = "phones") -> None:
+    """Refuse an utterance shorter than :data:`MIN_MODEL_FRAMES` frames of the control model, or than
+    one frame at the output ``rate``: no trajectory exists for it (it used to come back as an empty
+    or made-up one, or as a fault of the renderer or exporter)."""
+    n_model = math.floor(duration * model_rate + 0.5)
+    n_out = math.floor(duration * rate + 0.5)
+    if n_model < MIN_MODEL_FRAMES or n_out < 1:
+        least = max((MIN_MODEL_FRAMES - 0.5) / model_rate, 0.5 / rate)
+        raise InvalidInput(
+            f"the utterance ({duration:.3f} s) is too short: {n_model} frame(s) of the control model at "
+            f"{model_rate:g} Hz, {n_out} at {rate:g} Hz",
+            [FieldError(field_name, f"the utterance must last at least {least:.3f} s")],
+        )
+
+
 def _units(units: Any, parameters: Sequence[str]) -> list[str]:
     """Each parameter's unit from a manifest's ``units``: ``{name: unit}`` (clone format 1) or a
     list in parameter order; ``""`` where none is given."""
@@ -740,6 +759,7 @@ class LipsyncService:
         if isinstance(req.phones, TimedPhones):
             fast = self._prepare_timed(req.phones, req.phone_set or "arpabet")
             if fast is not None:
+                _check_length(float(fast[2][-1]), clone.frame_rate, rate)
                 return Prepared(speaker, clone, req.system, fast[0], fast[1], fast[2], rate, req)
         if req.phones is not None:
             raw = self._from_phones(req.phones)
@@ -755,6 +775,7 @@ class LipsyncService:
             # Front ends end with a zero-length pause event (espeak); it carries no time.
             segments = [g for g in segments if not (g.phone == "pau" and g.end == g.start)]
         validate_segments(segments, field=where, max_duration=s.max_duration, max_phones=s.max_phones)
+        _check_length(segments[-1].end, clone.frame_rate, rate, where)
         return Prepared.of_segments(speaker, clone, req.system, segments, rate, req)
 
     def _prepare_timed(self, tp: TimedPhones, phone_set: str
