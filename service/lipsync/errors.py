@@ -174,7 +174,7 @@ class CloneError(DataError):
 
 
 #: The one table from error class to (HTTP status, gRPC code name). Generated from the classes so that
-#: it cannot drift; the README prints it.
+#: it cannot drift; docs/service.md prints it.
 STATUS_TABLE: dict[str, tuple[int, str]] = {
     cls.__name__: (cls.status, cls.grpc_code)
     for cls in (
