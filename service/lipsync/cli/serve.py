@@ -27,7 +27,8 @@ def serve(
         typer.Option(
             "--models",
             help="clone directory, or a directory of clones "
-            "[env LIPSYNC_MODELS; default: models/ of the repository]",
+            # Starts with a capital as the other options' hints do: rich takes "[lowercase...]" as markup.
+            "[LIPSYNC_MODELS; models/ of the repository]",
         ),
     ] = None,
     speaker: Annotated[
