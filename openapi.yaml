@@ -380,6 +380,12 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+        '501':
+          description: 'not offered by this server (rendering with no render workers): do not retry'
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '503':
           description: overloaded (Retry-After) or not ready
           content:

@@ -327,8 +327,9 @@ def test_catch_all_hides_traceback(service: LipsyncService, monkeypatch: pytest.
 def test_render_without_renderer(client: TestClient) -> None:
     wav = base64.b64encode(write_wav(0.5)).decode()
     r = client.post("/v1/render", json={"phones": PHONES, "audio": wav})
-    assert r.status_code in (422, 503)  # the tiny clone has no face, or no workers: never a 500
-    assert_problem(r, r.status_code)
+    # no render workers: a fault of the configuration, not transient (no 503 for clients to retry)
+    body = assert_problem(r, 501, "workers")
+    assert body["type"].endswith("/disabled") and "Retry-After" not in r.headers
 
 
 def test_every_listed_system_is_served(client: TestClient) -> None:

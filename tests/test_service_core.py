@@ -13,13 +13,14 @@ from lipsync.core import (
     LabelText,
     LipsyncService,
     PhoneSpec,
+    RenderRequest,
     TrajectoryRequest,
     check_wav,
     discover_clones,
     phone_gestures,
     resample_frames,
 )
-from lipsync.errors import STATUS_TABLE, BadAudio, CloneError, InvalidInput, NotFound, UnknownPhone
+from lipsync.errors import STATUS_TABLE, BadAudio, CloneError, Disabled, InvalidInput, NotFound, UnknownPhone
 from lipsync.segments import Segment
 from lipsync.settings import Settings
 from service_support import PHONES, segments, write_wav
@@ -226,3 +227,12 @@ def test_default_settings_serve_the_committed_clone() -> None:
     assert np.all(np.isfinite(t.frames))
     b = svc.boundaries(BoundaryRequest(phones=timed(PHONES)))
     assert [p.phone for p in b.phones] == [p["phone"] for p in PHONES]
+
+
+def test_rendering_disabled_is_not_transient(service: LipsyncService) -> None:
+    """workers = 0: renders are refused as a configuration (501 / UNIMPLEMENTED), not as a 503 that
+    clients retry."""
+    with pytest.raises(Disabled) as exc:
+        service.render(RenderRequest(phones=timed(PHONES)))
+    assert (exc.value.status, exc.value.grpc_code) == (501, "UNIMPLEMENTED")
+    assert STATUS_TABLE["Disabled"] == (501, "UNIMPLEMENTED")

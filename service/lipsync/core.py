@@ -38,6 +38,7 @@ from .errors import (
     BadAudio,
     CloneError,
     DeadlineExceeded,
+    Disabled,
     FieldError,
     InvalidInput,
     LabelParseError,
@@ -573,7 +574,8 @@ class RenderPool:
         self, speaker: str, synthesis: _Frames, size: int, fps: int, audio: bytes | None
     ) -> Future[RenderResult | _Failure]:
         if self._executor is None:
-            raise Unavailable("rendering is disabled on this server (workers = 0)")
+            raise Disabled("rendering is disabled on this server (workers = 0)",
+                           [FieldError("workers", "the server was started with no render workers")])
         if self.state == "failed":
             raise Unavailable(f"the renderer failed to start: {self.error}")
         with self._lock:

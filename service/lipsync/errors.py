@@ -153,6 +153,16 @@ class Unavailable(LipsyncError):
     type_slug = "unavailable"
 
 
+class Disabled(LipsyncError):
+    """An operation this server is configured not to offer (rendering with ``workers = 0``): not
+    transient, so clients must not retry it, unlike :class:`Unavailable`."""
+
+    status = 501
+    grpc_code = "UNIMPLEMENTED"
+    title = "Not offered by this server"
+    type_slug = "disabled"
+
+
 class DataError(LipsyncError):
     """A corpus, clone or other file on disk that is malformed. Raised by loaders and the CLI; the
     service refuses to start on one. ``errors`` name the file and line."""
@@ -191,6 +201,7 @@ STATUS_TABLE: dict[str, tuple[int, str]] = {
         Overloaded,
         DeadlineExceeded,
         Unavailable,
+        Disabled,
         DataError,
         CorpusError,
         CloneError,

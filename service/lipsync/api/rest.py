@@ -370,6 +370,7 @@ _ERRORS = {
     413: "body over the size limit",
     415: "unsupported content type",
     422: "invalid input: unknown phones, bad segments, limits, render options, bad audio",
+    501: "not offered by this server (rendering with no render workers): do not retry",
     503: "overloaded (Retry-After) or not ready",
     504: "time limit exceeded",
 }
@@ -617,7 +618,7 @@ def create_app(source: core.LipsyncService | Settings | None = None) -> FastAPI:
                 "description": "the video",
                 "content": {"video/mp4": {"schema": {"type": "string", "format": "binary"}}},
             },
-            **_error_responses(400, 401, 404, 413, 415, 422, 503, 504),
+            **_error_responses(400, 401, 404, 413, 415, 422, 501, 503, 504),
         },
         openapi_extra=_request_body("RenderIn", multipart=True),
     )
