@@ -66,9 +66,25 @@ def test_trajectories_csv(client: TestClient) -> None:
     rows = np.array([[float(v) for v in line.split(",")] for line in lines[1:]])
     np.testing.assert_allclose(rows[:, 1:], np.array(js["frames"]), atol=1e-5)
     np.testing.assert_allclose(rows[:, 0], np.arange(len(rows)) / js["frame_rate"], atol=1e-5)
+    # the same numbers as the JSON to the digit: 5 decimals each (Python's repr wrote "-7e-05")
+    first = lines[1].split(",")
+    assert all(len(v.split(".")[1]) == 5 for v in first)
+    assert json.loads("[" + ",".join(first[1:]) + "]") == js["frames"][0]
     assert_problem(
         client.post("/v1/trajectories", json={"phones": PHONES}, headers={"Accept": "image/png"}), 406
     )
+
+
+def test_trajectories_csv_of_the_azure_target_lists_the_events(client: TestClient) -> None:
+    js = client.post("/v1/trajectories", json={"phones": PHONES, "target": "azure"}).json()
+    r = client.post("/v1/trajectories", json={"phones": PHONES, "target": "azure"},
+                    headers={"Accept": "text/csv"})
+    lines = r.text.strip().splitlines()
+    assert lines[0] == "viseme_id,offset,audio_offset_ticks" and len(lines) == 1 + len(js["events"]) > 1
+    for line, e in zip(lines[1:], js["events"], strict=True):
+        vid, offset, ticks = line.split(",")
+        assert (int(vid), int(ticks)) == (e["viseme_id"], e["audio_offset_ticks"])
+        assert float(offset) == pytest.approx(e["offset"], abs=1e-6)
 
 
 def test_durations_equal_timed(client: TestClient) -> None:
@@ -367,3 +383,29 @@ def test_utterances_without_a_frame_are_refused(client: TestClient, path: str, e
     if frame_rate is not None:
         labels["frame_rate"] = frame_rate
     assert_problem(client.post(path, json=labels), 422, "labels")
+
+
+def test_large_answers_are_encoded_off_the_loop(client: TestClient, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Past rest._INLINE_VALUES the answer is encoded in a worker thread: the same bytes."""
+    import lipsync.api.rest as rest
+
+    inline = client.post("/v1/trajectories", json={"phones": PHONES, "frame_rate": 60.0})
+    inline_csv = client.post("/v1/trajectories", json={"phones": PHONES, "frame_rate": 60.0},
+                             headers={"Accept": "text/csv"})
+    encoded_in: list[str] = []
+    real = rest.trajectory_json
+
+    def spy(t):  # type: ignore[no-untyped-def]
+        import threading
+
+        encoded_in.append(threading.current_thread().name)
+        return real(t)
+
+    monkeypatch.setattr(rest, "_INLINE_VALUES", 0)
+    monkeypatch.setattr(rest, "trajectory_json", spy)
+    app_client = TestClient(rest.create_app(client.app.state.service))
+    off = app_client.post("/v1/trajectories", json={"phones": PHONES, "frame_rate": 60.0})
+    off_csv = app_client.post("/v1/trajectories", json={"phones": PHONES, "frame_rate": 60.0},
+                              headers={"Accept": "text/csv"})
+    assert off.content == inline.content and off_csv.content == inline_csv.content
+    assert encoded_in and encoded_in[0].startswith("lipsync-rest")

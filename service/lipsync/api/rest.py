@@ -283,6 +283,9 @@ async def read_request(
     return obj.to_domain()
 
 
+#: trajectory values encoded on the event loop (about 1 ms of formatting); larger answers in a thread
+_INLINE_VALUES = 100_000
+
 #: the Accept headers clients usually send, answered without parsing
 _JSON_ACCEPTS = frozenset(("*/*", "application/json"))
 
@@ -314,11 +317,21 @@ def wants_csv(request: Request) -> bool:
     return best[1] in ("text/csv", "text/*")
 
 
-def trajectory_csv(t: core.Trajectory) -> str:
-    lines = ["time," + ",".join(t.parameters)]
-    for i, row in enumerate(t.frames.round(5).tolist()):
-        lines.append(f"{t.start + i / t.frame_rate:.5f}," + ",".join(repr(v) for v in row))
-    return "\n".join(lines) + "\n"
+def trajectory_csv(t: core.Trajectory) -> bytes:
+    """Header ``time,<parameters...>``, one row per frame, every number with 5 decimals as in the
+    JSON (the same compiled formatter); for ``azure`` (no columns) the viseme events instead:
+    header ``viseme_id,offset,audio_offset_ticks``, one row per event (as the Python client's
+    ``Trajectories.to_csv``)."""
+    if t.target == "azure":
+        rows = [f"{e.viseme_id},{e.offset:.6f},{e.audio_offset_ticks}\n" for e in t.events]
+        return ("viseme_id,offset,audio_offset_ticks\n" + "".join(rows)).encode()
+    head = ("time," + ",".join(t.parameters) + "\n").encode()
+    n = t.frames.shape[0]
+    if n == 0:
+        return head
+    times = t.start + np.arange(n) / t.frame_rate
+    body = frames_json(np.column_stack([times, t.frames]))  # [[t,a,...],[t,a,...]]: no other brackets
+    return head + body[2:-2].replace(b"],[", b"\n") + b"\n"
 
 
 def frames_json(frames: np.ndarray) -> bytes:
@@ -570,9 +583,11 @@ def create_app(source: core.LipsyncService | Settings | None = None) -> FastAPI:
         csv = wants_csv(request)
         req = await read_request(request, schemas.TrajectoryIn, settings.max_body_bytes)
         t = await _run(service.trajectories, req)
-        if csv:
-            return Response(trajectory_csv(t), media_type="text/csv")
-        return Response(trajectory_json(t), media_type="application/json")
+        encode = trajectory_csv if csv else trajectory_json
+        # a long utterance at a high rate (up to tens of MB) is encoded off the event loop, which
+        # keeps answering the other requests meanwhile
+        body = encode(t) if t.frames.size <= _INLINE_VALUES else await _limited(encode, t)
+        return Response(body, media_type="text/csv" if csv else "application/json")
 
     @app.post(
         "/v1/boundaries",
@@ -595,13 +610,13 @@ def create_app(source: core.LipsyncService | Settings | None = None) -> FastAPI:
                 "speaker": b.speaker,
                 "system": b.system,
                 "phones": [
-                    {
+                    {  # full doubles, as over gRPC (the clients' Boundaries compare equal)
                         "phone": p.phone,
-                        "start": round(p.start, 6),
-                        "end": round(p.end, 6),
-                        "gesture_start": round(p.gesture_start, 6),
-                        "gesture_end": round(p.gesture_end, 6),
-                        "lag": round(p.lag, 6),
+                        "start": p.start,
+                        "end": p.end,
+                        "gesture_start": p.gesture_start,
+                        "gesture_end": p.gesture_end,
+                        "lag": p.lag,
                     }
                     for p in b.phones
                 ],
