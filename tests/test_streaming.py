@@ -261,3 +261,28 @@ def test_streaming_equals_offline_on_the_default_clone() -> None:
         worst = max(worst, float(np.abs(frames - offline).max()))
         assert sum(len(c) for c in chunks[:-1]) > 0.4 * len(frames)
     assert worst < 1e-2
+
+
+def test_live_streams_read_arpabet_by_default_like_offline_requests() -> None:
+    """models/jd3 names its own phone set ``internal``: a stream without ``phone_set`` took that and
+    refused the ARPAbet symbols (``AX0``, ``dx``) that every offline request accepts."""
+    from pathlib import Path
+
+    import lipsync
+    from lipsync.core import LipsyncService, PhoneSpec, TrajectoryRequest
+    from lipsync.settings import Settings
+    from lipsync.streaming import StreamOptions
+
+    models = Path(lipsync.__file__).resolve().parents[2] / "models"
+    if not (models / "jd3" / "manifest.json").is_file():
+        pytest.skip("models/jd3 is not in this checkout")
+    service = LipsyncService(Settings(models=models, workers=0), start_renderer=False)
+    try:
+        phones = [PhoneSpec("pau", 0.0, 0.2), PhoneSpec("AX0", 0.2, 0.3), PhoneSpec("dx", 0.3, 0.36),
+                  PhoneSpec("AA1", 0.36, 0.5)]
+        offline = service.trajectories(TrajectoryRequest(phones=phones)).frames
+        live = service.open_stream(StreamOptions())
+        frames = np.concatenate([live.feed(phones).output.frames, live.finish().output.frames])
+        assert frames.shape == offline.shape
+    finally:
+        service.close()

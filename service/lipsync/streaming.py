@@ -543,7 +543,8 @@ def open_live_stream(clone: Any, opts: StreamOptions, *, speaker: str, frame_rat
     lookahead = 0.2 if opts.lookahead_s is None else float(opts.lookahead_s)
     if not (math.isfinite(lookahead) and 0.0 <= lookahead <= 2.0):
         raise InvalidInput("bad look-ahead", [FieldError("lookahead_s", "must lie in [0, 2] seconds")])
-    phone_set = opts.phone_set or str(clone.meta.get("phone_set", "arpabet"))
+    # as an offline request: ARPAbet (a superset of the internal symbols), not the clone's own set
+    phone_set = opts.phone_set or "arpabet"
     if phone_set not in PHONE_SETS:
         raise InvalidInput(f"unknown phone set {phone_set!r}",
                            [FieldError("phone_set", f"must be one of {', '.join(PHONE_SETS)}")])
