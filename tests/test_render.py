@@ -139,7 +139,7 @@ def test_mp4_with_audio_has_an_aac_stream_of_the_video_length(tmp_path, renderer
 
 
 @pytest.mark.parametrize("audio, reason", [
-    (b"this is not a wav file", "not a PCM WAV"),
+    (b"this is not a wav file", "not a WAV file"),
     (wav_bytes(0.0), "empty"),
     (wav_bytes(2.0), "differs from the labels"),
 ])

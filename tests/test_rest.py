@@ -206,7 +206,35 @@ def test_bad_multipart_audio(client: TestClient) -> None:
             "audio": ("a.wav", b"RIFF....not a wave", "audio/wav"),
         },
     )
+    body = assert_problem(r, 422, "audio")
+    assert "audio.wav" not in body["detail"] and "()" not in body["errors"][0]["reason"]
+    # the request part sent as a file, as `curl -F request=@req.json -F audio=@a.wav` does
+    # (it was 400 "Too many files" with no errors)
+    r = client.post(
+        "/v1/render",
+        files={
+            "request": ("req.json", json.dumps({"phones": PHONES}).encode(), "application/json"),
+            "audio": ("a.wav", b"hello", "audio/wav"),
+        },
+    )
+    body = assert_problem(r, 422, "audio")
+    assert "RIFF" in body["errors"][0]["reason"]  # the wave module's message was empty
+    # the audio twice (a part and base64 in the request): refused, not one silently dropped
+    r = client.post(
+        "/v1/render",
+        files={
+            "request": (None, json.dumps({"phones": PHONES, "audio": base64.b64encode(b"x").decode()})),
+            "audio": ("a.wav", b"RIFF....not a wave", "audio/wav"),
+        },
+    )
     assert_problem(r, 422, "audio")
+
+
+def test_http_faults_name_what_is_wrong(client: TestClient) -> None:
+    assert_problem(client.get("/v1/nowhere"), 404, "path")
+    assert_problem(client.get("/v1/trajectories"), 405, "method")
+    r = client.post("/v1/render", content=b"--x\r\nbroken", headers={"content-type": "multipart/form-data"})
+    assert_problem(r, 400, "body")
 
 
 def test_pydantic_errors_are_problems(client: TestClient) -> None:

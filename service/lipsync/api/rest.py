@@ -243,7 +243,8 @@ async def read_utterance(request: Request, model: type[M], limit: int) -> tuple[
             model, core.LABEL_CONTENT_TYPES[mtype], await read_body(request, limit), query
         ), None
     if mtype == "multipart/form-data" and model is schemas.RenderIn:
-        form = await request.form(max_files=1, max_fields=4, max_part_size=limit)
+        # two files at most: curl -F request=@req.json sends the request part as a file too
+        form = await request.form(max_files=2, max_fields=4, max_part_size=limit)
         try:
             raw = form.get("request")
             if raw is None:
@@ -500,7 +501,10 @@ def create_app(source: core.LipsyncService | Settings | None = None) -> FastAPI:
     @app.exception_handler(StarletteHTTPException)
     async def _http(request: Request, exc: StarletteHTTPException) -> JSONResponse:
         titles = {404: "Not found", 405: "Method not allowed", 400: "Bad request", 413: "Payload too large"}
-        resp = _http_problem(exc.status_code, titles.get(exc.status_code, "HTTP error"), str(exc.detail))
+        # the part of the request at fault: the path, the method, or (multipart parser) the body
+        where = {404: "path", 405: "method"}.get(exc.status_code, "body")
+        resp = _http_problem(exc.status_code, titles.get(exc.status_code, "HTTP error"), str(exc.detail),
+                             [FieldError(where, str(exc.detail))])
         if exc.headers:
             resp.headers.update(exc.headers)
         return resp

@@ -10,6 +10,7 @@ from pydantic import BaseModel, ConfigDict, Field, with_config
 from typing_extensions import NotRequired, TypedDict
 
 from .. import core
+from ..errors import FieldError, InvalidInput
 
 
 def _examples(examples: list[Any]) -> dict[str, Any]:
@@ -144,6 +145,11 @@ class RenderIn(UtteranceIn):
     audio: str | None = Field(None, description="base64 of a PCM WAV file to mux")
 
     def to_domain(self, audio: bytes | None = None) -> core.RenderRequest:
+        if audio is not None and self.audio is not None:
+            raise InvalidInput(
+                "the audio is given twice: as a multipart part and as base64 in the request",
+                [FieldError("audio", "give the audio once: the multipart part or the JSON field")],
+            )
         if audio is None and self.audio is not None:
             audio = core.decode_base64_audio(self.audio)
         return core.RenderRequest(**self.utterance_fields(), size=self.size, fps=self.fps, audio=audio)

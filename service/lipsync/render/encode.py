@@ -70,7 +70,8 @@ def _wav_header(path: Path) -> tuple[int, int, int]:
     with open(path, "rb") as f:
         head = f.read(12)
         if len(head) < 12 or head[:4] != b"RIFF" or head[8:12] != b"WAVE":
-            raise ValueError(first)
+            # the wave module's own message is often empty (an EOFError on a short file)
+            raise ValueError(first or f"no RIFF/WAVE header (the first bytes are {head[:12]!r})")
         fmt: tuple[int, ...] | None = None
         while True:
             hdr = f.read(8)
@@ -103,13 +104,15 @@ def check_wav(audio: AudioSource, expected: float, workdir: Path, *, field: str 
     path = _as_path(audio, workdir)
     if not path.is_file():
         raise BadAudio(f"audio file {path} does not exist", [FieldError(field, "file not found")])
+    # bytes from a request are written to a scratch file whose name means nothing to the caller
+    what = path.name if isinstance(audio, (str, os.PathLike)) else "the audio"
     try:
         n, rate, ch = _wav_header(path)
     except ValueError as exc:
-        raise BadAudio(f"{path.name} is not a readable WAV file: {exc}",
-                       [FieldError(field, f"not a PCM WAV ({exc})")]) from exc
+        raise BadAudio(f"{what} is not a readable WAV file: {exc}",
+                       [FieldError(field, f"not a WAV file (PCM, float or extensible): {exc}")]) from exc
     if n == 0 or rate <= 0:
-        raise BadAudio(f"{path.name} contains no audio samples", [FieldError(field, "empty WAV (0 samples)")])
+        raise BadAudio(f"{what} contains no audio samples", [FieldError(field, "empty WAV (0 samples)")])
     dur = n / rate
     if abs(dur - expected) > tolerance:
         raise BadAudio(
