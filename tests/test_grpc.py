@@ -40,8 +40,9 @@ def utterance(body: dict) -> pb.Utterance:
         speaker=body.get("speaker", ""),
         system=body.get("system", ""),
         phone_set=body.get("phone_set", ""),
-        frame_rate=body.get("frame_rate", 0.0),
     )
+    if "frame_rate" in body:  # optional: unset is the clone's rate, 0 is refused
+        u.frame_rate = body["frame_rate"]
     if "labels" in body:
         u.labels.CopyFrom(pb.Labels(**body["labels"]))
     else:

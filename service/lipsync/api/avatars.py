@@ -381,8 +381,8 @@ def add_routes(
 
 def grpc_stream_utterance(service: Any, requests: Iterable[Any], pb: Any) -> Iterator[Any]:
     """``StreamUtterance``: the first request carries ``options`` (and maybe phones), later ones
-    phones, ``end`` (or the end of the request stream) finishes. Yields ``TrajectoryChunk``s, the
-    first with the header fields."""
+    phones only (``options`` again is refused), ``end`` (or the end of the request stream) finishes.
+    Yields ``TrajectoryChunk``s, the first with the header fields."""
     from ..core import PhoneSpec
     from ..streaming import StreamOptions
 
@@ -398,7 +398,8 @@ def grpc_stream_utterance(service: Any, requests: Iterable[Any], pb: Any) -> Ite
             speaker=o.speaker or None,
             system=o.system or "phmm",
             phone_set=o.phone_set or None,
-            frame_rate=o.frame_rate or None,
+            # unset: the clone's rate; a value (0 included) is checked by the core, as over REST
+            frame_rate=o.frame_rate if o.HasField("frame_rate") else None,
             target=o.target or "parameters",
             lookahead_s=o.lookahead_s if o.HasField("lookahead_s") else None,
         )
@@ -425,8 +426,10 @@ def grpc_stream_utterance(service: Any, requests: Iterable[Any], pb: Any) -> Ite
         return msg
 
     def specs(phones: Iterable[Any]) -> list[Any]:
+        # proto3 cannot tell an unset start/end from 0: with a duration, a nonzero one is "given",
+        # which the live stream refuses as the unary calls do
         return [
-            PhoneSpec(p.phone, duration=p.duration)
+            PhoneSpec(p.phone, start=p.start or None, end=p.end or None, duration=p.duration)
             if p.HasField("duration")
             else PhoneSpec(p.phone, start=p.start, end=p.end)
             for p in phones
@@ -443,4 +446,9 @@ def grpc_stream_utterance(service: Any, requests: Iterable[Any], pb: Any) -> Ite
         req = next(it, None)
         if req is None:
             break
+        if req.HasField("options"):
+            raise InvalidInput(
+                "options go in the first message only",
+                [FieldError("options", "allowed in the first message only")],
+            )
     yield message(live.finish())

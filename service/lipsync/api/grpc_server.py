@@ -3,7 +3,9 @@ the standard health-checking service and server reflection.
 
 :func:`abort` is the one place a :class:`lipsync.errors.LipsyncError` becomes a gRPC status: the code
 named by the class (``STATUS_TABLE``), the detail sentence, and the RFC 7807 problem as JSON in the
-trailing metadata ``lipsync-problem-bin`` (``retry-after`` too when overloaded).
+trailing metadata ``lipsync-problem-bin`` (``retry-after`` too when overloaded), both kept under
+``PROBLEM_BYTES`` + ``DETAILS_BYTES`` so that a long list of faults cannot push the trailers past
+gRPC's metadata limit (the call would then fail as ``RESOURCE_EXHAUSTED``, which clients retry).
 """
 
 from __future__ import annotations
@@ -23,7 +25,15 @@ from grpc_health.v1 import health, health_pb2, health_pb2_grpc
 from grpc_reflection.v1alpha import reflection
 
 from .. import core
-from ..errors import DeadlineExceeded, FieldError, InvalidInput, LipsyncError, Overloaded, PayloadTooLarge
+from ..errors import (
+    DeadlineExceeded,
+    FieldError,
+    InvalidInput,
+    LipsyncError,
+    NotFound,
+    Overloaded,
+    PayloadTooLarge,
+)
 from .proto.lipsync.v1 import lipsync_pb2 as pb
 from .proto.lipsync.v1 import lipsync_pb2_grpc as pb_grpc
 
@@ -42,17 +52,136 @@ def status_code(exc: LipsyncError) -> grpc.StatusCode:
     return getattr(grpc.StatusCode, exc.grpc_code)
 
 
+#: Bytes of the problem JSON and of the status details in the trailers: 4 KiB together (about 5 KiB as
+#: sent, the problem base64-encoded), well inside gRPC's default metadata limit of 8 KiB.
+PROBLEM_BYTES = 3072
+DETAILS_BYTES = 1024
+_DETAIL_BYTES = 600  # the detail sentence, within either bound
+_FIELD_BYTES = 200
+_REASON_BYTES = 300
+_LEFT_OUT_BYTES = 80  # room kept for the entry that counts the faults left out
+
+
+def _json_len(obj: object) -> int:
+    return len(json.dumps(obj))
+
+
+def _wire_len(text: str) -> int:
+    """Length of ``text`` as gRPC sends a status message (UTF-8, percent-encoding bytes outside
+    0x20-0x7E and ``%``; gRPC over HTTP/2 spec, "Responses": Status-Message)."""
+    return sum(1 if 0x20 <= b <= 0x7E and b != 0x25 else 3 for b in text.encode())
+
+
+def _fit(text: str, limit: int, size: Callable[[str], int]) -> str:
+    """``text``, or its longest prefix + ``...`` whose ``size`` is at most ``limit``."""
+    if size(text) <= limit:
+        return text
+    text = text[:limit]  # every character costs at least one byte
+    lo, hi = 0, len(text)
+    while lo < hi:
+        mid = (lo + hi + 1) // 2
+        if size(text[:mid] + "...") <= limit:
+            lo = mid
+        else:
+            hi = mid - 1
+    return text[:lo] + "..."
+
+
+def _left_out(n: int) -> FieldError:
+    return FieldError("errors", f"{n} more fault(s) left out")
+
+
+def wire_problem(exc: LipsyncError) -> dict[str, object]:
+    """``exc.problem()`` within ``PROBLEM_BYTES`` of JSON: long texts cut (ending in ``...``), as
+    many ``errors`` entries as fit, then one entry (field ``errors``) counting those left out."""
+    p = exc.problem()
+    p["detail"] = _fit(str(p.get("detail", "")), _DETAIL_BYTES, _json_len)
+    entries = [
+        FieldError(
+            _fit(e.field, _FIELD_BYTES, _json_len), _fit(e.reason, _REASON_BYTES, _json_len), e.line
+        ).as_dict()
+        for e in exc.errors
+    ]
+    kept: list[dict[str, object]] = []
+    p["errors"] = kept
+    used = _json_len(p)
+    for i, e in enumerate(entries):
+        n = _json_len(e) + 2  # and the ", " before it
+        if used + n + (_LEFT_OUT_BYTES if i < len(entries) - 1 else 0) > PROBLEM_BYTES:
+            kept.append(_left_out(len(entries) - i).as_dict())
+            break
+        kept.append(e)
+        used += n
+    if _json_len(p) > PROBLEM_BYTES:  # a subclass's own long member: keep the standard ones only
+        p = {k: p[k] for k in ("type", "title", "status", "detail") if k in p}
+        p["errors"] = [_left_out(len(entries)).as_dict()] if entries else []
+    return p
+
+
+def wire_details(exc: LipsyncError) -> str:
+    """``str(exc)`` (the detail sentence, then one line per fault) within ``DETAILS_BYTES`` as sent."""
+    lines = [_fit(exc.detail, _DETAIL_BYTES, _wire_len)]
+    used = _wire_len(lines[0])
+    for i, e in enumerate(exc.errors):
+        where = f"{e.field}:{e.line}" if e.line is not None else e.field
+        line = "  " + _fit(f"{_fit(where, _FIELD_BYTES, _wire_len)}: {e.reason}", 240, _wire_len)
+        n = _wire_len(line) + 3  # the newline, sent as %0A
+        if used + n + (_LEFT_OUT_BYTES if i < len(exc.errors) - 1 else 0) > DETAILS_BYTES:
+            lines.append(f"  ... {len(exc.errors) - i} more fault(s) left out")
+            break
+        lines.append(line)
+        used += n
+    return "\n".join(lines)
+
+
 def abort(context: grpc.ServicerContext, exc: LipsyncError) -> NoReturn:
-    metadata: list[tuple[str, str | bytes]] = [(PROBLEM_KEY, json.dumps(exc.problem()).encode())]
+    metadata: list[tuple[str, str | bytes]] = [(PROBLEM_KEY, json.dumps(wire_problem(exc)).encode())]
     if isinstance(exc, Overloaded):
         metadata.append(("retry-after", str(max(1, round(exc.retry_after)))))
     context.set_trailing_metadata(tuple(metadata))
-    context.abort(status_code(exc), str(exc))
+    context.abort(status_code(exc), wire_details(exc))
     raise AssertionError("unreachable")  # context.abort raises
 
 
+def _gone(context: grpc.ServicerContext) -> str | None:
+    """``CANCELLED`` or ``DEADLINE_EXCEEDED`` when the client has left the call, else ``None``."""
+    if context.is_active():
+        return None
+    remaining = context.time_remaining()
+    return "DEADLINE_EXCEEDED" if remaining is not None and remaining <= 0.01 else "CANCELLED"
+
+
+def _left(context: grpc.ServicerContext, endpoint: str, code: str) -> NoReturn:
+    """End a call the client has left: no status reaches it, so no error log (grpcio ends an aborted
+    call quietly, where an exception of ours would be logged as a fault)."""
+    log.debug("%s: the client left the call (%s)", endpoint, code)
+    context.abort(getattr(grpc.StatusCode, code), "the client left the call")
+    raise AssertionError("unreachable")
+
+
+class Undecodable:
+    """What :class:`DecodeFaults` hands a method for bytes that are not its request message."""
+
+    def __init__(self, message: str, reason: str) -> None:
+        self.message = message
+        self.reason = reason
+
+    def error(self) -> LipsyncError:
+        return LipsyncError(
+            f"the request is not a valid {self.message} message",
+            [FieldError("request", self.reason)],
+        )
+
+
+def _decoded(request: Any) -> Any:
+    if isinstance(request, Undecodable):
+        raise request.error()
+    return request
+
+
 def _handled(endpoint: str, streaming: bool = False) -> Callable[[F], F]:
-    """Metrics, the time limit check and error mapping around one RPC method."""
+    """Metrics, error mapping and calls the client left (counted as ``CANCELLED`` or
+    ``DEADLINE_EXCEEDED``, logged at debug level) around one RPC method."""
 
     def wrap(fn: F) -> F:
         if streaming:
@@ -62,11 +191,21 @@ def _handled(endpoint: str, streaming: bool = False) -> Callable[[F], F]:
                 t0 = time.perf_counter()
                 code = "OK"
                 try:
-                    yield from fn(self, request, context)
+                    yield from fn(self, _decoded(request), context)
                 except LipsyncError as exc:
-                    code = exc.grpc_code
+                    gone = _gone(context)
+                    code = gone or exc.grpc_code
+                    if gone:
+                        _left(context, endpoint, gone)
                     abort(context, exc)
+                except GeneratorExit:  # grpcio dropped the response stream: the call is over
+                    code = _gone(context) or "CANCELLED"
+                    raise
                 except Exception:
+                    gone = _gone(context)
+                    if gone:  # e.g. the request iterator raising on the client's cancellation
+                        code = gone
+                        _left(context, endpoint, gone)
                     if context.code() is None:  # not an abort of ours
                         code = "INTERNAL"
                         log.exception("internal error in %s", endpoint)
@@ -82,11 +221,18 @@ def _handled(endpoint: str, streaming: bool = False) -> Callable[[F], F]:
             t0 = time.perf_counter()
             code = "OK"
             try:
-                return fn(self, request, context)
+                return fn(self, _decoded(request), context)
             except LipsyncError as exc:
-                code = exc.grpc_code
+                gone = _gone(context)
+                code = gone or exc.grpc_code
+                if gone:
+                    _left(context, endpoint, gone)
                 abort(context, exc)
             except Exception:
+                gone = _gone(context)
+                if gone:
+                    code = gone
+                    _left(context, endpoint, gone)
                 if context.code() is None:
                     code = "INTERNAL"
                     log.exception("internal error in %s", endpoint)
@@ -114,13 +260,15 @@ def utterance_fields(u: pb.Utterance) -> dict[str, Any]:
     elif which == "phones":
         specs: list[core.PhoneSpec] = []
         phones = specs
+        both = [
+            FieldError(f"phones/{i}/duration", "give start and end, or duration, not both")
+            for i, p in enumerate(u.phones.phones)
+            if p.HasField("duration") and (p.start or p.end)  # proto3: 0 is "unset"
+        ]
+        if both:
+            raise InvalidInput(f"{len(both)} phone(s) with both a duration and times", both)
         for p in u.phones.phones:
             if p.HasField("duration"):
-                if p.start or p.end:
-                    raise InvalidInput(
-                        "a phone has both a duration and times",
-                        [FieldError("phones", "give start/end or duration, not both")],
-                    )
                 specs.append(core.PhoneSpec(p.phone, duration=p.duration))
             else:
                 specs.append(core.PhoneSpec(p.phone, start=p.start, end=p.end))
@@ -132,7 +280,8 @@ def utterance_fields(u: pb.Utterance) -> dict[str, Any]:
         "speaker": u.speaker or None,
         "system": u.system or "phmm",
         "phone_set": u.phone_set or None,
-        "frame_rate": u.frame_rate or None,
+        # unset: the clone's rate; a value (0 included) is checked by the core, as over REST
+        "frame_rate": u.frame_rate if u.HasField("frame_rate") else None,
     }
 
 
@@ -158,10 +307,22 @@ def _speaker(s: core.SpeakerInfo) -> pb.Speaker:
     )
 
 
+#: Handler threads kept free of live streams, for unary calls and health checks (an idle
+#: ``StreamUtterance`` holds its thread while it waits for the client's next message).
+FREE_THREADS = 4
+
+
+def live_stream_limit(grpc_threads: int) -> int:
+    """Live ``StreamUtterance`` calls a server takes at once: ``grpc_threads - FREE_THREADS``, at least 1."""
+    return max(1, grpc_threads - FREE_THREADS)
+
+
 class LipsyncServicer(pb_grpc.LipsyncServicer):
     def __init__(self, service: core.LipsyncService) -> None:
         self.service = service
         self.settings = service.settings
+        self.live_limit = live_stream_limit(self.settings.grpc_threads)
+        self._live = threading.BoundedSemaphore(self.live_limit)
 
     def _check_size(self, request: Any) -> None:
         limit = self.settings.max_body_bytes
@@ -190,6 +351,8 @@ class LipsyncServicer(pb_grpc.LipsyncServicer):
 
     @_handled("GetSpeaker")
     def GetSpeaker(self, request: pb.GetSpeakerRequest, context: grpc.ServicerContext) -> pb.Speaker:
+        if not request.id:  # as REST's /v1/speakers/{id}: no id names no speaker (not the default one)
+            raise NotFound("a speaker id is required", [FieldError("id", "required")])
         return _speaker(self.service.speaker(request.id))
 
     @_handled("Trajectories")
@@ -250,7 +413,22 @@ class LipsyncServicer(pb_grpc.LipsyncServicer):
     ) -> Iterator[pb.TrajectoryChunk]:
         from .avatars import grpc_stream_utterance
 
-        yield from grpc_stream_utterance(self.service, request_iterator, pb)
+        if not self._live.acquire(blocking=False):
+            raise Overloaded(
+                f"this server already has its {self.live_limit} live streams open",
+                self.settings.retry_after,
+                [
+                    FieldError(
+                        "StreamUtterance",
+                        f"at most {self.live_limit} live streams at once "
+                        f"(LIPSYNC_GRPC_THREADS - {FREE_THREADS})",
+                    )
+                ],
+            )
+        try:
+            yield from grpc_stream_utterance(self.service, map(_decoded, request_iterator), pb)
+        finally:
+            self._live.release()
 
     @_handled("Boundaries")
     def Boundaries(self, request: pb.BoundaryRequest, context: grpc.ServicerContext) -> pb.BoundaryResponse:
@@ -349,6 +527,37 @@ class BearerAuth(grpc.ServerInterceptor):
 
 
 # ---------------------------------------------------------------------------------------------------
+# undecodable requests
+
+
+class DecodeFaults(grpc.ServerInterceptor):
+    """Bytes that are not the method's request message reach the method as an :class:`Undecodable`,
+    which :func:`_handled` answers as a ``LipsyncError`` (``INVALID_ARGUMENT`` with the problem),
+    where grpcio itself would answer ``INTERNAL`` "Exception deserializing request!"."""
+
+    def intercept_service(self, continuation: Callable[[Any], Any], details: Any) -> Any:
+        handler = continuation(details)
+        if handler is None or handler.request_deserializer is None:
+            return handler
+        if not details.method.startswith(f"/{SERVICE_NAME}/"):
+            return handler
+        return handler._replace(request_deserializer=_lenient(handler.request_deserializer))
+
+
+def _lenient(deserialize: Callable[[bytes], Any]) -> Callable[[bytes], Any]:
+    cls = getattr(deserialize, "__self__", None)  # pb.X.FromString
+    name = getattr(getattr(cls, "DESCRIPTOR", None), "full_name", "request")
+
+    def read(data: bytes) -> Any:
+        try:
+            return deserialize(data)
+        except Exception as exc:  # whatever the parser raises, the fault is in the caller's bytes
+            return Undecodable(name, str(exc) or type(exc).__name__)
+
+    return read
+
+
+# ---------------------------------------------------------------------------------------------------
 # server
 
 
@@ -358,7 +567,9 @@ class GrpcServer:
     def __init__(self, service: core.LipsyncService, host: str = "127.0.0.1", port: int = 0) -> None:
         s = service.settings
         self.service = service
-        interceptors = [BearerAuth(s.api_keys)] if s.api_keys else []
+        interceptors: list[grpc.ServerInterceptor] = [DecodeFaults()]
+        if s.api_keys:
+            interceptors.append(BearerAuth(s.api_keys))
         # grpc's own receive limit sits above ours so that an over-size request gets our error.
         self.server = grpc.server(
             futures.ThreadPoolExecutor(max_workers=s.grpc_threads, thread_name_prefix="lipsync-grpc"),
