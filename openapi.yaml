@@ -111,6 +111,18 @@ paths:
         schema:
           type: number
         description: output frame rate (Hz) (raw label bodies; fills an unset JSON field)
+      - name: target
+        in: query
+        required: false
+        schema:
+          type: string
+          enum:
+          - parameters
+          - arkit
+          - oculus
+          - azure
+        description: 'output: parameters (default), arkit, oculus or azure (raw label bodies; fills an unset JSON
+          field)'
       requestBody:
         required: true
         content:

@@ -92,7 +92,7 @@ def _export_doc(body_doc: dict[str, Any]) -> dict[str, Any]:
 
 def events_json(events: Iterable[Any]) -> list[dict[str, Any]]:
     return [
-        {"viseme_id": e.viseme_id, "offset": round(e.offset, 6), "audio_offset_ticks": e.audio_offset_ticks}
+        {"viseme_id": e.viseme_id, "offset": e.offset, "audio_offset_ticks": e.audio_offset_ticks}
         for e in events
     ]
 

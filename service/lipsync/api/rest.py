@@ -15,7 +15,7 @@ import logging
 import time
 from collections.abc import Awaitable, Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
-from typing import Any, TypeVar
+from typing import Any, TypeVar, get_args
 
 import numpy as np
 from fastapi import FastAPI, Request
@@ -210,13 +210,31 @@ def _raw_labels_model(model: type[M], fmt: str, body: bytes, query: dict[str, An
 
 #: query parameters of the POST endpoints (for raw label bodies; they fill unset JSON fields)
 QUERY_FIELDS = ("speaker", "system", "phone_set", "frame_rate")
+TRAJECTORY_QUERY_FIELDS = (*QUERY_FIELDS, "target")
 RENDER_QUERY_FIELDS = (*QUERY_FIELDS, "size", "fps")
 
 
+def _query_names(model: type[BaseModel]) -> tuple[str, ...]:
+    if model is schemas.RenderIn:
+        return RENDER_QUERY_FIELDS
+    return TRAJECTORY_QUERY_FIELDS if issubclass(model, schemas.TrajectoryIn) else QUERY_FIELDS
+
+
 def _query(request: Request, model: type[BaseModel]) -> dict[str, str]:
-    names = RENDER_QUERY_FIELDS if model is schemas.RenderIn else QUERY_FIELDS
+    """The query parameters of a POST endpoint; one it does not take, or one left empty, is refused
+    (as an unknown JSON field is) rather than silently ignored."""
     q = request.query_params
-    return {k: q[k] for k in names if q.get(k)} if q else {}
+    if not q:
+        return {}
+    names = _query_names(model)
+    errors = [
+        FieldError(k, f"not a query parameter of this endpoint (it takes {', '.join(names)})")
+        for k in q if k not in names
+    ]
+    errors += [FieldError(k, "empty value") for k in names if k in q and not q[k]]
+    if errors:
+        raise InvalidInput(f"{len(errors)} fault(s) in the query parameters", errors)
+    return {k: q[k] for k in names if k in q}
 
 
 def _merge_query(obj: M, query: dict[str, Any]) -> M:
@@ -417,6 +435,8 @@ _QUERY_DOC: dict[str, tuple[dict[str, Any], str]] = {
     "system": ({"type": "string", "enum": ["phmm", "hmm", "conc", "tda"]}, "trajectory formation system"),
     "phone_set": ({"type": "string"}, "phone set of the symbols"),
     "frame_rate": ({"type": "number"}, "output frame rate (Hz)"),
+    "target": ({"type": "string", "enum": list(get_args(schemas.Target))}, "output: parameters (default),"
+               " arkit, oculus or azure"),
     "size": ({"type": "integer"}, "frame side in pixels, 256-1080"),
     "fps": ({"type": "number"}, "video frame rate: 25, 30, 50 or 60"),
 }
@@ -435,7 +455,7 @@ def _query_doc(names: tuple[str, ...]) -> list[dict[str, Any]]:
     ]
 
 
-def _request_body(schema_name: str, multipart: bool = False) -> dict[str, Any]:
+def _request_body(schema_name: str, multipart: bool = False, target: bool = False) -> dict[str, Any]:
     content: dict[str, Any] = {
         "application/json": {"schema": {"$ref": f"#/components/schemas/{schema_name}"}}
     }
@@ -452,7 +472,7 @@ def _request_body(schema_name: str, multipart: bool = False) -> dict[str, Any]:
                 },
             }
         }
-    names = RENDER_QUERY_FIELDS if multipart else QUERY_FIELDS
+    names = RENDER_QUERY_FIELDS if multipart else TRAJECTORY_QUERY_FIELDS if target else QUERY_FIELDS
     return {"parameters": _query_doc(names), "requestBody": {"required": True, "content": content}}
 
 
@@ -579,7 +599,7 @@ def create_app(source: core.LipsyncService | Settings | None = None) -> FastAPI:
             },
             **_error_responses(400, 401, 404, 406, 413, 415, 422, 503, 504),
         },
-        openapi_extra=_request_body("TrajectoryIn"),
+        openapi_extra=_request_body("TrajectoryIn", target=True),
     )
     async def trajectories(request: Request) -> Response:
         _auth(request)
