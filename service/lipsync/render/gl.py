@@ -4,7 +4,7 @@ The appearance model's texture already carries the lighting (section 5 of Bailly
 texture *is* the appearance), so the face is drawn with ``RenderFlags.FLAT``: colour = texture,
 and the inner-mouth layers with their baked vertex colours.
 
-Workarounds for pyrender 0.1.45 on these machines (measured in /work/shared/notes/rendering.md):
+Workarounds for pyrender 0.1.45 on these machines (docs/rendering.md):
 
 - numpy 2 removed ``np.infty``, which pyrender uses for scene bounds: we alias it to ``np.inf``
   before importing pyrender (the alias is the same float; nothing else in numpy changes).
