@@ -328,8 +328,9 @@ def test_render_size_out_of_range(make_client: Callable[..., Any]) -> None:
     assert info.value.status == 422 and [e.field for e in info.value.errors] == ["size"]
 
 
+@pytest.mark.parametrize("method", ["speakers", "health", "ready"])
 @pytest.mark.parametrize("kind", KINDS)
-def test_unreachable_server_is_a_transport_error(kind: str) -> None:
+def test_unreachable_server_is_a_transport_error(kind: str, method: str) -> None:
     sock = socket.socket()
     sock.bind(("127.0.0.1", 0))
     port = sock.getsockname()[1]
@@ -348,7 +349,7 @@ def test_unreachable_server_is_a_transport_error(kind: str) -> None:
         c = Sync(lambda: AsyncGrpcClient(f"127.0.0.1:{port}", retry=policy, sleep=recorder, timeout=5))
     try:
         with pytest.raises(TransportError):
-            c.speakers()
+            getattr(c, method)()
         assert recorder.waits == [0.01]
     finally:
         c.close()
@@ -358,6 +359,192 @@ def test_health_and_readiness(make_client: Callable[..., Any]) -> None:
     c = make_client()
     assert c.health()["status"] == "ok"
     assert c.ready()["ready"] is True
+
+
+def test_a_speaker_id_is_one_path_segment(make_client: Callable[..., Any]) -> None:
+    """Over REST the id is quoted as one segment: ``stub/../stub`` is no path to ``stub``, ``.`` and
+    ``../speakers`` no path to the list; every protocol answers NOT_FOUND, and ``""`` is refused."""
+    c = make_client()
+    for sid in ["stub/../stub", "../speakers", ".", "..", "stub?x=1", "stub#x", "stub%2F"]:
+        with pytest.raises(ProblemError) as info:
+            c.speaker(sid)
+        assert info.value.status == 404, sid
+    with pytest.raises(ValueError, match="speaker id"):
+        c.speaker("")
+    assert c.speaker("stub").id == "stub"
+
+
+@pytest.mark.parametrize("sid,path", [
+    ("a b", "/v1/speakers/a%20b"),
+    ("x/y", "/v1/speakers/x%2Fy"),
+    ("..", "/v1/speakers/%2E%2E"),
+    (".", "/v1/speakers/%2E"),
+    ("é?#", "/v1/speakers/%C3%A9%3F%23"),
+    ("%41", "/v1/speakers/%2541"),
+])
+def test_rest_quotes_the_speaker_id(sid: str, path: str) -> None:
+    import httpx
+
+    seen: list[bytes] = []
+
+    def server(request: httpx.Request) -> httpx.Response:
+        seen.append(request.url.raw_path)
+        return httpx.Response(200, json={"id": sid, "frame_rate": RATE, "parameters": PARAMS})
+
+    with LipsyncClient("http://lipsync.test", transport=httpx.MockTransport(server)) as c:
+        assert c.speaker(sid).id == sid
+    assert seen == [path.encode()]
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_constructor_refuses_a_url_without_scheme_and_a_timeout_of_0(kind: str) -> None:
+    url, target = "http://127.0.0.1:1", "127.0.0.1:1"
+    cases: list[tuple[str, dict[str, Any]]] = [
+        (url, {"timeout": 0}), (url, {"timeout": -1.0}), (url, {"timeout": float("nan")}),
+        (url, {"render_timeout": 0})]
+    if kind.startswith("rest"):
+        cases += [(u, {}) for u in ("127.0.0.1:8000", "localhost:8000", "ftp://h:1", "http://")]
+    for where, kw in cases:
+        with pytest.raises(ValueError, match="timeout|http://"):
+            new_client(kind, where, target, **kw).close()
+    new_client(kind, url, target, timeout=0.5).close()
+
+
+@pytest.mark.parametrize("kind", ["grpc", "grpc-async"])
+def test_stream_utterance_timeout_must_be_above_0(kind: str) -> None:
+    c = new_client(kind, "", "127.0.0.1:1")
+    try:
+        with pytest.raises(ValueError, match="timeout"):
+            if kind == "grpc":
+                next(iter(c.stream_utterance(PHONES, timeout=0)))
+            else:
+                async def first() -> Any:
+                    async for ch in c.client.stream_utterance(PHONES, timeout=0):
+                        return ch
+                c.loop.run_until_complete(first())
+    finally:
+        c.close()
+
+
+# --- 501 / UNIMPLEMENTED (rendering disabled on the server) are never retried ------------------------
+
+DISABLED = {"type": "https://lipsync.dev/problems/not-implemented", "title": "Not implemented", "status": 501,
+            "detail": "rendering is disabled on this server", "errors": []}
+
+
+@contextlib.contextmanager
+def grpc_stub_server(code: Any, problem: dict[str, Any] | None) -> Iterator[tuple[str, list[str]]]:
+    """A gRPC server whose Render answers ``code`` (with ``problem`` in ``lipsync-problem-bin``) and
+    which knows no other lipsync method (grpc answers those UNIMPLEMENTED itself); the calls seen."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    import grpc
+
+    calls: list[str] = []
+
+    def render(request: bytes, context: Any) -> None:
+        calls.append("Render")
+        if problem is not None:
+            context.set_trailing_metadata((("lipsync-problem-bin", json.dumps(problem).encode()),))
+        context.abort(code, problem["detail"] if problem else "no")
+
+    handler = grpc.method_handlers_generic_handler(
+        "lipsync.v1.Lipsync", {"Render": grpc.unary_unary_rpc_method_handler(render)})
+    server = grpc.server(ThreadPoolExecutor(2), handlers=(handler,))
+    port = server.add_insecure_port("127.0.0.1:0")
+    server.start()
+    try:
+        yield f"127.0.0.1:{port}", calls
+    finally:
+        server.stop(0)
+
+
+@pytest.mark.parametrize("status,tries", [(501, 1), (503, 4)])  # 503: the stub can tell a retry
+@pytest.mark.parametrize("kind", KINDS)
+def test_rendering_disabled_is_not_retried(kind: str, status: int, tries: int) -> None:
+    import grpc
+    import httpx
+
+    problem = {**DISABLED, "status": status}
+    calls: list[str] = []
+
+    def rest(request: httpx.Request) -> httpx.Response:
+        calls.append(request.url.path)
+        return httpx.Response(status, headers={"content-type": "application/problem+json"}, json=problem)
+
+    code = grpc.StatusCode.UNIMPLEMENTED if status == 501 else grpc.StatusCode.UNAVAILABLE
+    with grpc_stub_server(code, problem) as (target, grpc_calls):
+        kw: dict[str, Any] = {"retry": RetryPolicy(attempts=4, backoff=0.01)}
+        if kind == "rest":
+            kw["transport"] = httpx.MockTransport(rest)
+        elif kind == "rest-async":
+            async def arest(request: httpx.Request) -> httpx.Response:
+                return rest(request)
+            kw["transport"] = httpx.MockTransport(arest)
+        c = new_client(kind, "http://lipsync.test", target, **kw)
+        try:
+            with pytest.raises(ProblemError) as info:
+                c.render(PHONES)
+            if kind.startswith("grpc"):
+                assert info.value.code == code.name
+                with pytest.raises(ProblemError) as unknown:  # a method the server does not know
+                    c.speakers()
+                assert (unknown.value.status, unknown.value.code) == (501, "UNIMPLEMENTED")
+        finally:
+            c.close()
+        seen = grpc_calls if kind.startswith("grpc") else calls
+    assert len(seen) == tries and (info.value.status, info.value.attempts) == (status, tries)
+    assert "disabled" in info.value.detail
+
+
+def test_a_retry_policy_cannot_list_501_or_unimplemented() -> None:
+    from lipsync_client.retry import RETRY_CODES, RETRY_STATUSES
+
+    with pytest.raises(ValueError, match="501"):
+        RetryPolicy(statuses=RETRY_STATUSES | {501})
+    with pytest.raises(ValueError, match="UNIMPLEMENTED"):
+        RetryPolicy(codes=RETRY_CODES | {"UNIMPLEMENTED"})
+    assert 501 not in RetryPolicy().statuses and "UNIMPLEMENTED" not in RetryPolicy().codes
+
+
+# --- frame_rate reaches the gRPC server only when given ----------------------------------------------
+
+
+def _presence_pb() -> Any:
+    """``lipsync_pb2`` with ``frame_rate`` of Utterance and StreamOptions as proto3 ``optional`` (as it
+    is being made; wire compatible), built from the shipped descriptor, so presence can be checked
+    whichever way the shipped .proto declares it."""
+    import types
+
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+    from lipsync.api.proto.lipsync.v1 import lipsync_pb2 as pb
+
+    fdp = descriptor_pb2.FileDescriptorProto()
+    pb.DESCRIPTOR.CopyToProto(fdp)
+    optional = {("Utterance", "frame_rate"), ("StreamOptions", "frame_rate")}
+    for msg in fdp.message_type:
+        for f in msg.field:
+            if (msg.name, f.name) in optional and not f.proto3_optional:
+                f.proto3_optional = True
+                f.oneof_index = len(msg.oneof_decl)
+                msg.oneof_decl.add(name="_frame_rate")
+    pool = descriptor_pool.DescriptorPool()
+    pool.Add(fdp)
+    return types.SimpleNamespace(**{
+        m.name: message_factory.GetMessageClass(pool.FindMessageTypeByName(f"{fdp.package}.{m.name}"))
+        for m in fdp.message_type})
+
+
+def test_grpc_sets_frame_rate_only_when_given(monkeypatch: pytest.MonkeyPatch) -> None:
+    from lipsync_client import grpc as client_grpc
+
+    monkeypatch.setattr(client_grpc, "pb", _presence_pb())
+    for rate, present in [(None, False), (0, True), (0.0, True), (60, True)]:
+        u = client_grpc._utterance(PHONES, None, None, "phmm", None, rate)
+        opts = client_grpc._stream_options(None, "phmm", None, rate, "parameters", None).options
+        for m in (u, opts):
+            assert m.HasField("frame_rate") is present, (rate, m)
+            assert m.frame_rate == float(rate or 0)
 
 
 # --- the command line, in-process, against the same servers -------------------------------------------

@@ -294,6 +294,47 @@ def test_grpc_stream_utterance_faults_are_problems(servers: FaceServers, async_:
     assert info.value.status in (400, 422) and info.value.errors, str(info.value)
 
 
+class TtsCrashed(Exception):
+    pass
+
+
+@pytest.mark.parametrize("async_", [False, True])
+@pytest.mark.parametrize("after", [0, 2])
+def test_grpc_stream_utterance_raises_the_phones_own_exception(servers: FaceServers, async_: bool,
+                                                               after: int) -> None:
+    """A TTS generator that fails after ``after`` phones: the caller gets that very exception (not an
+    UNKNOWN "Exception iterating requests!" problem, nor the aio call's CancelledError)."""
+    crash = TtsCrashed("tts crashed")
+
+    def phones() -> Iterator[Phone]:
+        yield from PHONES[:after]
+        raise crash
+
+    async def aphones() -> AsyncIterator[Phone]:
+        for p in PHONES[:after]:
+            yield p
+            await asyncio.sleep(0.05)
+        raise crash
+
+    async def go() -> list[Any]:
+        async with AsyncGrpcClient(servers.grpc_target) as c:
+            return [ch async for ch in c.stream_utterance(aphones(), target="oculus")]
+
+    with pytest.raises(TtsCrashed) as info:
+        if async_:
+            asyncio.run(go())
+        else:
+            with GrpcClient(servers.grpc_target) as c:
+                list(c.stream_utterance(phones(), target="oculus"))
+    assert info.value is crash
+    # a phone the client cannot read is the caller's fault too, raised as such
+    with GrpcClient(servers.grpc_target) as c, pytest.raises(ValueError, match="phone tuple"):
+        list(c.stream_utterance([PHONES[0], ("m",)]))
+    # and the server still answers the next stream
+    with GrpcClient(servers.grpc_target) as c:
+        assert list(c.stream_utterance(iter(PHONES), target="oculus"))[-1].last
+
+
 # --- the command line ----------------------------------------------------------------------------------
 
 

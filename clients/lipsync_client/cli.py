@@ -12,13 +12,17 @@
 ``say`` runs the local TTS front end (Festival, or espeak-ng: ``--tts``) for timed phonemes and audio,
 then asks the service for an MP4 with that audio (``.mp4``), or the trajectories (``.csv`` / ``.json``),
 or the gestural boundaries (``--boundaries``, JSON). Exit status: 0 done, 1 the service refused (its
-problem details on stderr), 2 bad usage or input, 3 service unreachable.
+problem details on stderr), 2 bad usage or input, 3 service unreachable. Usage is checked before any
+work (TTS, calls): input files readable, output folders there, output suffixes known (trajectories
+``.csv`` / ``.json``, boundaries ``.json``), options that apply to the output asked for, timeouts > 0,
+a REST URL with its ``http://`` / ``https://`` scheme.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 import tempfile
@@ -42,10 +46,25 @@ from .retry import RetryPolicy
 
 OUTPUT_KINDS = {".mp4": "video", ".csv": "trajectories", ".json": "trajectories"}
 
+#: What each kind of output may be written as (by suffix, lower case).
+SUFFIXES = {"video": (".mp4",), "trajectories": (".csv", ".json"), "boundaries": (".json",)}
+_NOUNS = {"video": "videos", "trajectories": "trajectories", "boundaries": "boundaries"}
+
 TARGET_HELP = (
     "columns: parameters (the clone's), arkit (52 blendshapes), oculus (15 visemes), "
     "azure (viseme events; CSV: one row per event)"
 )
+
+
+def _seconds(text: str) -> float:
+    """A time limit: a finite number of seconds above 0 (0 would fail every call, confusingly)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"{text!r}: give a number of seconds above 0")
+    return value
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -64,8 +83,8 @@ def build_parser() -> argparse.ArgumentParser:
         "[$LIPSYNC_GRPC when --url is not given]",
     )
     p.add_argument("--api-key", help="bearer token [$LIPSYNC_API_KEY]")
-    p.add_argument("--timeout", type=float, default=30.0, help="seconds per call (default 30)")
-    p.add_argument("--render-timeout", type=float, default=300.0, help="seconds per render (default 300)")
+    p.add_argument("--timeout", type=_seconds, default=30.0, help="seconds per call (default 30)")
+    p.add_argument("--render-timeout", type=_seconds, default=300.0, help="seconds per render (default 300)")
     p.add_argument(
         "--retries",
         type=int,
@@ -99,11 +118,11 @@ def build_parser() -> argparse.ArgumentParser:
     utterance_options(t)
     t.add_argument("--frame-rate", type=float, help="output frame rate (Hz; default: the clone's)")
     t.add_argument("--target", choices=TARGETS, default="parameters", help=TARGET_HELP)
-    t.add_argument("-o", "--output", help="file (.csv or .json); default: JSON on stdout")
+    t.add_argument("-o", "--output", help="file (.csv or .json, by its suffix); default: JSON on stdout")
 
     b = sub.add_parser("boundaries", help="acoustic and gestural boundaries of timed phones (JSON)")
     utterance_options(b)
-    b.add_argument("-o", "--output", help="JSON file; default: stdout")
+    b.add_argument("-o", "--output", help="JSON file (.json); default: stdout")
 
     r = sub.add_parser("render", help="an MP4 of the speaker articulating timed phones")
     utterance_options(r)
@@ -122,13 +141,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="TTS front end (auto: Festival if installed, else espeak-ng)",
     )
     y.add_argument("--voice", help="TTS voice (festival: kal_diphone; espeak: en-us)")
-    y.add_argument("--size", type=int, help="pixels, 256-1080 (default 512)")
-    y.add_argument("--fps", type=float, help="video frame rate (default 25)")
+    y.add_argument("--size", type=int, help="pixels, 256-1080 (default 512; .mp4 only)")
+    y.add_argument("--fps", type=float, help="video frame rate (default 25; .mp4 only)")
     y.add_argument("--frame-rate", type=float, help="trajectory frame rate (Hz; .csv / .json only)")
     y.add_argument(
         "--target", choices=TARGETS, default="parameters", help=TARGET_HELP + " (.csv / .json only)"
     )
-    y.add_argument("--boundaries", action="store_true", help="write the gestural boundaries (JSON) instead")
+    y.add_argument("--boundaries", action="store_true",
+                   help="write the gestural boundaries (JSON, -o .json) instead")
     y.add_argument("--wav", help="also keep the TTS audio in this WAV file")
     y.add_argument("-o", "--output", required=True, help="out.mp4 (video with the audio), .csv or .json")
     return p
@@ -184,12 +204,37 @@ class UsageError(Exception):
     pass
 
 
+def _writable(option: str, path: str | None, kind: str | None = None) -> None:
+    """Refuse an output whose folder is missing (or not writable), or whose suffix does not say
+    ``kind``: found after the work it would lose otherwise (a render, a TTS run)."""
+    if path is None:
+        return
+    p = Path(path)
+    if kind is not None and p.suffix.lower() not in SUFFIXES[kind]:
+        raise UsageError(f"{option} {path}: {_NOUNS[kind]} are written as {' or '.join(SUFFIXES[kind])}")
+    folder = p.parent
+    if not folder.is_dir():
+        raise UsageError(f"{option} {path}: no folder {str(folder)!r}")
+    if not os.access(folder, os.W_OK):
+        raise UsageError(f"{option} {path}: folder {str(folder)!r} is not writable")
+    if p.is_dir():
+        raise UsageError(f"{option} {path}: is a folder")
+
+
+def _save(option: str, path: str, write: Any) -> None:
+    try:
+        write(path)
+    except OSError as exc:
+        raise UsageError(f"{option} {path}: {exc.strerror or exc}") from None
+
+
 def _emit(text: str, output: str | None) -> None:
+    text = text if text.endswith("\n") else text + "\n"
     if output:
-        Path(output).write_text(text if text.endswith("\n") else text + "\n", encoding="utf-8")
+        _save("-o", output, lambda path: Path(path).write_text(text, encoding="utf-8"))
         print(f"wrote {output}", file=sys.stderr)
     else:
-        sys.stdout.write(text if text.endswith("\n") else text + "\n")
+        sys.stdout.write(text)
 
 
 def speak(
@@ -210,12 +255,30 @@ def speak(
     return tts.espeak(text, wav, **({"voice": voice} if voice else {}))
 
 
-def cmd_say(client: Any, args: argparse.Namespace) -> None:
-    kind = "boundaries" if args.boundaries else OUTPUT_KINDS.get(Path(args.output).suffix.lower())
-    if kind is None:
-        raise UsageError(f"-o {args.output}: the output is .mp4, .csv or .json")
-    if args.target != "parameters" and kind != "trajectories":
-        raise UsageError("--target applies to trajectories (-o .csv or .json), not to videos or boundaries")
+def _say_kind(args: argparse.Namespace) -> str:
+    """What ``say -o`` writes (video, trajectories, boundaries), its options checked against it."""
+    if args.boundaries:
+        kind = "boundaries"
+    else:
+        found = OUTPUT_KINDS.get(Path(args.output).suffix.lower())
+        if found is None:
+            raise UsageError(f"-o {args.output}: the output is .mp4, .csv or .json")
+        kind = found
+    _writable("-o", args.output, kind)
+    _writable("--wav", args.wav)
+    if kind != "trajectories":
+        given = (("--target", args.target != "parameters"), ("--frame-rate", args.frame_rate is not None))
+        for option, used in given:
+            if used:
+                raise UsageError(f"{option} applies to trajectories (-o .csv or .json), not {_NOUNS[kind]}")
+    if kind != "video":
+        for option, value in (("--size", args.size), ("--fps", args.fps)):
+            if value is not None:
+                raise UsageError(f"{option} applies to videos (-o .mp4), not {_NOUNS[kind]}")
+    return kind
+
+
+def cmd_say(client: Any, args: argparse.Namespace, kind: str) -> None:
     with tempfile.TemporaryDirectory(prefix="lipsync-say-") as tmp:
         wav = Path(args.wav) if args.wav else Path(tmp) / "say.wav"
         speech = speak(args.text, args.tts, args.voice, wav)
@@ -229,13 +292,13 @@ def cmd_say(client: Any, args: argparse.Namespace) -> None:
         }
         if kind == "video":
             video = client.render(audio=wav.read_bytes(), size=args.size, fps=args.fps, **common)
-            video.save(args.output)
+            _save("-o", args.output, video.save)
             print(f"wrote {args.output} ({len(video)} bytes)", file=sys.stderr)
         elif kind == "boundaries":
             _emit(client.boundaries(**common).to_json(), args.output)
         else:
             traj = client.trajectories(frame_rate=args.frame_rate, target=args.target, **common)
-            traj.save(args.output)
+            _save("-o", args.output, traj.save)
             what = (
                 f"{len(traj.events)} viseme events"
                 if traj.target == "azure"
@@ -244,8 +307,30 @@ def cmd_say(client: Any, args: argparse.Namespace) -> None:
             print(f"wrote {args.output} ({what})", file=sys.stderr)
 
 
+def _prepare(args: argparse.Namespace) -> dict[str, Any]:
+    """Everything the command needs from the local files, read and checked before any call: the
+    phones / labels, the audio, the say output kind; outputs checked writable."""
+    ready: dict[str, Any] = {}
+    if args.command in ("trajectories", "boundaries", "render"):
+        ready["input"] = _input(args)
+        kind = {"trajectories": "trajectories", "boundaries": "boundaries", "render": "video"}[args.command]
+        _writable("-o", args.output, kind)
+    if args.command == "render" and args.audio:
+        try:
+            ready["audio"] = Path(args.audio).read_bytes()
+        except OSError as exc:
+            raise UsageError(f"--audio {args.audio}: {exc.strerror or exc}") from None
+    if args.command == "say":
+        ready["kind"] = _say_kind(args)
+    return ready
+
+
 def run(args: argparse.Namespace) -> None:
-    client = make_client(args)
+    ready = _prepare(args)
+    try:
+        client = make_client(args)
+    except ValueError as exc:  # a URL without its scheme, a bad timeout
+        raise UsageError(str(exc)) from None
     try:
         if args.command == "speakers":
             if args.id:
@@ -264,33 +349,32 @@ def run(args: argparse.Namespace) -> None:
                 phone_set=args.phone_set,
                 frame_rate=args.frame_rate,
                 target=args.target,
-                **_input(args),
+                **ready["input"],
             )
             if args.output:
-                traj.save(args.output)
+                _save("-o", args.output, traj.save)
                 print(f"wrote {args.output}", file=sys.stderr)
             else:
                 _emit(traj.to_json(), None)
         elif args.command == "boundaries":
             b = client.boundaries(
-                speaker=args.speaker, system=args.system, phone_set=args.phone_set, **_input(args)
+                speaker=args.speaker, system=args.system, phone_set=args.phone_set, **ready["input"]
             )
             _emit(b.to_json(), args.output)
         elif args.command == "render":
-            audio = Path(args.audio).read_bytes() if args.audio else None
             video = client.render(
                 speaker=args.speaker,
                 system=args.system,
                 phone_set=args.phone_set,
-                audio=audio,
+                audio=ready.get("audio"),
                 size=args.size,
                 fps=args.fps,
-                **_input(args),
+                **ready["input"],
             )
-            video.save(args.output)
+            _save("-o", args.output, video.save)
             print(f"wrote {args.output} ({len(video)} bytes)", file=sys.stderr)
         elif args.command == "say":
-            cmd_say(client, args)
+            cmd_say(client, args, ready["kind"])
     finally:
         client.close()
 

@@ -3,7 +3,8 @@
 
 Faults arrive as :class:`~lipsync_client.models.ProblemError`, built from the RFC 7807 problem the
 server puts in the trailing metadata ``lipsync-problem-bin``; ``RESOURCE_EXHAUSTED`` (render queue
-full) and ``UNAVAILABLE`` are retried, waiting the ``retry-after`` trailing metadata when present.
+full) and ``UNAVAILABLE`` are retried, waiting the ``retry-after`` trailing metadata when present;
+``UNIMPLEMENTED`` (rendering disabled on the server, an RPC it does not know) never is.
 
 A ``dns:///host:port`` target is balanced per call over every address (``round_robin``), which is
 how to reach all pods of a headless Kubernetes Service (docs/deploy.md).
@@ -14,6 +15,7 @@ from __future__ import annotations
 import asyncio
 import json
 import os
+import threading
 import time
 from collections.abc import (
     AsyncIterable,
@@ -47,6 +49,8 @@ from .models import (
     TransportError,
     Video,
     VisemeEvent,
+    check_speaker_id,
+    check_timeout,
     to_phone,
 )
 from .retry import RetryPolicy, parse_retry_after
@@ -99,9 +103,9 @@ def _utterance(
 ) -> pb.Utterance:
     if (phones is None) == (labels is None):
         raise ValueError("give exactly one of phones and labels")
-    u = pb.Utterance(
-        speaker=speaker or "", system=system, phone_set=phone_set or "", frame_rate=float(frame_rate or 0.0)
-    )
+    u = pb.Utterance(speaker=speaker or "", system=system, phone_set=phone_set or "")
+    if frame_rate is not None:  # None: the clone's rate; an explicit 0 goes to the server to be refused
+        u.frame_rate = float(frame_rate)
     if phones is not None:
         u.phones.CopyFrom(pb.PhoneList(phones=[_pb_phone(p) for p in phones]))
     else:
@@ -143,13 +147,9 @@ def _stream_options(
     target: str,
     lookahead_s: float | None,
 ) -> pb.StreamUtteranceRequest:
-    opts = pb.StreamOptions(
-        speaker=speaker or "",
-        system=system,
-        phone_set=phone_set or "",
-        frame_rate=float(frame_rate or 0.0),
-        target=target,
-    )
+    opts = pb.StreamOptions(speaker=speaker or "", system=system, phone_set=phone_set or "", target=target)
+    if frame_rate is not None:
+        opts.frame_rate = float(frame_rate)
     if lookahead_s is not None:
         opts.lookahead_s = float(lookahead_s)
     return pb.StreamUtteranceRequest(options=opts)
@@ -166,16 +166,61 @@ def _utterance_requests(
     yield pb.StreamUtteranceRequest(end=True)
 
 
+class _Feed:
+    """The request iterator of a sync client-streaming call, keeping the exception the caller's
+    iterable raises (a TTS generator that fails, a phone of no known shape): grpc would log it and end
+    the call as UNKNOWN "Exception iterating requests!". The feed cancels the call instead (from
+    grpc's request thread, once :meth:`start` has named the call) and the client raises it."""
+
+    def __init__(self, requests: Iterator[pb.StreamUtteranceRequest]) -> None:
+        self.requests = requests
+        self.error: Exception | None = None
+        self._call: Any = None
+        self._started = threading.Event()
+
+    def start(self, call: Any) -> None:
+        self._call = call
+        self._started.set()
+
+    def __iter__(self) -> Iterator[pb.StreamUtteranceRequest]:
+        try:
+            yield from self.requests
+        except Exception as exc:
+            self.error = exc
+            self._started.wait()
+            if self._call is None:
+                raise
+            self._call.cancel()
+
+
 async def _utterance_requests_async(
     first: pb.StreamUtteranceRequest,
     phones: Iterable[PhoneLike] | AsyncIterable[PhoneLike],
     answered: asyncio.Event,
     ended: list[bool],
+    failed: list[Exception],
 ) -> AsyncIterator[pb.StreamUtteranceRequest]:
     """:func:`_utterance_requests` for ``grpc.aio``, which reports a write that races the server's
     end of the call as INTERNAL in place of the server's status (grpc/grpc#36066). So the first
     phone travels with the options, and the rest waits for the server's first answer (one round
-    trip): a refused option (speaker, target, frame rate) then always arrives as its problem."""
+    trip): a refused option (speaker, target, frame rate) then always arrives as its problem.
+    An exception of ``phones`` goes to ``failed`` (grpc.aio cancels the call on it, and the reader
+    would see only ``CancelledError``)."""
+    try:
+        async for request in _utterance_messages(first, phones, answered, ended):
+            yield request
+    except Exception as exc:
+        failed.append(exc)
+        raise
+
+
+async def _utterance_messages(
+    first: pb.StreamUtteranceRequest,
+    phones: Iterable[PhoneLike] | AsyncIterable[PhoneLike],
+    answered: asyncio.Event,
+    ended: list[bool],
+) -> AsyncIterator[pb.StreamUtteranceRequest]:
+    """The messages of :func:`_utterance_requests_async`, in the order its docstring gives."""
 
     async def items() -> AsyncIterator[PhoneLike]:
         if isinstance(phones, AsyncIterable):
@@ -308,8 +353,8 @@ class _Base:
         api_key: str | None,
     ) -> None:
         self.target = target or os.environ.get("LIPSYNC_GRPC") or DEFAULT_TARGET
-        self.timeout = timeout
-        self.render_timeout = render_timeout
+        self.timeout = check_timeout("timeout", timeout)
+        self.render_timeout = check_timeout("render_timeout", render_timeout)
         self.retry = retry or RetryPolicy()
         key = api_key if api_key is not None else os.environ.get("LIPSYNC_API_KEY")
         self.metadata: tuple[tuple[str, str], ...] = (("authorization", f"Bearer {key}"),) if key else ()
@@ -395,7 +440,9 @@ class GrpcClient(_Base):
 
     def call(self, method: str, request: Any, timeout: float | None = None) -> Any:
         """One unary call of ``lipsync.v1.Lipsync/<method>`` with retries."""
-        fn = getattr(self._stub, method)
+        return self._unary(getattr(self._stub, method), method, request, timeout)
+
+    def _unary(self, fn: Callable[..., Any], method: str, request: Any, timeout: float | None = None) -> Any:
         retry = 0
         while True:
             try:
@@ -474,17 +521,26 @@ class GrpcClient(_Base):
         0.2 s). Not retried (the phones are consumed as sent); ``timeout`` (default the client's)
         is the deadline of the whole stream."""
         first = _stream_options(speaker, system, phone_set, frame_rate, target, lookahead_s)
-        responses = self._stub.StreamUtterance(
-            _utterance_requests(first, phones), timeout=timeout or self.timeout, metadata=self.metadata
-        )
+        deadline = self.timeout if timeout is None else check_timeout("timeout", timeout)
+        feed = _Feed(_utterance_requests(first, phones))
+        responses = None
+        try:
+            responses = self._stub.StreamUtterance(iter(feed), timeout=deadline, metadata=self.metadata)
+        finally:
+            feed.start(responses)
         read = _ChunkReader()
         try:
             for m in responses:
+                if feed.error is not None:
+                    break
                 yield read(m)
         except grpc.RpcError as exc:
-            raise self._fail(exc, 1, "StreamUtterance") from exc
+            if feed.error is None:
+                raise self._fail(exc, 1, "StreamUtterance") from exc
         finally:
             responses.cancel()  # a consumer that stops early ends the call (no-op once it is done)
+        if feed.error is not None:  # the phones' own exception, not the cancelled call's status
+            raise feed.error from None
 
     def stream_render(
         self,
@@ -506,12 +562,13 @@ class GrpcClient(_Base):
             yield m.data
 
     def health(self) -> dict[str, Any]:
-        r = self._health.Check(health_pb2.HealthCheckRequest(service=""), timeout=self.timeout)
+        """``{"status": "ok" | "down"}`` from the health service (retried, faults raised, as any call)."""
+        r = self._unary(self._health.Check, "Health/Check", health_pb2.HealthCheckRequest(service=""))
         return {"status": "ok" if r.status == health_pb2.HealthCheckResponse.SERVING else "down"}
 
     def ready(self) -> dict[str, Any]:
         """``{"ready": bool}`` from the health service's status of ``lipsync.v1.Lipsync``."""
-        r = self._health.Check(health_pb2.HealthCheckRequest(service=SERVICE), timeout=self.timeout)
+        r = self._unary(self._health.Check, "Health/Check", health_pb2.HealthCheckRequest(service=SERVICE))
         return {"ready": r.status == health_pb2.HealthCheckResponse.SERVING}
 
     def speakers(self) -> Speakers:
@@ -519,7 +576,7 @@ class GrpcClient(_Base):
         return Speakers(r.default_speaker, [_speaker(s) for s in r.speakers])
 
     def speaker(self, speaker_id: str) -> Speaker:
-        return _speaker(self.call("GetSpeaker", pb.GetSpeakerRequest(id=speaker_id)))
+        return _speaker(self.call("GetSpeaker", pb.GetSpeakerRequest(id=check_speaker_id(speaker_id))))
 
     def trajectories(
         self,
@@ -602,7 +659,11 @@ class AsyncGrpcClient(_Base):
         await self.close()
 
     async def call(self, method: str, request: Any, timeout: float | None = None) -> Any:
-        fn = getattr(self._stub, method)
+        return await self._unary(getattr(self._stub, method), method, request, timeout)
+
+    async def _unary(
+        self, fn: Callable[..., Any], method: str, request: Any, timeout: float | None = None
+    ) -> Any:
         retry = 0
         while True:
             try:
@@ -675,23 +736,32 @@ class AsyncGrpcClient(_Base):
     ) -> AsyncIterator[TrajectoryChunk]:
         """:meth:`GrpcClient.stream_utterance`; ``phones`` may be an async iterable."""
         first = _stream_options(speaker, system, phone_set, frame_rate, target, lookahead_s)
-        answered, ended = asyncio.Event(), list[bool]()
+        deadline = self.timeout if timeout is None else check_timeout("timeout", timeout)
+        answered, ended, failed = asyncio.Event(), list[bool](), list[Exception]()
         call = self._stub.StreamUtterance(
-            _utterance_requests_async(first, phones, answered, ended),
-            timeout=timeout or self.timeout,
+            _utterance_requests_async(first, phones, answered, ended, failed),
+            timeout=deadline,
             metadata=self.metadata,
         )
         read = _ChunkReader()
         try:
             async for m in call:
+                if failed:
+                    break
                 answered.set()
                 yield read(m)
         except grpc.RpcError as exc:
-            raise self._fail(exc, 1, "StreamUtterance") from exc
+            if not failed:
+                raise self._fail(exc, 1, "StreamUtterance") from exc
+        except asyncio.CancelledError:
+            if not failed:  # the caller's task was cancelled: not ours to swallow
+                raise
         finally:
             ended.append(True)
             answered.set()
             call.cancel()
+        if failed:  # the phones' own exception (grpc.aio cancelled the call on it)
+            raise failed[0] from None
 
     async def stream_render(
         self,
@@ -712,11 +782,12 @@ class AsyncGrpcClient(_Base):
             yield m.data
 
     async def health(self) -> dict[str, Any]:
-        r = await self._health.Check(health_pb2.HealthCheckRequest(service=""), timeout=self.timeout)
+        r = await self._unary(self._health.Check, "Health/Check", health_pb2.HealthCheckRequest(service=""))
         return {"status": "ok" if r.status == health_pb2.HealthCheckResponse.SERVING else "down"}
 
     async def ready(self) -> dict[str, Any]:
-        r = await self._health.Check(health_pb2.HealthCheckRequest(service=SERVICE), timeout=self.timeout)
+        request = health_pb2.HealthCheckRequest(service=SERVICE)
+        r = await self._unary(self._health.Check, "Health/Check", request)
         return {"ready": r.status == health_pb2.HealthCheckResponse.SERVING}
 
     async def speakers(self) -> Speakers:
@@ -724,7 +795,7 @@ class AsyncGrpcClient(_Base):
         return Speakers(r.default_speaker, [_speaker(s) for s in r.speakers])
 
     async def speaker(self, speaker_id: str) -> Speaker:
-        return _speaker(await self.call("GetSpeaker", pb.GetSpeakerRequest(id=speaker_id)))
+        return _speaker(await self.call("GetSpeaker", pb.GetSpeakerRequest(id=check_speaker_id(speaker_id))))
 
     async def trajectories(
         self,

@@ -13,6 +13,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import math
 import os
 import re
 from collections.abc import Iterable, Mapping, Sequence
@@ -191,6 +192,23 @@ def utterance_body(
     if target != "parameters":
         body["target"] = target
     return body
+
+
+def check_timeout(name: str, value: float) -> float:
+    """``value`` as a time limit: a finite number of seconds above 0 (``ValueError`` otherwise; a 0
+    deadline would fail every call with a confusing transport error)."""
+    value = float(value)
+    if not (math.isfinite(value) and value > 0):
+        raise ValueError(f"{name} must be a finite number of seconds above 0, got {value!r}")
+    return value
+
+
+def check_speaker_id(value: str) -> str:
+    """A speaker id to look up; ``ValueError`` for ``""`` (no speaker has it, and over REST it would
+    name the list ``/v1/speakers/``)."""
+    if not isinstance(value, str) or not value:
+        raise ValueError(f"a speaker id is a non-empty string, got {value!r}")
+    return value
 
 
 # --- results -----------------------------------------------------------------------------------------

@@ -17,6 +17,7 @@ import time
 from collections.abc import Awaitable, Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
+from urllib.parse import quote
 
 import httpx
 
@@ -31,6 +32,8 @@ from .models import (
     Trajectories,
     TransportError,
     Video,
+    check_speaker_id,
+    check_timeout,
     utterance_body,
 )
 from .retry import RetryPolicy, parse_retry_after
@@ -44,6 +47,27 @@ def _audio_bytes(audio: AudioLike) -> bytes | None:
     if audio is None or isinstance(audio, bytes):
         return audio
     return Path(audio).read_bytes()
+
+
+def base_url(url: str) -> str:
+    """``url`` without its trailing ``/``; ``ValueError`` unless it is ``http://`` or ``https://`` with a
+    host (``127.0.0.1:8000`` alone would fail every call with httpx's ``UnsupportedProtocol``)."""
+    try:
+        parsed = httpx.URL(url)
+    except httpx.InvalidURL as exc:
+        raise ValueError(f"url {url!r}: {exc}") from None
+    if parsed.scheme not in ("http", "https") or not parsed.host:
+        raise ValueError(f"url {url!r}: give the scheme and host, e.g. http://127.0.0.1:8000")
+    return url.rstrip("/")
+
+
+def speaker_path(sid: str) -> str:
+    """``/v1/speakers/<id>`` with the id as one path segment, whatever it holds (``/``, ``..``, spaces).
+    ``.`` and ``..`` are escaped too: httpx would remove them as dot segments (RFC 3986 §5.2.4)."""
+    segment = quote(check_speaker_id(sid), safe="")
+    if segment in (".", ".."):
+        segment = segment.replace(".", "%2E")
+    return f"/v1/speakers/{segment}"
 
 
 def _problem(response: httpx.Response, attempts: int) -> ProblemError:
@@ -82,9 +106,9 @@ class _Base:
         api_key: str | None,
         headers: Mapping[str, str] | None,
     ) -> None:
-        self.url = (url or os.environ.get("LIPSYNC_URL") or DEFAULT_URL).rstrip("/")
-        self.timeout = timeout
-        self.render_timeout = render_timeout
+        self.url = base_url(url or os.environ.get("LIPSYNC_URL") or DEFAULT_URL)
+        self.timeout = check_timeout("timeout", timeout)
+        self.render_timeout = check_timeout("render_timeout", render_timeout)
         self.retry = retry or RetryPolicy()
         self.headers = {"User-Agent": f"lipsync-client/{__version__}", **(headers or {})}
         key = api_key if api_key is not None else os.environ.get("LIPSYNC_API_KEY")
@@ -193,6 +217,8 @@ class LipsyncClient(_Base):
                     raise TransportError(f"{method} {self.url}{path}: {type(exc).__name__}: {exc}") from exc
             except httpx.TimeoutException as exc:
                 raise TransportError(f"{method} {self.url}{path}: no answer within the time limit") from exc
+            except httpx.TransportError as exc:  # a proxy's refusal, a protocol fault: not worth a retry
+                raise TransportError(f"{method} {self.url}{path}: {type(exc).__name__}: {exc}") from exc
             else:
                 if response.is_success:
                     return response
@@ -215,7 +241,7 @@ class LipsyncClient(_Base):
         return Speakers.from_json(self.request("GET", "/v1/speakers").json())
 
     def speaker(self, speaker_id: str) -> Speaker:
-        return Speaker.from_json(self.request("GET", f"/v1/speakers/{speaker_id}").json())
+        return Speaker.from_json(self.request("GET", speaker_path(speaker_id)).json())
 
     def trajectories(
         self,
@@ -356,6 +382,8 @@ class AsyncLipsyncClient(_Base):
                     raise TransportError(f"{method} {self.url}{path}: {type(exc).__name__}: {exc}") from exc
             except httpx.TimeoutException as exc:
                 raise TransportError(f"{method} {self.url}{path}: no answer within the time limit") from exc
+            except httpx.TransportError as exc:  # a proxy's refusal, a protocol fault: not worth a retry
+                raise TransportError(f"{method} {self.url}{path}: {type(exc).__name__}: {exc}") from exc
             else:
                 if response.is_success:
                     return response
@@ -375,7 +403,7 @@ class AsyncLipsyncClient(_Base):
         return Speakers.from_json((await self.request("GET", "/v1/speakers")).json())
 
     async def speaker(self, speaker_id: str) -> Speaker:
-        return Speaker.from_json((await self.request("GET", f"/v1/speakers/{speaker_id}")).json())
+        return Speaker.from_json((await self.request("GET", speaker_path(speaker_id))).json())
 
     async def trajectories(
         self,

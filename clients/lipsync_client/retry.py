@@ -4,7 +4,8 @@ Every lipsync operation is a pure function of its request, so retrying one is sa
 answers ``503`` + ``Retry-After`` (REST) or ``RESOURCE_EXHAUSTED`` with ``retry-after`` metadata (gRPC)
 when its bounded render queue is full: the client waits exactly the time asked. Without such a hint
 (a refused connection, a ``502`` from a balancer whose replica died) it waits ``backoff * multiplier**k``
-seconds, with a little jitter so that many clients do not retry in step.
+seconds, with a little jitter so that many clients do not retry in step. ``501`` / ``UNIMPLEMENTED``
+(rendering disabled on the server) are never retried: a policy listing them is refused.
 """
 
 from __future__ import annotations
@@ -23,6 +24,12 @@ RETRY_STATUSES: frozenset[int] = frozenset({429, 502, 503})
 
 #: gRPC codes retried, for the same reasons.
 RETRY_CODES: frozenset[str] = frozenset({"RESOURCE_EXHAUSTED", "UNAVAILABLE"})
+
+#: Never retried, whatever a policy lists: ``501`` / ``UNIMPLEMENTED`` say the server does not do this
+#: at all (rendering disabled on it, ``--workers 0``; an RPC it does not know), so asking again, even
+#: after a wait, gets the same answer.
+NEVER_STATUSES: frozenset[int] = frozenset({501})
+NEVER_CODES: frozenset[str] = frozenset({"UNIMPLEMENTED"})
 
 
 def parse_retry_after(value: str | None, now: Callable[[], float] = time.time) -> float | None:
@@ -66,6 +73,10 @@ class RetryPolicy:
     def __post_init__(self) -> None:
         if self.attempts < 1:
             raise ValueError("attempts must be at least 1")
+        never = [str(s) for s in sorted(set(self.statuses) & NEVER_STATUSES)]
+        never += sorted(set(self.codes) & NEVER_CODES)
+        if never:
+            raise ValueError(f"{', '.join(never)}: the server does not do this at all; a retry cannot help")
 
     def delay(self, retry: int, retry_after: float | None) -> float | None:
         """Seconds to wait before retry number ``retry`` (0-based), or ``None``: give up."""
