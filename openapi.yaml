@@ -1424,7 +1424,8 @@ components:
       properties:
         speaker:
           anyOf:
-          - type: string
+          - minLength: 1
+            type: string
           - type: 'null'
           default: null
           description: 'speaker id; default: the server''s default speaker'
@@ -1438,7 +1439,8 @@ components:
           type: string
         phone_set:
           anyOf:
-          - type: string
+          - minLength: 1
+            type: string
           - type: 'null'
           default: null
           description: phone set of the symbols (internal, arpabet, festival, xsampa, espeak, ipa); default depends
@@ -1499,7 +1501,8 @@ components:
       properties:
         speaker:
           anyOf:
-          - type: string
+          - minLength: 1
+            type: string
           - type: 'null'
           default: null
           description: 'speaker id; default: the server''s default speaker'
@@ -1513,7 +1516,8 @@ components:
           type: string
         phone_set:
           anyOf:
-          - type: string
+          - minLength: 1
+            type: string
           - type: 'null'
           default: null
           description: phone set of the symbols (internal, arpabet, festival, xsampa, espeak, ipa); default depends
@@ -1565,7 +1569,8 @@ components:
       properties:
         speaker:
           anyOf:
-          - type: string
+          - minLength: 1
+            type: string
           - type: 'null'
           default: null
           description: 'speaker id; default: the server''s default speaker'
@@ -1579,7 +1584,8 @@ components:
           type: string
         phone_set:
           anyOf:
-          - type: string
+          - minLength: 1
+            type: string
           - type: 'null'
           default: null
           description: phone set of the symbols (internal, arpabet, festival, xsampa, espeak, ipa); default depends

@@ -437,3 +437,27 @@ def test_large_answers_are_encoded_off_the_loop(client: TestClient, monkeypatch:
                               headers={"Accept": "text/csv"})
     assert off.content == inline.content and off_csv.content == inline_csv.content
     assert encoded_in and encoded_in[0].startswith("lipsync-rest")
+
+
+@pytest.mark.parametrize(
+    ("body", "field"),
+    [
+        ({"phones": PHONES, "frame_rate": True}, "frame_rate"),  # was 1 Hz (and no frames)
+        ({"phones": [{"phone": "ah", "start": False, "end": True}]}, "phones/0/start"),
+        ({"phones": PHONES, "frame_rate": "60"}, "frame_rate"),
+        ({"phones": PHONES, "speaker": ""}, "speaker"),  # was the default speaker
+        ({"phones": PHONES, "phone_set": ""}, "phone_set"),
+    ],
+)
+def test_json_types_are_strict(client: TestClient, body: dict, field: str) -> None:
+    assert_problem(client.post("/v1/trajectories", json=body), 422, field)
+
+
+def test_render_numbers_are_strict_in_json_and_converted_in_the_query(client: TestClient) -> None:
+    assert_problem(client.post("/v1/render", json={"phones": PHONES, "size": "512"}), 422, "size")
+    htk = {"content-type": "text/x-htk-label"}
+    text = "0 2200000 pau\n2200000 5000000 ah\n5000000 7000000 pau\n"
+    assert_problem(client.post("/v1/trajectories?frame_rate=fast", content=text, headers=htk), 422,
+                   "frame_rate")
+    r = client.post("/v1/trajectories?frame_rate=100", content=text, headers=htk)
+    assert r.status_code == 200 and r.json()["frame_rate"] == 100.0

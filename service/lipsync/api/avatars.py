@@ -366,7 +366,7 @@ def add_routes(
         if fmt.lower() not in ("gltf", "glb"):
             raise InvalidInput(f"unknown export format {fmt!r}", [FieldError("format", "must be gltf")])
         # The body as /v1/trajectories reads it (JSON or raw labels; query parameters fill it).
-        req = await rest.read_request(request, schemas.TrajectoryIn, settings.max_body_bytes)
+        req = await rest.read_request(request, schemas.TrajectoryIn, settings.max_body_bytes, ("format",))
         data = await limited(service.export_gltf, req)
         return Response(
             data,

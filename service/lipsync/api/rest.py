@@ -220,21 +220,32 @@ def _query_names(model: type[BaseModel]) -> tuple[str, ...]:
     return TRAJECTORY_QUERY_FIELDS if issubclass(model, schemas.TrajectoryIn) else QUERY_FIELDS
 
 
-def _query(request: Request, model: type[BaseModel]) -> dict[str, str]:
-    """The query parameters of a POST endpoint; one it does not take, or one left empty, is refused
-    (as an unknown JSON field is) rather than silently ignored."""
+def _query(request: Request, model: type[BaseModel], own: tuple[str, ...] = ()) -> dict[str, Any]:
+    """The query parameters of a POST endpoint that fill request fields; one it does not take (its
+    ``own``, e.g. the export's ``format``, are read by the route), or one left empty, is refused (as
+    an unknown JSON field is) rather than silently ignored."""
     q = request.query_params
     if not q:
         return {}
     names = _query_names(model)
     errors = [
-        FieldError(k, f"not a query parameter of this endpoint (it takes {', '.join(names)})")
-        for k in q if k not in names
+        FieldError(k, f"not a query parameter of this endpoint (it takes {', '.join(names + own)})")
+        for k in q if k not in names and k not in own
     ]
     errors += [FieldError(k, "empty value") for k in names if k in q and not q[k]]
+    out: dict[str, Any] = {}
+    for k in names:
+        if q.get(k):
+            try:  # the body's numbers are strict JSON numbers: a query's text is converted here
+                out[k] = _QUERY_NUMBERS[k](q[k]) if k in _QUERY_NUMBERS else q[k]
+            except ValueError:
+                errors.append(FieldError(k, f"must be a number, got {q[k]!r}"))
     if errors:
         raise InvalidInput(f"{len(errors)} fault(s) in the query parameters", errors)
-    return {k: q[k] for k in names if k in q}
+    return out
+
+
+_QUERY_NUMBERS: dict[str, Callable[[str], Any]] = {"frame_rate": float, "fps": float, "size": int}
 
 
 def _merge_query(obj: M, query: dict[str, Any]) -> M:
@@ -248,12 +259,13 @@ def _merge_query(obj: M, query: dict[str, Any]) -> M:
         raise validation_error(exc.errors(include_url=False, include_context=False)) from None
 
 
-async def read_utterance(request: Request, model: type[M], limit: int) -> tuple[M, bytes | None]:
+async def read_utterance(request: Request, model: type[M], limit: int, own_query: tuple[str, ...] = ()
+                         ) -> tuple[M, bytes | None]:
     """The request model from a JSON body, a raw label body, or (render) multipart, with the query
     parameters; plus the uploaded audio bytes of a multipart body. Parsed here rather than by
     FastAPI's parameter machinery, which cost about as much as a no-op request."""
     mtype = _media_type(request)
-    query = _query(request, model)
+    query = _query(request, model, own_query)
     if mtype in ("application/json", "") or mtype.endswith("+json") and mtype not in core.LABEL_CONTENT_TYPES:
         return _merge_query(parse_json_model(model, await read_body(request, limit)), query), None
     if mtype in core.LABEL_CONTENT_TYPES:
@@ -289,7 +301,8 @@ async def read_utterance(request: Request, model: type[M], limit: int) -> tuple[
 
 
 async def read_request(
-    request: Request, model: type[schemas.TrajectoryIn] | type[schemas.BoundaryIn], limit: int
+    request: Request, model: type[schemas.TrajectoryIn] | type[schemas.BoundaryIn], limit: int,
+    own_query: tuple[str, ...] = (),
 ) -> core.TrajectoryRequest | core.BoundaryRequest:
     """The domain request of a trajectory or boundary call: a JSON body without query parameters
     through :func:`schemas.fast_request` (msgspec) when it has the usual form, else pydantic, as
@@ -298,7 +311,7 @@ async def read_request(
         body = await read_body(request, limit)
         fast = schemas.fast_request(model, body)
         return fast if fast is not None else parse_json_model(model, body).to_domain()
-    obj, _ = await read_utterance(request, model, limit)
+    obj, _ = await read_utterance(request, model, limit, own_query)
     return obj.to_domain()
 
 

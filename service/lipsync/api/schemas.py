@@ -6,7 +6,7 @@ from __future__ import annotations
 from typing import Annotated, Any, Literal
 
 import msgspec
-from pydantic import BaseModel, ConfigDict, Field, with_config
+from pydantic import BaseModel, ConfigDict, Field, Strict, with_config
 from typing_extensions import NotRequired, TypedDict
 
 from .. import core
@@ -46,10 +46,10 @@ class PhoneIn(TypedDict):
     ``duration`` (phones given so follow each other from 0). All phones of a request use one form."""
 
     phone: Annotated[str, Field(description="symbol in the request's phone set")]
-    start: NotRequired[Annotated[float | None, Field(description="onset (s)")]]
-    end: NotRequired[Annotated[float | None, Field(description="offset (s)")]]
+    start: NotRequired[Annotated[float | None, Strict(), Field(description="onset (s)")]]
+    end: NotRequired[Annotated[float | None, Strict(), Field(description="offset (s)")]]
     duration: NotRequired[
-        Annotated[float | None, Field(description="duration (s), instead of start and end")]
+        Annotated[float | None, Strict(), Field(description="duration (s), instead of start and end")]
     ]
 
 
@@ -76,7 +76,9 @@ class Labels(BaseModel):
 
 class UtteranceIn(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    speaker: str | None = Field(None, description="speaker id; default: the server's default speaker")
+    speaker: str | None = Field(
+        None, min_length=1, description="speaker id; default: the server's default speaker"
+    )
     system: System = Field(
         "phmm",
         max_length=64,
@@ -85,10 +87,14 @@ class UtteranceIn(BaseModel):
     )
     phone_set: str | None = Field(
         None,
+        min_length=1,
         description="phone set of the symbols (internal, arpabet, festival, "
         "xsampa, espeak, ipa); default depends on the input",
     )
-    frame_rate: float | None = Field(None, description="output frame rate (Hz); default: the clone's")
+    # strict numbers here and below: JSON true or "512" is a fault, not 1 Hz or 512 px
+    frame_rate: Annotated[float | None, Strict()] = Field(
+        None, description="output frame rate (Hz); default: the clone's"
+    )
     phones: list[PhoneIn] | None = Field(None, description="timed phones, or phones with durations, in order")
     labels: Labels | None = Field(None, description="instead of phones: a TTS front end's label text")
 
@@ -140,8 +146,12 @@ class RenderIn(UtteranceIn):
         extra="forbid",
         json_schema_extra=_examples([{"speaker": "jd3", "phones": _PHONES_EXAMPLE, "size": 512, "fps": 25}]),
     )
-    size: int | None = Field(None, description="frame width and height in pixels (256-1080, default 512)")
-    fps: float | None = Field(None, description="video frame rate: 25, 30, 50 or 60 (default 25)")
+    size: Annotated[int | None, Strict()] = Field(
+        None, description="frame width and height in pixels (256-1080, default 512)"
+    )
+    fps: Annotated[float | None, Strict()] = Field(
+        None, description="video frame rate: 25, 30, 50 or 60 (default 25)"
+    )
     audio: str | None = Field(None, description="base64 of a PCM WAV file to mux")
 
     def to_domain(self, audio: bytes | None = None) -> core.RenderRequest:
@@ -348,11 +358,14 @@ class _TimedPhone(msgspec.Struct, forbid_unknown_fields=True, gc=False):  # no c
     end: float
 
 
+_Name = Annotated[str, msgspec.Meta(min_length=1)]  # "" is a fault, as for pydantic's min_length=1
+
+
 class _Fast(msgspec.Struct, forbid_unknown_fields=True, gc=False):
     phones: list[_TimedPhone]
-    speaker: str | None = None
+    speaker: _Name | None = None
     system: System = "phmm"
-    phone_set: str | None = None
+    phone_set: _Name | None = None
     frame_rate: float | None = None
 
 
