@@ -256,7 +256,7 @@ class LipsyncClient(_Base):
     ) -> Trajectories:
         """Trajectories of ``target`` (docs/avatars.md): ``parameters`` (the clone's), ``arkit`` (52
         blendshape weights), ``oculus`` (15 viseme weights) or ``azure`` (viseme ``events``, no
-        columns); ``frame_rate`` resamples (24-120 Hz)."""
+        columns); ``frame_rate`` resamples (1-1000 Hz, the server's limits)."""
         body = utterance_body(
             phones,
             labels,
