@@ -290,3 +290,17 @@ def test_festival_zero_length_segments_are_dropped_but_backward_times_rejected()
     with pytest.raises(LabelParseError) as exc:
         parse_labels("#\n0.2200 100 pau\n0.1000 100 hh\n", "festival")
     assert exc.value.errors[0].line == 3
+
+
+@pytest.mark.parametrize(
+    ("text", "line"),
+    [
+        ("garbage", 1),
+        ('File type = "ooTextFile"\nObject class = "TextGrid"\n\nxmin = 0\n', None),  # cut short
+    ],
+)
+def test_textgrid_faults_say_what_is_wrong(text: str, line: int | None) -> None:
+    with pytest.raises(LabelParseError) as exc:
+        parse_labels(text, "textgrid")
+    err = exc.value.errors[0]
+    assert err.line == line and "IndexError" not in err.reason and err.reason

@@ -461,3 +461,21 @@ def test_render_numbers_are_strict_in_json_and_converted_in_the_query(client: Te
                    "frame_rate")
     r = client.post("/v1/trajectories?frame_rate=100", content=text, headers=htk)
     assert r.status_code == 200 and r.json()["frame_rate"] == 100.0
+
+
+def test_label_text_encodings(client: TestClient) -> None:
+    htk = "0 2200000 pau\n2200000 5000000 ah\n5000000 7000000 pau\n"
+    plain = client.post("/v1/trajectories", content=htk, headers={"content-type": "text/x-htk-label"})
+    assert plain.status_code == 200
+    for body, ctype in (
+        (htk.encode("utf-16"), "text/x-htk-label"),  # BOM-marked UTF-16, as Praat writes TextGrids
+        (htk.encode("latin-1"), "text/x-htk-label; charset=latin-1"),
+    ):
+        r = client.post("/v1/trajectories", content=body, headers={"content-type": ctype})
+        assert r.status_code == 200 and r.content == plain.content, (ctype, r.text)
+    # a BOM inside the JSON string (it was a 400 from the parser)
+    r = client.post("/v1/trajectories", json={"labels": {"format": "htk", "text": "\ufeff" + htk}})
+    assert r.status_code == 200 and r.json()["frames"] == plain.json()["frames"]
+    assert_problem(client.post("/v1/trajectories", content=htk.encode(),
+                               headers={"content-type": "text/x-htk-label; charset=klingon"}), 422,
+                   "content-type")

@@ -870,8 +870,8 @@ class LipsyncService:
             )
         from .labels import parse_labels
 
-        try:
-            return list(parse_labels(labels.text, labels.format))
+        try:  # a byte-order mark copied with the text into a JSON string is no label
+            return list(parse_labels(labels.text.lstrip("\ufeff"), labels.format))
         except LipsyncError:
             raise
         except (ValueError, KeyError, IndexError, TypeError) as exc:

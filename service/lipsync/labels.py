@@ -270,15 +270,24 @@ def _parse_textgrid(text: str) -> list[Segment]:
     ``phones`` interval tier (or the only interval tier). Empty intervals are pauses (``""``)."""
     from praatio import textgrid  # lazily: praatio is only needed for this format
 
+    first = next(((i, ln) for i, ln in enumerate(text.lstrip("\ufeff").splitlines(), 1) if ln.strip()),
+                 (1, ""))
+    if "ooTextFile" not in first[1]:  # praatio's own message for this is an IndexError or worse
+        raise LabelParseError(
+            "the text is not a Praat TextGrid",
+            [FieldError(_FIELD, 'expected a first line File type = "ooTextFile" (Praat text format), '
+                                f"got {first[1][:60]!r}", first[0])],
+        )
     with tempfile.TemporaryDirectory() as tmp:
         path = os.path.join(tmp, "labels.TextGrid")
         Path(path).write_text(text, encoding="utf-8")
         try:
             tg = textgrid.openTextgrid(path, includeEmptyIntervals=True)
         except Exception as e:  # praatio raises plain exceptions of several kinds on bad input
-            raise LabelParseError(
-                "the TextGrid cannot be parsed", [FieldError(_FIELD, f"{type(e).__name__}: {e}")]
-            ) from None
+            # its IndexError means the text stopped before a tier or interval was complete
+            reason = ("the text ends before the TextGrid is complete (a missing line or field)"
+                      if isinstance(e, IndexError) else str(e) or "malformed TextGrid")
+            raise LabelParseError("the TextGrid cannot be parsed", [FieldError(_FIELD, reason)]) from None
     names = list(tg.tierNames)
     interval_tiers = [n for n in names if isinstance(tg.getTier(n), textgrid.IntervalTier)]
     chosen = next((n for n in interval_tiers if n.lower() == "phones"), None)

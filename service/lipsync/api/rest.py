@@ -197,11 +197,32 @@ def parse_json_model(model: type[M], data: bytes | str, prefix: str = "") -> M:
         raise validation_error(exc.errors(include_url=False, include_context=False), prefix) from None
 
 
-def _raw_labels_model(model: type[M], fmt: str, body: bytes, query: dict[str, Any]) -> M:
+def _label_text(body: bytes, charset: str | None) -> str:
+    """A raw label body as text: the content type's ``charset``, else UTF-16 where a byte-order mark
+    says so (Praat writes non-ASCII TextGrids in UTF-16), else UTF-8 (a BOM dropped)."""
+    if charset is None and body[:2] in (b"\xff\xfe", b"\xfe\xff"):
+        charset = "utf-16"
     try:
-        text = body.decode("utf-8-sig")
+        return body.decode(charset or "utf-8-sig").lstrip("\ufeff")
+    except LookupError:
+        raise InvalidInput(f"unknown charset {charset!r}", [FieldError("content-type", "unknown charset")]
+                           ) from None
     except UnicodeDecodeError as exc:
-        raise InvalidInput("label text must be UTF-8", [FieldError("body", str(exc))]) from None
+        raise InvalidInput(f"label text is not valid {charset or 'UTF-8'}", [FieldError("body", str(exc))]
+                           ) from None
+
+
+def _charset(request: Request) -> str | None:
+    for param in request.headers.get("content-type", "").split(";")[1:]:
+        key, _, value = param.partition("=")
+        if key.strip().lower() == "charset" and value.strip():
+            return value.strip().strip('"')
+    return None
+
+
+def _raw_labels_model(model: type[M], fmt: str, body: bytes, query: dict[str, Any],
+                      charset: str | None = None) -> M:
+    text = _label_text(body, charset)
     try:
         return model.model_validate({**query, "labels": {"format": fmt, "text": text}})
     except ValidationError as exc:
@@ -270,7 +291,7 @@ async def read_utterance(request: Request, model: type[M], limit: int, own_query
         return _merge_query(parse_json_model(model, await read_body(request, limit)), query), None
     if mtype in core.LABEL_CONTENT_TYPES:
         return _raw_labels_model(
-            model, core.LABEL_CONTENT_TYPES[mtype], await read_body(request, limit), query
+            model, core.LABEL_CONTENT_TYPES[mtype], await read_body(request, limit), query, _charset(request)
         ), None
     if mtype == "multipart/form-data" and model is schemas.RenderIn:
         # two files at most: curl -F request=@req.json sends the request part as a file too
