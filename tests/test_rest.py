@@ -248,7 +248,7 @@ def test_pydantic_errors_are_problems(client: TestClient) -> None:
     assert_problem(client.post("/v1/trajectories", json={"phones": PHONES, "bogus": 1}), 422, "bogus")
     assert_problem(
         client.post("/v1/trajectories", content=b"{not json", headers={"content-type": "application/json"}),
-        422,
+        400,  # malformed, as openapi.yaml's 400 says; well-formed JSON with wrong fields is a 422
     )
     assert_problem(client.post("/v1/trajectories?frame_rate=abc", json={"phones": PHONES}), 422, "frame_rate")
     assert_problem(
@@ -479,3 +479,10 @@ def test_label_text_encodings(client: TestClient) -> None:
     assert_problem(client.post("/v1/trajectories", content=htk.encode(),
                                headers={"content-type": "text/x-htk-label; charset=klingon"}), 422,
                    "content-type")
+
+
+def test_a_body_that_is_no_json_is_a_400(client: TestClient) -> None:
+    r = client.post("/v1/trajectories", content=b'{"phones": [', headers={"content-type": "application/json"})
+    assert assert_problem(r, 400, "body")["title"] == "Bad request"
+    # well-formed JSON with a wrong field stays a 422
+    assert_problem(client.post("/v1/trajectories", json={"phones": "none"}), 422, "phones")

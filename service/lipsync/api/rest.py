@@ -191,10 +191,18 @@ def _media_type(request: Request) -> str:
 
 
 def parse_json_model(model: type[M], data: bytes | str, prefix: str = "") -> M:
+    """``model`` from JSON ``data``; text that is no JSON at all is a 400 (a malformed request, as
+    openapi.yaml says), well-formed JSON with wrong fields a 422."""
     try:
         return model.model_validate_json(data)
     except ValidationError as exc:
-        raise validation_error(exc.errors(include_url=False, include_context=False), prefix) from None
+        errors = exc.errors(include_url=False, include_context=False)
+        bad = next((e for e in errors if e.get("type") == "json_invalid"), None)
+        if bad is not None:
+            where = prefix or "body"
+            fault = FieldError(where, str(bad.get("msg")))
+            raise LipsyncError("the body is not valid JSON", [fault]) from None
+        raise validation_error(errors, prefix) from None
 
 
 def _label_text(body: bytes, charset: str | None) -> str:
