@@ -486,3 +486,17 @@ def test_a_body_that_is_no_json_is_a_400(client: TestClient) -> None:
     assert assert_problem(r, 400, "body")["title"] == "Bad request"
     # well-formed JSON with a wrong field stays a 422
     assert_problem(client.post("/v1/trajectories", json={"phones": "none"}), 422, "phones")
+
+
+def test_unknown_phones_in_labels_are_named_by_line(client: TestClient) -> None:
+    """Unknown symbols of a label text are addressed as its parser addresses faults: the line (the
+    JSON item for espeak, zero-length items counted), not the index among the kept segments."""
+    htk = ".\n\n0 2200000 pau\n2200000 4400000 xx\n4400000 6000000 ah\n"
+    body = assert_problem(client.post("/v1/trajectories", content=htk,
+                                      headers={"content-type": "text/x-htk-label"}), 422, "labels")
+    assert [(e["field"], e.get("line")) for e in body["errors"]] == [("labels", 4)]
+    events = json.dumps([{"phone": "_", "start": 0.0, "end": 0.0}, {"phone": "@", "start": 0.0, "end": 0.2},
+                         {"phone": "qq", "start": 0.2, "end": 0.4}])
+    r = client.post("/v1/trajectories", json={"labels": {"format": "espeak", "text": events}})
+    body = assert_problem(r, 422, "labels")
+    assert [e["field"] for e in body["errors"]] == ["labels/2"]

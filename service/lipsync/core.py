@@ -46,6 +46,7 @@ from .errors import (
     NotFound,
     Overloaded,
     Unavailable,
+    UnknownPhone,
 )
 from .segments import Segment, from_durations, validate_segments
 from .settings import Settings
@@ -769,10 +770,18 @@ class LipsyncService:
             where = "phones"
         else:
             assert req.labels is not None
-            raw = self._from_labels(req.labels)
+            lines = self._from_labels(req.labels)
+            raw = [ll.segment for ll in lines]
             phone_set = req.phone_set or LABEL_FORMATS[req.labels.format]
             where = "labels"
-        segments = self._normalize(raw, phone_set, where)
+        try:
+            segments = self._normalize(raw, phone_set, where)
+        except UnknownPhone as exc:
+            if req.labels is None:
+                raise
+            from .labels import locate  # unknown symbols by line (or espeak item), not segment index
+
+            raise UnknownPhone(exc.detail, locate(exc.errors, lines, req.labels.format)) from None
         if req.labels is not None:
             # Front ends end with a zero-length pause event (espeak); it carries no time.
             segments = [g for g in segments if not (g.phone == "pau" and g.end == g.start)]
@@ -862,16 +871,17 @@ class LipsyncService:
             raise InvalidInput(f"{len(errors)} fault(s) in the phones", errors)
         return from_durations([(p.phone, float(p.duration)) for p in phones])  # type: ignore[arg-type]
 
-    def _from_labels(self, labels: LabelText) -> list[Segment]:
+    def _from_labels(self, labels: LabelText) -> list[Any]:
+        """The label text's segments with their source lines (:class:`lipsync.labels.LabelLine`)."""
         if labels.format not in LABEL_FORMATS:
             raise InvalidInput(
                 f"unknown label format {labels.format!r}",
                 [FieldError("labels/format", f"must be one of {', '.join(LABEL_FORMATS)}")],
             )
-        from .labels import parse_labels
+        from .labels import parse_label_lines
 
         try:  # a byte-order mark copied with the text into a JSON string is no label
-            return list(parse_labels(labels.text.lstrip("\ufeff"), labels.format))
+            return parse_label_lines(labels.text.lstrip("\ufeff"), labels.format)
         except LipsyncError:
             raise
         except (ValueError, KeyError, IndexError, TypeError) as exc:

@@ -130,16 +130,22 @@ def parse_htk_lines(text: str, *, field: str = _FIELD) -> tuple[list[LabelLine],
     return _htk_lines(text, full_context=False, field=field)
 
 
-def _parse_htk(text: str, full_context: bool) -> list[Segment]:
+def _parse_htk(text: str, full_context: bool) -> list[LabelLine]:
     lines, errors = _htk_lines(text, full_context=full_context)
     errors += check_timing(lines)
     _raise(errors, "HTS" if full_context else "HTK")
-    return [ll.segment for ll in lines]
+    return lines
 
 
 def parse_labels(text: str, fmt: str) -> list[Segment]:
     """Segments with raw symbols and times in seconds from a label text of format ``fmt`` (one of
     :data:`FORMATS`). Raises :class:`LabelParseError` listing every bad line."""
+    return [ll.segment for ll in parse_label_lines(text, fmt)]
+
+
+def parse_label_lines(text: str, fmt: str) -> list[LabelLine]:
+    """:func:`parse_labels` with each segment's source: its 1-based line, the item index for
+    ``espeak`` (JSON), 0 for ``textgrid`` (praatio reports no lines)."""
     if fmt == "htk":
         return _parse_htk(text, False)
     if fmt == "hts":
@@ -157,9 +163,9 @@ def parse_labels(text: str, fmt: str) -> list[Segment]:
     )
 
 
-def _parse_mbrola(text: str) -> list[Segment]:
+def _parse_mbrola(text: str) -> list[LabelLine]:
     """MBROLA ``.pho``: ``phone duration_ms [position% pitch_hz]...``; ``;`` starts a comment."""
-    out: list[Segment] = []
+    out: list[LabelLine] = []
     errors: list[FieldError] = []
     t = 0.0
     for lineno, raw in enumerate(text.splitlines(), 1):
@@ -182,13 +188,13 @@ def _parse_mbrola(text: str) -> list[Segment]:
         if len(pitch) % 2 or any(_number(p) is None for p in pitch):
             errors.append(FieldError(_FIELD, "pitch targets must be (position %, Hz) number pairs", lineno))
             continue
-        out.append(Segment(toks[0], t, t + dur / 1000.0))
+        out.append(LabelLine(lineno, Segment(toks[0], t, t + dur / 1000.0)))
         t += dur / 1000.0
     _raise(errors, "MBROLA")
     return out
 
 
-def _parse_festival(text: str) -> list[Segment]:
+def _parse_festival(text: str) -> list[LabelLine]:
     """Festival ``utt.save.segs``: a header ending in a ``#`` line, then ``end_time 125 phone`` lines
     (the middle column is an xwaves colour, ignored); each segment starts where the previous ends.
     Zero-length segments are dropped; an end time that goes back is an error."""
@@ -198,7 +204,7 @@ def _parse_festival(text: str) -> list[Segment]:
         if raw.strip() == "#":
             body_start = i + 1
             break
-    out: list[Segment] = []
+    out: list[LabelLine] = []
     errors: list[FieldError] = []
     t = 0.0
     for lineno, raw in enumerate(lines[body_start:], body_start + 1):
@@ -222,13 +228,13 @@ def _parse_festival(text: str) -> list[Segment]:
                 FieldError(_FIELD, f"end time {end:g} s is not after the previous end {t:g} s", lineno)
             )
             continue
-        out.append(Segment(toks[2], t, end))
+        out.append(LabelLine(lineno, Segment(toks[2], t, end)))
         t = end
     _raise(errors, "Festival")
     return out
 
 
-def _parse_espeak(text: str) -> list[Segment]:
+def _parse_espeak(text: str) -> list[LabelLine]:
     """JSON list of ``{"phone", "start", "end"}`` (seconds) as espeak-ng's phoneme events give them.
     Zero-length events (espeak-ng reports a final pause with start == end) are dropped."""
     try:
@@ -262,10 +268,10 @@ def _parse_espeak(text: str) -> list[Segment]:
         # check_timing reports item indices as "lines"; in JSON the index is the natural address.
         errors.append(FieldError(f"{_FIELD}/{fault.line}", fault.reason))
     _raise(errors, "espeak")
-    return [ll.segment for ll in out]
+    return out
 
 
-def _parse_textgrid(text: str) -> list[Segment]:
+def _parse_textgrid(text: str) -> list[LabelLine]:
     """Praat TextGrid (long or short text format, as the Montreal Forced Aligner writes it): the
     ``phones`` interval tier (or the only interval tier). Empty intervals are pauses (``""``)."""
     from praatio import textgrid  # lazily: praatio is only needed for this format
@@ -302,12 +308,33 @@ def _parse_textgrid(text: str) -> list[Segment]:
         )
     tier = tg.getTier(chosen)
     segs = [Segment(str(e.label).strip(), float(e.start), float(e.end)) for e in tier.entries]
-    errors = check_timing([LabelLine(0, s) for s in segs], tolerance=1e-9)
+    # numbered by interval (1-based) for the timing checks; praatio reports no source lines
+    errors = check_timing([LabelLine(k, s) for k, s in enumerate(segs, 1)], tolerance=1e-9)
     if errors:
         raise LabelParseError(
-            f"bad intervals in tier {chosen!r}", [FieldError(_FIELD, e.reason) for e in errors]
+            f"bad intervals in tier {chosen!r}",
+            [FieldError(_FIELD, f"interval {e.line}: {e.reason}") for e in errors],
         )
-    return segs
+    return [LabelLine(0, s) for s in segs]
+
+
+def locate(errors: Sequence[FieldError], lines: Sequence[LabelLine], fmt: str,
+           field: str = _FIELD) -> list[FieldError]:
+    """Faults addressed by segment index (``labels/3``, as :func:`lipsync.phones.normalize_segments`
+    names them) re-addressed to their source: the line (``labels`` with ``line``), or the JSON item
+    index for ``espeak`` (``labels/<item>``, zero-length items counted); unchanged where the source is
+    unknown (``textgrid``)."""
+    out: list[FieldError] = []
+    prefix = f"{field}/"
+    for e in errors:
+        tail = e.field[len(prefix):] if e.field.startswith(prefix) else ""
+        if not tail.isdigit() or int(tail) >= len(lines) or (fmt != "espeak" and lines[int(tail)].line < 1):
+            out.append(e)
+        elif fmt == "espeak":
+            out.append(FieldError(f"{prefix}{lines[int(tail)].line}", e.reason))
+        else:
+            out.append(FieldError(field, e.reason, lines[int(tail)].line))
+    return out
 
 
 def write_htk(segments: Sequence[Segment]) -> str:
