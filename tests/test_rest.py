@@ -500,3 +500,14 @@ def test_unknown_phones_in_labels_are_named_by_line(client: TestClient) -> None:
     r = client.post("/v1/trajectories", json={"labels": {"format": "espeak", "text": events}})
     body = assert_problem(r, 422, "labels")
     assert [e["field"] for e in body["errors"]] == ["labels/2"]
+
+
+def test_every_kind_of_fault_is_listed_at_once(client: TestClient) -> None:
+    body = {"phones": [{"phone": "xx", "start": 0.0, "end": 0.3}, {"phone": "ah", "start": 0.5, "end": 0.4}]}
+    problem = assert_problem(client.post("/v1/trajectories", json=body), 422)
+    assert {e["field"] for e in problem["errors"]} == {"phones/0", "phones/1/end"}  # unknown, end < start
+    problem = assert_problem(client.post("/v1/render", json={"phones": PHONES, "size": 255, "fps": 24}), 422)
+    assert {"size", "fps"} <= {e["field"] for e in problem["errors"]}
+    body = {"phones": [{"phone": "xx", "start": 0.0, "end": 0.3}], "size": 255}
+    problem = assert_problem(client.post("/v1/render", json=body), 422)
+    assert {"size", "phones/0"} <= {e["field"] for e in problem["errors"]}

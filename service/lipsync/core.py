@@ -777,11 +777,18 @@ class LipsyncService:
         try:
             segments = self._normalize(raw, phone_set, where)
         except UnknownPhone as exc:
-            if req.labels is None:
-                raise
-            from .labels import locate  # unknown symbols by line (or espeak item), not segment index
+            errors = list(exc.errors)
+            if req.labels is not None:
+                from .labels import locate  # unknown symbols by line (or espeak item), not segment index
 
-            raise UnknownPhone(exc.detail, locate(exc.errors, lines, req.labels.format)) from None
+                errors = locate(errors, lines, req.labels.format)
+            try:  # the timing faults too (they do not depend on the symbols): every fault at once
+                validate_segments(raw, field=where, max_duration=s.max_duration, max_phones=s.max_phones)
+            except InvalidInput as timing:
+                errors += timing.errors
+            raise UnknownPhone(exc.detail if len(errors) == len(exc.errors)
+                               else f"{exc.detail}, and {len(errors) - len(exc.errors)} other fault(s)",
+                               errors) from None
         if req.labels is not None:
             # Front ends end with a zero-length pause event (espeak); it carries no time.
             segments = [g for g in segments if not (g.phone == "pau" and g.end == g.start)]
@@ -1069,14 +1076,25 @@ class LipsyncService:
         s = self.settings
         size = s.default_size if req.size is None else req.size
         fps: float = s.default_fps if req.fps is None else req.fps
+        # every fault of the request at once: the options', then the utterance's
+        errors: list[FieldError] = []
         if isinstance(size, int) and not s.min_size <= size <= s.max_size:
-            raise InvalidInput(
-                "render size out of range",
-                [FieldError("size", f"must be in [{s.min_size}, {s.max_size}] pixels")],
-            )
+            errors.append(FieldError("size", f"must be in [{s.min_size}, {s.max_size}] pixels"))
         opts = {"framing": s.framing, "background": s.background}
-        validate_options(size=size, fps=fps, **{k: v for k, v in opts.items() if v is not None})
-        p = self.prepare(req)
+        try:
+            validate_options(size=s.default_size if errors else size, fps=fps,
+                             **{k: v for k, v in opts.items() if v is not None})
+        except InvalidInput as exc:
+            errors += exc.errors
+        try:
+            p = self.prepare(req)
+        except InvalidInput as exc:
+            if not errors:
+                raise
+            raise InvalidInput(f"{len(errors) + len(exc.errors)} fault(s) in the render request",
+                               [*errors, *exc.errors]) from None
+        if errors:
+            raise InvalidInput(f"{len(errors)} invalid render option(s)", errors)
         if not _can_render(p.clone):
             raise InvalidInput(
                 f"speaker {p.speaker!r} has no shape and appearance model to render with",
