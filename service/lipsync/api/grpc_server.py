@@ -200,6 +200,8 @@ def _handled(endpoint: str, streaming: bool = False) -> Callable[[F], F]:
                     abort(context, exc)
                 except GeneratorExit:  # grpcio dropped the response stream: the call is over
                     code = _gone(context) or "CANCELLED"
+                    # the same debug line as _left's, whichever way grpcio ended the call
+                    log.debug("%s: the client left the call (%s)", endpoint, code)
                     raise
                 except Exception:
                     gone = _gone(context)
