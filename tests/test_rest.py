@@ -276,6 +276,8 @@ def test_body_limit(service_models: Path) -> None:
     c = TestClient(create_app(svc))
     big = {"phones": [{"phone": "aa", "duration": 0.01}] * 200}
     assert_problem(c.post("/v1/trajectories", json=big), 413)
+    # refused before routing, still counted under its endpoint (it was "other")
+    assert 'endpoint="/v1/trajectories",protocol="http",status="413"' in c.get("/metrics").text
 
     def chunks():  # no Content-Length: the streamed body is counted
         for _ in range(10):

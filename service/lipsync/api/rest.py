@@ -99,11 +99,13 @@ def validation_error(errors: Sequence[Any], prefix: str = "") -> InvalidInput:
 
 class LimitsAndMetrics:
     def __init__(
-        self, app: ASGIApp, service_ref: Callable[[], core.LipsyncService | None], max_body: int
+        self, app: ASGIApp, service_ref: Callable[[], core.LipsyncService | None], max_body: int,
+        routes: Callable[[], Sequence[Any]] = lambda: (),
     ) -> None:
         self.app = app
         self.service_ref = service_ref
         self.max_body = max_body
+        self.routes = routes
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
@@ -120,7 +122,7 @@ class LimitsAndMetrics:
                 if too_big:
                     resp = problem_response(self._too_large())
                     await resp(scope, receive, send)
-                    self._observe(scope, 413, 0.0)
+                    self._observe(scope, 413, 0.0, self._endpoint(scope))
                     return
         if not declared and scope.get("method") in ("POST", "PUT", "PATCH"):
             # a chunked body declares no length: count it as it arrives, whatever reads it (the
@@ -160,12 +162,22 @@ class LimitsAndMetrics:
 
         return counted
 
-    def _observe(self, scope: Scope, status: int, seconds: float) -> None:
+    def _endpoint(self, scope: Scope) -> str:
+        """The route a request refused before routing was meant for (its path template, so the
+        metric's labels stay the app's endpoints), or ``other``."""
+        from starlette.routing import Match
+
+        for route in self.routes():
+            if route.matches(scope)[0] != Match.NONE:
+                return str(getattr(route, "path", "other"))
+        return "other"
+
+    def _observe(self, scope: Scope, status: int, seconds: float, endpoint: str | None = None) -> None:
         service = self.service_ref()
         if service is None:
             return
-        route = scope.get("route")
-        endpoint = getattr(route, "path", None) or "other"
+        if endpoint is None:
+            endpoint = getattr(scope.get("route"), "path", None) or "other"
         service.metrics.observe(endpoint, "http", status, seconds)
 
 
@@ -542,7 +554,8 @@ def create_app(source: core.LipsyncService | Settings | None = None) -> FastAPI:
     app.state.service = service
     app.state.executor = executor
     app.add_middleware(
-        LimitsAndMetrics, service_ref=lambda: app.state.service, max_body=settings.max_body_bytes
+        LimitsAndMetrics, service_ref=lambda: app.state.service, max_body=settings.max_body_bytes,
+        routes=lambda: app.routes,
     )
     if settings.cors_origins:
         app.add_middleware(
