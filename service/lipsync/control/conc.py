@@ -8,8 +8,10 @@ zero for units that were consecutive in their utterance), as in unit-selection s
 1996, eq. (1)–(3)). Each half-unit is then warped linearly onto its target half-phone. The same machinery
 with gestural units and a different target cost is TDA (:mod:`lipsync.control.tda`).
 
-All units live in arrays (one row per unit) over one shared ``(F, D)`` frame store; boundaries are in
-frames of that store.
+All units live in arrays (one row per unit) over one shared ``(F, D)`` frame store; boundaries are
+fractional positions in frames of that store, frame ``k`` of an utterance being at time ``k / fr`` (the
+convention of :func:`lipsync.control.training.segment_frames`), so a boundary at ``b`` seconds is at
+``b * fr``.
 """
 
 from __future__ import annotations
@@ -88,12 +90,14 @@ def sample(store: FloatArray, pos: FloatArray, lo: IntArray, hi: IntArray) -> Fl
     return np.asarray((1.0 - w) * store[i0] + w * store[i1])
 
 
-def build_units(store: FloatArray, utt_lo: IntArray, bounds: list[IntArray], phone_ids: list[IntArray],
+def build_units(store: FloatArray, utt_lo: IntArray, bounds: list[FloatArray], phone_ids: list[IntArray],
                 utt_keys: IntArray, scale: FloatArray) -> UnitDictionary:
     """Cut the diphones of every utterance. ``store`` (F, D) static frames of all utterances end to end;
-    ``utt_lo`` (U+1,) where each utterance starts in it; ``bounds[u]`` (N_u+1,) utterance-relative frame
-    boundaries and ``phone_ids[u]`` (N_u,) its phones; ``utt_keys`` (U,); ``scale`` (D,) per-parameter
-    spread used to make join distances unit-free."""
+    ``utt_lo`` (U+1,) where each utterance starts in it; ``bounds[u]`` (N_u+1,) utterance-relative
+    boundary positions in frames, fractional (time in seconds × frame rate, frame ``k`` being at time
+    ``k / fr``; not rounded to frames, which would shift each unit by up to a frame); ``phone_ids[u]``
+    (N_u,) its phones; ``utt_keys`` (U,); ``scale`` (D,) per-parameter spread used to make join
+    distances unit-free. The join features are the store interpolated at the phone mid-points."""
     cols: dict[str, list[np.ndarray]] = {k: [] for k in UnitDictionary.ARRAYS if k not in ("left", "right")}
     for u, (bd, ph) in enumerate(zip(bounds, phone_ids, strict=True)):
         n = len(ph)
@@ -178,11 +182,11 @@ def select(d: UnitDictionary, phones: IntArray, bounds: FloatArray, exclude_key:
             ua = np.maximum(d.join[c] - d.start[c], 0.5)
             ub = np.maximum(d.end[c] - d.join[c], 0.5)
             tc = tc + weights.duration * (np.abs(np.log(ua / dur[j])) + np.abs(np.log(ub / dur[j + 1])))
+        if extra is not None:  # before pruning: with use_phonetic=False it is what tells candidates apart
+            tc = tc + weights.extra * extra(j, c)
         if len(c) > weights.candidates:
             keep = np.argpartition(tc, weights.candidates)[: weights.candidates]
             c, tc = c[keep], tc[keep]
-        if extra is not None:
-            tc = tc + weights.extra * extra(j, c)
         cands.append(c)
         costs.append(tc)
     if not cands:
@@ -229,10 +233,12 @@ def pieces(d: UnitDictionary, units: IntArray, bounds: FloatArray
 
 def render(d: UnitDictionary, store: FloatArray, units: IntArray, bounds: FloatArray, n_frames: int
            ) -> FloatArray:
-    """Trajectories (T, D) of the chosen ``units`` (N-1,) warped onto target ``bounds`` (N+1,) frames."""
+    """Trajectories (T, D) of the chosen ``units`` (N-1,) warped onto target ``bounds`` (N+1,), given in
+    frames (seconds × frame rate): output frame ``t`` is at ``t`` and reads the store at the position
+    its piece of :func:`pieces` maps ``t`` to (frame ``k`` of the store sits at position ``k``)."""
     t0, t1, s0, s1, unit = pieces(d, units, bounds)
-    centre = np.arange(n_frames) + 0.5
-    k = np.clip(np.searchsorted(t0, centre, side="right") - 1, 0, len(t0) - 1)
+    t = np.arange(n_frames, dtype=np.float64)
+    k = np.clip(np.searchsorted(t0, t, side="right") - 1, 0, len(t0) - 1)
     span = np.maximum(t1[k] - t0[k], 1e-9)
-    pos = s0[k] + (centre - t0[k]) / span * (s1[k] - s0[k]) - 0.5
+    pos = s0[k] + (t - t0[k]) / span * (s1[k] - s0[k])
     return sample(store, pos, d.lo[unit[k]], d.hi[unit[k]])

@@ -688,14 +688,16 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: bool = 
     conc = tda = None
     if "conc" in config.systems:
         bar.set_postfix_str("conc")
-        conc = build_units(store64, utt_offset, acoustic_frames, pids, keys, scale)
+        # the acoustic times themselves, not the frames rounded up from them (half a frame late on average)
+        conc = build_units(store64, utt_offset, [b * fr for b in acoustic], pids, keys, scale)
         bar.update(1)
     if "tda" in config.systems and len(iterations) > 1:
         bar.set_postfix_str("tda")
         first = align(iterations[-1])
-        n_u = np.diff(utt_offset)
-        gbounds = [np.concatenate([first[occ_offset[u]:occ_offset[u + 1]], [n_u[u]]])
-                   for u in range(len(phones_u))]
+        # an aligned segment starting at frame k has its boundary between frames k-1 and k, at k - 1/2
+        # (frame_to_time); the utterance edges are the acoustic ones, as in the PHMM gestures
+        gbounds = [np.concatenate([acoustic[u][:1] * fr, first[occ_offset[u] + 1:occ_offset[u + 1]] - 0.5,
+                                   acoustic[u][-1:] * fr]) for u in range(len(phones_u))]
         tda = build_units(store64, utt_offset, gbounds, pids, keys, scale)
         bar.update(1)
 

@@ -22,7 +22,9 @@ def prediction_cost(d: UnitDictionary, store: FloatArray, prediction: FloatArray
                     scale: FloatArray) -> ExtraCost:
     """A target-cost term for :func:`lipsync.control.conc.select`: for diphone ``j`` and candidates
     ``c`` (K,), the mean over the target span of ``‖(unit(t) − prediction(t)) / scale‖² / D`` (K,).
-    ``prediction`` (T, D) PHMM frames; ``bounds`` (N+1,) target gestural boundaries in frames."""
+    ``prediction`` (T, D) PHMM frames; ``bounds`` (N+1,) target gestural boundaries in frames (seconds ×
+    frame rate). The span holds the frames ``t`` (frame ``t`` at position ``t``) that
+    :func:`lipsync.control.conc.render` takes from diphone ``j``, warped the same way."""
     N = len(bounds) - 1
     mids = 0.5 * (bounds[:-1] + bounds[1:])
     T = prediction.shape[0]
@@ -31,19 +33,17 @@ def prediction_cost(d: UnitDictionary, store: FloatArray, prediction: FloatArray
     def cost(j: int, c: IntArray) -> FloatArray:
         lo_t = bounds[0] if j == 0 else mids[j]
         hi_t = bounds[-1] if j == N - 2 else mids[j + 1]
-        t = np.arange(int(np.floor(lo_t)), int(np.ceil(hi_t)))
-        t = t[(t + 0.5 >= lo_t) & (t + 0.5 < hi_t) & (t < T)]
+        t = np.arange(max(int(np.ceil(lo_t)), 0), min(int(np.ceil(hi_t)), T))
         if len(t) == 0:
             return np.zeros(len(c))
-        centre = t + 0.5
         join_t = bounds[j + 1]
         sa0 = np.where(j == 0, d.start[c], 0.5 * (d.start[c] + d.join[c]))
         sb1 = np.where(j == N - 2, d.end[c], 0.5 * (d.join[c] + d.end[c]))
-        in_a = centre < join_t
-        frac_a = (centre - lo_t) / max(join_t - lo_t, 1e-9)
-        frac_b = (centre - join_t) / max(hi_t - join_t, 1e-9)
+        in_a = t < join_t
+        frac_a = (t - lo_t) / max(join_t - lo_t, 1e-9)
+        frac_b = (t - join_t) / max(hi_t - join_t, 1e-9)
         pos = np.where(in_a[None, :], sa0[:, None] + frac_a[None, :] * (d.join[c] - sa0)[:, None],
-                       d.join[c][:, None] + frac_b[None, :] * (sb1 - d.join[c])[:, None]) - 0.5
+                       d.join[c][:, None] + frac_b[None, :] * (sb1 - d.join[c])[:, None])
         x = sample(store, pos, d.lo[c][:, None], d.hi[c][:, None])  # (K, L, D)
         z = (x - prediction[t][None]) / scale
         return np.asarray((z * z).sum(2).mean(1) / D)
