@@ -99,6 +99,64 @@ def test_banded_mlpg_matches_dense() -> None:
     np.testing.assert_allclose(mlpg(mean, prec), mlpg_dense(mean, prec), rtol=1e-9, atol=1e-9)
 
 
+def _tokuda_solve(mean: np.ndarray, prec: np.ndarray) -> np.ndarray:
+    """The full Tokuda et al. 2000 system (eq. (15)-(16)) of one dimension written out by hand:
+    ``mean``/``prec`` (T, 3) -> c (T,). Every frame has its static row; the Δ and ΔΔ rows of the
+    first and last frame would reach frames -1 and T and are left out."""
+    T = len(mean)
+    rows, m, p = [], [], []
+    for t in range(T):
+        r = np.zeros(T)
+        r[t] = 1.0
+        rows.append(r)
+        m.append(mean[t, 0])
+        p.append(prec[t, 0])
+    for t in range(1, T - 1):
+        r = np.zeros(T)
+        r[t - 1], r[t + 1] = -0.5, 0.5
+        rows.append(r)
+        m.append(mean[t, 1])
+        p.append(prec[t, 1])
+        r = np.zeros(T)
+        r[t - 1], r[t], r[t + 1] = 1.0, -2.0, 1.0
+        rows.append(r)
+        m.append(mean[t, 2])
+        p.append(prec[t, 2])
+    W, mv, pv = np.array(rows), np.array(m), np.array(p)
+    return np.linalg.solve(W.T @ (pv[:, None] * W), W.T @ (pv * mv))
+
+
+def test_mlpg_keeps_the_static_target_of_the_edge_frames() -> None:
+    # 10 frames, static target +5 at the first frame and -5 at the last, 0 elsewhere; zero-mean
+    # dynamics. Dropping the edge frames' static rows gave 0 there.
+    T = 10
+    mean = np.zeros((T, 3))
+    mean[0, 0], mean[-1, 0] = 5.0, -5.0
+    prec = np.tile([4.0, 1.0, 0.5], (T, 1))
+    prec[-1, 0] = 2.0
+    want = _tokuda_solve(mean, prec)
+    np.testing.assert_allclose(mlpg(mean, prec)[:, 0], want, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(mlpg_dense(mean, prec)[:, 0], want, rtol=1e-12, atol=1e-12)
+    assert want[0] > 4.0 and want[-1] < -3.0
+
+
+def test_mlpg_of_random_statistics_equals_the_hand_built_system() -> None:
+    rng = np.random.default_rng(7)
+    for T in (1, 2, 3, 4, 5, 11):
+        mean = rng.normal(size=(T, 3))
+        prec = rng.uniform(0.2, 5.0, size=(T, 3))
+        np.testing.assert_allclose(mlpg(mean, prec)[:, 0], _tokuda_solve(mean, prec), rtol=1e-10, atol=1e-10)
+
+
+def test_one_and_two_frames_are_their_static_means() -> None:
+    # T <= 2: no Δ/ΔΔ row fits inside the utterance, so R = diag(static precisions).
+    for T in (1, 2):
+        mean = np.arange(1.0, 1.0 + 6 * T).reshape(T, 6)
+        prec = np.full((T, 6), 3.0)
+        np.testing.assert_allclose(mlpg(mean, prec), mean[:, :2], rtol=1e-12)
+        np.testing.assert_allclose(mlpg_dense(mean, prec), mean[:, :2], rtol=1e-12)
+
+
 def test_constant_means_zero_deltas_give_means() -> None:
     T, D = 25, 2
     target = np.array([1.5, -0.25])

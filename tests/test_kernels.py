@@ -85,31 +85,84 @@ def test_solve_band_reports_the_first_non_positive_minor() -> None:
     assert kernels.solve_band(band, np.zeros((5, 2))) == 1 * 5 + 3 + 1
 
 
+WINDOWS3 = np.array([[0.0, 1.0, 0.0], [-0.5, 0.0, 0.5], [1.0, -2.0, 1.0]])
+
+
+def _random_states(rng: np.random.Generator, R: int, D: int) -> tuple[np.ndarray, np.ndarray]:
+    """Means and precisions (R, 3*D) of random states (positive precisions)."""
+    return rng.normal(size=(R, 3 * D)), rng.uniform(0.2, 5.0, size=(R, 3 * D))
+
+
 def _random_terms(rng: np.random.Generator, R: int, D: int, W: int = 3) -> tuple[np.ndarray, np.ndarray]:
     """:func:`kernels.state_terms` of random states (positive precisions)."""
-    K = 3
-    windows = np.array([[0.0, 1.0, 0.0], [-0.5, 0.0, 0.5], [1.0, -2.0, 1.0]])
-    if W == 5:
-        windows = np.pad(windows, ((0, 0), (1, 1)))
-    mean = rng.normal(size=(R, K * D))
-    prec = rng.uniform(0.2, 5.0, size=(R, K * D))
-    return kernels.state_terms(mean, prec, windows)
+    windows = WINDOWS3 if W == 3 else np.pad(WINDOWS3, ((0, 0), (1, 1)))
+    return kernels.state_terms(*_random_states(rng, R, D), windows)
 
 
-@pytest.mark.parametrize("T,D,seed", [(3, 1, 0), (4, 2, 1), (9, 3, 2), (80, 6, 3)])
-def test_solve_penta_equals_assemble_and_a_dense_solve(T: int, D: int, seed: int) -> None:
+def _random_rows(rng: np.random.Generator, T: int, R: int, S: int, L: int) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`kernels.frame_rows` of random states over ``T`` frames, and the state (T,) of each frame."""
+    n = np.diff(np.concatenate([[0], np.sort(rng.integers(0, T + 1, size=3)), [T]]))  # 4 phones
+    ids = rng.integers(0, R // S, size=4).astype(np.int64)
+    dur = np.zeros((4, S), dtype=np.int64)
+    for i in range(4):  # split each phone's frames among its states
+        dur[i] = np.diff(np.concatenate([[0], np.sort(rng.integers(0, n[i] + 1, size=S - 1)), [n[i]]]))
+    state = np.repeat((ids[:, None] * S + np.arange(S)).ravel(), dur.ravel())
+    return kernels.frame_rows(ids, dur, T, L, R), state
+
+
+@pytest.mark.parametrize("T,D,seed", [(1, 2, 4), (2, 3, 5), (3, 1, 0), (4, 2, 1), (9, 3, 2), (80, 6, 3)])
+def test_solve_penta_equals_assemble_numpy_and_a_dense_solve(T: int, D: int, seed: int) -> None:
     rng = np.random.default_rng(seed)
-    band_terms, rhs_terms = _random_terms(rng, 12, D)
-    rows = np.full(T + 2, -1, dtype=np.int64)
-    rows[2:T] = rng.integers(0, 12, size=T - 2)  # frames 1 .. T-2; the edge frames add nothing
+    R, S = 12, 3
+    mean, prec = _random_states(rng, R, D)
+    band_terms, rhs_terms = kernels.state_terms(mean, prec, WINDOWS3)
+    for _ in range(5):
+        rows, state = _random_rows(rng, T, R, S, 1)
+        band, rhs = kernels.assemble(band_terms, rhs_terms, rows)
+        x, info = kernels.solve_penta(band_terms, rhs_terms, rows)
+        assert info == 0 and x.shape == (T, D)
+        want = np.stack([np.linalg.solve(_dense(band, d), rhs[:, d]) for d in range(D)], axis=1)
+        np.testing.assert_allclose(x, want, rtol=1e-10, atol=1e-10)
+        y = rhs.copy()
+        assert kernels.solve_band(band, y) == 0
+        np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12)
+        # the same system as the NumPy reference and the dense W of the frames' statistics, edges too
+        np.testing.assert_allclose(x, mlpg(mean[state], prec[state]), rtol=1e-10, atol=1e-10)
+        np.testing.assert_allclose(x, mlpg_dense(mean[state], prec[state]), rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.parametrize("T", [1, 2, 3, 4, 5, 6, 13])
+def test_assemble_of_wider_windows_equals_the_numpy_reference(T: int) -> None:
+    # Windows padded to 5 taps: L = 2 for the band, but each window's rows fit as its nonzero taps do.
+    rng = np.random.default_rng(T)
+    R, S, D = 9, 3, 2
+    mean, prec = _random_states(rng, R, D)
+    windows = np.pad(WINDOWS3, ((0, 0), (1, 1)))
+    band_terms, rhs_terms = kernels.state_terms(mean, prec, windows)
+    rows, state = _random_rows(rng, T, R, S, 2)
     band, rhs = kernels.assemble(band_terms, rhs_terms, rows)
-    x, info = kernels.solve_penta(band_terms, rhs_terms, rows)
-    assert info == 0 and x.shape == (T, D)
-    want = np.stack([np.linalg.solve(_dense(band, d), rhs[:, d]) for d in range(D)], axis=1)
-    np.testing.assert_allclose(x, want, rtol=1e-10, atol=1e-10)
-    y = rhs.copy()
-    assert kernels.solve_band(band, y) == 0
-    np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12)
+    assert kernels.solve_band(band, rhs) == 0
+    np.testing.assert_allclose(rhs, mlpg(mean[state], prec[state], list(windows)), rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(rhs, mlpg(mean[state], prec[state]), rtol=1e-10, atol=1e-10)
+
+
+def test_edge_frames_keep_their_static_rows() -> None:
+    # One and two frames: only static rows fit, the solution is the static means (hand-checkable).
+    mean = np.array([[2.0, -1.0, 7.0, 7.0, 9.0, 9.0], [-3.0, 0.5, 7.0, 7.0, 9.0, 9.0]])
+    prec = np.full((2, 6), 2.0)
+    band_terms, rhs_terms = kernels.state_terms(mean, prec, WINDOWS3)
+    dur = np.array([[1, 0], [0, 1]], dtype=np.int64)  # phone 0: state 0; phone 1: state 1 (S = 2)
+    ids = np.array([0, 0], dtype=np.int64)
+    x, info = kernels.solve_penta(band_terms, rhs_terms, kernels.frame_rows(ids, dur, 2, 1, 2))
+    assert info == 0
+    np.testing.assert_allclose(x, mean[:, :2], rtol=1e-12)
+    x, info = kernels.solve_penta(band_terms, rhs_terms, kernels.frame_rows(ids[:1], dur[:1], 1, 1, 2))
+    assert info == 0
+    np.testing.assert_allclose(x, mean[:1, :2], rtol=1e-12)
+    x, info = kernels.hmm_trajectory(band_terms, rhs_terms, np.ones((1, 2)), np.ones((1, 2)),
+                                     np.array([0], dtype=np.int64), np.array([0, 2]))
+    assert info == 0
+    np.testing.assert_allclose(x, mean[:, :2], rtol=1e-12)
 
 
 def test_assemble_adds_each_frames_state_terms_at_its_place() -> None:

@@ -143,20 +143,31 @@ def solve_band(band: FloatArray, rhs: FloatArray) -> int:
 
 
 @_jit
-def frame_rows(ids: IntArray, dur: IntArray, T: int, L: int) -> IntArray:
-    """The state row (``model*S + state``) of each frame of phones ``ids`` (N,) with state durations
-    ``dur`` (N, S) frames, as ``rows`` (T + 2L,) with ``rows[t + L]`` for frame ``t`` and ``-1`` where
-    a frame adds nothing to the MLPG system: the ``L`` padding frames on each side, and the frames
-    whose windows would reach outside ``[0, T)`` (the convention of
-    :func:`lipsync.control.mlpg.build_band`)."""
+def edge_block(t: int, T: int, L: int) -> int:
+    """The block of :func:`state_terms` for frame ``t`` of ``T``: ``(L - l) * (L + 1) + (L - r)``
+    with ``l = min(t, L)`` and ``r = min(T-1-t, L)`` the frames the utterance has on each side of
+    ``t``, up to ``L`` (0 for an interior frame)."""
+    return (L - min(t, L)) * (L + 1) + (L - min(T - 1 - t, L))
+
+
+@_jit
+def frame_rows(ids: IntArray, dur: IntArray, T: int, L: int, R: int) -> IntArray:
+    """The term row of each frame of phones ``ids`` (N,) with state durations ``dur`` (N, S) frames,
+    as ``rows`` (T + 2L,) with ``rows[t + L]`` for frame ``t`` and ``-1`` for the ``L`` padding
+    frames on each side: ``c*R + model*S + state``, ``R`` the state rows of one block of
+    :func:`state_terms` and ``c`` the block of the windows whose rows at ``t`` fit inside ``[0, T)``
+    (0, all of them, from frame ``L`` to ``T-1-L``; :func:`edge_block` near the edges: the
+    convention of :func:`lipsync.control.mlpg.build_band`)."""
     S = dur.shape[1]
     rows = np.full(T + 2 * L, -1, dtype=np.int64)
     t = 0
     for i in range(ids.shape[0]):
         for s in range(S):
             for _ in range(dur[i, s]):
-                if L <= t < T - L:
-                    rows[t + L] = ids[i] * S + s
+                row = ids[i] * S + s
+                if t < L or t >= T - L:
+                    row += edge_block(t, T, L) * R
+                rows[t + L] = row
                 t += 1
     return rows
 
@@ -165,7 +176,8 @@ def frame_rows(ids: IntArray, dur: IntArray, T: int, L: int) -> IntArray:
 def assemble(band_terms: FloatArray, rhs_terms: FloatArray, rows: IntArray) -> tuple[FloatArray, FloatArray]:
     """``R = Wᵀ U⁻¹ W`` as ``band`` (T, 2L+1, D) (``band[t, o, d] = R_d[t, t+o]``) and ``r = Wᵀ U⁻¹ M``
     (T, D) (Tokuda et al. 2000, eq. (16)), summed frame by frame from the :func:`state_terms` of
-    each frame's state row ``rows`` (T + 2L,) (:func:`frame_rows`)."""
+    each frame's term row ``rows`` (T + 2L,) (:func:`frame_rows`). Taps outside ``[0, T)`` are
+    skipped: the edge blocks' terms are zero there."""
     width = band_terms.shape[1]
     L = width // 2
     D = band_terms.shape[3]
@@ -178,6 +190,8 @@ def assemble(band_terms: FloatArray, rhs_terms: FloatArray, rows: IntArray) -> t
             continue
         for a in range(width):
             ia = t + a - L
+            if ia < 0 or ia >= T:
+                continue
             for d in range(D):
                 rhs[ia, d] += rhs_terms[row, a, d]
             for o in range(width - a):
@@ -192,7 +206,9 @@ def solve_penta(band_terms: FloatArray, rhs_terms: FloatArray, rows: IntArray) -
     sweep, without the band: row ``j`` of ``R`` and ``r`` is summed from the state terms of frames
     ``j-1``, ``j``, ``j+1`` (the order in which :func:`assemble` adds them, so the sums are the same
     to the bit) and factored at once, the forward substitution ``Uᵀ y = r`` riding along and the two
-    previous rows of ``U`` and ``y`` kept in small per-system arrays; then ``U x = y``. Returns
+    previous rows of ``U`` and ``y`` kept in small per-system arrays; then ``U x = y``. The edge frames
+    0 and T-1 need no case of their own: their rows point at :func:`state_terms`' edge blocks (their
+    static terms only), whose taps outside ``[0, T)`` are zero. Returns
     ``(x (T, D), 0)``, or an empty array and :func:`solve_band`'s ``info`` where a system is not
     positive definite. On the service benchmark's 5-s sentences the whole synthesis call takes 16 µs
     with it, 22 µs with the band assembled first (docs/service.md, "Benchmarks")."""
@@ -257,22 +273,32 @@ def solve_penta(band_terms: FloatArray, rhs_terms: FloatArray, rows: IntArray) -
 
 def state_terms(mean: FloatArray, prec: FloatArray, windows: FloatArray) -> tuple[FloatArray, FloatArray]:
     """What one frame in each state adds to ``R = Wᵀ U⁻¹ W`` and ``r = Wᵀ U⁻¹ M`` (Tokuda et al.
-    2000, eq. (16)): ``band`` (R, 2L+1, 2L+1, D) with ``band[s, a, o, d] = Σ_k w_k[a] w_k[a+o]
-    p_s[k, d]`` (zero where ``a+o > 2L``) and ``rhs`` (R, 2L+1, D) with ``rhs[s, a, d] = Σ_k w_k[a]
-    p_s[k, d] m_s[k, d]``, for state rows ``mean``/``prec`` (R, K*D) and ``windows`` (K, 2L+1). A frame
-    ``t`` in state ``s`` adds ``band[s, a, o]`` to ``R[t+a-L, t+a-L+o]`` and ``rhs[s, a]`` to
+    2000, eq. (16)), for state rows ``mean``/``prec`` (R, K*D) and ``windows`` (K, 2L+1): ``band``
+    (B*R, 2L+1, 2L+1, D) with ``band[c*R + s, a, o, d] = Σ_k w_k[a] w_k[a+o] p_s[k, d]`` (zero where
+    ``a+o > 2L``) and ``rhs`` (B*R, 2L+1, D) with ``rhs[c*R + s, a, d] = Σ_k w_k[a] p_s[k, d]
+    m_s[k, d]``, the sums over the windows kept in block ``c`` of ``B = (L+1)²``. Block
+    ``(L - l) * (L + 1) + (L - r)`` (:func:`edge_block`) keeps the windows whose nonzero taps lie
+    within ``l`` frames before and ``r`` after the centre (``l, r <= L``), the rows that fit at a frame
+    with ``l`` frames before it and ``r`` after it (up to ``L``): block 0 all windows, the others the
+    edge frames' (for static/Δ/ΔΔ: the static window alone). A frame ``t`` of block ``c`` in state
+    ``s`` adds ``band[c*R + s, a, o]`` to ``R[t+a-L, t+a-L+o]`` and ``rhs[c*R + s, a]`` to
     ``r[t+a-L]``. NumPy; computed once per model set."""
     R, KD = mean.shape
     K, width = windows.shape
     D = KD // K
+    L = width // 2
     p = prec.reshape(R, K, D)
     pm = p * mean.reshape(R, K, D)
     pair = np.zeros((K, width, width))
     for a in range(width):
         for o in range(width - a):
             pair[:, a, o] = windows[:, a] * windows[:, a + o]
-    band = np.einsum("kao,rkd->raod", pair, p)
-    rhs = np.einsum("ka,rkd->rad", windows, pm)
+    nz = windows != 0.0
+    first = np.where(nz.any(axis=1), nz.argmax(axis=1) - L, 0)
+    last = np.where(nz.any(axis=1), width - 1 - nz[:, ::-1].argmax(axis=1) - L, 0)
+    keep = np.stack([(first >= -lb) & (last <= rb) for lb in range(L, -1, -1) for rb in range(L, -1, -1)])
+    band = np.einsum("kao,ck,rkd->craod", pair, keep.astype(np.float64), p).reshape(-1, width, width, D)
+    rhs = np.einsum("ka,ck,rkd->crad", windows, keep.astype(np.float64), pm).reshape(-1, width, D)
     return np.ascontiguousarray(band), np.ascontiguousarray(rhs)
 
 
@@ -282,15 +308,16 @@ def hmm_trajectory(band_terms: FloatArray, rhs_terms: FloatArray, dur_mean: Floa
     """Static trajectories (T, D) for phones ``ids`` (N,) over frames ``seg_frames`` (N+1,), and 0 or
     (as :func:`solve_band`) the failing unknown where a system is not positive definite.
 
-    ``band_terms``/``rhs_terms``: :func:`state_terms` of the state rows (``model*S + state``);
-    ``dur_mean``/``dur_var`` (M, S) state durations in frames. Fits the state durations
+    ``band_terms``/``rhs_terms``: :func:`state_terms` of the state rows (``model*S + state``, M*S of
+    them in each block); ``dur_mean``/``dur_var`` (M, S) state durations in frames. Fits the state durations
     (:func:`fit_durations`), sums the terms of each frame's state into ``R = Wᵀ U⁻¹ W`` and
     ``r = Wᵀ U⁻¹ M`` (:func:`frame_rows`, :func:`assemble`) and solves ``R c = r``
     (:func:`solve_band`; :func:`solve_penta`, which does both, for windows of width 3).
     """
     T = seg_frames[-1]
     L = band_terms.shape[1] // 2
-    rows = frame_rows(ids, fit_durations(dur_mean, dur_var, ids, seg_frames), T, L)
+    R = band_terms.shape[0] // ((L + 1) * (L + 1))
+    rows = frame_rows(ids, fit_durations(dur_mean, dur_var, ids, seg_frames), T, L, R)
     if L == 1:
         return solve_penta(band_terms, rhs_terms, rows)
     band, rhs = assemble(band_terms, rhs_terms, rows)
@@ -467,10 +494,9 @@ def times_ok(start: FloatArray, end: FloatArray, max_duration: float, tolerance:
 def warm_up() -> None:
     """Compile (or load from numba's cache) every kernel with the argument types the service passes,
     so that the first request does not pay for it (about 3 s uncached)."""
-    D, S, W = 2, 3, 3
-    band_terms = np.zeros((4 * S, W, W, D))
-    band_terms[:, 1, 0, :] = 1.0
-    rhs_terms = np.zeros((4 * S, W, D))
+    D, S = 2, 3
+    windows = np.array([[0.0, 1.0, 0.0], [-0.5, 0.0, 0.5], [1.0, -2.0, 1.0]])
+    band_terms, rhs_terms = state_terms(np.zeros((4 * S, 3 * D)), np.ones((4 * S, 3 * D)), windows)
     dur = np.ones((4, S))
     contexts = np.zeros((3, 3), dtype=np.int64)
     times = np.array([0.1, 0.3])

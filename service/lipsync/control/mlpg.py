@@ -7,8 +7,12 @@ diagonal, so each parameter dimension is an independent ``T×T`` system whose ba
 ``D`` systems are laid end to end into one block-diagonal band and solved by a single LAPACK banded
 Cholesky (``scipy.linalg.solveh_banded``): cost linear in ``T``.
 
-Boundary convention: a dynamic row whose window would reach outside ``[0, T)`` is dropped (its precision
-counts as zero) rather than inventing samples beyond the utterance.
+Boundary convention: a row of window ``k`` at frame ``t`` is kept exactly when every frame it weighs
+(its nonzero taps, :func:`window_support`) lies in ``[0, T)``; one that would reach outside is dropped
+(its precision counts as zero) rather than inventing samples beyond the utterance. So only dynamic rows
+are dropped: the static window ``[0, 1, 0]`` weighs frame ``t`` alone, and the first and last frames
+keep their static targets (Tokuda et al. 2000, eq. (15): ``o_t`` holds ``c_t`` at every ``t``). With
+positive static precisions ``R`` is then positive definite for every ``T >= 1``.
 """
 
 from __future__ import annotations
@@ -24,13 +28,34 @@ from .features import WINDOWS, half_width
 FloatArray = NDArray[np.float64]
 
 
+def window_support(window: FloatArray) -> tuple[int, int] | None:
+    """Offsets ``(lo, hi)`` from the centre of the first and last nonzero taps of ``window`` (2L+1,),
+    ``-L <= lo <= hi <= L``: a row of it at frame ``t`` weighs frames ``t+lo .. t+hi`` only. ``None``
+    for an all-zero window (its rows weigh nothing). ``STATIC`` -> ``(0, 0)``, ``DELTA`` -> ``(-1, 1)``."""
+    L = half_width(window)
+    nz = np.flatnonzero(np.asarray(window) != 0.0)
+    if len(nz) == 0:
+        return None
+    return int(nz[0]) - L, int(nz[-1]) - L
+
+
+def kept_rows(T: int, window: FloatArray) -> tuple[int, int]:
+    """Frames ``[t0, t1)`` whose row of ``window`` lies inside ``[0, T)`` (the boundary convention of
+    this module); ``t0 >= t1`` when none does."""
+    sup = window_support(window)
+    if sup is None:
+        return 0, 0
+    lo, hi = sup
+    return -lo, T - hi
+
+
 def build_band(precision: FloatArray, mean: FloatArray, windows: Sequence[FloatArray] = WINDOWS
                ) -> tuple[FloatArray, FloatArray]:
     """``R = Wᵀ U⁻¹ W`` in upper banded form and ``r = Wᵀ U⁻¹ M``, one system per dimension.
 
     ``precision``, ``mean``: (T, K*D) for ``K`` windows. Returns ``band`` (u+1, T, D) with
     ``band[u + i - j, j, d] = R_d[i, j]`` (``u = 2 max L``, the layout of ``solveh_banded``) and
-    ``rhs`` (T, D). Tokuda et al. 2000, eq. (16).
+    ``rhs`` (T, D). Tokuda et al. 2000, eq. (16); the rows of :func:`kept_rows` only.
     """
     precision = np.asarray(precision, dtype=np.float64)
     mean = np.asarray(mean, dtype=np.float64)
@@ -44,19 +69,20 @@ def build_band(precision: FloatArray, mean: FloatArray, windows: Sequence[FloatA
     rhs = np.zeros((T, D))
     for k, w in enumerate(windows):
         L = half_width(w)
-        if T - 2 * L <= 0:
+        t0, t1 = kept_rows(T, w)
+        if t1 <= t0:
             continue
-        p = precision[L:T - L, k * D:(k + 1) * D]  # rows t in [L, T-L)
-        pm = p * mean[L:T - L, k * D:(k + 1) * D]
+        p = precision[t0:t1, k * D:(k + 1) * D]  # rows t in [t0, t1)
+        pm = p * mean[t0:t1, k * D:(k + 1) * D]
         nz = [a for a in range(-L, L + 1) if w[a + L] != 0.0]
         for a in nz:
-            rhs[L + a:T - L + a] += w[a + L] * pm
+            rhs[t0 + a:t1 + a] += w[a + L] * pm
             for b in nz:
                 off = b - a
                 if off < 0:
                     continue
                 # R[t+a, t+b] += p_t w_a w_b, stored at band[u-off, t+b]
-                band[u - off, L + b:T - L + b] += (w[a + L] * w[b + L]) * p
+                band[u - off, t0 + b:t1 + b] += (w[a + L] * w[b + L]) * p
     return band, rhs
 
 
@@ -64,7 +90,8 @@ def mlpg(mean: FloatArray, precision: FloatArray, windows: Sequence[FloatArray] 
     """ML static trajectory ``c`` (T, D) from ``mean``/``precision`` (T, K*D).
 
     Solves ``Wᵀ U⁻¹ W c = Wᵀ U⁻¹ M`` (Tokuda et al. 2000, eq. (16)) by one banded Cholesky over the
-    ``D`` block-diagonal systems; cost ``O(T D u²)``. Static precisions must be positive.
+    ``D`` block-diagonal systems; cost ``O(T D u²)``. Static precisions must be positive (then any
+    ``T >= 1`` is solvable: every frame keeps its static row).
     """
     band, rhs = build_band(precision, mean, windows)
     u1, T, D = band.shape
@@ -77,15 +104,18 @@ def mlpg(mean: FloatArray, precision: FloatArray, windows: Sequence[FloatArray] 
 
 
 def dense_window_matrix(T: int, windows: Sequence[FloatArray] = WINDOWS) -> FloatArray:
-    """The explicit ``W`` (K*T, T) of one dimension, rows ordered window-major, with the same boundary
-    convention as :func:`build_band` (dropped rows are all zero). For tests: ``O(T²)`` memory."""
+    """The explicit ``W`` (K*T, T) of one dimension (Tokuda et al. 2000, eq. (15)), rows ordered
+    window-major, with the same boundary convention as :func:`build_band` (a row that would reach
+    outside ``[0, T)`` is all zero). For tests: ``O(T²)`` memory."""
     K = len(windows)
     W = np.zeros((K * T, T))
     for k, w in enumerate(windows):
         L = half_width(w)
-        for t in range(L, T - L):
+        t0, t1 = kept_rows(T, w)
+        for t in range(t0, t1):
             for a in range(-L, L + 1):
-                W[k * T + t, t + a] = w[a + L]
+                if w[a + L] != 0.0:
+                    W[k * T + t, t + a] = w[a + L]
     return W
 
 
