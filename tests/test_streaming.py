@@ -52,6 +52,21 @@ def test_sliding_window_matches_full_solve(dyn: tuple[float, float], lookahead: 
     assert fixed[5] == arrivals[5] - lookahead and fixed == sorted(fixed) and fixed[-1] == 400
 
 
+def test_sliding_window_keeps_the_edge_frames_static_targets() -> None:
+    # Strong static targets on the first and last frame: the windows (the first starts at frame 0,
+    # the last ends at frame T-1) keep those static rows, as the offline solve does.
+    mean, prec = _synthetic(150, 2, 4)
+    mean[0, :2], mean[-1, :2] = 5.0, -5.0
+    prec[[0, -1], :2] = 50.0
+    full = mlpg_dense(mean, prec)
+    assert (full[0] > 4.0).all() and (full[-1] < -4.0).all()
+    out, _ = sliding_mlpg(mean, prec, list(range(10, 150, 11)) + [150], 30)
+    np.testing.assert_allclose(out[[0, 1, -2, -1]], full[[0, 1, -2, -1]], atol=1e-6)
+    assert np.abs(out - full).max() < 1e-3
+    c = mlpg_conditioned(mean[-6:], prec[-6:], full[-6:-4])  # the last window, conditioned
+    np.testing.assert_allclose(c, full[-4:], atol=1e-10)
+
+
 def test_error_shrinks_with_lookahead() -> None:
     mean, prec = _synthetic(300, 2, 2, (20.0, 50.0))
     full = mlpg(mean, prec)

@@ -84,8 +84,10 @@ def mlpg_conditioned(mean: FloatArray, precision: FloatArray, known: FloatArray,
     utterance's first frame, or the result is not the conditional optimum).
     Minimises Tokuda et al. 2000 eq. (14) over frames ``m..n-1`` with the known frames held, i.e.
     solves ``R_ff c_f = r_f - R_fk c_k`` with ``R``, ``r`` of eq. (16) built by
-    :func:`lipsync.control.mlpg.build_band` (same boundary rule: rows reaching outside the window are
-    dropped, which at ``m >= 2L`` drops only rows that touch no free frame). Returns (n - m, D).
+    :func:`lipsync.control.mlpg.build_band` (same boundary rule: a window row reaching outside the
+    window is dropped, which at ``m >= 2L`` drops only rows that touch no free frame, and every frame
+    keeps its static row, so the window's last frame has its static target as at the utterance's
+    end). Returns (n - m, D).
     """
     mean = np.asarray(mean, dtype=np.float64)
     precision = np.asarray(precision, dtype=np.float64)
