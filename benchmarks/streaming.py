@@ -14,7 +14,14 @@ With ``--http``, the same over the service: a uvicorn in this process serving a 
 HTTP/1.1 connection per utterance sending JSON lines chunked to ``POST /v1/trajectories/stream``;
 "first frame" is then from sending the first phone line to receiving the first ``frames`` message.
 
-Usage: ``nice -n 10 python3 benchmarks/streaming.py [--clone DIR] [--utterances 20]
+* frames fixed before the end: the share of each utterance's frames emitted before ``finish``
+  (the rest wait for the end of the input), and the phone whose ``feed`` gave the first frame.
+
+With ``--corpus DIR`` the utterances are a corpus's (all of them, e.g. ``corpora/jd3-test``, the
+clone's held-out sentences) instead of synthetic ones, and the per-utterance max deviations are
+summarised too (median, count over 1e-2, worst utterance).
+
+Usage: ``nice -n 10 python3 benchmarks/streaming.py [--clone DIR] [--corpus DIR] [--utterances 20]
 [--lookahead-phones 1] [--lookahead-s 0.2] [--tolerance 1e-3] [--http]`` (without ``--clone``: a
 control model trained on the synthetic corpus, ``lipsync.control.synthetic``, about a second).
 """
@@ -33,6 +40,7 @@ import numpy as np
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--clone", help="clone directory (default: train a synthetic control model)")
+    ap.add_argument("--corpus", help="stream this corpus's utterances (default: synthetic ones)")
     ap.add_argument("--utterances", type=int, default=20)
     ap.add_argument("--lookahead-phones", type=int, default=1)
     ap.add_argument("--lookahead-s", type=float, default=0.2)
@@ -55,13 +63,22 @@ def main() -> None:
         from lipsync.control import train
 
         model = train(make_corpus(30, seed=1), progress=False)
-    utts = make_corpus(args.utterances, seed=1234).utterances
+    if args.corpus:
+        from lipsync.corpus import load_corpus
+
+        utts = load_corpus(args.corpus).utterances
+    else:
+        utts = make_corpus(args.utterances, seed=1234).utterances
     stats_fn = control_statistics(model, args.system)
 
     first_ms: list[float] = []
     chunk_ms: list[float] = []
     ahead_s: list[float] = []
-    dev = 0.0
+    devs: list[tuple[float, str]] = []
+    early: list[float] = []
+    n_early = n_total = 0
+    first_phone: list[int] = []
+    first_input_s: list[float] = []
     for utt in utts:
         segs = utt.segments
         offline = model.synthesize(segs, args.system).frames
@@ -81,14 +98,22 @@ def main() -> None:
                 ahead_s.append(segs[k].end - ch.times[-1])
                 if not got_first:
                     first_ms.append(1e3 * (b - t0))
+                    first_phone.append(k)
+                    first_input_s.append(seg.end)
                     got_first = True
         a = time.perf_counter()
         ch = eng.finish()
         chunk_ms.append(1e3 * (time.perf_counter() - a))
+        early.append(1.0 - len(ch) / max(1, len(offline)))
+        n_early += len(offline) - len(ch)
+        n_total += len(offline)
         parts.append(ch.frames)
         if not got_first:
             first_ms.append(1e3 * (time.perf_counter() - t0))
-        dev = max(dev, float(np.abs(np.concatenate(parts) - offline).max()))
+            first_phone.append(len(segs))
+            first_input_s.append(segs[-1].end)
+        devs.append((float(np.abs(np.concatenate(parts) - offline).max()), utt.id))
+    dev = max(d for d, _ in devs)
 
     def q(xs: list[float], p: float) -> float:
         return float(np.percentile(xs, p))
@@ -102,7 +127,16 @@ def main() -> None:
           f"max {max(chunk_ms):.2f} ms  (n={len(chunk_ms)})")
     print(f"audio look-ahead past last emitted frame: mean {statistics.mean(ahead_s):.3f} s  "
           f"max {max(ahead_s):.3f} s")
+    print(f"frames fixed before the end of the input: {n_early} of {n_total}, per utterance mean "
+          f"{100 * statistics.mean(early):.1f} %  min {100 * min(early):.1f} %")
+    print(f"first frame: at phone (0-based) median {statistics.median(first_phone):g}, max "
+          f"{max(first_phone)}; input received by then: mean {statistics.mean(first_input_s):.3f} s  "
+          f"max {max(first_input_s):.3f} s")
     print(f"max |streamed - offline|: {dev:.2e}")
+    if args.corpus:
+        worst = max(devs)
+        print(f"per utterance: median {statistics.median(d for d, _ in devs):.2e}, "
+              f"over 1e-2: {sum(d > 1e-2 for d, _ in devs)} of {len(devs)}, worst {worst[1]} {worst[0]:.2e}")
 
 
 def _read_first_frames(f: Any, t0: float, box: list[float]) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import pytest
@@ -301,3 +302,131 @@ def test_live_streams_read_arpabet_by_default_like_offline_requests() -> None:
         assert frames.shape == offline.shape
     finally:
         service.close()
+
+
+def test_end_settled_boundaries_are_those_of_every_continuation() -> None:
+    """PHMM's end clip (each gesture >= min_dur) pulls a prefix's last gestural boundaries back from
+    its end when its last phone is short; :func:`end_settled` says before when the prefix's
+    boundaries are final. Checked against shift_boundaries of the whole utterance (which ends on a
+    long phone, so its own end clip moves nothing), for every prefix of random utterances."""
+    from lipsync.control.phmm import shift_boundaries
+    from lipsync.streaming import end_settled
+
+    rng = np.random.default_rng(7)
+    min_dur = 0.03
+    naive_wrong = 0
+    for _ in range(200):
+        n_full = int(rng.integers(4, 14))
+        dur = rng.uniform(0.02, 0.15, size=n_full)
+        dur[-1] = 0.5
+        b = np.concatenate([[0.0], np.cumsum(dur)])
+        lags = rng.uniform(-0.05, 0.08, size=n_full - 1)
+        full = shift_boundaries(b, lags, min_dur)
+        for n in range(2, n_full):
+            g = shift_boundaries(b[: n + 1], lags[: n - 1], min_dur)
+            t = end_settled(g, min_dur)
+            # boundaries 1..n-1 end the gestures 0..n-2; the last gesture (n-1) is the phone look-ahead's
+            for i in range(1, n):
+                if g[i - 1] < t:
+                    assert g[i] == pytest.approx(full[i], abs=1e-12), (n, i, t)
+            naive_wrong += int(not np.allclose(g[1:n], full[1:n], atol=1e-12, rtol=0))
+    assert naive_wrong > 20  # the clip does move boundaries: without end_settled these would be trusted
+
+
+def test_end_settled_edge_cases() -> None:
+    from lipsync.streaming import end_settled
+
+    assert end_settled(np.array([0.0, 0.5]), 0.03) == np.inf  # one phone: nothing shifted
+    assert end_settled(np.array([0.0, 0.2, 0.4, 0.6]), 0.03) == np.inf  # nothing at the clip
+    # the last two boundaries at b_N - k * min_dur: the gesture ending at the first of them starts at 0.2
+    assert end_settled(np.array([0.0, 0.2, 0.54, 0.57, 0.6]), 0.03) == pytest.approx(0.2)
+    # a prefix shorter than N * min_dur: every boundary depends on its end
+    assert end_settled(np.array([0.0, 0.02, 0.04, 0.05]), 0.03) == 0.0
+
+
+def test_short_last_phone_does_not_fix_frames_whose_durations_change(control: object) -> None:
+    """A prefix ending in a 40 ms phone: the end clip pulls the previous gesture's end back by ~50 ms,
+    so that gesture's ML state durations, hence statistics before the acoustic start of the last
+    phone (the old stable limit), change once the next phone arrives. No frame may be fixed there."""
+    import math
+
+    from lipsync.streaming import control_statistics
+
+    model: object = control
+    segs = from_durations([("pau", 0.25), ("eh", 0.1), ("aa", 0.15), ("ow", 0.04), ("t", 0.1), ("pau", 0.25)])
+    fn = control_statistics(model)
+    full, prefix = fn(segs), fn(segs[:4])
+    changed = np.flatnonzero((prefix.mean != full.mean[: len(prefix.mean)]).any(axis=1)
+                             | (prefix.precision != full.precision[: len(prefix.mean)]).any(axis=1))
+    rate = float(model.frame_rate)  # type: ignore[attr-defined]
+    old_limit = math.floor(min(segs[3].start, prefix.gestures[3].start) * rate + 1e-9)
+    assert len(changed) and changed[0] < old_limit  # the case reproduces the pull-back
+    eng = StreamingSynthesizer(fn, rate, lookahead_s=0.0, tolerance=None)
+    for s in segs[:4]:
+        eng.feed([s])
+    assert 0 < eng.stable_frames(prefix) <= changed[0]
+    assert 0 < eng.n_fixed <= changed[0]
+    # streamed with a 0.1 s frame look-ahead (no adaptive one): 0.069 off when those frames were fixed
+    eng = StreamingSynthesizer(fn, rate, lookahead_s=0.1, tolerance=None)
+    chunks = [eng.feed([s]) for s in segs] + [eng.finish()]
+    frames = np.concatenate([c.frames for c in chunks])
+    offline = model.synthesize(segs, "phmm").frames  # type: ignore[attr-defined]
+    assert frames.shape == offline.shape
+    assert np.abs(frames - offline).max() < 5e-3
+
+
+def _jd3_test() -> tuple[Any, list[Any]]:
+    from pathlib import Path
+
+    import lipsync
+    from lipsync.clone import load_clone
+    from lipsync.corpus import load_corpus
+
+    root = Path(lipsync.__file__).resolve().parents[2]
+    if not (root / "models" / "jd3" / "manifest.json").is_file() or not (root / "corpora/jd3-test").is_dir():
+        pytest.skip("models/jd3 or corpora/jd3-test is not in this checkout")
+    utts = load_corpus(root / "corpora/jd3-test").utterances
+    return load_clone(root / "models" / "jd3").control, list(utts)
+
+
+def test_stable_limit_statistics_are_final_on_jd3_test() -> None:
+    """Every prefix of every held-out jd3 sentence: the statistics before the stable limit are the
+    whole utterance's, exactly (before the end clip was accounted for, 24 prefixes failed, e.g. jd3_0010's
+    'k' gesture ended at 0.667 s in the prefix, 0.689 s in the utterance)."""
+    from lipsync.streaming import control_statistics
+
+    model, utts = _jd3_test()
+    fn = control_statistics(model)
+    eng = StreamingSynthesizer(fn, model.frame_rate)
+    checked = 0
+    for utt in utts:
+        segs = utt.segments
+        whole = fn(segs)
+        for k in range(1, len(segs)):
+            eng.segments = list(segs[:k])
+            stats = fn(segs[:k])
+            n = min(eng.stable_frames(stats), len(stats.mean))
+            assert np.array_equal(stats.mean[:n], whole.mean[:n]), (utt.id, k)
+            assert np.array_equal(stats.precision[:n], whole.precision[:n]), (utt.id, k)
+            checked += n > 0
+    assert len(utts) == 35 and checked > 900
+
+
+def test_streaming_equals_offline_on_jd3_test() -> None:
+    """Every held-out jd3 sentence streamed phone by phone with the defaults is within 1e-2 of the
+    offline trajectory (it reached 0.29 on jd3_0210 while the end clip moved fixed frames' statistics)."""
+    from lipsync.streaming import control_statistics
+
+    model, utts = _jd3_test()
+    fn = control_statistics(model)
+    worst: dict[str, float] = {}
+    for utt in utts:
+        segs = utt.segments
+        eng = StreamingSynthesizer(fn, model.frame_rate)
+        chunks = [eng.feed([s]) for s in segs] + [eng.finish()]
+        frames = np.concatenate([c.frames for c in chunks])
+        offline = model.synthesize(segs, "phmm").frames
+        assert frames.shape == offline.shape
+        worst[utt.id] = float(np.abs(frames - offline).max())
+    assert len(worst) == 35
+    assert max(worst.values()) < 1e-2, sorted(worst.items(), key=lambda kv: -kv[1])[:3]

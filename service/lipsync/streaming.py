@@ -19,8 +19,12 @@ gestural boundaries are its acoustic boundaries shifted by the lag of its (conte
 so the statistics of a frame are final only once the phone whose gesture covers it *and its right
 context* have arrived. The engine treats frames before ``min(acoustic start, gestural start)`` of the
 ``lookahead_phones``-th last phone received as final, and fixes frames up to ``lookahead`` frames
-before that limit. Latency = ``lookahead_phones`` phones + ``lookahead`` frames; docs/avatars.md
-gives the measured trade-off.
+before that limit. One more PHMM dependence on the future: every gesture keeps ``min_phone_s``, so a
+prefix ending in a short phone has its last gestural boundaries pulled back from its end
+(:func:`end_settled`); the gestures ending there, and their ML state durations, change once more
+phones arrive, so the limit also stays before the first of them (:attr:`Statistics.settled`).
+Latency = ``lookahead_phones`` phones + ``lookahead`` frames; docs/avatars.md gives the measured
+trade-off.
 
 Pure math (:func:`mlpg_conditioned`) is separate from the engine (:class:`StreamingSynthesizer`),
 which takes any ``statistics(segments) -> Statistics`` callable; :func:`control_statistics` adapts
@@ -50,12 +54,15 @@ FloatArray = NDArray[np.float64]
 class Statistics:
     """Per-frame observation statistics of a segment list: ``mean``, ``precision`` (T, K*D) (static,
     Δ, ΔΔ blocks, :mod:`lipsync.control.features` layout) at ``frame_rate``, and the gestural segments
-    (one per phone, PHMM: acoustic boundaries shifted by the lags; may equal the acoustic ones)."""
+    (one per phone, PHMM: acoustic boundaries shifted by the lags; may equal the acoustic ones).
+    ``settled`` (s): the statistics before it do not depend on where the segment list ends (PHMM's
+    end clip, :func:`end_settled`); ``inf`` = only the phone look-ahead limits them."""
 
     mean: FloatArray
     precision: FloatArray
     frame_rate: float
     gestures: Sequence[Segment] = ()
+    settled: float = math.inf
 
 
 @dataclass(frozen=True)
@@ -237,12 +244,13 @@ class StreamingSynthesizer:
 
     def stable_frames(self, stats: Statistics) -> int:
         """Frames whose statistics no later phone can change: those before the acoustic and the
-        gestural start of the ``lookahead_phones``-th last phone received (0 if too few)."""
+        gestural start of the ``lookahead_phones``-th last phone received (0 if too few) and before
+        ``stats.settled`` (the gestures the end clip moved)."""
         n = len(self.segments)
         k = n - self.lookahead_phones
         if k <= 0:
             return 0
-        t = self.segments[k].start
+        t = min(self.segments[k].start, stats.settled)
         j = gesture_index(self.segments, k, len(stats.gestures))
         if j is not None:
             t = min(t, stats.gestures[j].start)
@@ -333,15 +341,50 @@ def gesture_index(segments: Sequence[Segment], k: int, n_gestures: int) -> int |
     return None
 
 
+def end_settled(boundaries: FloatArray, min_dur: float) -> float:
+    """Time (s) before which the PHMM gestural ``boundaries`` (N+1,) of a phone prefix are those of
+    every continuation of it: the start of the gesture that ends at the first boundary pinned by the
+    end clip of :func:`lipsync.control.phmm.shift_boundaries`; ``inf`` if none is pinned.
+
+    ``shift_boundaries`` keeps each phone at least ``m = min(min_dur, (b_N - b_0) / N)`` long by
+    clipping ``c_i = b_i - i m`` to at most ``c_N`` (Bailly et al. 2009, sec. 4.3, step (4)): a
+    boundary it pulled back sits exactly at ``b_N - (N - i) m``, and the boundaries after it too (``c``
+    is non-decreasing). With more phones it returns to its lag-shifted place, so the frame counts,
+    hence the ML state durations (sec. 4.1), of the gestures on both sides change. The boundaries
+    before it depend only on earlier ones (the running maximum) and stay. Boundary ``N`` (the end)
+    is the last phone's, which the phone look-ahead covers; a prefix shorter than ``N * min_dur``
+    (``m < min_dur``: all its boundaries depend on its end) settles nothing (``b_0``).
+    """
+    b = np.asarray(boundaries, dtype=np.float64)
+    N = len(b) - 1
+    if N < 2:
+        return math.inf  # shift_boundaries leaves one phone as it is
+    m = (b[-1] - b[0]) / N
+    if m < min_dur:
+        return float(b[0])
+    # at the clip within rounding (1e-9 s); a boundary there by chance only costs latency
+    pinned = np.flatnonzero(np.abs(b[-1] - b[:-1] - (N - np.arange(N)) * min_dur) < 1e-9)
+    if not len(pinned):
+        return math.inf
+    return float(b[max(int(pinned[0]) - 1, 0)])
+
+
 def control_statistics(model: Any, system: str = "phmm") -> StatisticsFn:
     """The control model's per-frame statistics (``ControlModel.frame_statistics``) as a
-    :data:`StatisticsFn` for :class:`StreamingSynthesizer`."""
+    :data:`StatisticsFn` for :class:`StreamingSynthesizer`; for a PHMM system, ``settled`` by
+    :func:`end_settled` of its gestures with the model's ``min_phone_s``."""
     rate = float(model.frame_rate)
+    min_dur = getattr(model, "min_phone_s", None) if system != "hmm" else None
 
     def stats(segments: Sequence[Segment]) -> Statistics:
         mean, precision, gestures = model.frame_statistics(segments, system)
+        gestures = list(gestures)
+        settled = math.inf
+        if min_dur is not None and gestures:
+            bounds = np.array([g.start for g in gestures] + [gestures[-1].end])
+            settled = end_settled(bounds, float(min_dur))
         return Statistics(mean=np.asarray(mean, np.float64), precision=np.asarray(precision, np.float64),
-                          frame_rate=rate, gestures=list(gestures))
+                          frame_rate=rate, gestures=gestures, settled=settled)
 
     return stats
 
