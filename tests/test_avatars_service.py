@@ -190,6 +190,41 @@ def test_stream_sse_with_target_and_errors(client: Any) -> None:
     assert r.status_code == 422
 
 
+def test_stream_takes_a_pretty_printed_json_object(client: Any) -> None:
+    body = json.dumps({"frame_rate": 60.0, "phones": PHONES2}, indent=2)  # several lines: one object
+    r = client.post("/v1/trajectories/stream", content=body, headers={"content-type": "application/json"})
+    msgs = _lines(r.text)
+    assert r.status_code == 200 and msgs[0]["type"] == "header" and msgs[-1]["final"], r.text
+
+
+@pytest.mark.parametrize(
+    ("first", "later", "field"),
+    [
+        ({"frame_rate": True}, None, "frame_rate"),  # was a 1-Hz stream
+        ({"lookahead_s": True}, None, "lookahead_s"),
+        ({}, {"phone": "ah", "start": 0.0, "end": True}, "phones/0/end"),  # was an end at 1.0 s
+        ({}, {"target": "arkit"}, "target"),  # options after the first line were ignored
+        ({}, {"foo": 1}, "foo"),
+    ],
+)
+def test_stream_faults_are_not_ignored(client: Any, first: dict, later: dict | None, field: str) -> None:
+    body = json.dumps(first) + "\n" + (json.dumps(later) + "\n" if later is not None else "")
+    r = client.post("/v1/trajectories/stream", content=body, headers={"content-type": "application/x-ndjson"})
+    if later is None:  # an options fault: a problem response before the stream starts
+        assert r.status_code == 422 and r.json()["errors"][0]["field"] == field
+        return
+    last = _lines(r.text)[-1]
+    assert last["type"] == "error" and last["problem"]["errors"][0]["field"] == field, r.text
+
+
+def test_export_refuses_targets_and_other_media_types(client: Any) -> None:
+    body = {"phones": PHONES2, "target": "arkit"}
+    r = client.post("/v1/export", json=body)
+    assert r.status_code == 422 and r.json()["errors"][0]["field"] == "target"
+    r = client.post("/v1/export", json={"phones": PHONES2}, headers={"accept": "text/csv"})
+    assert r.status_code == 406
+
+
 def test_stream_is_full_duplex_over_uvicorn(face_service: LipsyncService) -> None:
     """Frames come back while the request body is still open (chunked upload on a raw socket)."""
     with running_uvicorn(face_service) as url:
@@ -234,6 +269,47 @@ def test_stream_is_full_duplex_over_uvicorn(face_service: LipsyncService) -> Non
         msgs = got + _lines(rest.decode())
         assert msgs[-1]["type"] == "frames" and msgs[-1]["final"]
         s.close()
+
+
+def test_a_client_leaving_mid_stream_is_no_server_fault(face_service: LipsyncService,
+                                                        caplog: pytest.LogCaptureFixture) -> None:
+    """A client that disconnects while still sending phones: no "Exception in ASGI application"
+    traceback (it was logged at ERROR for every such client), and the server keeps serving."""
+    import logging
+    import time
+
+    caplog.set_level(logging.INFO)
+    seen: list[logging.LogRecord] = []
+
+    class Keep(logging.Handler):
+        def emit(self, record: logging.LogRecord) -> None:
+            seen.append(record)
+
+    keep = Keep(logging.INFO)
+    uvicorn_error = logging.getLogger("uvicorn.error")  # uvicorn's loggers do not propagate to caplog
+    uvicorn_error.addHandler(keep)
+    with running_uvicorn(face_service) as url:
+        host, port = url.split("//")[1].split(":")
+        s = socket.create_connection((host, int(port)), timeout=10)
+        f = s.makefile("rb")
+        s.sendall(b"POST /v1/trajectories/stream HTTP/1.1\r\nHost: x\r\nContent-Type: application/x-ndjson\r\n"
+                  b"Transfer-Encoding: chunked\r\n\r\n")
+        for obj in [{"lookahead_s": 0.1}, *PHONES2[:5]]:
+            data = json.dumps(obj).encode() + b"\n"
+            s.sendall(b"%x\r\n%s\r\n" % (len(data), data))
+        assert b"200" in f.readline()
+        f.close()  # the socket stays open while its file object is
+        s.close()
+        deadline = time.monotonic() + 5
+        while time.monotonic() < deadline and not any("disconnected" in r.getMessage() for r in caplog.records):
+            time.sleep(0.05)
+        import httpx
+
+        assert httpx.get(url + "/healthz").status_code == 200
+    uvicorn_error.removeHandler(keep)
+    loud = [r for r in [*caplog.records, *seen] if r.levelno >= logging.ERROR]
+    assert not loud, [r.getMessage() for r in loud]
+    assert any("disconnected" in r.getMessage() for r in caplog.records)
 
 
 # --- glTF export ----------------------------------------------------------------------------------

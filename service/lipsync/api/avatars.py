@@ -18,14 +18,18 @@ from __future__ import annotations
 
 import asyncio
 import json
+import logging
 from collections.abc import AsyncIterator, Awaitable, Callable, Iterable, Iterator
 from typing import Any
 
 from fastapi import Request
 from fastapi.responses import Response, StreamingResponse
+from starlette.requests import ClientDisconnect
 
-from ..errors import FieldError, InvalidInput, LipsyncError, PayloadTooLarge
+from ..errors import FieldError, InvalidInput, LipsyncError, NotAcceptable, PayloadTooLarge
 from . import schemas
+
+log = logging.getLogger("lipsync.api.avatars")
 
 STREAM_MEDIA_TYPES = ("application/x-ndjson", "text/event-stream")
 
@@ -150,7 +154,9 @@ def phone_specs(items: Any, offset: int = 0) -> list[Any]:
             errors.append(FieldError(where, f"unknown field(s) {sorted(extra)}"))
             continue
         nums = {k: p.get(k) for k in ("start", "end", "duration")}
-        bad = [k for k, v in nums.items() if v is not None and not isinstance(v, (int, float))]
+        # strict JSON numbers, as offline requests: true is no time
+        bad = [k for k, v in nums.items()
+               if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)))]
         if bad:
             errors.append(FieldError(f"{where}/{bad[0]}", "must be a number"))
             continue
@@ -178,7 +184,8 @@ def stream_options(obj: Any) -> Any:
         if obj.get(k) is not None and not isinstance(obj[k], str):
             raise InvalidInput(f"{k} must be a string", [FieldError(k, "must be a string")])
     for k in ("frame_rate", "lookahead_s"):
-        if obj.get(k) is not None and not isinstance(obj[k], (int, float)):
+        v = obj.get(k)
+        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))):
             raise InvalidInput(f"{k} must be a number", [FieldError(k, "must be a number")])
     return StreamOptions(
         speaker=obj.get("speaker"),
@@ -222,6 +229,27 @@ def _parse_line(line: bytes, line_no: int) -> Any:
         return json.loads(line)
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise InvalidInput(f"line {line_no} is not JSON", [FieldError("body", str(exc), line_no)]) from None
+
+
+async def _no_lines() -> AsyncIterator[Any]:
+    return
+    yield  # an async generator with nothing in it
+
+
+#: what a line after the first may hold: phones, one phone, or the end
+_LATER_KEYS = frozenset(("phones", "phone", "start", "end", "duration"))
+
+
+def _check_later_line(obj: Any) -> None:
+    """A line after the first: ``{"phones": [...]}``, one phone object, or ``{"end": true}``;
+    anything else (options again, unknown keys) is a fault, not silently ignored."""
+    if not isinstance(obj, dict):
+        raise InvalidInput("each line must be a JSON object", [FieldError("body", "not an object")])
+    extra = sorted(set(obj) - _LATER_KEYS)
+    if extra:
+        where = "options go in the first line only" if set(extra) & set(_OPTION_KEYS) else "unknown field"
+        raise InvalidInput(f"unexpected field(s) {extra} after the first line",
+                           [FieldError(k, where) for k in extra])
 
 
 def _sse(obj: dict[str, Any]) -> bytes:
@@ -299,13 +327,21 @@ def add_routes(
                 f"content type {mtype!r} is not accepted here",
                 [FieldError("content-type", "application/x-ndjson or application/json")],
             )
-        lines = json_lines(request.stream(), settings.max_body_bytes)
-        try:
-            first = await lines.__anext__()
-        except StopAsyncIteration:
-            raise InvalidInput(
-                "the stream is empty", [FieldError("body", "the first line holds the options")]
-            ) from None
+        if mtype == "application/json":
+            # one JSON object with options and every phone (pretty-printed too, so not split in lines)
+            whole = await rest.read_body(request, settings.max_body_bytes)
+            if not whole.strip():
+                raise InvalidInput("the body is empty", [FieldError("body", "a JSON object of options")])
+            lines = _no_lines()
+            first = _parse_line(whole, 1)
+        else:
+            lines = json_lines(request.stream(), settings.max_body_bytes)
+            try:
+                first = await lines.__anext__()
+            except StopAsyncIteration:
+                raise InvalidInput(
+                    "the stream is empty", [FieldError("body", "the first line holds the options")]
+                ) from None
         opts = stream_options(first)
         live = await limited(service.open_stream, opts)
         loop = asyncio.get_running_loop()
@@ -322,10 +358,7 @@ def add_routes(
                 n = len(first_phones)
                 if not ended:
                     async for obj in lines:
-                        if not isinstance(obj, dict):
-                            raise InvalidInput(
-                                "each line must be a JSON object", [FieldError("body", "not an object")]
-                            )
+                        _check_later_line(obj)
                         if "phones" in obj or "phone" in obj:
                             specs = phone_specs(obj.get("phones", obj if "phone" in obj else []), n)
                             n += len(specs)
@@ -338,6 +371,8 @@ def add_routes(
                 yield encode(chunk_json(await loop.run_in_executor(executor, live.finish)))
             except LipsyncError as exc:
                 yield encode({"type": "error", "problem": exc.problem()})
+            except ClientDisconnect:  # the client left while sending phones: nothing to answer
+                log.info("live stream: the client disconnected")
 
         return DuplexStreamingResponse(
             body(),
@@ -366,7 +401,17 @@ def add_routes(
         if fmt.lower() not in ("gltf", "glb"):
             raise InvalidInput(f"unknown export format {fmt!r}", [FieldError("format", "must be gltf")])
         # The body as /v1/trajectories reads it (JSON or raw labels; query parameters fill it).
+        accept = request.headers.get("accept")
+        if accept and not any(a.split(";")[0].strip().lower() in ("*/*", "model/*", "model/gltf-binary",
+                                                                  "application/octet-stream")
+                              for a in accept.split(",")):
+            raise NotAcceptable("the export is model/gltf-binary",
+                                [FieldError("accept", "model/gltf-binary")])
         req = await rest.read_request(request, schemas.TrajectoryIn, settings.max_body_bytes, ("format",))
+        if getattr(req, "target", "parameters") != "parameters":
+            # the glTF animates the clone's own morph targets; a rig's weights have no mesh here
+            raise InvalidInput("the export animates the clone's own parameters",
+                               [FieldError("target", "must be parameters (the default) for /v1/export")])
         data = await limited(service.export_gltf, req)
         return Response(
             data,
