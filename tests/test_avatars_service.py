@@ -292,8 +292,8 @@ def test_a_client_leaving_mid_stream_is_no_server_fault(face_service: LipsyncSer
         host, port = url.split("//")[1].split(":")
         s = socket.create_connection((host, int(port)), timeout=10)
         f = s.makefile("rb")
-        s.sendall(b"POST /v1/trajectories/stream HTTP/1.1\r\nHost: x\r\nContent-Type: application/x-ndjson\r\n"
-                  b"Transfer-Encoding: chunked\r\n\r\n")
+        s.sendall(b"POST /v1/trajectories/stream HTTP/1.1\r\nHost: x\r\n"
+                  b"Content-Type: application/x-ndjson\r\nTransfer-Encoding: chunked\r\n\r\n")
         for obj in [{"lookahead_s": 0.1}, *PHONES2[:5]]:
             data = json.dumps(obj).encode() + b"\n"
             s.sendall(b"%x\r\n%s\r\n" % (len(data), data))
@@ -301,7 +301,8 @@ def test_a_client_leaving_mid_stream_is_no_server_fault(face_service: LipsyncSer
         f.close()  # the socket stays open while its file object is
         s.close()
         deadline = time.monotonic() + 5
-        while time.monotonic() < deadline and not any("disconnected" in r.getMessage() for r in caplog.records):
+        while time.monotonic() < deadline and not any("disconnected" in r.getMessage()
+                                                      for r in caplog.records):
             time.sleep(0.05)
         import httpx
 
