@@ -36,6 +36,9 @@ services:
     tmpfs:
       - /tmp
     user: "10001:10001"
+    # SIGTERM drains requests in flight for LIPSYNC_DRAIN_TIMEOUT (30 s): Docker's default 10 s
+    # would kill the process before the drain ends
+    stop_grace_period: 40s
     deploy:
       replicas: ${LIPSYNC_REPLICAS:-3}
       resources:

@@ -201,6 +201,11 @@ def test_compose_runs_replicas_behind_a_balancer() -> None:
     assert {int(p) for p in app["expose"]} == {REST_PORT, GRPC_PORT}
     (clone,) = [v for v in app["volumes"] if v["target"] == "/models/jd3"]
     assert app["environment"]["LIPSYNC_MODELS"] == "/models"
+    # Docker's default 10 s stop timeout would kill the process inside its 30-s SIGTERM drain
+    from lipsync.settings import Settings
+
+    grace = str(app["stop_grace_period"])
+    assert grace.endswith("s") and float(grace[:-1]) > Settings().drain_timeout
     assert clone["read_only"] is True
     assert (DOCKER / _default(clone["source"])).resolve() == ROOT / "models" / "jd3"
     assert app["build"]["dockerfile"] == "docker/Dockerfile"

@@ -343,6 +343,10 @@ def test_auth_and_cors(service_models: Path) -> None:
         "/v1/trajectories", headers={"Origin": "https://app.example", "Access-Control-Request-Method": "POST"}
     )
     assert pre.headers.get("access-control-allow-origin") == "https://app.example"
+    # a browser can read Retry-After and WWW-Authenticate of a refusal
+    r = c.post("/v1/trajectories", json={"phones": PHONES}, headers={"Origin": "https://app.example"})
+    exposed = {h.strip().lower() for h in r.headers.get("access-control-expose-headers", "").split(",")}
+    assert {"retry-after", "www-authenticate", "content-disposition"} <= exposed
 
 
 def test_auth_and_cors_off_by_default(client: TestClient) -> None:

@@ -563,6 +563,8 @@ def create_app(source: core.LipsyncService | Settings | None = None) -> FastAPI:
             allow_origins=settings.cors_origins,
             allow_methods=["GET", "POST"],
             allow_headers=["*"],
+            # what a browser client needs to read: when to retry, how to authenticate, the file name
+            expose_headers=["Retry-After", "WWW-Authenticate", "Content-Disposition"],
         )
 
     @app.exception_handler(LipsyncError)
