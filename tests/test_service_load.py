@@ -4,6 +4,7 @@ limits (504 / DEADLINE_EXCEEDED), readiness, and SIGTERM draining `lipsync serve
 
 from __future__ import annotations
 
+import asyncio
 import base64
 import os
 import signal
@@ -20,7 +21,7 @@ import pytest
 from lipsync.api.grpc_server import GrpcServer
 from lipsync.api.proto.lipsync.v1 import lipsync_pb2 as pb
 from lipsync.api.proto.lipsync.v1 import lipsync_pb2_grpc as pb_grpc
-from lipsync.core import LipsyncService
+from lipsync.core import LipsyncService, PhoneSpec, RenderRequest
 from lipsync.settings import Settings
 from service_support import PHONES, free_port, running_uvicorn, write_wav
 
@@ -337,5 +338,34 @@ def test_the_default_clone_end_to_end() -> None:
                 base + "/v1/render", json={"phones": PHONES, "audio": audio, "size": 256}, timeout=120
             )
             assert r.status_code == 200 and r.content[4:8] == b"ftyp", r.text[:300]
+    finally:
+        svc.close()
+
+
+def test_a_drain_running_out_cancels_the_queued_renders(service_models: Path) -> None:
+    """begin_drain: a second before the grace ends, the renders no worker has started are cancelled
+    and their callers get Unavailable (503 / UNAVAILABLE, retried elsewhere) instead of being cut
+    off by the server's shutdown (a 500), and the pool does not render them after the drain."""
+    from lipsync.errors import Unavailable
+
+    svc = LipsyncService(Settings(models=service_models, workers=1, render_queue=4))
+    try:
+        deadline = time.monotonic() + 120
+        while svc.readiness()["renderer"] != "ready" and time.monotonic() < deadline:
+            time.sleep(0.1)
+        phones = [PhoneSpec(p["phone"], p["start"], p["end"]) for p in long_phones(2.0)]
+
+        async def main() -> list[object]:
+            jobs = [asyncio.ensure_future(svc.render_async(RenderRequest(phones=phones))) for _ in range(5)]
+            await asyncio.sleep(0.3)  # admitted; one running, the others waiting
+            svc.begin_drain(1.0)  # the grace runs out at once: cancel the queued ones now
+            return list(await asyncio.gather(*jobs, return_exceptions=True))
+
+        results = asyncio.run(main())
+        done = [r for r in results if not isinstance(r, BaseException)]
+        refused = [r for r in results if isinstance(r, Unavailable)]
+        assert done and refused and len(done) + len(refused) == 5, results
+        assert all(getattr(r, "mp4", b"")[4:8] == b"ftyp" for r in done)
+        assert svc.draining and svc.pool.in_flight == 0
     finally:
         svc.close()

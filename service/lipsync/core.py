@@ -23,7 +23,7 @@ import tempfile
 import threading
 from collections import OrderedDict
 from collections.abc import Iterator, Mapping, Sequence
-from concurrent.futures import Executor, Future, ProcessPoolExecutor
+from concurrent.futures import CancelledError, Executor, Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -541,6 +541,7 @@ class RenderPool:
         self.retry_after = retry_after
         self._lock = threading.Lock()
         self._admitted = 0
+        self._futures: set[Future[RenderResult | _Failure]] = set()  # admitted, not yet done
         self._executor: ProcessPoolExecutor | None = None
         self.state = "disabled" if workers == 0 else "starting"
         self.error: str | None = None
@@ -593,12 +594,22 @@ class RenderPool:
             self._release(None)
             self.restart()
             raise Unavailable(f"the render pool is restarting: {exc}") from exc
+        with self._lock:
+            self._futures.add(fut)
         fut.add_done_callback(self._release)
         return fut
+
+    def cancel_queued(self) -> int:
+        """Cancel the admitted renders no worker has started (a drain that is running out: their
+        callers get :class:`Unavailable` and retry elsewhere); returns how many."""
+        with self._lock:
+            futures = list(self._futures)
+        return sum(f.cancel() for f in futures)
 
     def _release(self, fut: Future[RenderResult | _Failure] | None) -> None:
         with self._lock:
             self._admitted -= 1
+            self._futures.discard(fut)  # type: ignore[arg-type]
             self.metrics.render_queue.set(self._admitted)
         if fut is not None and not fut.cancelled() and fut.exception() is None:
             result = fut.result()
@@ -614,7 +625,9 @@ class RenderPool:
 
     def close(self, wait: bool = True) -> None:
         if self._executor is not None:
-            self._executor.shutdown(wait=wait, cancel_futures=not wait)
+            # renders still queued are not started (their callers are gone or told to retry);
+            # with ``wait`` the running ones finish
+            self._executor.shutdown(wait=wait, cancel_futures=True)
             self._executor = None
 
 
@@ -690,6 +703,19 @@ class LipsyncService:
     def close(self, wait: bool = True) -> None:
         self.draining = True
         self.pool.close(wait=wait)
+
+    def begin_drain(self, grace: float) -> None:
+        """SIGTERM: refuse new work from now on and, a second before the ``grace`` (s) the server
+        gives requests in flight runs out, cancel the renders still queued, whose callers then get
+        :class:`Unavailable` (503 + Retry-After, UNAVAILABLE) instead of being cut off."""
+        self.draining = True
+        timer = threading.Timer(max(0.0, grace - 1.0), self.pool.cancel_queued)
+        timer.daemon = True
+        timer.start()
+
+    @staticmethod
+    def _cancelled() -> Unavailable:
+        return Unavailable("the server is shutting down: the render was still queued; retry elsewhere")
 
     # -- speakers ----------------------------------------------------------------------------------
 
@@ -1127,6 +1153,8 @@ class LipsyncService:
         )
         try:
             return self._unwrap(fut.result(timeout=limit))
+        except CancelledError:
+            raise self._cancelled() from None
         except TimeoutError:
             fut.cancel()
             raise DeadlineExceeded(f"the render took longer than {limit:.1f} s") from None
@@ -1142,6 +1170,11 @@ class LipsyncService:
         limit = self.settings.render_timeout
         try:
             return self._unwrap(await asyncio.wait_for(asyncio.wrap_future(fut), limit))
+        except asyncio.CancelledError:
+            task = asyncio.current_task()
+            if fut.cancelled() and (task is None or not task.cancelling()):  # the drain, not our caller
+                raise self._cancelled() from None
+            raise
         except (TimeoutError, asyncio.TimeoutError):
             fut.cancel()
             raise DeadlineExceeded(f"the render took longer than {limit:.1f} s") from None
