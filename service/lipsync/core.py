@@ -364,12 +364,13 @@ def _expansion(symbol: str, phone_set: str) -> tuple[str, ...] | None:
     return expand(symbol, phone_set)
 
 
-#: the fewest frames MLPG solves (static + delta + delta-delta: fewer leave the system singular)
-MIN_MODEL_FRAMES = 3
+#: the fewest frames of the control model an utterance must cover: every system synthesizes one
+#: frame (MLPG keeps each frame's static row), none synthesizes zero
+MIN_MODEL_FRAMES = 1
 
 
 def _check_length(duration: float, model_rate: float, rate: float, field_name: str = "phones") -> None:
-    """Refuse an utterance shorter than :data:`MIN_MODEL_FRAMES` frames of the control model, or than
+    """Refuse an utterance shorter than :data:`MIN_MODEL_FRAMES` frame of the control model, or than
     one frame at the output ``rate``: no trajectory exists for it (it used to come back as an empty
     or made-up one, or as a fault of the renderer or exporter)."""
     n_model = math.floor(duration * model_rate + 0.5)
@@ -991,11 +992,12 @@ class LipsyncService:
                 return timed(p.phones, p.starts, p.ends, system=p.system)
             return control.synthesize(list(p.segments), system=p.system)
         except np.linalg.LinAlgError as exc:
-            # MLPG has no solution for an utterance of a frame or two: the input, not the server.
+            # A system MLPG cannot solve (a model with a degenerate precision): the input's fault
+            # as far as the caller can tell, never a 500.
             frames = round(p.duration * p.clone.frame_rate)
             raise InvalidInput(
-                f"the utterance ({p.duration:.3f} s, {frames} frames) is too short to synthesize",
-                [FieldError("phones", f"too short for the control model: {exc}")],
+                f"the utterance ({p.duration:.3f} s, {frames} frames) cannot be synthesized: {exc}",
+                [FieldError("phones", f"no solution for the control model: {exc}")],
             ) from exc
 
     def trajectories(self, req: TrajectoryRequest | Prepared) -> Trajectory:

@@ -302,9 +302,9 @@ class StreamingSynthesizer:
         try:
             return mlpg_conditioned(stats.mean[a:end], stats.precision[a:end], known, self.windows)
         except np.linalg.LinAlgError as exc:
-            # A window of a frame or two has no MLPG solution: the input is too short, as offline.
-            raise InvalidInput(f"the utterance is too short to synthesize ({T} frames)",
-                               [FieldError("phones", f"too short for the control model: {exc}")]) from exc
+            # no solution (a degenerate model): a fault of the request as offline, never a 500
+            raise InvalidInput(f"the utterance cannot be synthesized ({T} frames): {exc}",
+                               [FieldError("phones", f"no solution for the control model: {exc}")]) from exc
 
     def _tail(self, m: int, D: int) -> FloatArray:
         if m == 0 or not self._fixed:
