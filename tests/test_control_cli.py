@@ -55,4 +55,4 @@ def test_train_synthesize_evaluate(tmp_path: Path) -> None:
     assert len(doc["frames"]) == frames.shape[0] and doc["gestures"][0]["phone"] == "pau"
 
     r = runner.invoke(app, ["synthesize", "--model", str(tmp_path / "m"), str(lab), "-s", "nope"])
-    assert r.exit_code == 1 and "unknown system" in r.output
+    assert r.exit_code == 2 and "unknown system" in r.output

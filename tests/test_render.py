@@ -215,7 +215,7 @@ def test_cli_render_writes_the_mp4_with_audio(tmp_path, clone_dir):
     assert (info.frames, info.width, info.audio) == (20, 256, "aac")
     bad = CliRunner().invoke(app, ["render", "--model", str(clone_dir), str(lab), "--size", "100",
                                    "-o", str(tmp_path / "x.mp4")])
-    assert bad.exit_code == 1 and "size" in bad.output
+    assert bad.exit_code == 2 and "size" in bad.output
 
 
 def test_cli_say_speaks_with_festival(tmp_path, clone_dir):

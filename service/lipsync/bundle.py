@@ -10,7 +10,9 @@ Layout (format ``lipsync-clone/1``)::
 Each model component (control, shape, appearance, rigs) contributes a top-level manifest section and
 one ``.npz`` file; this module only knows about files, checksums, shapes and dtypes. Writing is atomic:
 the bundle is built in a sibling temporary directory and renamed into place, so a crash never leaves a
-half-written clone.
+half-written clone. Only a bundle (or an empty directory) is ever replaced, and the files that are not
+part of the old bundle (a report, figures) are kept. Directories and files are created like any other
+(``0777`` / ``0666`` less the umask), so a service running as another user can read a fresh clone.
 """
 
 from __future__ import annotations
@@ -18,15 +20,15 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import secrets
 import shutil
-import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from .errors import CloneError, FieldError
+from .errors import CloneError, FieldError, InvalidInput
 
 FORMAT = "lipsync-clone/1"
 MANIFEST = "manifest.json"
@@ -42,17 +44,92 @@ def sha256_file(path: Path) -> str:
     return h.hexdigest()
 
 
+def umask() -> int:
+    """This process's umask, read without setting it where Linux tells it (``/proc/self/status``;
+    setting and restoring it would race with threads creating files)."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    old = os.umask(0o022)
+    os.umask(old)
+    return old
+
+
+def new_file_mode() -> int:
+    """The mode ``open`` gives a new file (0666 less the umask): for files written through
+    ``tempfile.mkstemp``, which makes them 0600."""
+    return 0o666 & ~umask()
+
+
+def target_fault(directory: str | os.PathLike[str]) -> str | None:
+    """Why a bundle must not be written at ``directory`` (a sentence), or None when it may: the path
+    must end in a name (not ``.``, ``..`` or ``/``), must not be a file, must be absent, an empty
+    directory or a bundle (a ``manifest.json`` of :data:`FORMAT`: anything else would be deleted by
+    the replacement), and its nearest existing parent must be a directory this process can write."""
+    target = Path(directory)
+    if target.name in ("", ".", ".."):
+        return f"{str(target)!r} names no directory of its own (give a path ending in the bundle's name)"
+    if target.exists() and not target.is_dir():
+        return f"{target} is a file, not a bundle directory"
+    if target.is_dir():
+        try:
+            empty = next(target.iterdir(), None) is None
+        except OSError as exc:
+            return f"{target} cannot be listed: {exc.strerror or exc}"
+        if not empty and _format_of(target) != FORMAT:
+            return (f"{target} exists and is not a {FORMAT} bundle (no manifest.json of that format): "
+                    "replacing it would delete its files")
+    ancestor = target.parent
+    while not ancestor.exists() and ancestor != ancestor.parent:
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        return f"{ancestor} is a file, so {target} cannot be created"
+    if not os.access(ancestor, os.W_OK | os.X_OK):
+        return f"{ancestor} is not writable"
+    return None
+
+
+def _format_of(directory: Path) -> object:
+    try:
+        manifest = json.loads((directory / MANIFEST).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    return manifest.get("format") if isinstance(manifest, dict) else None
+
+
+def _sibling_dir(target: Path, tag: str) -> Path:
+    """A new empty directory next to ``target``. ``os.mkdir`` rather than ``tempfile.mkdtemp``: the
+    latter makes it 0700, which a rename would keep (a clone that only its builder could read)."""
+    for _ in range(100):
+        path = target.with_name(f".{target.name}.{tag}-{secrets.token_hex(4)}")
+        try:
+            os.mkdir(path)  # 0o777 & ~umask
+        except FileExistsError:
+            continue
+        return path
+    raise FileExistsError(f"no free temporary name next to {target}")
+
+
 def write_bundle(
     directory: str | os.PathLike[str], manifest: Mapping[str, Any], files: Mapping[str, Arrays]
 ) -> Path:
     """Write ``manifest`` plus one ``<stem>.npz`` per entry of ``files`` (stem -> {name: array}).
 
-    The ``format`` and ``files`` keys of the manifest are filled in here. An existing directory is
-    replaced only once the new one is complete.
+    The ``format`` and ``files`` keys of the manifest are filled in here. An existing bundle (or
+    empty directory) is replaced only once the new one is complete; the old directory's entries that
+    its manifest does not list (REPORT.md, figures...) move into the new one. Anything else at
+    ``directory`` (see :func:`target_fault`) raises :class:`InvalidInput` before anything is written.
     """
     target = Path(directory)
+    fault = target_fault(target)
+    if fault is not None:
+        raise InvalidInput(f"refusing to write a bundle at {target}", [FieldError(str(target), fault)])
     target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", dir=target.parent))
+    tmp = _sibling_dir(target, "new")
     try:
         entries: dict[str, Any] = {}
         for stem, arrays in files.items():
@@ -73,18 +150,36 @@ def write_bundle(
         }
         (tmp / MANIFEST).write_text(json.dumps(full, indent=2, sort_keys=False) + "\n")
         if target.exists():
-            old = target.with_name(f".{target.name}.old")
-            if old.exists():
-                shutil.rmtree(old)
+            old_files = _listed_files(target)
+            # A fresh name: a leftover of an interrupted write may still hold someone's extra files.
+            old = _sibling_dir(target, "old")
+            os.rmdir(old)
             target.rename(old)
-            tmp.rename(target)
+            try:
+                tmp.rename(target)
+            except BaseException:
+                old.rename(target)
+                raise
+            keep = {MANIFEST, *old_files, *entries}
+            for entry in sorted(old.iterdir()):
+                if entry.name not in keep:
+                    entry.rename(target / entry.name)
             shutil.rmtree(old)
         else:
             tmp.rename(target)
     except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
         raise
     return target
+
+
+def _listed_files(directory: Path) -> set[str]:
+    try:
+        files = json.loads((directory / MANIFEST).read_text(encoding="utf-8")).get("files", {})
+    except (OSError, ValueError, AttributeError):
+        return set()
+    return {str(f) for f in files} if isinstance(files, dict) else set()
 
 
 def read_manifest(directory: str | os.PathLike[str]) -> dict[str, Any]:

@@ -32,6 +32,7 @@ import numpy as np
 
 from . import labels as _labels
 from . import phones as _phones
+from .bundle import new_file_mode
 from .errors import CorpusError, FieldError, UnknownPhone
 from .segments import Segment
 
@@ -39,6 +40,10 @@ FORMAT = "lipsync-corpus/1"
 
 #: A frame count may differ from ``round(label_end * frame_rate)`` by at most this many frames.
 FRAME_TOLERANCE = 2
+
+#: Highest corpus frame rate (Hz), the service's ``max_frame_rate``: a rate like 1e308 overflowed the
+#: frame count.
+MAX_FRAME_RATE = 1000.0
 
 
 @dataclass
@@ -149,8 +154,9 @@ def _check_meta(data: dict[str, object], errors: list[FieldError]) -> _Meta | No
     if not isinstance(name, str):
         bad("name", "must be a string")
     rate = data.get("frame_rate")
-    if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not math.isfinite(rate) or rate <= 0:
-        bad("frame_rate", f"must be a positive number, got {rate!r}")
+    if (isinstance(rate, bool) or not isinstance(rate, (int, float)) or not math.isfinite(rate) or rate <= 0
+            or rate > MAX_FRAME_RATE):
+        bad("frame_rate", f"must be a positive number up to {MAX_FRAME_RATE:g} Hz, got {rate!r}")
     params = data.get("parameters")
     if not isinstance(params, list) or not params or not all(isinstance(p, str) and p for p in params):
         bad("parameters", "must be a non-empty list of names")
@@ -381,6 +387,7 @@ def load_corpus(directory: str | os.PathLike[str], *, fallback: bool = False) ->
 def _atomic_write(path: Path, data: bytes) -> None:
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
+        os.fchmod(fd, new_file_mode())  # mkstemp's 0600 would survive the rename
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()
@@ -399,6 +406,7 @@ def _atomic_copy(src: Path, dst: Path) -> None:
     os.close(fd)
     try:
         shutil.copyfile(src, tmp)
+        os.chmod(tmp, new_file_mode())
         os.replace(tmp, dst)
     except BaseException:
         if os.path.exists(tmp):

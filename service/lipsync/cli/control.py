@@ -11,18 +11,29 @@ from typing import Annotated, Any
 import typer
 
 
-def _fail(exc: Exception) -> typer.Exit:
-    typer.echo(f"error: {exc}", err=True)
-    return typer.Exit(code=1)
-
-
 def _dir_size(path: Path) -> int:
     return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
 
 
+def check_trainable(corpus: Any) -> None:
+    """Refuse a corpus with nothing to learn: no utterance whose trajectories vary (every frame
+    equal, or a single frame because the phones are shorter than one), which left every kernel width
+    of the baseline without a correlation (``All-NaN slice``) deep in training."""
+    import numpy as np
+
+    from ..errors import CorpusError, FieldError
+
+    if not any(len(u.frames) > 1 and float(np.ptp(u.frames, axis=0).max()) > 0 for u in corpus.utterances):
+        where = str(corpus.path) if corpus.path is not None else corpus.name
+        raise CorpusError(f"nothing to learn in the corpus at {where}",
+                          [FieldError(f"{where}/*.csv", "every utterance's trajectories are constant (or one "
+                                                        "frame long: phones shorter than a frame)")])
+
+
 def train_cmd(
     corpus: Annotated[Path, typer.Option("--corpus", help="lipsync-corpus/1 directory to train on.")],
-    out: Annotated[Path, typer.Option("--out", help="MODEL_DIR: the clone bundle to write.")],
+    out: Annotated[Path, typer.Option("--out", help="MODEL_DIR: the clone bundle to write (new, empty, or a "
+                                      "clone to replace).")],
     system: Annotated[list[str] | None, typer.Option(
         "--system", "-s", help="System(s) to build (repeatable): all, hmm, phmm, conc, tda, baseline.")
     ] = None,
@@ -36,22 +47,23 @@ def train_cmd(
     from ..clone import Clone, save_clone
     from ..control import ALL_SYSTEMS, TrainConfig, train
     from ..corpus import load_corpus
-    from ..errors import LipsyncError
+    from ._common import check_bundle_out, check_name
 
-    try:
-        systems = ALL_SYSTEMS if not system or "all" in system else tuple(system)
-        config = TrainConfig(systems=systems, n_iterations=iterations, min_context_count=min_context_count)
-        data = load_corpus(corpus)
-        t0 = time.perf_counter()
-        model = train(data, config, progress=not quiet)
-        elapsed = time.perf_counter() - t0
-        meta: dict[str, Any] = {"name": name or data.name, "frame_rate": data.frame_rate,
-                                "parameters": list(data.parameters), "units": dict(data.units),
-                                "phone_set": data.phone_set,
-                                "report": {"control": {**model.report, "train_seconds": round(elapsed, 2)}}}
-        save_clone(out, Clone(meta=meta, control=model))
-    except LipsyncError as exc:
-        raise _fail(exc) from exc
+    check_bundle_out(out, corpus)
+    if name:
+        check_name("--name", name)
+    systems = ALL_SYSTEMS if not system or "all" in system else tuple(system)
+    config = TrainConfig(systems=systems, n_iterations=iterations, min_context_count=min_context_count)
+    data = load_corpus(corpus)
+    check_trainable(data)
+    t0 = time.perf_counter()
+    model = train(data, config, progress=not quiet)
+    elapsed = time.perf_counter() - t0
+    meta: dict[str, Any] = {"name": name or data.name, "frame_rate": data.frame_rate,
+                            "parameters": list(data.parameters), "units": dict(data.units),
+                            "phone_set": data.phone_set,
+                            "report": {"control": {**model.report, "train_seconds": round(elapsed, 2)}}}
+    save_clone(out, Clone(meta=meta, control=model))
     r = model.report
     typer.echo(f"trained {', '.join(model.systems)} on {r['utterances']} utterances in {elapsed:.1f} s: "
                f"{r['phones']} phones, {r['context_models']} context models, "
@@ -60,8 +72,28 @@ def train_cmd(
     typer.echo(f"wrote {out} ({_dir_size(out) / 1e6:.1f} MB)")
 
 
+def read_htk(path: Path, max_duration: float) -> list[Any]:
+    """The segments of an HTK label file, every fault naming the file and its line: text that is no
+    UTF-8 (a binary file), bad lines and timing, and an end after ``max_duration`` s."""
+    from .. import labels as _labels
+    from ..errors import LabelParseError
+    from ._common import check_duration, read_text
+
+    lines, errors = _labels.parse_htk_lines(read_text(path), field=path.name)
+    errors += _labels.check_timing(lines, field=path.name)
+    if errors:
+        raise LabelParseError(f"{len(errors)} bad line(s) in {path.name}", errors)
+    segs = [ll.segment for ll in lines]
+    check_duration(path.name, segs, max_duration, lines[-1].line if lines else None)
+    return segs
+
+
+LabelFile = Annotated[Path, typer.Argument(help="HTK label file of timed phones (acoustic boundaries).",
+                                           exists=True, dir_okay=False)]
+
+
 def synthesize_cmd(
-    labels: Annotated[Path, typer.Argument(help="HTK label file of timed phones (acoustic boundaries).")],
+    labels: LabelFile,
     model: Annotated[Path, typer.Option("--model", help="MODEL_DIR written by `lipsync train`.")],
     system: Annotated[str, typer.Option(
         "--system", "-s", help="hmm, phmm, phmm_iter<k>, conc, tda, baseline, baseline_cd.")] = "phmm",
@@ -75,21 +107,31 @@ def synthesize_cmd(
         "--phone-set", help="Phone set of the labels (default: the clone's).")] = "",
     fallback: Annotated[bool, typer.Option(
         "--fallback", help="Map unknown symbols to a broad class.")] = False,
+    max_duration: Annotated[float | None, typer.Option(
+        "--max-duration", help="Longest utterance in seconds (default: the service's max_duration, 120).")
+    ] = None,
 ) -> None:
     """Trajectories (CSV with a header of parameter names, or JSON) and gestural boundaries (HTK)."""
     from .. import labels as _labels
     from .. import phones as _phones
     from ..clone import load_clone
-    from ..errors import LipsyncError
+    from ._common import check_file_out, check_positive, default_max_duration, usage
 
-    try:
-        clone = load_clone(model)
-        segs = _labels.read_htk_file(labels)
-        segs = _phones.normalize_segments(segs, phone_set or str(clone.meta.get("phone_set", "internal")),
-                                          fallback)
-        syn = clone.control.synthesize(segs, system)
-    except (LipsyncError, OSError) as exc:
-        raise _fail(exc) from exc
+    # Every output checked first: a fault found after the trajectories are written left half an answer.
+    gpath = gestures or (out.with_name(out.stem + ".gestures.lab") if out is not None
+                         else Path.cwd() / f"{labels.stem}.{system}.gestures.lab")
+    if out is not None:
+        check_file_out("--out", out, [labels])
+    check_file_out("--gestures", gpath, [labels])
+    if out is not None and gpath.resolve() == out.resolve():
+        raise usage("--gestures", f"{gpath} is also the trajectory file")
+    limit = default_max_duration() if max_duration is None else max_duration
+    check_positive("--max-duration", limit)
+    segs = read_htk(labels, limit)
+    clone = load_clone(model)
+    segs = _phones.normalize_segments(segs, phone_set or str(clone.meta.get("phone_set", "internal")),
+                                      fallback)
+    syn = clone.control.synthesize(segs, system)
     params = list(clone.control.parameters)
     if as_json:
         text = json.dumps({"system": system, "frame_rate": syn.frame_rate, "parameters": params,
@@ -99,19 +141,19 @@ def synthesize_cmd(
     else:
         rows = [",".join(params)] + [",".join(f"{v:.6g}" for v in row) for row in syn.frames]
         text = "\n".join(rows) + "\n"
+    gtext = _labels.write_htk(syn.gestures)
     if out is None:
         sys.stdout.write(text)
     else:
         out.write_text(text)
-    gpath = gestures or (out.with_name(out.stem + ".gestures.lab") if out is not None
-                         else Path.cwd() / f"{labels.stem}.{system}.gestures.lab")
-    gpath.write_text(_labels.write_htk(syn.gestures))
+    gpath.write_text(gtext)
     typer.echo(f"{len(syn.frames)} frames at {syn.frame_rate:g} Hz; gestural boundaries in {gpath}", err=True)
 
 
 def evaluate_cmd(
     model: Annotated[Path, typer.Option("--model", help="MODEL_DIR written by `lipsync train`.")],
-    corpus: Annotated[Path, typer.Option("--corpus", help="Test corpus (lipsync-corpus/1).")],
+    corpus: Annotated[Path, typer.Option("--corpus", help="Test corpus (lipsync-corpus/1) at the model's "
+                                         "frame rate, with its parameters.")],
     json_path: Annotated[Path | None, typer.Option("--json", help="Write the report as JSON here.")] = None,
     plot: Annotated[Path | None, typer.Option("--plot", help="PNG of one utterance, like figure 7.")] = None,
     utterance: Annotated[str, typer.Option(
@@ -124,14 +166,21 @@ def evaluate_cmd(
     from ..clone import load_clone
     from ..control.evaluate import evaluate, format_table
     from ..corpus import load_corpus
-    from ..errors import LipsyncError
+    from ._common import check_file_out, usage
 
-    try:
-        ctrl = load_clone(model).control
-        data = load_corpus(corpus)
-        report = evaluate(ctrl, data, system or None, progress=not quiet)
-    except LipsyncError as exc:
-        raise _fail(exc) from exc
+    if json_path is not None:
+        check_file_out("--json", json_path)
+    if plot is not None:
+        check_file_out("--plot", plot, suffixes=(".png", ".svg", ".pdf"))
+    if utterance and plot is None:
+        raise usage("--utterance", "names the utterance to plot: give --plot too")
+    ctrl = load_clone(model).control
+    data = load_corpus(corpus)
+    if utterance and utterance not in data.ids():
+        ids = data.ids()
+        raise usage("--utterance", f"{utterance!r} is not in the corpus ({len(ids)} utterances: "
+                                   f"{', '.join(ids[:5])}{', ...' if len(ids) > 5 else ''})")
+    report = evaluate(ctrl, data, system or None, progress=not quiet)
     typer.echo(format_table(report))
     if json_path is not None:
         json_path.write_text(json.dumps(report, indent=2) + "\n")

@@ -20,11 +20,6 @@ def default_model() -> Path:
     return root if (root / "manifest.json").is_file() else root / "jd3"
 
 
-def _fail(exc: Exception) -> typer.Exit:
-    typer.echo(f"error: {exc}", err=True)
-    return typer.Exit(code=1)
-
-
 def _background(text: str) -> tuple[int, int, int]:
     from ..errors import FieldError, InvalidInput
 
@@ -46,6 +41,22 @@ Background = Annotated[str, typer.Option("--background", help="Background colour
 Out = Annotated[Path, typer.Option("--out", "-o", help="MP4 file to write.")]
 Preset = Annotated[str, typer.Option("--preset", help="x264 preset: ultrafast (fastest, default), superfast, "
                                      "veryfast (smallest files)...")]
+MaxDuration = Annotated[float | None, typer.Option(
+    "--max-duration", help="Longest utterance in seconds (default: the service's max_duration, 120).")]
+
+
+def _check_clone(clone: Any) -> None:
+    """Refuse a clone that cannot be rendered before the video writer opens (it printed ffmpeg's "No
+    frames have been written" and left nothing)."""
+    from ..errors import FieldError, InvalidInput
+
+    missing = [m for m in ("shape", "appearance") if getattr(clone, m, None) is None]
+    if missing:
+        where = clone.path or clone.name
+        raise InvalidInput(f"the clone {where} has no {' or '.join(missing)} model, so it cannot be rendered "
+                           "(`lipsync synthesize` gives its trajectories)",
+                           [FieldError(f"{where}/manifest.json/{m}", "missing: build the clone with "
+                                       "`lipsync clone build`") for m in missing])
 
 
 def _render(model: Path | None, segments: Any, out: Path, *, audio: Path | None, size: int, fps: int,
@@ -54,10 +65,12 @@ def _render(model: Path | None, segments: Any, out: Path, *, audio: Path | None,
     from .. import phones as _phones
     from ..clone import load_clone
     from ..render import render_mp4, validate_options
+    from ._common import honour_umask
 
     bg = _background(background)
     validate_options(size=size, fps=fps, framing=framing, background=bg)  # fail before loading anything
     clone = load_clone(model or default_model())
+    _check_clone(clone)
     if phone_set != "internal":
         phone_set = phone_set or str(clone.meta.get("phone_set", "internal"))
         segments = _phones.normalize_segments(segments, phone_set, fallback)
@@ -66,16 +79,31 @@ def _render(model: Path | None, segments: Any, out: Path, *, audio: Path | None,
     t1 = time.perf_counter()
     res = render_mp4(clone, syn, out, size=size, fps=fps, framing=framing, background=bg, audio_wav=audio,
                      duration=segments[-1].end, preset=preset)
+    honour_umask(out)  # written through mkstemp (0600)
     typer.echo(f"wrote {out}: {res.frames} frames at {res.fps} fps ({res.duration:.2f} s, {res.size} px"
                f"{', with audio' if res.audio else ''}); synthesis {t1 - t0:.2f} s, render+encode "
                f"{res.seconds:.2f} s ({res.duration / max(res.seconds, 1e-9):.1f}x real time)", err=True)
 
 
+def _check_usage(out: Path, inputs: list[Path], preset: str, max_duration: float | None) -> float:
+    """Options a render would fail on only after its work: the output, the preset, the duration
+    limit. Returns the limit (s)."""
+    from ._common import check_file_out, check_positive, check_preset, default_max_duration
+
+    check_file_out("--out", out, inputs)
+    check_preset(preset)
+    limit = default_max_duration() if max_duration is None else max_duration
+    check_positive("--max-duration", limit)
+    return limit
+
+
 def render_cmd(
-    labels: Annotated[Path, typer.Argument(help="Label file of timed phones (acoustic boundaries).")],
+    labels: Annotated[Path, typer.Argument(help="Label file of timed phones (acoustic boundaries).",
+                                           exists=True, dir_okay=False)],
     out: Out,
     model: Model = None,
-    audio: Annotated[Path | None, typer.Option("--audio", help="PCM WAV of the utterance.")] = None,
+    audio: Annotated[Path | None, typer.Option("--audio", help="PCM WAV of the utterance.", exists=True,
+                                               dir_okay=False)] = None,
     fmt: Annotated[str, typer.Option("--format", help="Label format: htk, hts, mbrola, textgrid, festival, "
                                      "espeak.")] = "htk",
     size: Size = 512,
@@ -87,17 +115,25 @@ def render_cmd(
                                            "clone's).")] = "",
     fallback: Annotated[bool, typer.Option("--fallback", help="Map unknown phones to a class.")] = False,
     preset: Preset = "ultrafast",
+    max_duration: MaxDuration = None,
 ) -> None:
     """Render the clone articulating LABELS to an MP4 (H.264), with the audio if given."""
     from .. import labels as _labels
-    from ..errors import LipsyncError
+    from ..errors import LabelParseError
+    from ._common import check_duration, named, read_text
 
+    limit = _check_usage(out, [labels, *([audio] if audio else [])], preset, max_duration)
+    text = read_text(labels)
     try:
-        segs = _labels.parse_labels(labels.read_text(), fmt)
-        _render(model, segs, out, audio=audio, size=size, fps=fps, system=system, framing=framing,
-                background=background, phone_set=phone_set, fallback=fallback, preset=preset)
-    except (LipsyncError, OSError) as exc:
-        raise _fail(exc) from exc
+        lines = _labels.parse_label_lines(text, fmt)
+    except LabelParseError as exc:
+        raise named(exc, labels.name) from None
+    segs = [ll.segment for ll in lines]
+    # espeak's numbers are JSON items and textgrid's none (0): no line to give
+    by_line = lines and fmt in ("htk", "hts", "mbrola", "festival")
+    check_duration(labels.name, segs, limit, lines[-1].line if by_line else None)
+    _render(model, segs, out, audio=audio, size=size, fps=fps, system=system, framing=framing,
+            background=background, phone_set=phone_set, fallback=fallback, preset=preset)
 
 
 def say_cmd(
@@ -111,23 +147,23 @@ def say_cmd(
     background: Background = "40,44,52",
     voice: Annotated[str, typer.Option("--voice", help="Festival voice.")] = "kal_diphone",
     preset: Preset = "ultrafast",
+    max_duration: MaxDuration = None,
 ) -> None:
     """Speak TEXT with the local TTS front end (Festival: phone timings and audio) and render the
     clone saying it, audio included."""
     import tempfile
 
     from .. import tts
-    from ..errors import LipsyncError
+    from ._common import check_duration
 
-    try:
-        with tempfile.TemporaryDirectory(prefix="lipsync-say-") as tmp:
-            speech = tts.festival(text, Path(tmp) / "say.wav", voice=voice)
-            typer.echo(f"festival: {len(speech.segments)} phones, {speech.duration:.2f} s", err=True)
-            _render(model, speech.segments, out, audio=speech.wav, size=size, fps=fps, system=system,
-                    framing=framing, background=background, phone_set="internal", fallback=False,
-                    preset=preset)
-    except (LipsyncError, OSError) as exc:
-        raise _fail(exc) from exc
+    limit = _check_usage(out, [], preset, max_duration)
+    with tempfile.TemporaryDirectory(prefix="lipsync-say-") as tmp:
+        speech = tts.festival(text, Path(tmp) / "say.wav", voice=voice)
+        typer.echo(f"festival: {len(speech.segments)} phones, {speech.duration:.2f} s", err=True)
+        check_duration("TEXT", speech.segments, limit, None)
+        _render(model, speech.segments, out, audio=speech.wav, size=size, fps=fps, system=system,
+                framing=framing, background=background, phone_set="internal", fallback=False,
+                preset=preset)
 
 
 def register(app: typer.Typer) -> None:

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import os
 import re
 from collections.abc import Sequence
@@ -223,6 +224,85 @@ class _Mesh:
     mouth_opening: np.ndarray
 
 
+def _positive(value: object) -> bool:
+    return (isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+            and value > 0)
+
+
+def check_options(
+    pairs: Sequence[tuple[str | os.PathLike[str], str | os.PathLike[str]]],
+    regions: object,
+    *,
+    phone_set: str = "arpabet",
+    frame_rate: float = 50.0,
+    rate: float | None = None,
+    spec: object = None,
+    test_ids: Sequence[str] = (),
+) -> None:
+    """Every fault of :func:`import_mocap`'s options at once, before it reads or writes anything:
+    no inputs, an unknown phone set, a marker or frame rate that is not a positive number, ``regions``
+    not a map of group names to marker names, a ``spec`` (see :data:`lipsync.shape.model.DEFAULT_SPEC`)
+    whose components lack a name or name unknown regions, held-out ids that are not among the inputs
+    (or all of them). Raises :class:`InvalidInput`."""
+    from ..errors import InvalidInput
+    from ..phones import PHONE_SETS
+
+    errors: list[FieldError] = []
+    ids = [Path(m).stem for m, _ in pairs]
+    if not ids:
+        errors.append(FieldError("inputs", "no marker/label pairs were given"))
+    if phone_set not in PHONE_SETS:
+        errors.append(FieldError("phone_set", f"{phone_set!r} is not one of {', '.join(PHONE_SETS)}"))
+    if rate is not None and not _positive(rate):
+        errors.append(FieldError("rate", f"the marker rate must be a positive number of Hz, got {rate!r}"))
+    if not _positive(frame_rate):
+        errors.append(FieldError("frame_rate", f"must be a positive number of Hz, got {frame_rate!r}"))
+    groups: set[str] = set()
+    if not isinstance(regions, dict) or not regions:
+        errors.append(FieldError("regions", "must be a JSON object: group name -> list of marker names"))
+    else:
+        for g, members in regions.items():
+            if not isinstance(members, list) or not members or not all(isinstance(m, str) for m in members):
+                errors.append(FieldError(f"regions/{g}", "must be a non-empty list of marker names"))
+            groups.add(str(g))
+    if spec is not None:
+        if not isinstance(spec, list) or not spec:
+            errors.append(FieldError("spec", "must be a non-empty JSON list of components"))
+        else:
+            names: set[str] = set()
+            for i, comp in enumerate(spec):
+                where = f"spec/{i}"
+                if not isinstance(comp, dict):
+                    errors.append(FieldError(where, "must be an object with name and regions"))
+                    continue
+                name = comp.get("name")
+                if not isinstance(name, str) or not name or name in names:
+                    errors.append(FieldError(f"{where}/name", f"must be a new, non-empty name, got {name!r}"))
+                else:
+                    names.add(name)
+                regs = comp.get("regions")
+                if not isinstance(regs, list) or not regs or not all(isinstance(r, str) for r in regs):
+                    errors.append(FieldError(f"{where}/regions", "must be a non-empty list of region names"))
+                elif groups and not set(regs) <= groups:
+                    errors.append(FieldError(f"{where}/regions",
+                                             f"{sorted(set(regs) - groups)} are not groups of the regions"))
+                axes = comp.get("axes", "xyz")
+                if not isinstance(axes, str) or not axes or not set(axes) <= set("xyz"):
+                    errors.append(FieldError(f"{where}/axes", f"must be letters of 'xyz', got {axes!r}"))
+                sign = comp.get("sign")
+                if sign is not None and not (isinstance(sign, dict) and sign.get("axis") in ("x", "y", "z")
+                                             and sign.get("direction") in (-1, 1)):
+                    errors.append(FieldError(f"{where}/sign",
+                                             'must be {"axis": "x"|"y"|"z", "direction": 1|-1}'))
+    unknown = sorted(set(test_ids) - set(ids))
+    if unknown:
+        errors.append(FieldError("test", f"{unknown} are not ids of the inputs"))
+    elif ids and set(ids) <= set(test_ids):
+        errors.append(FieldError("test", "every utterance is held out: none is left to fit the shape model"))
+    if errors:
+        raise InvalidInput(f"{len(errors)} fault(s) in the import options", errors)
+
+
 def import_mocap(
     pairs: Sequence[tuple[str | os.PathLike[str], str | os.PathLike[str]]],
     out: str | os.PathLike[str],
@@ -243,8 +323,10 @@ def import_mocap(
     from ..corpus import Corpus, Utterance, write_corpus
     from ..shape.model import DEFAULT_SPEC, fit_guided_pca
 
+    check_options(pairs, regions, phone_set=phone_set, frame_rate=frame_rate, rate=rate, spec=spec,
+                  test_ids=test_ids)
+    # ``out`` is made only once the shape model is fitted: a fault in the inputs leaves no empty corpus.
     root = Path(out)
-    root.mkdir(parents=True, exist_ok=True)
     loaded: list[tuple[str, np.ndarray, list[Segment], Path | None]] = []
     names: list[str] | None = None
     errors: list[FieldError] = []
@@ -296,6 +378,7 @@ def import_mocap(
     if held:
         report["held_out"] = model.evaluate(np.concatenate(held))
     section, arrays = model.to_bundle()
+    root.mkdir(parents=True, exist_ok=True)
     write_bundle(root / "shape_model", {"name": f"{name}-shape", "shape": section}, {"shape": arrays})
     utts = []
     for u, m, segs, audio in loaded:

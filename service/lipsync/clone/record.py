@@ -669,6 +669,31 @@ def assemble(
     return summary
 
 
+def check_options(n_sentences: int, jobs: int, pool_size: int, out: Path,
+                  test_dir: Path | None = None) -> None:
+    """Every fault of :func:`record`'s options, before Festival runs: at least 2 sentences (every
+    tenth, the first included, is held out, and the rest must fit the shape model), a pool of at least
+    that many candidates, at least one worker, a held-out corpus apart from the training one. Raises
+    :class:`~lipsync.errors.InvalidInput`."""
+    from ..errors import FieldError, InvalidInput
+
+    def count(v: object) -> bool:
+        return isinstance(v, int) and not isinstance(v, bool)
+
+    errors: list[FieldError] = []
+    if not count(n_sentences) or n_sentences < 2:
+        errors.append(FieldError("sentences", f"at least 2 (one in ten is held out), got {n_sentences!r}"))
+    if not count(pool_size) or pool_size < 1 or (count(n_sentences) and pool_size < n_sentences):
+        errors.append(FieldError("pool", f"must be at least the number of sentences, got {pool_size!r}"))
+    if not count(jobs) or jobs < 1:
+        errors.append(FieldError("jobs", f"at least 1 worker process, got {jobs!r}"))
+    held = test_dir if test_dir is not None else out.with_name(out.name + "-test")
+    if held.resolve() == out.resolve():
+        errors.append(FieldError("test_out", f"{held} is the training corpus too"))
+    if errors:
+        raise InvalidInput(f"{len(errors)} fault(s) in the recording options", errors)
+
+
 def record(
     out: str | os.PathLike[str],
     n_sentences: int = 350,
@@ -678,8 +703,10 @@ def record(
     pool_size: int = 6000,
     log: Callable[[str], None] = _log,
 ) -> dict[str, Any]:
-    """The whole recipe (resumable): script, Festival audio, VTL articulation, corpora."""
+    """The whole recipe (resumable): script, Festival audio, VTL articulation, corpora. Options are
+    checked first (:func:`check_options`)."""
     root = Path(out)
+    check_options(n_sentences, jobs, pool_size, root, Path(test_dir) if test_dir else None)
     root.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
     script = make_script(root, n_sentences, pool_size)

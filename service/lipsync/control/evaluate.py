@@ -36,15 +36,36 @@ def _interior(segs: Sequence[Any]) -> FloatArray:
     return np.array([s.end for s in segs[:-1]], dtype=np.float64)
 
 
+def check_match(model: ControlModel, corpus: Corpus) -> None:
+    """Refuse a test corpus the model cannot be compared with: another frame rate (a 100 Hz copy of
+    the test set scored r 0.04 against a 50 Hz model) or other parameters, or another order of them
+    (columns are compared by position). Raises :class:`~lipsync.errors.InvalidInput` naming
+    ``corpus.json``'s fields."""
+    from ..errors import FieldError, InvalidInput
+
+    errors = []
+    if not np.isclose(float(corpus.frame_rate), float(model.frame_rate), rtol=1e-9, atol=0.0):
+        errors.append(FieldError("corpus.json/frame_rate", f"{corpus.frame_rate:g} Hz, but the model's "
+                                                           f"frames are at {model.frame_rate:g} Hz"))
+    if list(corpus.parameters) != list(model.parameters):
+        errors.append(FieldError("corpus.json/parameters", f"{list(corpus.parameters)}, but the model "
+                                                           f"predicts {list(model.parameters)}"))
+    if errors:
+        where = f" at {corpus.path}" if corpus.path is not None else ""
+        raise InvalidInput(f"the test corpus{where} does not match the model", errors)
+
+
 def evaluate(model: ControlModel, corpus: Corpus, systems: Sequence[str] | None = None,
              progress: bool = False) -> dict[str, Any]:
     """The evaluation report (JSON-ready): ``{"utterances", "systems": {name: {"mean_correlation",
     "mean_rmse", "parameters": {p: {"correlation_mean", "correlation_sd", "rmse_mean", "rmse_sd"}}}},
     "boundaries": {...}}``. ``boundaries`` is empty unless the corpus has reference gestures; then it
     gives ``acoustic_mae_ms`` and ``<system>_mae_ms`` for every PHMM system, over the interior
-    boundaries of utterances whose reference has the same phones."""
+    boundaries of utterances whose reference has the same phones. A corpus at another frame rate or
+    with other parameters raises :class:`~lipsync.errors.InvalidInput` (:func:`check_match`)."""
     from tqdm import tqdm
 
+    check_match(model, corpus)
     names = list(systems) if systems is not None else model.systems
     D = len(model.parameters)
     corr = {s: np.full((len(corpus.utterances), D), np.nan) for s in names}
