@@ -1,4 +1,5 @@
-"""Load time and size of a clone (the issue's budget: under 1 s and under 20 MB).
+"""Load time and size of a clone (the issue's budget: under 1 s and under 20 MB), and the time of its
+semantic checks.
 
     python benchmarks/clone_load.py models/jd3 [--repeat 5]
 """
@@ -27,6 +28,18 @@ def main() -> None:
         times.append(time.perf_counter() - t0)
     print(f"{root}: {size / 1e6:.2f} MB; load_clone (verified) median {statistics.median(times):.3f} s, "
           f"max {max(times):.3f} s over {args.repeat} loads")
+    # the share of the semantic checks (lipsync.clone.checks) in that, on arrays already in memory
+    from lipsync.bundle import read_bundle
+    from lipsync.clone.checks import array_faults, manifest_faults
+
+    manifest, files = read_bundle(root)
+    checks = []
+    for _ in range(args.repeat):
+        t0 = time.perf_counter()
+        manifest_faults(manifest)
+        array_faults(manifest, files)
+        checks.append(time.perf_counter() - t0)
+    print(f"semantic checks median {1e3 * statistics.median(checks):.1f} ms")
 
 
 if __name__ == "__main__":

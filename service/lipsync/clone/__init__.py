@@ -23,8 +23,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ..bundle import check_bundle, read_bundle, write_bundle
+import numpy as np
+
+from ..bundle import check_bundle, read_manifest, write_bundle
 from ..errors import CloneError, FieldError
+from .checks import array_faults, manifest_faults
 
 #: component name -> "module:Class"; imported only when a clone has that component.
 COMPONENTS: dict[str, str] = {
@@ -81,39 +84,74 @@ def save_clone(directory: str | os.PathLike[str], clone: Clone) -> Path:
     return write_bundle(directory, manifest, files)
 
 
-def check_clone(directory: str | os.PathLike[str]) -> list[FieldError]:
-    """Every fault of the clone at ``directory``: bundle faults (manifest, checksums, shapes, dtypes,
-    missing files), then faults found when building each component. Empty when sound."""
-    faults = check_bundle(directory)
-    if faults:
-        return faults
+def _inspect(root: Path, verify: bool) -> tuple[list[FieldError], dict[str, Any], dict[str, dict[str, Any]]]:
+    """Every fault found without building a component, with the manifest and the arrays (stem ->
+    name -> array; empty when the files could not be read). ``verify`` adds the bundle's checksum,
+    shape and dtype checks (:func:`lipsync.bundle.check_bundle`)."""
     try:
-        load_clone(directory, verify=False)
+        manifest = read_manifest(root)
     except CloneError as exc:
-        return list(exc.errors) or [FieldError(str(directory), exc.detail)]
-    return []
+        return list(exc.errors) or [FieldError(str(root / "manifest.json"), exc.detail)], {}, {}
+    faults, files_sound = manifest_faults(manifest)
+    if not files_sound:  # check_bundle and the loader walk that table: nothing more can be checked
+        return faults, manifest, {}
+    if verify:
+        seen = {f.field for f in faults}
+        bundle = [f for f in check_bundle(root) if f.field not in seen]
+        if bundle:
+            return faults + bundle, manifest, {}
+    arrays: dict[str, dict[str, Any]] = {}
+    for fname in manifest["files"]:
+        try:
+            with np.load(root / fname, allow_pickle=False) as npz:
+                arrays[Path(fname).stem] = {k: npz[k] for k in npz.files}
+        except (OSError, ValueError, EOFError) as exc:
+            faults.append(FieldError(fname, f"cannot be read as npz without pickle: {exc}"))
+    if len(arrays) == len(manifest["files"]):
+        faults += array_faults(manifest, arrays)
+    return faults, manifest, arrays
 
 
-def load_clone(directory: str | os.PathLike[str], verify: bool = True) -> Clone:
-    """Load and (with ``verify``) check a clone; any fault raises :class:`CloneError`."""
-    root = Path(directory)
-    manifest, files = read_bundle(root, verify=verify)
-    for key in ("name", "frame_rate", "parameters"):
-        if key not in manifest:
-            raise CloneError(
-                f"{root}: manifest lacks {key!r}", [FieldError(f"manifest.json/{key}", "missing")]
-            )
-    if "control" not in manifest:
-        raise CloneError(f"{root}: no control model", [FieldError("manifest.json/control", "missing")])
+def _build(root: Path, manifest: dict[str, Any], arrays: dict[str, dict[str, Any]]) -> Clone:
+    """The clone from a manifest and arrays that passed :func:`_inspect`."""
     comps: dict[str, Any] = {}
     for name in COMPONENTS:
         if name not in manifest:
             continue
+        cls = _component_class(name)  # outside the try: a broken install is not a broken clone
         try:
-            comps[name] = _component_class(name).from_bundle(manifest[name], files.get(name, {}))
-        except (KeyError, ValueError, TypeError) as exc:
+            comps[name] = cls.from_bundle(manifest[name], arrays.get(name, {}))
+        except Exception as exc:  # whatever a component finds wrong is a fault of this clone
+            reason = f"missing {exc}" if isinstance(exc, KeyError) else str(exc)
             raise CloneError(
-                f"{root}: the {name} component cannot be built: {exc}", [FieldError(f"{name}.npz", str(exc))]
+                f"{root}: the {name} component cannot be built: {reason}", [FieldError(f"{name}.npz", reason)]
             ) from exc
     meta = {k: v for k, v in manifest.items() if k not in COMPONENTS and k != "files"}
     return Clone(meta=meta, path=root, **comps)
+
+
+def check_clone(directory: str | os.PathLike[str]) -> list[FieldError]:
+    """Every fault of the clone at ``directory``: the manifest's fields and types, bundle faults
+    (checksums, shapes, dtypes, missing files), what each component and system needs of its arrays
+    (:mod:`lipsync.clone.checks`), then faults found when building each component. Empty when sound;
+    never raises on a malformed clone."""
+    root = Path(directory)
+    faults, manifest, arrays = _inspect(root, verify=True)
+    if faults:
+        return faults
+    try:
+        _build(root, manifest, arrays)
+    except CloneError as exc:
+        return list(exc.errors) or [FieldError(str(root), exc.detail)]
+    return []
+
+
+def load_clone(directory: str | os.PathLike[str], verify: bool = True) -> Clone:
+    """Load a clone; any fault of :func:`check_clone` raises one :class:`CloneError` listing them all.
+    ``verify=False`` skips only the checksums and the manifest's shape and dtype tables (for a clone
+    that has just passed :func:`check_clone`); the semantic checks always run."""
+    root = Path(directory)
+    faults, manifest, arrays = _inspect(root, verify)
+    if faults:
+        raise CloneError(f"{root}: the clone fails its check ({len(faults)} fault(s))", faults)
+    return _build(root, manifest, arrays)
