@@ -10,10 +10,14 @@ from __future__ import annotations
 import signal
 import sys
 import threading
+from collections.abc import Collection
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
+
+if TYPE_CHECKING:
+    from ..errors import LipsyncError
 
 
 def register(app: typer.Typer) -> None:
@@ -37,16 +41,18 @@ def serve(
     host: Annotated[str | None, typer.Option("--host", help="bind address [LIPSYNC_HOST; 127.0.0.1]")] = None,
     port: Annotated[int | None, typer.Option("--port", help="REST port [LIPSYNC_PORT; 8000]")] = None,
     grpc_port: Annotated[
-        int | None, typer.Option("--grpc-port", help="gRPC port, -1 = off [LIPSYNC_GRPC_PORT; 50051]")
+        int | None,
+        typer.Option("--grpc-port", help="gRPC port, 0 = any free port, -1 = off [LIPSYNC_GRPC_PORT; 50051]"),
     ] = None,
     workers: Annotated[
         int | None, typer.Option("--workers", help="render worker processes [LIPSYNC_WORKERS; 1]")
     ] = None,
     log_level: Annotated[str, typer.Option("--log-level", help="uvicorn log level")] = "info",
 ) -> None:
-    """Serve the clones over REST and gRPC (docs/service.md)."""
+    """Serve the clones over REST and gRPC (docs/service.md). A bad setting, a clone that fails
+    ``lipsync clone check`` or a port that cannot be bound: every fault on stderr, exit status 2."""
     from ..errors import LipsyncError
-    from ..settings import Settings
+    from ..settings import load_settings
 
     given: dict[str, Any] = {
         "models": models,
@@ -56,17 +62,27 @@ def serve(
         "grpc_port": grpc_port,
         "workers": workers,
     }
-    settings = Settings(**{k: v for k, v in given.items() if v is not None})
+    options = {k: v for k, v in given.items() if v is not None}
     try:
-        run(settings, log_level=log_level)
+        run(load_settings(**options), log_level=log_level, options=options)
     except LipsyncError as exc:
         typer.echo(f"lipsync serve: {exc}", err=True)
         raise typer.Exit(2) from None
 
 
-def run(settings: Any, log_level: str = "info") -> None:
+def _cannot_bind(field: str, options: Collection[str], address: str, why: str) -> LipsyncError:
+    from ..errors import FieldError, InvalidInput
+    from ..settings import setting_name
+
+    name = setting_name(field, options)
+    return InvalidInput(f"cannot listen on {address} ({name})", [FieldError(name, why)])
+
+
+def run(settings: Any, log_level: str = "info", options: Collection[str] = ()) -> None:
     """Build the service (refusing clones that fail their check), start gRPC, run uvicorn until a
-    signal, then drain both and stop the render pool."""
+    signal, then drain both and stop the render pool. ``options``: the settings given on the command
+    line, to name them as written in an error. A port that cannot be bound raises
+    :class:`~lipsync.errors.InvalidInput`."""
     import uvicorn
     from threadpoolctl import threadpool_limits
 
@@ -81,7 +97,13 @@ def run(settings: Any, log_level: str = "info") -> None:
     service = LipsyncService(settings)
     grpc_server = None
     if settings.grpc_port >= 0:
-        grpc_server = GrpcServer(service, settings.host, settings.grpc_port).start()
+        address = f"{settings.host}:{settings.grpc_port}"
+        try:
+            grpc_server = GrpcServer(service, settings.host, settings.grpc_port).start()
+        except RuntimeError as exc:  # grpcio's "Failed to bind": in use, or not this host's address
+            service.close(wait=True)
+            raise _cannot_bind("grpc_port", options, address, f"gRPC cannot bind {address}: the port is "
+                               f"in use or the host is not this machine's ({exc})") from None
         print(f"lipsync: gRPC on {settings.host}:{grpc_server.port}", file=sys.stderr, flush=True)
     config = uvicorn.Config(
         create_app(service),
@@ -115,6 +137,13 @@ def run(settings: Any, log_level: str = "info") -> None:
     watcher.start()
     try:
         server.run()
+    except SystemExit:
+        # uvicorn logs a bind failure ("address already in use") and exits before it has started
+        if server.started:
+            raise
+        address = f"{settings.host}:{settings.port}"
+        raise _cannot_bind("port", options, address, f"HTTP cannot bind {address}: the port is in use "
+                           "or the host is not this machine's (see the error above)") from None
     finally:
         stopping.set()
         watcher.join(settings.drain_timeout + 5)
