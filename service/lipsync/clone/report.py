@@ -192,8 +192,9 @@ def render(
             "The same training and test sentences and the same build (`lipsync clone build`: every one of",
             "the 4 phasing iterations), with `--min-context-count 10` (section 4.4 of the paper). With 315",
             "sentences many phone+next contexts have fewer than 10 samples and fall back to the",
-            "context-independent model; concatenation, which always uses the right neighbours, then wins on",
-            "this deterministic speaker. The threshold is a parameter; the shipped clone uses the one above,",
+            "context-independent model, and PHMM falls further behind concatenation, which always uses the",
+            "right neighbours and wins at both thresholds on this deterministic speaker. The threshold is a",
+            "parameter; the shipped clone uses the one above, where PHMM comes closest,",
             "chosen on these held-out sentences (3, 5, 7 and 10 were compared, docs/control.md; no separate"
             " development set).",
             "",
