@@ -129,7 +129,9 @@ def run(settings: Any, log_level: str = "info", options: Collection[str] = ()) -
         # Drain gRPC at the same time as uvicorn drains HTTP.
         while not (server.should_exit or stopping.is_set()):
             stopping.wait(0.2)
-        service.draining = True
+        # the renders still queued are cancelled just before the grace runs out (their callers get
+        # 503 / UNAVAILABLE and retry elsewhere) rather than cut off by the shutdown
+        service.begin_drain(settings.drain_timeout)
         if grpc_server is not None:
             grpc_server.stop(settings.drain_timeout)
 
