@@ -313,6 +313,41 @@ def test_a_client_leaving_mid_stream_is_no_server_fault(face_service: LipsyncSer
     assert any("disconnected" in r.getMessage() for r in caplog.records)
 
 
+def test_an_idle_stream_is_ended(face_service: LipsyncService) -> None:
+    """A client that opens a stream and then sends nothing gets an error message after
+    ``stream_idle_timeout`` and the stream ends (it stayed open for good)."""
+    import time
+
+    svc = LipsyncService(Settings(models=face_service.settings.models, workers=0, stream_idle_timeout=0.5),
+                         start_renderer=False)
+    try:
+        with running_uvicorn(svc) as url:
+            host, port = url.split("//")[1].split(":")
+            s = socket.create_connection((host, int(port)), timeout=10)
+            f = s.makefile("rb")
+            s.sendall(b"POST /v1/trajectories/stream HTTP/1.1\r\nHost: x\r\n"
+                      b"Content-Type: application/x-ndjson\r\nTransfer-Encoding: chunked\r\n\r\n")
+            data = json.dumps({"lookahead_s": 0.1}).encode() + b"\n"
+            s.sendall(b"%x\r\n%s\r\n" % (len(data), data))
+            t0 = time.monotonic()
+            assert b"200" in f.readline()
+            while f.readline() not in (b"\r\n", b""):
+                pass
+            msgs: list[dict[str, Any]] = []
+            while True:
+                size = int(f.readline().strip() or b"0", 16)
+                if size == 0:
+                    break
+                msgs += _lines(f.read(size).decode())
+                f.readline()
+            f.close()
+            s.close()
+        assert msgs[0]["type"] == "header" and msgs[-1]["type"] == "error"
+        assert msgs[-1]["problem"]["status"] == 504 and time.monotonic() - t0 < 5
+    finally:
+        svc.close()
+
+
 # --- glTF export ----------------------------------------------------------------------------------
 
 

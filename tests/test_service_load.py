@@ -195,6 +195,12 @@ def test_time_limits(service_models: Path) -> None:
                 with pytest.raises(grpc.RpcError) as info:
                     stub.Render(pb.RenderRequest(utterance=u, size=256), timeout=30)
                 assert info.value.code() == grpc.StatusCode.DEADLINE_EXCEEDED
+                # the streamed trajectory keeps the unary call's limit (it ignored request_timeout)
+                long = pb.Utterance(phones=pb.PhoneList(phones=[pb.Phone(**p) for p in long_phones(60.0)]),
+                                    frame_rate=1000.0)  # 60 000 resampled frames: well past 1 ms
+                with pytest.raises(grpc.RpcError) as info:
+                    list(stub.StreamTrajectories(pb.TrajectoryRequest(utterance=long), timeout=30))
+                assert info.value.code() == grpc.StatusCode.DEADLINE_EXCEEDED
         finally:
             server.stop(1)
     finally:

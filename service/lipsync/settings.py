@@ -102,6 +102,12 @@ class Settings(BaseSettings):
         default=10.0, gt=0, description="time limit of trajectory/boundary requests (s)"
     )
     render_timeout: float = Field(default=300.0, gt=0, description="time limit of a render request (s)")
+    stream_idle_timeout: float = Field(
+        default=30.0, gt=0, description="a live stream with no new line for this long (s) is ended"
+    )
+    stream_timeout: float = Field(
+        default=300.0, gt=0, description="time limit of a whole live stream (s)"
+    )
     render_queue: int = Field(default=4, ge=0, description="renders allowed to wait beyond those running")
     retry_after: float = Field(default=2.0, gt=0, description="Retry-After (s) sent with 503")
     drain_timeout: float = Field(

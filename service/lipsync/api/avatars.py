@@ -26,7 +26,7 @@ from fastapi import Request
 from fastapi.responses import Response, StreamingResponse
 from starlette.requests import ClientDisconnect
 
-from ..errors import FieldError, InvalidInput, LipsyncError, NotAcceptable, PayloadTooLarge
+from ..errors import DeadlineExceeded, FieldError, InvalidInput, LipsyncError, NotAcceptable, PayloadTooLarge
 from . import schemas
 
 log = logging.getLogger("lipsync.api.avatars")
@@ -350,24 +350,49 @@ def add_routes(
         ended = first.get("end") is True or mtype == "application/json"
         encode = _sse if sse else _ndjson
 
+        def too_long() -> DeadlineExceeded:
+            limit = settings.stream_timeout
+            return DeadlineExceeded(f"the stream took longer than {limit} s",
+                                    [FieldError("body", f"a live stream lasts at most {limit} s")])
+
+        async def next_line(deadline: float) -> Any:
+            """The next line within the idle limit and the stream's time limit; ``None`` at the end
+            (a client that opens a stream and sends nothing holds no connection for ever)."""
+            wait = min(settings.stream_idle_timeout, deadline - loop.time())
+            if wait <= 0:
+                raise too_long()
+            try:
+                return await asyncio.wait_for(lines.__anext__(), wait)
+            except StopAsyncIteration:
+                return None
+            except (TimeoutError, asyncio.TimeoutError):
+                if loop.time() >= deadline:
+                    raise too_long() from None
+                idle = settings.stream_idle_timeout
+                raise DeadlineExceeded(f"no new line for {idle} s",
+                                       [FieldError("body", f"send a line at least every {idle} s")]) from None
+
         async def body() -> AsyncIterator[bytes]:
             yield encode(header_json(live))
+            deadline = loop.time() + settings.stream_timeout
             try:
                 if pending is not None and (len(pending) or pending.output.events):
                     yield encode(chunk_json(pending))
                 n = len(first_phones)
-                if not ended:
-                    async for obj in lines:
-                        _check_later_line(obj)
-                        if "phones" in obj or "phone" in obj:
-                            specs = phone_specs(obj.get("phones", obj if "phone" in obj else []), n)
-                            n += len(specs)
-                            chunk = await loop.run_in_executor(executor, live.feed, specs)
-                            if len(chunk) or chunk.output.events:
-                                yield encode(chunk_json(chunk))
-                        # {"end": true} closes; a phone's own "end" is its time
-                        if obj.get("end") is True and "phone" not in obj:
-                            break
+                while not ended:
+                    obj = await next_line(deadline)
+                    if obj is None:
+                        break
+                    _check_later_line(obj)
+                    if "phones" in obj or "phone" in obj:
+                        specs = phone_specs(obj.get("phones", obj if "phone" in obj else []), n)
+                        n += len(specs)
+                        chunk = await loop.run_in_executor(executor, live.feed, specs)
+                        if len(chunk) or chunk.output.events:
+                            yield encode(chunk_json(chunk))
+                    # {"end": true} closes; a phone's own "end" is its time
+                    if obj.get("end") is True and "phone" not in obj:
+                        break
                 yield encode(chunk_json(await loop.run_in_executor(executor, live.finish)))
             except LipsyncError as exc:
                 yield encode({"type": "error", "problem": exc.problem()})

@@ -388,7 +388,10 @@ class LipsyncServicer(pb_grpc.LipsyncServicer):
             **utterance_fields(request.utterance), target=request.target or "parameters"
         )
         first = True
+        t0 = time.perf_counter()
         for chunk in self.service.trajectory_chunks(req, request.chunk_frames):
+            if first:  # the whole synthesis ran before the first chunk: the unary call's time limit
+                self._after(context, t0, self.settings.request_timeout)
             msg = pb.TrajectoryChunk(
                 first_frame=chunk.first_frame,
                 num_frames=chunk.frames.shape[0],
