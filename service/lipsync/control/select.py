@@ -1,0 +1,111 @@
+"""Model selection on the training sentences only: k-fold cross-validation of the context threshold
+(``min_context_count``, section 4.4 of Bailly et al. 2009) and of the number of phasing iterations
+(section 4.3), so that the held-out test set is used once, for the reported figures.
+
+    python -m lipsync.control.select --corpus corpora/jd3 [--folds 5] [--thresholds 3 5 7 10]
+                                     [--iterations 4] [--json OUT.json]
+
+Every fold trains on the other folds' utterances (the same :func:`lipsync.control.model.train` as
+``lipsync clone build``: every phasing iteration kept) and is scored by
+:func:`lipsync.control.evaluate.evaluate`; a system's cross-validated score is the mean over folds,
+weighted by their utterance counts.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import math
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from ..corpus import Corpus
+
+#: the systems the threshold and the iterations affect, and CONC (which neither affects) for scale
+SYSTEMS = ("hmm", "phmm", "conc")
+
+
+def folds(ids: Sequence[str], k: int) -> list[list[str]]:
+    """``ids`` dealt into ``k`` folds (k >= 2, at most one per id) in the order of their SHA-256, so the
+    folds are the same on every machine whatever the corpus order: a partition of ``ids``."""
+    if not 2 <= k <= len(ids):
+        raise ValueError(f"need 2 <= folds <= {len(ids)} utterances, got {k}")
+    ranked = sorted(ids, key=lambda i: hashlib.sha256(i.encode("utf-8")).hexdigest())
+    return [ranked[f::k] for f in range(k)]
+
+
+def pooled(scores: Sequence[tuple[int, dict[str, Any]]]) -> dict[str, dict[str, float]]:
+    """Per system, the fold reports' ``mean_correlation`` and ``mean_rmse`` averaged with the folds'
+    utterance counts as weights; ``scores`` are ``(n_utterances, evaluate() report)`` pairs."""
+    total: dict[str, dict[str, float]] = {}
+    weight: dict[str, float] = {}
+    for n, report in scores:
+        for name, s in report["systems"].items():
+            r, e = s.get("mean_correlation"), s.get("mean_rmse")
+            if r is None or e is None or not (math.isfinite(r) and math.isfinite(e)):
+                continue
+            acc = total.setdefault(name, {"mean_correlation": 0.0, "mean_rmse": 0.0})
+            acc["mean_correlation"] += n * r
+            acc["mean_rmse"] += n * e
+            weight[name] = weight.get(name, 0.0) + n
+    return {name: {k: v / weight[name] for k, v in acc.items()} for name, acc in total.items()}
+
+
+def cross_validate(corpus: Corpus, thresholds: Sequence[int], k: int = 5, n_iterations: int = 4,
+                   progress: bool = False) -> dict[str, Any]:
+    """``{"folds", "utterances", "thresholds": {m: {system: {"mean_correlation", "mean_rmse"}}},
+    "best": {"system", "min_context_count", "mean_correlation"}}`` for ``corpus`` (the training
+    sentences), over :data:`SYSTEMS` and every PHMM iteration (``phmm_iterK``)."""
+    from .evaluate import evaluate
+    from .model import TrainConfig, train
+
+    parts = folds(corpus.ids(), k)
+    out: dict[str, Any] = {"folds": k, "utterances": len(corpus), "thresholds": {}}
+    for m in thresholds:
+        scores = []
+        for f, held in enumerate(parts):
+            fit, test = corpus.split(held)
+            config = TrainConfig(systems=SYSTEMS, n_iterations=n_iterations, min_context_count=m,
+                                 tolerance_frames=0.0)
+            if progress:
+                print(f"threshold {m}, fold {f + 1}/{k}", file=sys.stderr)
+            model = train(fit, config, progress=False)
+            scores.append((len(test), evaluate(model, test)))
+        out["thresholds"][str(m)] = pooled(scores)
+    best = max(((name, m, s["mean_correlation"]) for m, systems in out["thresholds"].items()
+                for name, s in systems.items() if name.startswith("phmm")), key=lambda x: x[2])
+    out["best"] = {"system": best[0], "min_context_count": int(best[1]), "mean_correlation": best[2]}
+    return out
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    from ..corpus import load_corpus
+
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--corpus", type=Path, required=True, help="the training corpus (never the test set)")
+    ap.add_argument("--folds", type=int, default=5)
+    ap.add_argument("--thresholds", type=int, nargs="+", default=[3, 5, 7, 10])
+    ap.add_argument("--iterations", type=int, default=4)
+    ap.add_argument("--json", type=Path, default=None)
+    args = ap.parse_args(argv)
+    corpus = load_corpus(args.corpus)
+    result = cross_validate(corpus, args.thresholds, args.folds, args.iterations, progress=True)
+    names = sorted({n for s in result["thresholds"].values() for n in s})
+    print(f"{args.folds}-fold cross-validation on {result['utterances']} utterances of {args.corpus}: "
+          "mean r / RMSE")
+    print("min count | " + " | ".join(names))
+    for m, systems in result["thresholds"].items():
+        cells = [f"{systems[n]['mean_correlation']:.3f} / {systems[n]['mean_rmse']:.3f}" if n in systems
+                 else "-" for n in names]
+        print(f"{m:>9} | " + " | ".join(cells))
+    b = result["best"]
+    print(f"best PHMM: {b['system']} at min count {b['min_context_count']} (r {b['mean_correlation']:.3f})")
+    if args.json is not None:
+        args.json.write_text(json.dumps(result, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()
