@@ -130,7 +130,7 @@ def render(
         "`phmm` the final model); CONC: concatenation of multi-represented diphones; TDA: gestural units",
         "selected with the PHMM prediction as target; baseline(_cd): smoothed per-phone (phone+next) means.",
         f"The shipped clone builds a context-dependent (phone+next) model wherever the training data holds "
-        f"at least **{mcc}** samples.",
+        f"at least **{mcc}** sample{'' if mcc == 1 else 's'}.",
         "",
         *_eval_table(ev),
         "",
@@ -194,9 +194,10 @@ def render(
             "sentences many phone+next contexts have fewer than 10 samples and fall back to the",
             "context-independent model, and PHMM falls further behind concatenation, which always uses the",
             "right neighbours and wins at both thresholds on this deterministic speaker. The threshold is a",
-            "parameter; the shipped clone uses the one above, where PHMM comes closest,",
-            "chosen on these held-out sentences (3, 5, 7 and 10 were compared, docs/control.md; no separate"
-            " development set).",
+            "parameter; the shipped clone uses the one above, chosen without these test sentences by",
+            "5-fold cross-validation on the 315 training sentences (`python -m lipsync.control.select",
+            "--corpus corpora/jd3 --thresholds 1 2 3 5 7 10`: PHMM 0.955 at 1, 0.952 at 2, 0.950 at 3,",
+            "0.936 at 5, 0.921 at 7, 0.909 at 10; docs/control.md).",
             "",
             *_eval_table(ev_paper),
             "",
