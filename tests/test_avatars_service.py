@@ -205,6 +205,8 @@ def test_stream_takes_a_pretty_printed_json_object(client: Any) -> None:
         ({}, {"phone": "ah", "start": 0.0, "end": True}, "phones/0/end"),  # was an end at 1.0 s
         ({}, {"target": "arkit"}, "target"),  # options after the first line were ignored
         ({}, {"foo": 1}, "foo"),
+        ({}, {"start": 0.1, "end": 0.2}, "phone"),  # a phone's times without the phone were ignored
+        ({"speaker": ""}, None, "speaker"),  # "" meant the default speaker, unlike offline requests
     ],
 )
 def test_stream_faults_are_not_ignored(client: Any, first: dict, later: dict | None, field: str) -> None:
@@ -404,3 +406,37 @@ def test_wire_targets_are_the_rigs_targets() -> None:
     from lipsync.rigs import TARGETS
 
     assert typing.get_args(schemas.Target) == TARGETS
+
+
+def test_a_stream_that_never_sends_its_options_is_a_504(face_service: LipsyncService) -> None:
+    """The first line has the idle limit too (it waited for ever), answered as a plain problem."""
+    import asyncio
+
+    from lipsync.api.rest import create_app
+
+    svc = LipsyncService(Settings(models=face_service.settings.models, workers=0, stream_idle_timeout=0.3),
+                         start_renderer=False)
+    app = create_app(svc)
+    sent: list[dict[str, Any]] = []
+
+    async def call(ctype: bytes) -> None:
+        async def receive() -> dict[str, Any]:
+            await asyncio.sleep(3600)  # a client that sends nothing
+            return {"type": "http.disconnect"}
+
+        async def send(message: dict[str, Any]) -> None:
+            sent.append(message)
+
+        scope = {"type": "http", "asgi": {"version": "3.0"}, "http_version": "1.1", "method": "POST",
+                 "scheme": "http", "path": "/v1/trajectories/stream", "raw_path": b"/v1/trajectories/stream",
+                 "query_string": b"", "root_path": "", "headers": [(b"content-type", ctype)],
+                 "client": ("127.0.0.1", 1), "server": ("127.0.0.1", 80), "state": {}}
+        await asyncio.wait_for(app(scope, receive, send), 5)
+
+    try:
+        for ctype in (b"application/x-ndjson", b"application/json"):
+            sent.clear()
+            asyncio.run(call(ctype))
+            assert sent[0]["type"] == "http.response.start" and sent[0]["status"] == 504, (ctype, sent)
+    finally:
+        svc.close()

@@ -352,3 +352,22 @@ def test_undecodable_request_is_invalid_argument(channel: grpc.Channel) -> None:
         code, problem, _ = failure(call)
         assert code == grpc.StatusCode.INVALID_ARGUMENT and problem["status"] == 400
         assert fields(problem) == ["request"]
+
+
+def test_the_time_limit_is_the_servers_not_the_clients_time_left() -> None:
+    """_after compares the work's duration with the server's limit: comparing it with the client's
+    time left *after* the work counted the work twice (0.8 s of work, 0.7 s left of a 1.5-s deadline
+    was refused as over a 10-s limit)."""
+    import time as _time
+
+    from lipsync.api.grpc_server import LipsyncServicer
+    from lipsync.errors import DeadlineExceeded
+
+    class Context:
+        def time_remaining(self) -> float:
+            return 0.7
+
+    t0 = _time.perf_counter() - 0.8
+    LipsyncServicer._after(object(), Context(), t0, 10.0)  # type: ignore[arg-type]
+    with pytest.raises(DeadlineExceeded):
+        LipsyncServicer._after(object(), Context(), t0, 0.5)  # type: ignore[arg-type]

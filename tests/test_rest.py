@@ -485,6 +485,10 @@ def test_label_text_encodings(client: TestClient) -> None:
     assert_problem(client.post("/v1/trajectories", content=htk.encode(),
                                headers={"content-type": "text/x-htk-label; charset=klingon"}), 422,
                    "content-type")
+    # a codec that raises UnicodeError, not UnicodeDecodeError (it was a 500)
+    r = client.post("/v1/trajectories", content=b"999999999",
+                    headers={"content-type": "text/x-htk-label; charset=punycode"})
+    assert r.status_code < 500 and r.headers["content-type"].startswith("application/problem+json")
 
 
 def test_a_body_that_is_no_json_is_a_400(client: TestClient) -> None:

@@ -183,6 +183,8 @@ def stream_options(obj: Any) -> Any:
     for k in ("speaker", "system", "phone_set", "target"):
         if obj.get(k) is not None and not isinstance(obj[k], str):
             raise InvalidInput(f"{k} must be a string", [FieldError(k, "must be a string")])
+        if obj.get(k) == "" and k in ("speaker", "phone_set"):  # as offline: "" is no default
+            raise InvalidInput(f"{k} is empty", [FieldError(k, "a non-empty string, or leave it out")])
     for k in ("frame_rate", "lookahead_s"):
         v = obj.get(k)
         if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))):
@@ -246,6 +248,10 @@ def _check_later_line(obj: Any) -> None:
     if not isinstance(obj, dict):
         raise InvalidInput("each line must be a JSON object", [FieldError("body", "not an object")])
     extra = sorted(set(obj) - _LATER_KEYS)
+    if not extra and "phone" not in obj and (set(obj) & {"start", "duration"}
+                                             or ("end" in obj and obj["end"] is not True)):
+        raise InvalidInput("a phone's times without its phone",
+                           [FieldError("phone", "required with start, end or duration")])
     if extra:
         where = "options go in the first line only" if set(extra) & set(_OPTION_KEYS) else "unknown field"
         raise InvalidInput(f"unexpected field(s) {extra} after the first line",
@@ -327,9 +333,18 @@ def add_routes(
                 f"content type {mtype!r} is not accepted here",
                 [FieldError("content-type", "application/x-ndjson or application/json")],
             )
+        idle = settings.stream_idle_timeout
+
+        def silent() -> DeadlineExceeded:  # before the stream starts: a plain 504 problem
+            return DeadlineExceeded(f"no options line within {idle} s",
+                                    [FieldError("body", f"send the first line within {idle} s")])
+
         if mtype == "application/json":
             # one JSON object with options and every phone (pretty-printed too, so not split in lines)
-            whole = await rest.read_body(request, settings.max_body_bytes)
+            try:
+                whole = await asyncio.wait_for(rest.read_body(request, settings.max_body_bytes), idle)
+            except (TimeoutError, asyncio.TimeoutError):
+                raise silent() from None
             if not whole.strip():
                 raise InvalidInput("the body is empty", [FieldError("body", "a JSON object of options")])
             lines = _no_lines()
@@ -337,11 +352,13 @@ def add_routes(
         else:
             lines = json_lines(request.stream(), settings.max_body_bytes)
             try:
-                first = await lines.__anext__()
+                first = await asyncio.wait_for(lines.__anext__(), idle)
             except StopAsyncIteration:
                 raise InvalidInput(
                     "the stream is empty", [FieldError("body", "the first line holds the options")]
                 ) from None
+            except (TimeoutError, asyncio.TimeoutError):
+                raise silent() from None
         opts = stream_options(first)
         live = await limited(service.open_stream, opts)
         loop = asyncio.get_running_loop()
@@ -415,7 +432,7 @@ def add_routes(
                 "description": "a .glb file",
                 "content": {"model/gltf-binary": {"schema": {"type": "string", "format": "binary"}}},
             },
-            **rest._error_responses(400, 401, 404, 413, 415, 422, 503, 504),
+            **rest._error_responses(400, 401, 404, 406, 413, 415, 422, 503, 504),
         },
         openapi_extra=_export_doc(rest._request_body("TrajectoryIn")),
     )

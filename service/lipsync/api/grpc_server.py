@@ -339,7 +339,9 @@ class LipsyncServicer(pb_grpc.LipsyncServicer):
         return limit if remaining is None else max(0.0, min(limit, remaining))
 
     def _after(self, context: grpc.ServicerContext, t0: float, limit: float) -> None:
-        if time.perf_counter() - t0 > self._deadline(context, limit) + 1e-3:
+        """The server's own time limit, checked once the work is done (the client's deadline is
+        grpcio's to enforce: comparing with the time it has left *now* would count the work twice)."""
+        if time.perf_counter() - t0 > limit + 1e-3:
             raise DeadlineExceeded(f"the request took longer than its time limit ({limit} s)")
 
     @_handled("ListSpeakers")

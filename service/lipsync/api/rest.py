@@ -227,7 +227,7 @@ def _label_text(body: bytes, charset: str | None) -> str:
     except LookupError:
         raise InvalidInput(f"unknown charset {charset!r}", [FieldError("content-type", "unknown charset")]
                            ) from None
-    except UnicodeDecodeError as exc:
+    except UnicodeError as exc:  # UnicodeDecodeError, and what codecs such as idna raise
         raise InvalidInput(f"label text is not valid {charset or 'UTF-8'}", [FieldError("body", str(exc))]
                            ) from None
 
