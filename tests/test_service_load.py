@@ -359,18 +359,20 @@ def test_a_drain_running_out_cancels_the_queued_renders(service_models: Path) ->
         deadline = time.monotonic() + 120
         while svc.readiness()["renderer"] != "ready" and time.monotonic() < deadline:
             time.sleep(0.1)
-        phones = [PhoneSpec(p["phone"], p["start"], p["end"]) for p in long_phones(2.0)]
+        phones = [PhoneSpec(p["phone"], p["start"], p["end"]) for p in long_phones(12.0)]  # 2-3 s to render
 
         async def main() -> list[object]:
             jobs = [asyncio.ensure_future(svc.render_async(RenderRequest(phones=phones))) for _ in range(5)]
-            await asyncio.sleep(0.3)  # admitted; one running, the others waiting
+            await asyncio.sleep(0.8)  # admitted; one running, one in the worker's queue, three waiting
             svc.begin_drain(1.0)  # the grace runs out at once: cancel the queued ones now
             return list(await asyncio.gather(*jobs, return_exceptions=True))
 
         results = asyncio.run(main())
         done = [r for r in results if not isinstance(r, BaseException)]
         refused = [r for r in results if isinstance(r, Unavailable)]
-        assert done and refused and len(done) + len(refused) == 5, results
+        # the one a worker had started is rendered; the rest are refused, including the one the
+        # executor had already put in the worker's queue (a future that cannot be cancelled)
+        assert len(done) == 1 and len(refused) == 4, results
         assert all(getattr(r, "mp4", b"")[4:8] == b"ftyp" for r in done)
         assert svc.draining and svc.pool.in_flight == 0
     finally:

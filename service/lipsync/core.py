@@ -471,12 +471,13 @@ def _render_options(options: Mapping[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in options.items() if k in ("framing", "background") and v is not None}
 
 
-def _worker_init(clone_dirs: dict[str, str], options: dict[str, Any]) -> None:
+def _worker_init(clone_dirs: dict[str, str], options: dict[str, Any], stop: Any = None) -> None:
     """Runs once per spawned worker: load the clones, then render two frames so that this process's
     GL context (lipsync.render.shared_renderer, reused by every later request) and the encoder are
-    known to work before the parent reports the renderer ready."""
+    known to work before the parent reports the renderer ready. ``stop``: the pool's drain event."""
     _WORKER["clones"] = {sid: load_clone(p, verify=False) for sid, p in clone_dirs.items()}
     _WORKER["options"] = options
+    _WORKER["stop"] = stop
     try:
         from .render import render_mp4
 
@@ -499,6 +500,12 @@ def _worker_render(
 ) -> RenderResult | _Failure:
     from .render import render_mp4
 
+    stop = _WORKER.get("stop")
+    if stop is not None and stop.is_set():
+        # a job the executor had already handed to this worker's queue when the drain ran out
+        # (such futures cannot be cancelled): refused like the cancelled ones
+        return _Failure("Unavailable", "the server is shutting down: the render was still queued; "
+                        "retry elsewhere", ())
     clone = _WORKER["clones"][speaker]
     try:
         with tempfile.TemporaryDirectory(prefix="lipsync-render-") as tmp:
@@ -543,6 +550,7 @@ class RenderPool:
         self._lock = threading.Lock()
         self._admitted = 0
         self._futures: set[Future[RenderResult | _Failure]] = set()  # admitted, not yet done
+        self._stop: Any = None  # the workers' drain event (multiprocessing.Event), once started
         self._executor: ProcessPoolExecutor | None = None
         self.state = "disabled" if workers == 0 else "starting"
         self.error: str | None = None
@@ -550,11 +558,13 @@ class RenderPool:
     def start(self) -> None:
         if self.workers == 0:
             return
+        ctx = multiprocessing.get_context("spawn")
+        self._stop = ctx.Event()
         self._executor = ProcessPoolExecutor(
             max_workers=self.workers,
-            mp_context=multiprocessing.get_context("spawn"),
+            mp_context=ctx,
             initializer=_worker_init,
-            initargs=(self.clone_dirs, self.options),
+            initargs=(self.clone_dirs, self.options, self._stop),
         )
         # One ping per worker makes every worker start and create its GL context now, not on the
         # first render; readiness waits for them.
@@ -602,7 +612,11 @@ class RenderPool:
 
     def cancel_queued(self) -> int:
         """Cancel the admitted renders no worker has started (a drain that is running out: their
-        callers get :class:`Unavailable` and retry elsewhere); returns how many."""
+        callers get :class:`Unavailable` and retry elsewhere); returns how many futures were
+        cancelled. Those the executor already handed to a worker's queue cannot be cancelled: the
+        drain event makes the worker answer them :class:`Unavailable` without rendering."""
+        if self._stop is not None:
+            self._stop.set()
         with self._lock:
             futures = list(self._futures)
         return sum(f.cancel() for f in futures)
