@@ -430,3 +430,31 @@ def test_streaming_equals_offline_on_jd3_test() -> None:
         worst[utt.id] = float(np.abs(frames - offline).max())
     assert len(worst) == 35
     assert max(worst.values()) < 1e-2, sorted(worst.items(), key=lambda kv: -kv[1])[:3]
+
+
+def test_two_short_phones_at_the_end_move_no_emitted_frame() -> None:
+    """A 35-ms and then a 5-ms phone at the end: the second pins boundaries the first left free, so
+    an earlier gesture's durations change; end_settled's slack margin keeps those frames back (a
+    frame went out at 0.60 sd that offline is 1.00)."""
+    from pathlib import Path
+
+    import lipsync
+    from lipsync.core import LipsyncService, PhoneSpec, TrajectoryRequest
+    from lipsync.settings import Settings
+    from lipsync.streaming import StreamOptions
+
+    models = Path(lipsync.__file__).resolve().parents[2] / "models"
+    if not (models / "jd3" / "manifest.json").is_file():
+        pytest.skip("models/jd3 is not in this checkout")
+    service = LipsyncService(Settings(models=models, workers=0), start_renderer=False)
+    try:
+        phones = [PhoneSpec("pau", 0.0, 0.2), PhoneSpec("m", 0.2, 0.3), PhoneSpec("eh", 0.3, 0.8),
+                  PhoneSpec("m", 0.8, 0.835), PhoneSpec("p", 0.835, 0.84)]
+        offline = service.trajectories(TrajectoryRequest(phones=phones)).frames
+        live = service.open_stream(StreamOptions())
+        chunks = [live.feed([p]).output.frames for p in phones] + [live.finish().output.frames]
+        frames = np.concatenate(chunks)
+        assert frames.shape == offline.shape
+        assert np.abs(frames - offline).max() < 2e-2
+    finally:
+        service.close()

@@ -354,6 +354,11 @@ def end_settled(boundaries: FloatArray, min_dur: float) -> float:
     before it depend only on earlier ones (the running maximum) and stay. Boundary ``N`` (the end)
     is the last phone's, which the phone look-ahead covers; a prefix shorter than ``N * min_dur``
     (``m < min_dur``: all its boundaries depend on its end) settles nothing (``b_0``).
+
+    A boundary not pinned yet is not safe either when its slack ``b_N - b_i - (N - i) min_dur`` is
+    under ``2 min_dur``: one or two more phones shorter than ``min_dur`` would pin it (a 35-ms and a
+    5-ms phone at the end moved an earlier gesture by 0.4 sd after its frames were sent). So the
+    first boundary with less slack than that counts as pinned (two short phones covered, not more).
     """
     b = np.asarray(boundaries, dtype=np.float64)
     N = len(b) - 1
@@ -362,8 +367,10 @@ def end_settled(boundaries: FloatArray, min_dur: float) -> float:
     m = (b[-1] - b[0]) / N
     if m < min_dur:
         return float(b[0])
-    # at the clip within rounding (1e-9 s); a boundary there by chance only costs latency
-    pinned = np.flatnonzero(np.abs(b[-1] - b[:-1] - (N - np.arange(N)) * min_dur) < 1e-9)
+    # pinned by the clip, or close enough to it that two more short phones would pin it (1e-9 s:
+    # rounding); a boundary there by chance only costs latency
+    slack = b[-1] - b[:-1] - (N - np.arange(N)) * min_dur
+    pinned = np.flatnonzero(slack < 2 * min_dur + 1e-9)
     if not len(pinned):
         return math.inf
     return float(b[max(int(pinned[0]) - 1, 0)])
