@@ -373,3 +373,43 @@ def test_rendered_mp4_honours_the_umask(tmp_path: Path, umask022: None) -> None:
             "--fps", "25", "-o", str(out))
     assert r.exit_code == 0, r.output
     assert _mode(out) == 0o644
+
+
+def test_train_refuses_to_drop_a_full_clones_other_components(tmp_path: Path) -> None:
+    """`lipsync train` writes a control-only clone: over a full clone it deleted shape, appearance
+    and rigs."""
+    import shutil
+
+    src = Path(__file__).resolve().parents[1] / "models" / "jd3"
+    if not (src / "manifest.json").is_file():
+        pytest.skip("models/jd3 is not in this checkout")
+    full = tmp_path / "full"
+    shutil.copytree(src, full)
+    before = sorted(p.name for p in full.iterdir())
+    corpus = tmp_path / "c"
+    write_corpus(corpus, make_corpus(6, 0.06, seed=2))
+    refused(_train(corpus, full), "full clone", "clone build")
+    assert sorted(p.name for p in full.iterdir()) == before
+
+
+def test_synthesize_never_writes_into_a_corpus(work: Path, tmp_path: Path) -> None:
+    """The default gesture file of an output next to a corpus's labels is the corpus's own reference
+    (<id>.gestures.lab): writing there overwrote it."""
+    import shutil
+
+    corpus = tmp_path / "c"
+    shutil.copytree(work / "test", corpus)
+    lab = sorted(corpus.glob("*.lab"))[0]
+    before = {p.name: p.read_bytes() for p in corpus.iterdir()}
+    refused(run("synthesize", "--model", str(work / "m"), str(lab), "-o", str(lab.with_suffix(".csv"))),
+            "corpus directory")
+    assert {p.name: p.read_bytes() for p in corpus.iterdir()} == before
+
+
+def test_hidden_directories_are_no_speakers(tmp_path: Path) -> None:
+    from lipsync.core import discover_clones
+
+    for name in ("jd3", ".jd3.old-x1y2"):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "manifest.json").write_text("{}")
+    assert list(discover_clones(tmp_path)) == ["jd3"]

@@ -336,7 +336,9 @@ def discover_clones(models: Path) -> dict[str, Path]:
         return {models.name: models}
     if not models.is_dir():
         raise CloneError(f"{models}: no such models directory", [FieldError(str(models), "not a directory")])
-    found = {p.name: p for p in sorted(models.iterdir()) if (p / "manifest.json").is_file()}
+    # hidden directories are no speakers (an interrupted replace leaves a ".<name>.old-*" behind)
+    found = {p.name: p for p in sorted(models.iterdir())
+             if not p.name.startswith(".") and (p / "manifest.json").is_file()}
     if not found:
         raise CloneError(
             f"{models}: no clone (no */manifest.json)", [FieldError(str(models), "no clone found")]

@@ -101,10 +101,32 @@ def _writable_ancestor(option: str, path: Path) -> None:
         raise usage(option, f"{ancestor} is not writable")
 
 
+def check_control_out(out: Path, option: str = "--out") -> None:
+    """``lipsync train`` writes a control-only clone: refuse an ``out`` that is a full clone (shape,
+    appearance or rig maps), whose other components the control-only bundle would drop."""
+    import json
+
+    manifest = out / "manifest.json"
+    if not manifest.is_file():
+        return
+    try:
+        meta = json.loads(manifest.read_text())
+    except (OSError, ValueError):
+        return  # target_fault names a broken bundle
+    parts = [k for k in ("shape", "appearance", "rigs") if isinstance(meta, dict) and meta.get(k)]
+    if parts:
+        raise usage(option, f"{out} is a full clone ({', '.join(parts)}): `lipsync train` writes the control "
+                            "model only and would drop them; rebuild it with `lipsync clone build` or "
+                            "choose another --out")
+
+
 def check_file_out(option: str, path: Path, inputs: Sequence[Path] = (),
                    suffixes: Sequence[str] = ()) -> None:
     """Refuse an output file whose folder is missing or not writable, that is a folder, that is one
-    of the ``inputs``, or whose suffix is not one of ``suffixes`` (when given)."""
+    of the ``inputs``, whose suffix is not one of ``suffixes`` (when given), or that lies in a
+    corpus directory (its reference files would be overwritten)."""
+    if (path.parent / "corpus.json").is_file():
+        raise usage(option, f"{path} is in a corpus directory: its reference files would be overwritten")
     if suffixes and path.suffix.lower() not in suffixes:
         raise usage(option, f"{path}: expected a {' or '.join(suffixes)} file")
     if path.is_dir():

@@ -47,9 +47,10 @@ def train_cmd(
     from ..clone import Clone, save_clone
     from ..control import ALL_SYSTEMS, TrainConfig, train
     from ..corpus import load_corpus
-    from ._common import check_bundle_out, check_name
+    from ._common import check_bundle_out, check_control_out, check_name
 
     check_bundle_out(out, corpus)
+    check_control_out(out)
     if name:
         check_name("--name", name)
     systems = ALL_SYSTEMS if not system or "all" in system else tuple(system)
