@@ -227,24 +227,40 @@ def test_export_refuses_targets_and_other_media_types(client: Any) -> None:
     assert r.status_code == 406
 
 
+def _open_stream(url: str) -> tuple[socket.socket, Any]:
+    """A raw connection to ``url`` with a chunked ``POST /v1/trajectories/stream`` started: the
+    socket and its reading file (close both: the socket stays open while its file object is)."""
+    host, port = url.split("//")[1].split(":")
+    s = socket.create_connection((host, int(port)), timeout=10)
+    s.sendall(b"POST /v1/trajectories/stream HTTP/1.1\r\nHost: x\r\n"
+              b"Content-Type: application/x-ndjson\r\nTransfer-Encoding: chunked\r\n\r\n")
+    return s, s.makefile("rb")
+
+
+def _send_line(s: socket.socket, obj: dict[str, Any]) -> None:
+    """One JSON line of the request body, as one HTTP chunk."""
+    data = json.dumps(obj).encode() + b"\n"
+    s.sendall(b"%x\r\n%s\r\n" % (len(data), data))
+
+
+def _read_to_end(f: Any) -> list[dict[str, Any]]:
+    """The messages of the chunks left in a chunked response, up to its terminating chunk."""
+    rest = b""
+    while True:
+        size = int(f.readline().strip() or b"0", 16)
+        if size == 0:
+            return _lines(rest.decode())
+        rest += f.read(size)
+        f.readline()
+
+
 def test_stream_is_full_duplex_over_uvicorn(face_service: LipsyncService) -> None:
     """Frames come back while the request body is still open (chunked upload on a raw socket)."""
     with running_uvicorn(face_service) as url:
-        host, port = url.split("//")[1].split(":")
-        s = socket.create_connection((host, int(port)), timeout=10)
-        f = s.makefile("rb")
-        s.sendall(
-            b"POST /v1/trajectories/stream HTTP/1.1\r\nHost: x\r\nContent-Type: application/x-ndjson\r\n"
-            b"Transfer-Encoding: chunked\r\n\r\n"
-        )
-
-        def send_line(obj: dict[str, Any]) -> None:
-            data = json.dumps(obj).encode() + b"\n"
-            s.sendall(b"%x\r\n%s\r\n" % (len(data), data))
-
-        send_line({"lookahead_s": 0.1})
+        s, f = _open_stream(url)
+        _send_line(s, {"lookahead_s": 0.1})
         for p in PHONES2[:5]:
-            send_line(p)
+            _send_line(s, p)
         status = f.readline()
         assert b"200" in status
         while f.readline() not in (b"\r\n", b""):
@@ -258,17 +274,9 @@ def test_stream_is_full_duplex_over_uvicorn(face_service: LipsyncService) -> Non
         first = next(m for m in got if m["type"] == "frames")
         assert not first["final"] and first["times"][0] == 0.0  # before the body ended
         for p in PHONES2[5:]:
-            send_line(p)
+            _send_line(s, p)
         s.sendall(b"0\r\n\r\n")
-        rest = b""
-        while True:
-            line = f.readline()
-            size = int(line.strip() or b"0", 16)
-            if size == 0:
-                break
-            rest += f.read(size)
-            f.readline()
-        msgs = got + _lines(rest.decode())
+        msgs = got + _read_to_end(f)
         assert msgs[-1]["type"] == "frames" and msgs[-1]["final"]
         s.close()
 
@@ -291,14 +299,9 @@ def test_a_client_leaving_mid_stream_is_no_server_fault(face_service: LipsyncSer
     uvicorn_error = logging.getLogger("uvicorn.error")  # uvicorn's loggers do not propagate to caplog
     uvicorn_error.addHandler(keep)
     with running_uvicorn(face_service) as url:
-        host, port = url.split("//")[1].split(":")
-        s = socket.create_connection((host, int(port)), timeout=10)
-        f = s.makefile("rb")
-        s.sendall(b"POST /v1/trajectories/stream HTTP/1.1\r\nHost: x\r\n"
-                  b"Content-Type: application/x-ndjson\r\nTransfer-Encoding: chunked\r\n\r\n")
+        s, f = _open_stream(url)
         for obj in [{"lookahead_s": 0.1}, *PHONES2[:5]]:
-            data = json.dumps(obj).encode() + b"\n"
-            s.sendall(b"%x\r\n%s\r\n" % (len(data), data))
+            _send_line(s, obj)
         assert b"200" in f.readline()
         f.close()  # the socket stays open while its file object is
         s.close()
@@ -324,24 +327,13 @@ def test_an_idle_stream_is_ended(face_service: LipsyncService) -> None:
                          start_renderer=False)
     try:
         with running_uvicorn(svc) as url:
-            host, port = url.split("//")[1].split(":")
-            s = socket.create_connection((host, int(port)), timeout=10)
-            f = s.makefile("rb")
-            s.sendall(b"POST /v1/trajectories/stream HTTP/1.1\r\nHost: x\r\n"
-                      b"Content-Type: application/x-ndjson\r\nTransfer-Encoding: chunked\r\n\r\n")
-            data = json.dumps({"lookahead_s": 0.1}).encode() + b"\n"
-            s.sendall(b"%x\r\n%s\r\n" % (len(data), data))
+            s, f = _open_stream(url)
+            _send_line(s, {"lookahead_s": 0.1})
             t0 = time.monotonic()
             assert b"200" in f.readline()
             while f.readline() not in (b"\r\n", b""):
                 pass
-            msgs: list[dict[str, Any]] = []
-            while True:
-                size = int(f.readline().strip() or b"0", 16)
-                if size == 0:
-                    break
-                msgs += _lines(f.read(size).decode())
-                f.readline()
+            msgs = _read_to_end(f)
             f.close()
             s.close()
         assert msgs[0]["type"] == "header" and msgs[-1]["type"] == "error"

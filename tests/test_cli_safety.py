@@ -277,15 +277,9 @@ def test_library_errors_are_exit_2_with_their_fields(work: Path, tmp_path: Path)
 @pytest.fixture
 def mocap_inputs(tmp_path: Path) -> Path:
     pytest.importorskip("c3d")
-    from test_clone_mocap import REGIONS, _labels, _motion, _write_c3d
+    from test_clone_mocap import write_mocap_inputs
 
-    src = tmp_path / "in"
-    src.mkdir()
-    for k in range(2):
-        _write_c3d(src / f"u{k}.c3d", _motion(100, 100.0, k), 100.0)
-        (src / f"u{k}.lab").write_text(_labels(1.0))
-    (tmp_path / "regions.json").write_text(json.dumps(REGIONS))
-    return src
+    return write_mocap_inputs(tmp_path)
 
 
 @pytest.mark.filterwarnings("ignore:No analog data found")

@@ -186,16 +186,23 @@ def test_unknown_marker_in_regions(tmp_path: Path) -> None:
     assert any("NOPE" in e.reason for e in err.value.errors)
 
 
-def test_cli_import_mocap(tmp_path: Path) -> None:
-    from lipsync.cli import app
-    from typer.testing import CliRunner
-
-    src = tmp_path / "in"
+def write_mocap_inputs(root: Path) -> Path:
+    """Two 1-s C3D captures with their labels in ``root/in`` and ``root/regions.json``; returns
+    ``root/in`` (the CLI tests' import-mocap input)."""
+    src = root / "in"
     src.mkdir()
     for k in range(2):
         _write_c3d(src / f"u{k}.c3d", _motion(100, 100.0, k), 100.0)
         (src / f"u{k}.lab").write_text(_labels(1.0))
-    (tmp_path / "regions.json").write_text(json.dumps(REGIONS))
+    (root / "regions.json").write_text(json.dumps(REGIONS))
+    return src
+
+
+def test_cli_import_mocap(tmp_path: Path) -> None:
+    from lipsync.cli import app
+    from typer.testing import CliRunner
+
+    src = write_mocap_inputs(tmp_path)
     (tmp_path / "spec.json").write_text(json.dumps(SPEC))
     res = CliRunner().invoke(
         app,

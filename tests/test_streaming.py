@@ -279,29 +279,45 @@ def test_streaming_equals_offline_on_the_default_clone() -> None:
     assert worst < 1e-2
 
 
-def test_live_streams_read_arpabet_by_default_like_offline_requests() -> None:
-    """models/jd3 names its own phone set ``internal``: a stream without ``phone_set`` took that and
-    refused the ARPAbet symbols (``AX0``, ``dx``) that every offline request accepts."""
+@pytest.fixture(scope="module")
+def jd3_service() -> Any:
+    """A LipsyncService over the shipped models/ (renderer off); skipped without models/jd3."""
     from pathlib import Path
 
     import lipsync
-    from lipsync.core import LipsyncService, PhoneSpec, TrajectoryRequest
+    from lipsync.core import LipsyncService
     from lipsync.settings import Settings
-    from lipsync.streaming import StreamOptions
 
     models = Path(lipsync.__file__).resolve().parents[2] / "models"
     if not (models / "jd3" / "manifest.json").is_file():
         pytest.skip("models/jd3 is not in this checkout")
     service = LipsyncService(Settings(models=models, workers=0), start_renderer=False)
-    try:
-        phones = [PhoneSpec("pau", 0.0, 0.2), PhoneSpec("AX0", 0.2, 0.3), PhoneSpec("dx", 0.3, 0.36),
-                  PhoneSpec("AA1", 0.36, 0.5)]
-        offline = service.trajectories(TrajectoryRequest(phones=phones)).frames
-        live = service.open_stream(StreamOptions())
-        frames = np.concatenate([live.feed(phones).output.frames, live.finish().output.frames])
-        assert frames.shape == offline.shape
-    finally:
-        service.close()
+    yield service
+    service.close()
+
+
+def _live_and_offline(service: Any, phones: list[Any], one_by_one: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Frames of a live stream with default options (fed all phones at once, or one phone per
+    call), and the offline trajectory of the same phones."""
+    from lipsync.core import TrajectoryRequest
+    from lipsync.streaming import StreamOptions
+
+    offline = service.trajectories(TrajectoryRequest(phones=phones)).frames
+    live = service.open_stream(StreamOptions())
+    batches = [[p] for p in phones] if one_by_one else [phones]
+    frames = np.concatenate([live.feed(b).output.frames for b in batches] + [live.finish().output.frames])
+    return frames, offline
+
+
+def test_live_streams_read_arpabet_by_default_like_offline_requests(jd3_service: Any) -> None:
+    """models/jd3 names its own phone set ``internal``: a stream without ``phone_set`` took that and
+    refused the ARPAbet symbols (``AX0``, ``dx``) that every offline request accepts."""
+    from lipsync.core import PhoneSpec
+
+    phones = [PhoneSpec("pau", 0.0, 0.2), PhoneSpec("AX0", 0.2, 0.3), PhoneSpec("dx", 0.3, 0.36),
+              PhoneSpec("AA1", 0.36, 0.5)]
+    frames, offline = _live_and_offline(jd3_service, phones, one_by_one=False)
+    assert frames.shape == offline.shape
 
 
 def test_end_settled_boundaries_are_those_of_every_continuation() -> None:
@@ -432,29 +448,14 @@ def test_streaming_equals_offline_on_jd3_test() -> None:
     assert max(worst.values()) < 1e-2, sorted(worst.items(), key=lambda kv: -kv[1])[:3]
 
 
-def test_two_short_phones_at_the_end_move_no_emitted_frame() -> None:
+def test_two_short_phones_at_the_end_move_no_emitted_frame(jd3_service: Any) -> None:
     """A 35-ms and then a 5-ms phone at the end: the second pins boundaries the first left free, so
     an earlier gesture's durations change; end_settled's slack margin keeps those frames back (a
     frame went out at 0.60 sd that offline is 1.00)."""
-    from pathlib import Path
+    from lipsync.core import PhoneSpec
 
-    import lipsync
-    from lipsync.core import LipsyncService, PhoneSpec, TrajectoryRequest
-    from lipsync.settings import Settings
-    from lipsync.streaming import StreamOptions
-
-    models = Path(lipsync.__file__).resolve().parents[2] / "models"
-    if not (models / "jd3" / "manifest.json").is_file():
-        pytest.skip("models/jd3 is not in this checkout")
-    service = LipsyncService(Settings(models=models, workers=0), start_renderer=False)
-    try:
-        phones = [PhoneSpec("pau", 0.0, 0.2), PhoneSpec("m", 0.2, 0.3), PhoneSpec("eh", 0.3, 0.8),
-                  PhoneSpec("m", 0.8, 0.835), PhoneSpec("p", 0.835, 0.84)]
-        offline = service.trajectories(TrajectoryRequest(phones=phones)).frames
-        live = service.open_stream(StreamOptions())
-        chunks = [live.feed([p]).output.frames for p in phones] + [live.finish().output.frames]
-        frames = np.concatenate(chunks)
-        assert frames.shape == offline.shape
-        assert np.abs(frames - offline).max() < 2e-2
-    finally:
-        service.close()
+    phones = [PhoneSpec("pau", 0.0, 0.2), PhoneSpec("m", 0.2, 0.3), PhoneSpec("eh", 0.3, 0.8),
+              PhoneSpec("m", 0.8, 0.835), PhoneSpec("p", 0.835, 0.84)]
+    frames, offline = _live_and_offline(jd3_service, phones, one_by_one=True)
+    assert frames.shape == offline.shape
+    assert np.abs(frames - offline).max() < 2e-2
