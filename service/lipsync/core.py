@@ -375,6 +375,7 @@ def _check_length(duration: float, model_rate: float, rate: float, field_name: s
     """Refuse an utterance shorter than :data:`MIN_MODEL_FRAMES` frame of the control model, or than
     one frame at the output ``rate``: no trajectory exists for it (it used to come back as an empty
     or made-up one, or as a fault of the renderer or exporter)."""
+    # lipsync.resample.frame_count's rule, written out: that module imports scipy.signal (1.3 s)
     n_model = math.floor(duration * model_rate + 0.5)
     n_out = math.floor(duration * rate + 0.5)
     if n_model < MIN_MODEL_FRAMES or n_out < 1:

@@ -20,7 +20,7 @@ import asyncio
 import json
 import logging
 from collections.abc import AsyncIterator, Awaitable, Callable, Iterable, Iterator
-from typing import Any
+from typing import Any, TypeVar
 
 from fastapi import Request
 from fastapi.responses import Response, StreamingResponse
@@ -30,6 +30,7 @@ from ..errors import DeadlineExceeded, FieldError, InvalidInput, LipsyncError, N
 from . import schemas
 
 log = logging.getLogger("lipsync.api.avatars")
+T = TypeVar("T")
 
 STREAM_MEDIA_TYPES = ("application/x-ndjson", "text/event-stream")
 
@@ -333,71 +334,62 @@ def add_routes(
                 f"content type {mtype!r} is not accepted here",
                 [FieldError("content-type", "application/x-ndjson or application/json")],
             )
-        idle = settings.stream_idle_timeout
+        loop = asyncio.get_running_loop()
+        idle, limit = settings.stream_idle_timeout, settings.stream_timeout
+        deadline = loop.time() + limit
 
-        def silent() -> DeadlineExceeded:  # before the stream starts: a plain 504 problem
-            return DeadlineExceeded(f"no options line within {idle} s",
-                                    [FieldError("body", f"send the first line within {idle} s")])
+        async def within_limits(awaitable: Awaitable[T]) -> T:
+            """``awaitable`` (the next piece of the request body) within the idle limit and the
+            stream's time limit (a client that opens a stream and sends nothing holds no connection
+            for ever); raised before the response starts, a fault is a plain 504 problem."""
+            wait = min(idle, deadline - loop.time())
+            try:
+                if wait <= 0:
+                    raise TimeoutError
+                return await asyncio.wait_for(awaitable, wait)
+            except (TimeoutError, asyncio.TimeoutError):
+                if loop.time() >= deadline:
+                    raise DeadlineExceeded(f"the stream took longer than {limit} s",
+                                           [FieldError("body", f"a live stream lasts at most {limit} s")]
+                                           ) from None
+                raise DeadlineExceeded(f"no new line for {idle} s",
+                                       [FieldError("body", f"send a line at least every {idle} s")]) from None
+
+        async def next_line() -> Any:
+            """The next line of the body, ``None`` at its end."""
+            try:
+                return await within_limits(lines.__anext__())
+            except StopAsyncIteration:
+                return None
 
         if mtype == "application/json":
             # one JSON object with options and every phone (pretty-printed too, so not split in lines)
-            try:
-                whole = await asyncio.wait_for(rest.read_body(request, settings.max_body_bytes), idle)
-            except (TimeoutError, asyncio.TimeoutError):
-                raise silent() from None
+            whole = await within_limits(rest.read_body(request, settings.max_body_bytes))
             if not whole.strip():
                 raise InvalidInput("the body is empty", [FieldError("body", "a JSON object of options")])
             lines = _no_lines()
             first = _parse_line(whole, 1)
         else:
             lines = json_lines(request.stream(), settings.max_body_bytes)
-            try:
-                first = await asyncio.wait_for(lines.__anext__(), idle)
-            except StopAsyncIteration:
-                raise InvalidInput(
-                    "the stream is empty", [FieldError("body", "the first line holds the options")]
-                ) from None
-            except (TimeoutError, asyncio.TimeoutError):
-                raise silent() from None
+            first = await next_line()
+            if first is None:
+                raise InvalidInput("the stream is empty",
+                                   [FieldError("body", "the first line holds the options")])
         opts = stream_options(first)
         live = await limited(service.open_stream, opts)
-        loop = asyncio.get_running_loop()
         first_phones = phone_specs(first["phones"]) if first.get("phones") is not None else []
         pending = await limited(live.feed, first_phones) if first_phones else None
         ended = first.get("end") is True or mtype == "application/json"
         encode = _sse if sse else _ndjson
 
-        def too_long() -> DeadlineExceeded:
-            limit = settings.stream_timeout
-            return DeadlineExceeded(f"the stream took longer than {limit} s",
-                                    [FieldError("body", f"a live stream lasts at most {limit} s")])
-
-        async def next_line(deadline: float) -> Any:
-            """The next line within the idle limit and the stream's time limit; ``None`` at the end
-            (a client that opens a stream and sends nothing holds no connection for ever)."""
-            wait = min(settings.stream_idle_timeout, deadline - loop.time())
-            if wait <= 0:
-                raise too_long()
-            try:
-                return await asyncio.wait_for(lines.__anext__(), wait)
-            except StopAsyncIteration:
-                return None
-            except (TimeoutError, asyncio.TimeoutError):
-                if loop.time() >= deadline:
-                    raise too_long() from None
-                idle = settings.stream_idle_timeout
-                raise DeadlineExceeded(f"no new line for {idle} s",
-                                       [FieldError("body", f"send a line at least every {idle} s")]) from None
-
         async def body() -> AsyncIterator[bytes]:
             yield encode(header_json(live))
-            deadline = loop.time() + settings.stream_timeout
             try:
                 if pending is not None and (len(pending) or pending.output.events):
                     yield encode(chunk_json(pending))
                 n = len(first_phones)
                 while not ended:
-                    obj = await next_line(deadline)
+                    obj = await next_line()
                     if obj is None:
                         break
                     _check_later_line(obj)
