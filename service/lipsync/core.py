@@ -474,6 +474,10 @@ def _render_options(options: Mapping[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in options.items() if k in ("framing", "background") and v is not None}
 
 
+#: what a render still queued when the drain ran out is answered (cancelled, or refused by its worker)
+_DRAINED = "the server is shutting down: the render was still queued; retry elsewhere"
+
+
 def _worker_init(clone_dirs: dict[str, str], options: dict[str, Any], stop: Any = None) -> None:
     """Runs once per spawned worker: load the clones, then render two frames so that this process's
     GL context (lipsync.render.shared_renderer, reused by every later request) and the encoder are
@@ -507,8 +511,7 @@ def _worker_render(
     if stop is not None and stop.is_set():
         # a job the executor had already handed to this worker's queue when the drain ran out
         # (such futures cannot be cancelled): refused like the cancelled ones
-        return _Failure("Unavailable", "the server is shutting down: the render was still queued; "
-                        "retry elsewhere", ())
+        return _Failure("Unavailable", _DRAINED, ())
     clone = _WORKER["clones"][speaker]
     try:
         with tempfile.TemporaryDirectory(prefix="lipsync-render-") as tmp:
@@ -733,7 +736,7 @@ class LipsyncService:
 
     @staticmethod
     def _cancelled() -> Unavailable:
-        return Unavailable("the server is shutting down: the render was still queued; retry elsewhere")
+        return Unavailable(_DRAINED)
 
     # -- speakers ----------------------------------------------------------------------------------
 
