@@ -32,7 +32,7 @@ import queue
 import threading
 from collections.abc import Generator
 from concurrent.futures import Future
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -152,8 +152,11 @@ class _CloneScene:
             # Rows r0..r1 of the texture image are GL rows S-r1..S-r0.
             gl.glBindTexture(gl.GL_TEXTURE_2D, self.texture._texid)
             gl.glPixelStorei(gl.GL_UNPACK_ALIGNMENT, 1)
+            # PyOpenGL converts numpy arrays at run time through its array handlers, but its
+            # annotations (4.0) list only sequences, buffers and ctypes data: the cast says so once.
+            pixels = cast(Any, self.upload_buf)
             gl.glTexSubImage2D(gl.GL_TEXTURE_2D, 0, c0, self.tex_size - r1, c1 - c0, r1 - r0,
-                               gl.GL_RGBA, gl.GL_UNSIGNED_BYTE, self.upload_buf)
+                               gl.GL_RGBA, gl.GL_UNSIGNED_BYTE, pixels)
             gl.glBindTexture(gl.GL_TEXTURE_2D, 0)
 
 
