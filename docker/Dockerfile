@@ -18,14 +18,15 @@ ENV PIP_NO_CACHE_DIR=1 \
 RUN python -m venv /opt/venv
 ENV PATH=/opt/venv/bin:$PATH
 WORKDIR /src
-COPY pyproject.toml README.md ./
+COPY pyproject.toml README.md constraints.txt ./
 COPY service/ service/
 COPY clients/ clients/
-# A non-editable install: the runtime stage copies /opt/venv only, never /src. pyrender 0.1.45 pins
+# A non-editable install of the locked versions (constraints.txt: what the test suite passed with; README,
+# "Dependencies and the lock"): the runtime stage copies /opt/venv only, never /src. pyrender 0.1.45 pins
 # PyOpenGL==3.1.0, which cannot create an OSMesa context: it goes in without its pins (see .ci/install).
-RUN pip install --upgrade "pip>=24" \
- && pip install . \
- && pip install --no-deps pyrender==0.1.45 \
+RUN pip install -c constraints.txt --upgrade pip \
+ && pip install -c constraints.txt . \
+ && pip install -c constraints.txt --no-deps pyrender==0.1.45 \
  && python -c "import lipsync, pyrender, imageio_ffmpeg; print(imageio_ffmpeg.get_ffmpeg_exe())"
 # The default clone, readable by the non-root user whatever the modes of the checkout it came from.
 COPY models/jd3 /opt/lipsync/models/jd3

@@ -155,8 +155,11 @@ def test_dockerfile_keeps_its_promises() -> None:
     exposed = {int(p) for a in args["EXPOSE"] for p in a.split()}
     assert exposed == {REST_PORT, GRPC_PORT}
     runs = " ".join(args["RUN"])
-    assert "pip install --no-deps pyrender==0.1.45" in runs
-    assert runs.index("pip install .") < runs.index("pyrender==0.1.45")
+    # Every pip install goes through the lock (constraints.txt), pyrender last and without its pins.
+    installs = [cmd.strip() for cmd in re.split(r"&&|;", runs) if "pip install" in cmd]
+    assert installs and all("-c constraints.txt" in cmd for cmd in installs), installs
+    assert "--no-deps pyrender==0.1.45" in installs[-1]
+    assert any(cmd.endswith(" .") for cmd in installs[:-1])
     assert "libosmesa6" in runs
     assert any("PYOPENGL_PLATFORM=osmesa" in a for a in args["ENV"])
 
