@@ -536,7 +536,7 @@ def _presence_pb() -> Any:
 
 
 def test_grpc_sets_frame_rate_only_when_given(monkeypatch: pytest.MonkeyPatch) -> None:
-    from lipsync_client import grpc as client_grpc
+    from lipsync_client import grpc_codec as client_grpc
 
     monkeypatch.setattr(client_grpc, "pb", _presence_pb())
     for rate, present in [(None, False), (0, True), (0.0, True), (60, True)]:

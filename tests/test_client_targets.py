@@ -386,7 +386,7 @@ def test_grpc_answers_without_a_target_read_as_parameters() -> None:
     """An answer names its target (an older server, which knew none, answers the clone's own
     parameters whatever was asked); a stream's later chunks take the first one's."""
     from lipsync.api.proto.lipsync.v1 import lipsync_pb2 as pb
-    from lipsync_client.grpc import _ChunkReader, _trajectories
+    from lipsync_client.grpc_codec import _ChunkReader, _trajectories
 
     t = pb.Trajectory(speaker="s", system="phmm", frame_rate=50.0, parameters=["jaw1"], num_frames=1,
                       values=[0.5])

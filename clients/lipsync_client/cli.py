@@ -379,31 +379,29 @@ def run(args: argparse.Namespace) -> None:
         client.close()
 
 
+def exit_status(exc: Exception) -> int | None:
+    """The exit status of a failure (module docstring), or ``None`` for a bug, which is raised."""
+    # The local TTS front end raises lipsync.errors classes (no text, no festival...): bad input.
+    from lipsync.errors import LipsyncError
+
+    kinds: tuple[tuple[type[Exception], int], ...] = (
+        (UsageError, 2), (ProblemError, 1), (TransportError, 3), (LipsyncClientError, 1), (LipsyncError, 2),
+    )
+    return next((status for kind, status in kinds if isinstance(exc, kind)), None)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         run(args)
-    except UsageError as exc:
-        print(f"lipsync-client: {exc}", file=sys.stderr)
-        return 2
-    except ProblemError as exc:
-        print(f"lipsync-client: the service refused: {exc}", file=sys.stderr)
-        return 1
-    except TransportError as exc:
-        print(f"lipsync-client: {exc}", file=sys.stderr)
-        return 3
-    except LipsyncClientError as exc:
-        print(f"lipsync-client: {exc}", file=sys.stderr)
-        return 1
     except Exception as exc:
-        # The local TTS front end raises lipsync.errors classes (no text, no festival...).
-        from lipsync.errors import LipsyncError
-
-        if isinstance(exc, LipsyncError):
-            print(f"lipsync-client: {exc}", file=sys.stderr)
-            return 2
-        raise
+        status = exit_status(exc)
+        if status is None:
+            raise
+        refused = "the service refused: " if isinstance(exc, ProblemError) else ""
+        print(f"lipsync-client: {refused}{exc}", file=sys.stderr)
+        return status
     return 0
 
 

@@ -24,60 +24,56 @@ from collections.abc import (
     Callable,
     Iterable,
     Iterator,
-    Mapping,
     Sequence,
 )
-from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, ClassVar, TypeVar
 
 import grpc
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 from lipsync.api.proto.lipsync.v1 import lipsync_pb2 as pb
 from lipsync.api.proto.lipsync.v1 import lipsync_pb2_grpc as pb_grpc
 
+from .base import Awaiting, Blocking, Call, ClientBase
+from .grpc_codec import (
+    HTTP_STATUS,
+    PROBLEM_KEY,
+    SERVICE,
+    AudioLike,
+    _audio,
+    _boundaries,
+    _ChunkReader,
+    _pb_phone,
+    _speaker,
+    _stream_options,
+    _trajectories,
+    _utterance,
+    problem_from_rpc,
+    status_code,
+    trailing,
+)
 from .models import (
     Boundaries,
     Labels,
-    PhoneBoundary,
-    PhoneDuration,
     PhoneLike,
-    ProblemError,
     Speaker,
     Speakers,
     Trajectories,
     TrajectoryChunk,
     TransportError,
     Video,
-    VisemeEvent,
     check_speaker_id,
     check_timeout,
-    to_phone,
 )
-from .retry import RetryPolicy, parse_retry_after
+from .retry import Fault, RetryPolicy, parse_retry_after
+
+__all__ = ["HTTP_STATUS", "PROBLEM_KEY", "SERVICE", "AsyncGrpcClient", "GrpcClient", "problem_from_rpc"]
 
 DEFAULT_TARGET = "127.0.0.1:50051"
-PROBLEM_KEY = "lipsync-problem-bin"
-SERVICE = "lipsync.v1.Lipsync"
-
-#: HTTP status that a gRPC code stands for when the server sent no problem details.
-HTTP_STATUS: dict[str, int] = {
-    "INVALID_ARGUMENT": 400,
-    "UNAUTHENTICATED": 401,
-    "PERMISSION_DENIED": 403,
-    "NOT_FOUND": 404,
-    "RESOURCE_EXHAUSTED": 503,
-    "UNAVAILABLE": 503,
-    "DEADLINE_EXCEEDED": 504,
-    "UNIMPLEMENTED": 501,
-    "INTERNAL": 500,
-    "UNKNOWN": 500,
-    "CANCELLED": 499,
-    "FAILED_PRECONDITION": 400,
-    "OUT_OF_RANGE": 400,
-}
-
+HEALTH = "Health/Check"
 T = TypeVar("T")
-AudioLike = bytes | str | os.PathLike[str] | None
+
+#: What a server-streaming call's first read gives when the stream is empty.
+_END = object()
 
 
 def _channel_options(target: str, options: Sequence[tuple[str, Any]]) -> list[tuple[str, Any]]:
@@ -91,69 +87,6 @@ def _channel_options(target: str, options: Sequence[tuple[str, Any]]) -> list[tu
         opts.append(("grpc.service_config", json.dumps({"loadBalancingConfig": [{"round_robin": {}}]})))
     names = {k for k, _ in options}
     return [o for o in opts if o[0] not in names] + list(options)
-
-
-def _utterance(
-    phones: Sequence[PhoneLike] | None,
-    labels: Labels | None,
-    speaker: str | None,
-    system: str,
-    phone_set: str | None,
-    frame_rate: float | None,
-) -> pb.Utterance:
-    if (phones is None) == (labels is None):
-        raise ValueError("give exactly one of phones and labels")
-    u = pb.Utterance(speaker=speaker or "", system=system, phone_set=phone_set or "")
-    if frame_rate is not None:  # None: the clone's rate; an explicit 0 goes to the server to be refused
-        u.frame_rate = float(frame_rate)
-    if phones is not None:
-        u.phones.CopyFrom(pb.PhoneList(phones=[_pb_phone(p) for p in phones]))
-    else:
-        assert labels is not None
-        u.labels.CopyFrom(pb.Labels(format=labels.format, text=labels.text))
-    return u
-
-
-def _pb_phone(phone: PhoneLike) -> pb.Phone:
-    p = to_phone(phone)
-    if isinstance(p, PhoneDuration):
-        return pb.Phone(phone=p.phone, duration=p.duration)
-    return pb.Phone(phone=p.phone, start=p.start, end=p.end)
-
-
-def _events(visemes: Iterable[pb.VisemeEvent]) -> list[VisemeEvent]:
-    return [VisemeEvent(v.viseme_id, v.offset, v.audio_offset_ticks) for v in visemes]
-
-
-def _trajectories(t: pb.Trajectory) -> Trajectories:
-    d = len(t.parameters)
-    return Trajectories(
-        t.speaker,
-        t.system,
-        t.frame_rate,
-        list(t.parameters),
-        t.start,
-        _rows(t.values, t.num_frames, d),
-        t.target or "parameters",  # what a server without targets answers, whatever was asked
-        _events(t.visemes),
-    )
-
-
-def _stream_options(
-    speaker: str | None,
-    system: str,
-    phone_set: str | None,
-    frame_rate: float | None,
-    target: str,
-    lookahead_s: float | None,
-) -> pb.StreamUtteranceRequest:
-    opts = pb.StreamOptions(speaker=speaker or "", system=system, phone_set=phone_set or "", target=target)
-    if frame_rate is not None:
-        opts.frame_rate = float(frame_rate)
-    if lookahead_s is not None:
-        opts.lookahead_s = float(lookahead_s)
-    return pb.StreamUtteranceRequest(options=opts)
-
 
 def _utterance_requests(
     first: pb.StreamUtteranceRequest, phones: Iterable[PhoneLike]
@@ -247,102 +180,35 @@ async def _utterance_messages(
         yield pb.StreamUtteranceRequest(end=True)
 
 
-def _rows(values: Sequence[float], n: int, d: int) -> list[list[float]]:
-    vals = list(values)
-    return [vals[i * d : (i + 1) * d] for i in range(n)] if d else [[] for _ in range(n)]
+
+def _same(answer: T) -> T:
+    return answer
 
 
-class _ChunkReader:
-    """Turns TrajectoryChunk messages into :class:`TrajectoryChunk`, carrying the first one's header
-    (its ``target`` too: StreamTrajectories sets it on the first chunk only)."""
-
-    def __init__(self) -> None:
-        self.header: tuple[str, str, float, list[str], float, str] | None = None
-
-    def __call__(self, m: pb.TrajectoryChunk) -> TrajectoryChunk:
-        if self.header is None:
-            self.header = (m.speaker, m.system, m.frame_rate, list(m.parameters), m.start,
-                           m.target or "parameters")
-        speaker, system, rate, params, start, target = self.header
-        return TrajectoryChunk(
-            m.first_frame,
-            _rows(m.values, m.num_frames, len(params)),
-            m.last,
-            speaker,
-            system,
-            rate,
-            params,
-            start,
-            m.target or target,
-            _events(m.visemes),
-        )
+def _health(r: health_pb2.HealthCheckResponse) -> dict[str, Any]:
+    return {"status": "ok" if r.status == health_pb2.HealthCheckResponse.SERVING else "down"}
 
 
-def _boundaries(b: pb.BoundaryResponse) -> Boundaries:
-    return Boundaries(
-        b.speaker,
-        b.system,
-        [PhoneBoundary(p.phone, p.start, p.end, p.gesture_start, p.gesture_end) for p in b.phones],
-    )
+def _ready(r: health_pb2.HealthCheckResponse) -> dict[str, Any]:
+    return {"ready": r.status == health_pb2.HealthCheckResponse.SERVING}
 
 
-def _speaker(s: pb.Speaker) -> Speaker:
-    report = json.loads(s.report_json) if s.report_json else {}
-    return Speaker(
-        s.id,
-        s.name,
-        s.frame_rate,
-        list(s.parameters),
-        list(s.units),
-        s.phone_set,
-        list(s.systems),
-        s.can_render,
-        report if isinstance(report, dict) else {"summary": report},
-    )
+def _speakers(r: pb.ListSpeakersResponse) -> Speakers:
+    return Speakers(r.default_speaker, [_speaker(s) for s in r.speakers])
 
 
-def _audio(audio: AudioLike) -> bytes:
-    if audio is None:
-        return b""
-    return audio if isinstance(audio, bytes) else Path(audio).read_bytes()
+def _video(r: pb.RenderResponse) -> Video:
+    return Video(r.mp4)
 
 
-def _metadata_map(md: Any) -> dict[str, str | bytes]:
-    return {k: v for k, v in (md or ())}
+class _GrpcBase(ClientBase):
+    """What the sync and async clients share: target, metadata, channel, request messages, result
+    decoding, and the judging of a failed call's status for the retry policy."""
 
+    errors: ClassVar[tuple[type[Exception], ...]] = (grpc.RpcError,)
+    _stub: Any
+    _health: Any
 
-def problem_from_rpc(exc: grpc.RpcError, attempts: int = 1) -> ProblemError:
-    """The :class:`ProblemError` that a failed call stands for."""
-    code_obj = exc.code() if hasattr(exc, "code") else grpc.StatusCode.UNKNOWN
-    code = code_obj.name if code_obj is not None else "UNKNOWN"
-    trailing = _metadata_map(exc.trailing_metadata() if hasattr(exc, "trailing_metadata") else None)
-    ra = trailing.get("retry-after")
-    retry_after = parse_retry_after(ra.decode() if isinstance(ra, bytes) else ra)
-    raw = trailing.get(PROBLEM_KEY)
-    details = exc.details() if hasattr(exc, "details") else str(exc)
-    err: ProblemError | None = None
-    if raw is not None:
-        try:
-            data = json.loads(raw if isinstance(raw, (bytes, str)) else bytes(raw))
-        except ValueError:
-            data = None
-        if isinstance(data, Mapping):
-            err = ProblemError.from_problem(
-                data, status=HTTP_STATUS.get(code, 500), code=code, retry_after=retry_after
-            )
-    if err is None:
-        err = ProblemError(
-            HTTP_STATUS.get(code, 500),
-            code.replace("_", " ").capitalize(),
-            details or code,
-            code=code,
-            retry_after=retry_after,
-        )
-    err.attempts = attempts
-    return err
-
-
-class _Base:
     def __init__(
         self,
         target: str | None,
@@ -352,34 +218,72 @@ class _Base:
         retry: RetryPolicy | None,
         api_key: str | None,
     ) -> None:
+        super().__init__(timeout=timeout, render_timeout=render_timeout, retry=retry, api_key=api_key)
         self.target = target or os.environ.get("LIPSYNC_GRPC") or DEFAULT_TARGET
-        self.timeout = check_timeout("timeout", timeout)
-        self.render_timeout = check_timeout("render_timeout", render_timeout)
-        self.retry = retry or RetryPolicy()
-        key = api_key if api_key is not None else os.environ.get("LIPSYNC_API_KEY")
+        key = self.api_key
         self.metadata: tuple[tuple[str, str], ...] = (("authorization", f"Bearer {key}"),) if key else ()
 
-    def _delay(self, retry: int, exc: grpc.RpcError) -> float | None:
-        code = exc.code().name if hasattr(exc, "code") and exc.code() is not None else "UNKNOWN"
-        if code not in self.retry.codes:
-            return None
-        trailing = _metadata_map(exc.trailing_metadata() if hasattr(exc, "trailing_metadata") else None)
-        if code == "UNAVAILABLE" and PROBLEM_KEY not in trailing and not self.retry.retry_transport_errors:
-            return None
-        ra = trailing.get("retry-after")
-        return self.retry.delay(retry, parse_retry_after(ra.decode() if isinstance(ra, bytes) else ra))
+    def _connect(self, channels: Any, credentials: grpc.ChannelCredentials | None,
+                 options: Sequence[tuple[str, Any]]) -> None:
+        """Opens the channel with ``channels`` (the ``grpc`` or ``grpc.aio`` module) and its stubs."""
+        opts = _channel_options(self.target, options)
+        self._channel = (
+            channels.secure_channel(self.target, credentials, options=opts)
+            if credentials
+            else channels.insecure_channel(self.target, options=opts)
+        )
+        self._stub = pb_grpc.LipsyncStub(self._channel)
+        self._health = health_pb2_grpc.HealthStub(self._channel)
 
-    def _fail(self, exc: grpc.RpcError, attempts: int, method: str) -> Exception:
-        code = exc.code() if hasattr(exc, "code") else None
-        trailing = _metadata_map(exc.trailing_metadata() if hasattr(exc, "trailing_metadata") else None)
-        if code == grpc.StatusCode.UNAVAILABLE and PROBLEM_KEY not in trailing:
-            # No problem details: the server was never reached (refused, DNS, TLS).
-            return TransportError(
-                f"{method} {self.target}: {exc.details() if hasattr(exc, 'details') else exc}"
-            )
-        if code == grpc.StatusCode.DEADLINE_EXCEEDED and PROBLEM_KEY not in trailing:
-            return TransportError(f"{method} {self.target}: no answer within the time limit")
-        return problem_from_rpc(exc, attempts)
+    def _rpc(self, call: Call[Any]) -> Callable[..., Any]:
+        """The stub method of ``call``, bound to this client's deadline and metadata."""
+        fn = self._health.Check if call.name == HEALTH else getattr(self._stub, call.name)
+        return lambda: fn(call.request, timeout=call.timeout, metadata=self.metadata)
+
+    # -- sans-I/O halves of a try ---------------------------------------------------------------------
+
+    def _judge(self, outcome: Any) -> Fault | None:
+        if not isinstance(outcome, grpc.RpcError):
+            return None
+        meta = trailing(outcome)
+        code = status_code(outcome)
+        # UNAVAILABLE without a problem: no lipsync server answered (refused, DNS, TLS).
+        return Fault(code=code, retry_after=parse_retry_after(meta.get("retry-after")),
+                     connection=code == "UNAVAILABLE" and PROBLEM_KEY not in meta)
+
+    def _error(self, call: Call[Any], outcome: Exception, attempts: int) -> Exception:
+        assert isinstance(outcome, grpc.RpcError)
+        code, meta = status_code(outcome), trailing(outcome)
+        if code == "UNAVAILABLE" and PROBLEM_KEY not in meta:
+            details = outcome.details() if hasattr(outcome, "details") else outcome
+            return TransportError(f"{call.name} {self.target}: {details}")
+        if code == "DEADLINE_EXCEEDED" and PROBLEM_KEY not in meta:
+            return TransportError(f"{call.name} {self.target}: no answer within the time limit")
+        return problem_from_rpc(outcome, attempts)
+
+    # -- the operations, as calls ------------------------------------------------------------------------
+
+    def _call(self, method: str, request: Any, decode: Callable[[Any], T] = _same,
+              timeout: float | None = None) -> Call[T]:
+        return Call(method, request, decode, timeout or self.timeout)
+
+    def _health_check(self, service: str, decode: Callable[[Any], T]) -> Call[T]:
+        return self._call(HEALTH, health_pb2.HealthCheckRequest(service=service), decode)
+
+    def _speaker_call(self, speaker_id: str) -> Call[Speaker]:
+        return self._call("GetSpeaker", pb.GetSpeakerRequest(id=check_speaker_id(speaker_id)), _speaker)
+
+    @staticmethod
+    def _trajectory_request(phones: Sequence[PhoneLike] | None, labels: Labels | None, speaker: str | None,
+                            system: str, phone_set: str | None, frame_rate: float | None, target: str,
+                            chunk_frames: int = 0) -> pb.TrajectoryRequest:
+        utterance = _utterance(phones, labels, speaker, system, phone_set, frame_rate)
+        return pb.TrajectoryRequest(utterance=utterance, target=target, chunk_frames=chunk_frames)
+
+    @staticmethod
+    def _boundary_request(phones: Sequence[PhoneLike] | None, labels: Labels | None, speaker: str | None,
+                          system: str, phone_set: str | None) -> pb.BoundaryRequest:
+        return pb.BoundaryRequest(utterance=_utterance(phones, labels, speaker, system, phone_set, None))
 
     @staticmethod
     def _render_request(
@@ -391,16 +295,18 @@ class _Base:
         speaker: str | None,
         system: str,
         phone_set: str | None,
+        chunk_bytes: int = 0,
     ) -> pb.RenderRequest:
         return pb.RenderRequest(
             utterance=_utterance(phones, labels, speaker, system, phone_set, None),
             size=int(size or 0),
             fps=float(fps or 0.0),
             audio_wav=_audio(audio),
+            chunk_bytes=chunk_bytes,
         )
 
 
-class GrpcClient(_Base):
+class GrpcClient(_GrpcBase, Blocking):
     """Synchronous gRPC client. ``target`` is ``host:port`` (default ``$LIPSYNC_GRPC`` or
     ``127.0.0.1:50051``) or ``dns:///host:port``; ``timeout`` (s) is each call's deadline but
     ``render``'s (``render_timeout``); ``credentials`` makes a TLS channel; ``sleep`` waits between
@@ -420,14 +326,10 @@ class GrpcClient(_Base):
     ) -> None:
         super().__init__(target, timeout=timeout, render_timeout=render_timeout, retry=retry, api_key=api_key)
         self.sleep = sleep
-        opts = _channel_options(self.target, options)
-        self._channel = (
-            grpc.secure_channel(self.target, credentials, options=opts)
-            if credentials
-            else grpc.insecure_channel(self.target, options=opts)
-        )
-        self._stub = pb_grpc.LipsyncStub(self._channel)
-        self._health = health_pb2_grpc.HealthStub(self._channel)
+        self._connect(grpc, credentials, options)
+
+    def _send(self, call: Call[Any]) -> Any:
+        return self._rpc(call)()
 
     def close(self) -> None:
         self._channel.close()
@@ -440,43 +342,25 @@ class GrpcClient(_Base):
 
     def call(self, method: str, request: Any, timeout: float | None = None) -> Any:
         """One unary call of ``lipsync.v1.Lipsync/<method>`` with retries."""
-        return self._unary(getattr(self._stub, method), method, request, timeout)
-
-    def _unary(self, fn: Callable[..., Any], method: str, request: Any, timeout: float | None = None) -> Any:
-        retry = 0
-        while True:
-            try:
-                return fn(request, timeout=timeout or self.timeout, metadata=self.metadata)
-            except grpc.RpcError as exc:
-                wait = self._delay(retry, exc)
-                if wait is None:
-                    raise self._fail(exc, retry + 1, method) from exc
-            self.sleep(wait)
-            retry += 1
+        return self._run(self._call(method, request, timeout=timeout))
 
     def stream(self, method: str, request: Any, timeout: float | None = None) -> Iterator[Any]:
         """A server-streaming call, retried (as :meth:`call`) only until its first message arrives:
         after that a retry would repeat what was already handed out."""
-        fn = getattr(self._stub, method)
-        retry = 0
-        while True:
-            responses = fn(request, timeout=timeout or self.timeout, metadata=self.metadata)
-            try:
-                first = next(responses)
-                break
-            except StopIteration:
-                return
-            except grpc.RpcError as exc:
-                wait = self._delay(retry, exc)
-                if wait is None:
-                    raise self._fail(exc, retry + 1, method) from exc
-            self.sleep(wait)
-            retry += 1
+        call: Call[Any] = self._call(method, request, timeout=timeout)
+
+        def start() -> tuple[Iterator[Any], Any]:
+            responses = self._rpc(call)()
+            return responses, next(responses, _END)
+
+        (responses, first), attempts = self._tried(call, start)
+        if first is _END:
+            return
         yield first
         try:
             yield from responses
         except grpc.RpcError as exc:
-            raise self._fail(exc, retry + 1, method) from exc
+            raise self._error(call, exc, attempts) from exc
 
     def stream_trajectories(
         self,
@@ -493,11 +377,8 @@ class GrpcClient(_Base):
         """The trajectory in chunks of ``chunk_frames`` frames (0: the server's 50) as they are made;
         ``target`` as in :meth:`trajectories`; for ``azure`` the first chunk carries every viseme
         ``events`` (an older server sends none)."""
-        req = pb.TrajectoryRequest(
-            utterance=_utterance(phones, labels, speaker, system, phone_set, frame_rate),
-            chunk_frames=chunk_frames,
-            target=target,
-        )
+        req = self._trajectory_request(phones, labels, speaker, system, phone_set, frame_rate, target,
+                                       chunk_frames)
         read = _ChunkReader()
         for m in self.stream("StreamTrajectories", req):
             yield read(m)
@@ -536,7 +417,7 @@ class GrpcClient(_Base):
                 yield read(m)
         except grpc.RpcError as exc:
             if feed.error is None:
-                raise self._fail(exc, 1, "StreamUtterance") from exc
+                raise self._error(self._call("StreamUtterance", None), exc, 1) from exc
         finally:
             responses.cancel()  # a consumer that stops early ends the call (no-op once it is done)
         if feed.error is not None:  # the phones' own exception, not the cancelled call's status
@@ -556,27 +437,23 @@ class GrpcClient(_Base):
         chunk_bytes: int = 0,
     ) -> Iterator[bytes]:
         """The MP4 in pieces (concatenate them in order); no message-size limit applies."""
-        req = self._render_request(phones, labels, audio, size, fps, speaker, system, phone_set)
-        req.chunk_bytes = chunk_bytes
+        req = self._render_request(phones, labels, audio, size, fps, speaker, system, phone_set, chunk_bytes)
         for m in self.stream("StreamRender", req, timeout=self.render_timeout):
             yield m.data
 
     def health(self) -> dict[str, Any]:
         """``{"status": "ok" | "down"}`` from the health service (retried, faults raised, as any call)."""
-        r = self._unary(self._health.Check, "Health/Check", health_pb2.HealthCheckRequest(service=""))
-        return {"status": "ok" if r.status == health_pb2.HealthCheckResponse.SERVING else "down"}
+        return self._run(self._health_check("", _health))
 
     def ready(self) -> dict[str, Any]:
         """``{"ready": bool}`` from the health service's status of ``lipsync.v1.Lipsync``."""
-        r = self._unary(self._health.Check, "Health/Check", health_pb2.HealthCheckRequest(service=SERVICE))
-        return {"ready": r.status == health_pb2.HealthCheckResponse.SERVING}
+        return self._run(self._health_check(SERVICE, _ready))
 
     def speakers(self) -> Speakers:
-        r = self.call("ListSpeakers", pb.ListSpeakersRequest())
-        return Speakers(r.default_speaker, [_speaker(s) for s in r.speakers])
+        return self._run(self._call("ListSpeakers", pb.ListSpeakersRequest(), _speakers))
 
     def speaker(self, speaker_id: str) -> Speaker:
-        return _speaker(self.call("GetSpeaker", pb.GetSpeakerRequest(id=check_speaker_id(speaker_id))))
+        return self._run(self._speaker_call(speaker_id))
 
     def trajectories(
         self,
@@ -589,10 +466,8 @@ class GrpcClient(_Base):
         frame_rate: float | None = None,
         target: str = "parameters",
     ) -> Trajectories:
-        req = pb.TrajectoryRequest(
-            utterance=_utterance(phones, labels, speaker, system, phone_set, frame_rate), target=target
-        )
-        return _trajectories(self.call("Trajectories", req))
+        req = self._trajectory_request(phones, labels, speaker, system, phone_set, frame_rate, target)
+        return self._run(self._call("Trajectories", req, _trajectories))
 
     def boundaries(
         self,
@@ -603,8 +478,8 @@ class GrpcClient(_Base):
         system: str = "phmm",
         phone_set: str | None = None,
     ) -> Boundaries:
-        req = pb.BoundaryRequest(utterance=_utterance(phones, labels, speaker, system, phone_set, None))
-        return _boundaries(self.call("Boundaries", req))
+        req = self._boundary_request(phones, labels, speaker, system, phone_set)
+        return self._run(self._call("Boundaries", req, _boundaries))
 
     def render(
         self,
@@ -619,10 +494,10 @@ class GrpcClient(_Base):
         phone_set: str | None = None,
     ) -> Video:
         req = self._render_request(phones, labels, audio, size, fps, speaker, system, phone_set)
-        return Video(self.call("Render", req, timeout=self.render_timeout).mp4)
+        return self._run(self._call("Render", req, _video, self.render_timeout))
 
 
-class AsyncGrpcClient(_Base):
+class AsyncGrpcClient(_GrpcBase, Awaiting):
     """Asynchronous gRPC client (``grpc.aio``); the arguments and methods of :class:`GrpcClient`,
     awaited. Create it inside the running event loop."""
 
@@ -640,14 +515,10 @@ class AsyncGrpcClient(_Base):
     ) -> None:
         super().__init__(target, timeout=timeout, render_timeout=render_timeout, retry=retry, api_key=api_key)
         self.sleep = sleep
-        opts = _channel_options(self.target, options)
-        self._channel = (
-            grpc.aio.secure_channel(self.target, credentials, options=opts)
-            if credentials
-            else grpc.aio.insecure_channel(self.target, options=opts)
-        )
-        self._stub = pb_grpc.LipsyncStub(self._channel)
-        self._health = health_pb2_grpc.HealthStub(self._channel)
+        self._connect(grpc.aio, credentials, options)
+
+    async def _send(self, call: Call[Any]) -> Any:
+        return await self._rpc(call)()
 
     async def close(self) -> None:
         await self._channel.close()
@@ -659,46 +530,25 @@ class AsyncGrpcClient(_Base):
         await self.close()
 
     async def call(self, method: str, request: Any, timeout: float | None = None) -> Any:
-        return await self._unary(getattr(self._stub, method), method, request, timeout)
-
-    async def _unary(
-        self, fn: Callable[..., Any], method: str, request: Any, timeout: float | None = None
-    ) -> Any:
-        retry = 0
-        while True:
-            try:
-                return await fn(request, timeout=timeout or self.timeout, metadata=self.metadata)
-            except grpc.RpcError as exc:
-                wait = self._delay(retry, exc)
-                if wait is None:
-                    raise self._fail(exc, retry + 1, method) from exc
-            await self.sleep(wait)
-            retry += 1
+        return await self._run(self._call(method, request, timeout=timeout))
 
     async def stream(self, method: str, request: Any, timeout: float | None = None) -> AsyncIterator[Any]:
         """:meth:`GrpcClient.stream`, asynchronously."""
-        fn = getattr(self._stub, method)
-        retry = 0
-        while True:
-            call = fn(request, timeout=timeout or self.timeout, metadata=self.metadata)
-            it = call.__aiter__()
-            try:
-                first = await it.__anext__()
-                break
-            except StopAsyncIteration:
-                return
-            except grpc.RpcError as exc:
-                wait = self._delay(retry, exc)
-                if wait is None:
-                    raise self._fail(exc, retry + 1, method) from exc
-            await self.sleep(wait)
-            retry += 1
-        yield first
+        call: Call[Any] = self._call(method, request, timeout=timeout)
+
+        async def start() -> tuple[AsyncIterator[Any], Any]:
+            messages = self._rpc(call)().__aiter__()
+            return messages, await anext(messages, _END)
+
+        (messages, head), attempts = await self._tried(call, start)
+        if head is _END:
+            return
+        yield head
         try:
-            async for m in it:
+            async for m in messages:
                 yield m
         except grpc.RpcError as exc:
-            raise self._fail(exc, retry + 1, method) from exc
+            raise self._error(call, exc, attempts) from exc
 
     async def stream_trajectories(
         self,
@@ -713,11 +563,8 @@ class AsyncGrpcClient(_Base):
         target: str = "parameters",
     ) -> AsyncIterator[TrajectoryChunk]:
         """:meth:`GrpcClient.stream_trajectories`."""
-        req = pb.TrajectoryRequest(
-            utterance=_utterance(phones, labels, speaker, system, phone_set, frame_rate),
-            chunk_frames=chunk_frames,
-            target=target,
-        )
+        req = self._trajectory_request(phones, labels, speaker, system, phone_set, frame_rate, target,
+                                       chunk_frames)
         read = _ChunkReader()
         async for m in self.stream("StreamTrajectories", req):
             yield read(m)
@@ -752,7 +599,7 @@ class AsyncGrpcClient(_Base):
                 yield read(m)
         except grpc.RpcError as exc:
             if not failed:
-                raise self._fail(exc, 1, "StreamUtterance") from exc
+                raise self._error(self._call("StreamUtterance", None), exc, 1) from exc
         except asyncio.CancelledError:
             if not failed:  # the caller's task was cancelled: not ours to swallow
                 raise
@@ -776,26 +623,21 @@ class AsyncGrpcClient(_Base):
         phone_set: str | None = None,
         chunk_bytes: int = 0,
     ) -> AsyncIterator[bytes]:
-        req = self._render_request(phones, labels, audio, size, fps, speaker, system, phone_set)
-        req.chunk_bytes = chunk_bytes
+        req = self._render_request(phones, labels, audio, size, fps, speaker, system, phone_set, chunk_bytes)
         async for m in self.stream("StreamRender", req, timeout=self.render_timeout):
             yield m.data
 
     async def health(self) -> dict[str, Any]:
-        r = await self._unary(self._health.Check, "Health/Check", health_pb2.HealthCheckRequest(service=""))
-        return {"status": "ok" if r.status == health_pb2.HealthCheckResponse.SERVING else "down"}
+        return await self._run(self._health_check("", _health))
 
     async def ready(self) -> dict[str, Any]:
-        request = health_pb2.HealthCheckRequest(service=SERVICE)
-        r = await self._unary(self._health.Check, "Health/Check", request)
-        return {"ready": r.status == health_pb2.HealthCheckResponse.SERVING}
+        return await self._run(self._health_check(SERVICE, _ready))
 
     async def speakers(self) -> Speakers:
-        r = await self.call("ListSpeakers", pb.ListSpeakersRequest())
-        return Speakers(r.default_speaker, [_speaker(s) for s in r.speakers])
+        return await self._run(self._call("ListSpeakers", pb.ListSpeakersRequest(), _speakers))
 
     async def speaker(self, speaker_id: str) -> Speaker:
-        return _speaker(await self.call("GetSpeaker", pb.GetSpeakerRequest(id=check_speaker_id(speaker_id))))
+        return await self._run(self._speaker_call(speaker_id))
 
     async def trajectories(
         self,
@@ -808,10 +650,8 @@ class AsyncGrpcClient(_Base):
         frame_rate: float | None = None,
         target: str = "parameters",
     ) -> Trajectories:
-        req = pb.TrajectoryRequest(
-            utterance=_utterance(phones, labels, speaker, system, phone_set, frame_rate), target=target
-        )
-        return _trajectories(await self.call("Trajectories", req))
+        req = self._trajectory_request(phones, labels, speaker, system, phone_set, frame_rate, target)
+        return await self._run(self._call("Trajectories", req, _trajectories))
 
     async def boundaries(
         self,
@@ -822,8 +662,8 @@ class AsyncGrpcClient(_Base):
         system: str = "phmm",
         phone_set: str | None = None,
     ) -> Boundaries:
-        req = pb.BoundaryRequest(utterance=_utterance(phones, labels, speaker, system, phone_set, None))
-        return _boundaries(await self.call("Boundaries", req))
+        req = self._boundary_request(phones, labels, speaker, system, phone_set)
+        return await self._run(self._call("Boundaries", req, _boundaries))
 
     async def render(
         self,
@@ -838,4 +678,4 @@ class AsyncGrpcClient(_Base):
         phone_set: str | None = None,
     ) -> Video:
         req = self._render_request(phones, labels, audio, size, fps, speaker, system, phone_set)
-        return Video((await self.call("Render", req, timeout=self.render_timeout)).mp4)
+        return await self._run(self._call("Render", req, _video, self.render_timeout))

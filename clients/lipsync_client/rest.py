@@ -1,6 +1,8 @@
 """REST client (httpx), synchronous :class:`LipsyncClient` and asynchronous :class:`AsyncLipsyncClient`,
 with the same methods as the gRPC clients: ``speakers``, ``speaker``, ``trajectories``, ``boundaries``,
-``render`` (and ``trajectories_csv``, ``health``, ``ready``).
+``render`` (and ``trajectories_csv``, ``health``, ``ready``). :class:`_RestBase` owns everything but the
+I/O (request bodies, answers, faults), shared by both; each client adds its ``httpx`` client and one
+``_send``.
 
 Faults come back as :class:`~lipsync_client.models.ProblemError` (the RFC 7807 body the service sends),
 unreachable servers as :class:`~lipsync_client.models.TransportError`; 503s and the like are retried as
@@ -16,12 +18,13 @@ import os
 import time
 from collections.abc import Awaitable, Callable, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar, TypeVar
 from urllib.parse import quote
 
 import httpx
 
 from . import __version__
+from .base import Awaiting, Blocking, Call, ClientBase
 from .models import (
     Boundaries,
     Labels,
@@ -33,14 +36,14 @@ from .models import (
     TransportError,
     Video,
     check_speaker_id,
-    check_timeout,
     utterance_body,
 )
-from .retry import RetryPolicy, parse_retry_after
+from .retry import Fault, RetryPolicy, parse_retry_after
 
 DEFAULT_URL = "http://127.0.0.1:8000"
 
 AudioLike = bytes | str | os.PathLike[str] | None
+T = TypeVar("T")
 
 
 def _audio_bytes(audio: AudioLike) -> bytes | None:
@@ -93,69 +96,6 @@ def _problem(response: httpx.Response, attempts: int) -> ProblemError:
     return err
 
 
-class _Base:
-    """What the sync and async clients share: URL, headers, timeouts, request bodies, result parsing."""
-
-    def __init__(
-        self,
-        url: str | None,
-        *,
-        timeout: float,
-        render_timeout: float,
-        retry: RetryPolicy | None,
-        api_key: str | None,
-        headers: Mapping[str, str] | None,
-    ) -> None:
-        self.url = base_url(url or os.environ.get("LIPSYNC_URL") or DEFAULT_URL)
-        self.timeout = check_timeout("timeout", timeout)
-        self.render_timeout = check_timeout("render_timeout", render_timeout)
-        self.retry = retry or RetryPolicy()
-        self.headers = {"User-Agent": f"lipsync-client/{__version__}", **(headers or {})}
-        key = api_key if api_key is not None else os.environ.get("LIPSYNC_API_KEY")
-        if key:
-            self.headers["Authorization"] = f"Bearer {key}"
-
-    def _delay(self, retry: int, response: httpx.Response | None, exc: Exception | None) -> float | None:
-        """Seconds to wait before retrying, or None to stop."""
-        if exc is not None:
-            if not self.retry.retry_transport_errors:
-                return None
-            return self.retry.delay(retry, None)
-        assert response is not None
-        if response.status_code not in self.retry.statuses:
-            return None
-        return self.retry.delay(retry, parse_retry_after(response.headers.get("retry-after")))
-
-    @staticmethod
-    def _render_kwargs(
-        phones: Sequence[PhoneLike] | None,
-        labels: Labels | None,
-        audio: bytes | None,
-        size: int | None,
-        fps: float | None,
-        multipart: bool,
-        **kw: Any,
-    ) -> dict[str, Any]:
-        """httpx arguments of a render: multipart (a ``request`` JSON part and the ``audio`` WAV part,
-        no base64 inflation) when there is audio and ``multipart``, else one JSON body with the audio
-        in base64."""
-        body = utterance_body(phones, labels, **kw)
-        if size is not None:
-            body["size"] = int(size)
-        if fps is not None:
-            body["fps"] = float(fps)
-        headers = {"Accept": "video/mp4"}
-        if audio is not None and multipart:
-            return {
-                "data": {"request": json.dumps(body)},
-                "files": {"audio": ("audio.wav", audio, "audio/wav")},
-                "headers": headers,
-            }
-        if audio is not None:
-            body["audio"] = base64.b64encode(audio).decode("ascii")
-        return {"json": body, "headers": headers}
-
-
 # Transport faults worth retrying: the request did not reach a server or the connection broke.
 # A read timeout is not among them (the server may still be rendering).
 _RETRIED_TRANSPORT = (
@@ -168,7 +108,117 @@ _RETRIED_TRANSPORT = (
 )
 
 
-class LipsyncClient(_Base):
+def _json_as(parse: Callable[[Any], T]) -> Callable[[httpx.Response], T]:
+    """A decoder reading the answer's JSON body with ``parse``."""
+    return lambda response: parse(response.json())
+
+
+_json = _json_as(dict)
+
+
+def _text(response: httpx.Response) -> str:
+    return response.text
+
+
+def _response(response: httpx.Response) -> httpx.Response:
+    return response
+
+
+def _video(response: httpx.Response) -> Video:
+    return Video(response.content, response.headers.get("content-type", "video/mp4"))
+
+
+class _RestBase(ClientBase):
+    """What the sync and async clients share: URL, headers, request bodies, result parsing, and the
+    judging of answers and transport faults for the retry policy."""
+
+    errors: ClassVar[tuple[type[Exception], ...]] = (httpx.TransportError,)
+
+    def __init__(
+        self,
+        url: str | None,
+        *,
+        timeout: float,
+        render_timeout: float,
+        retry: RetryPolicy | None,
+        api_key: str | None,
+        headers: Mapping[str, str] | None,
+    ) -> None:
+        super().__init__(timeout=timeout, render_timeout=render_timeout, retry=retry, api_key=api_key)
+        self.url = base_url(url or os.environ.get("LIPSYNC_URL") or DEFAULT_URL)
+        self.headers = {"User-Agent": f"lipsync-client/{__version__}", **(headers or {})}
+        if self.api_key:
+            self.headers["Authorization"] = f"Bearer {self.api_key}"
+
+    # -- sans-I/O halves of a try ---------------------------------------------------------------------
+
+    def _judge(self, outcome: httpx.Response | Exception) -> Fault | None:
+        if isinstance(outcome, httpx.Response):
+            if outcome.is_success:
+                return None
+            retry_after = parse_retry_after(outcome.headers.get("retry-after"))
+            return Fault(status=outcome.status_code, retry_after=retry_after)
+        # A read timeout or a proxy's refusal is a fault with nothing retryable about it.
+        return Fault(connection=isinstance(outcome, _RETRIED_TRANSPORT))
+
+    def _error(self, call: Call[Any], outcome: httpx.Response | Exception, attempts: int) -> Exception:
+        if isinstance(outcome, httpx.Response):
+            return _problem(outcome, attempts)
+        where = f"{call.request['method']} {self.url}{call.request['url']}"
+        if isinstance(outcome, httpx.TimeoutException) and not isinstance(outcome, _RETRIED_TRANSPORT):
+            return TransportError(f"{where}: no answer within the time limit")
+        return TransportError(f"{where}: {type(outcome).__name__}: {outcome}")
+
+    def _call(self, method: str, path: str, decode: Callable[[httpx.Response], T],
+              timeout: float | None = None, **kw: Any) -> Call[T]:
+        """The :class:`Call` of ``method path`` with httpx's arguments ``kw``."""
+        request = {"method": method, "url": path, **kw}
+        return Call(f"{method} {path}", request, decode, timeout or self.timeout)
+
+    # -- the operations, as calls ------------------------------------------------------------------------
+
+    def _speakers(self) -> Call[Speakers]:
+        return self._call("GET", "/v1/speakers", _json_as(Speakers.from_json))
+
+    def _speaker(self, speaker_id: str) -> Call[Speaker]:
+        return self._call("GET", speaker_path(speaker_id), _json_as(Speaker.from_json))
+
+    def _trajectories(self, phones: Sequence[PhoneLike] | None, labels: Labels | None, speaker: str | None,
+                      system: str, phone_set: str | None, frame_rate: float | None, target: str,
+                      csv: bool = False) -> Call[Any]:
+        """``POST /v1/trajectories``, read as :class:`Trajectories` or, with ``csv``, as the CSV text."""
+        body = utterance_body(phones, labels, speaker=speaker, system=system, phone_set=phone_set,
+                              frame_rate=frame_rate, target=target)
+        if csv:
+            return self._call("POST", "/v1/trajectories", _text, json=body, headers={"Accept": "text/csv"})
+        return self._call("POST", "/v1/trajectories", _json_as(Trajectories.from_json), json=body)
+
+    def _boundaries(self, phones: Sequence[PhoneLike] | None, labels: Labels | None, speaker: str | None,
+                    system: str, phone_set: str | None) -> Call[Boundaries]:
+        body = utterance_body(phones, labels, speaker=speaker, system=system, phone_set=phone_set)
+        return self._call("POST", "/v1/boundaries", _json_as(Boundaries.from_json), json=body)
+
+    def _render(self, phones: Sequence[PhoneLike] | None, labels: Labels | None, audio: AudioLike,
+                size: int | None, fps: float | None, speaker: str | None, system: str,
+                phone_set: str | None, multipart: bool) -> Call[Video]:
+        """``POST /v1/render``: multipart (a ``request`` JSON part and the ``audio`` WAV part, no base64
+        inflation) when there is audio and ``multipart``, else one JSON body with the audio in base64."""
+        body = utterance_body(phones, labels, speaker=speaker, system=system, phone_set=phone_set)
+        if size is not None:
+            body["size"] = int(size)
+        if fps is not None:
+            body["fps"] = float(fps)
+        wav = _audio_bytes(audio)
+        kw: dict[str, Any] = {"json": body}
+        if wav is not None and multipart:
+            kw = {"data": {"request": json.dumps(body)}, "files": {"audio": ("audio.wav", wav, "audio/wav")}}
+        elif wav is not None:
+            body["audio"] = base64.b64encode(wav).decode("ascii")
+        headers = {"Accept": "video/mp4"}
+        return self._call("POST", "/v1/render", _video, self.render_timeout, headers=headers, **kw)
+
+
+class LipsyncClient(_RestBase, Blocking):
     """Synchronous REST client. ``url`` defaults to ``$LIPSYNC_URL`` or ``http://127.0.0.1:8000``;
     ``timeout`` (s) applies to every call but ``render``, which gets ``render_timeout``; ``api_key`` (or
     ``$LIPSYNC_API_KEY``) is sent as a bearer token; ``sleep`` is how the client waits between tries
@@ -195,6 +245,9 @@ class LipsyncClient(_Base):
             base_url=self.url, headers=self.headers, timeout=timeout, transport=transport
         )
 
+    def _send(self, call: Call[Any]) -> httpx.Response:
+        return self._http.request(**call.request, timeout=call.timeout)
+
     def close(self) -> None:
         self._http.close()
 
@@ -206,42 +259,22 @@ class LipsyncClient(_Base):
 
     def request(self, method: str, path: str, *, timeout: float | None = None, **kw: Any) -> httpx.Response:
         """One call with retries; returns a 2xx response, raises ProblemError / TransportError."""
-        retry = 0
-        while True:
-            response: httpx.Response | None = None
-            try:
-                response = self._http.request(method, path, timeout=timeout or self.timeout, **kw)
-            except _RETRIED_TRANSPORT as exc:
-                wait = self._delay(retry, None, exc)
-                if wait is None:
-                    raise TransportError(f"{method} {self.url}{path}: {type(exc).__name__}: {exc}") from exc
-            except httpx.TimeoutException as exc:
-                raise TransportError(f"{method} {self.url}{path}: no answer within the time limit") from exc
-            except httpx.TransportError as exc:  # a proxy's refusal, a protocol fault: not worth a retry
-                raise TransportError(f"{method} {self.url}{path}: {type(exc).__name__}: {exc}") from exc
-            else:
-                if response.is_success:
-                    return response
-                wait = self._delay(retry, response, None)
-                if wait is None:
-                    raise _problem(response, retry + 1)
-            self.sleep(wait)
-            retry += 1
+        return self._run(self._call(method, path, _response, timeout, **kw))
 
     # -- operations ---------------------------------------------------------------------------------
 
     def health(self) -> dict[str, Any]:
-        return dict(self.request("GET", "/healthz").json())
+        return self._run(self._call("GET", "/healthz", _json))
 
     def ready(self) -> dict[str, Any]:
         """``/readyz`` (raises ProblemError with status 503 while the server is not ready)."""
-        return dict(self.request("GET", "/readyz").json())
+        return self._run(self._call("GET", "/readyz", _json))
 
     def speakers(self) -> Speakers:
-        return Speakers.from_json(self.request("GET", "/v1/speakers").json())
+        return self._run(self._speakers())
 
     def speaker(self, speaker_id: str) -> Speaker:
-        return Speaker.from_json(self.request("GET", speaker_path(speaker_id)).json())
+        return self._run(self._speaker(speaker_id))
 
     def trajectories(
         self,
@@ -257,16 +290,10 @@ class LipsyncClient(_Base):
         """Trajectories of ``target`` (docs/avatars.md): ``parameters`` (the clone's), ``arkit`` (52
         blendshape weights), ``oculus`` (15 viseme weights) or ``azure`` (viseme ``events``, no
         columns); ``frame_rate`` resamples (1-1000 Hz, the server's limits)."""
-        body = utterance_body(
-            phones,
-            labels,
-            speaker=speaker,
-            system=system,
-            phone_set=phone_set,
-            frame_rate=frame_rate,
-            target=target,
+        call: Call[Trajectories] = self._trajectories(
+            phones, labels, speaker, system, phone_set, frame_rate, target
         )
-        return Trajectories.from_json(self.request("POST", "/v1/trajectories", json=body).json())
+        return self._run(call)
 
     def trajectories_csv(
         self,
@@ -282,16 +309,10 @@ class LipsyncClient(_Base):
         """The trajectories as the server writes them in CSV (``Accept: text/csv``): header
         ``time,<column names of the target>``; ``azure`` has no columns (its events are only in
         :meth:`trajectories`)."""
-        body = utterance_body(
-            phones,
-            labels,
-            speaker=speaker,
-            system=system,
-            phone_set=phone_set,
-            frame_rate=frame_rate,
-            target=target,
+        call: Call[str] = self._trajectories(
+            phones, labels, speaker, system, phone_set, frame_rate, target, csv=True
         )
-        return self.request("POST", "/v1/trajectories", json=body, headers={"Accept": "text/csv"}).text
+        return self._run(call)
 
     def boundaries(
         self,
@@ -302,8 +323,7 @@ class LipsyncClient(_Base):
         system: str = "phmm",
         phone_set: str | None = None,
     ) -> Boundaries:
-        body = utterance_body(phones, labels, speaker=speaker, system=system, phone_set=phone_set)
-        return Boundaries.from_json(self.request("POST", "/v1/boundaries", json=body).json())
+        return self._run(self._boundaries(phones, labels, speaker, system, phone_set))
 
     def render(
         self,
@@ -320,22 +340,12 @@ class LipsyncClient(_Base):
     ) -> Video:
         """An MP4 of the speaker articulating the phones; ``audio`` (WAV bytes or a path) is muxed in,
         sent as a multipart part (or in base64 inside the JSON body when not ``multipart``)."""
-        kw = self._render_kwargs(
-            phones,
-            labels,
-            _audio_bytes(audio),
-            size,
-            fps,
-            multipart,
-            speaker=speaker,
-            system=system,
-            phone_set=phone_set,
+        return self._run(
+            self._render(phones, labels, audio, size, fps, speaker, system, phone_set, multipart)
         )
-        r = self.request("POST", "/v1/render", timeout=self.render_timeout, **kw)
-        return Video(r.content, r.headers.get("content-type", "video/mp4"))
 
 
-class AsyncLipsyncClient(_Base):
+class AsyncLipsyncClient(_RestBase, Awaiting):
     """Asynchronous REST client; the same arguments and methods as :class:`LipsyncClient`, awaited.
     ``sleep`` is awaited between tries (default :func:`asyncio.sleep`)."""
 
@@ -359,6 +369,9 @@ class AsyncLipsyncClient(_Base):
             base_url=self.url, headers=self.headers, timeout=timeout, transport=transport
         )
 
+    async def _send(self, call: Call[Any]) -> httpx.Response:
+        return await self._http.request(**call.request, timeout=call.timeout)
+
     async def close(self) -> None:
         await self._http.aclose()
 
@@ -371,39 +384,19 @@ class AsyncLipsyncClient(_Base):
     async def request(
         self, method: str, path: str, *, timeout: float | None = None, **kw: Any
     ) -> httpx.Response:
-        retry = 0
-        while True:
-            response: httpx.Response | None = None
-            try:
-                response = await self._http.request(method, path, timeout=timeout or self.timeout, **kw)
-            except _RETRIED_TRANSPORT as exc:
-                wait = self._delay(retry, None, exc)
-                if wait is None:
-                    raise TransportError(f"{method} {self.url}{path}: {type(exc).__name__}: {exc}") from exc
-            except httpx.TimeoutException as exc:
-                raise TransportError(f"{method} {self.url}{path}: no answer within the time limit") from exc
-            except httpx.TransportError as exc:  # a proxy's refusal, a protocol fault: not worth a retry
-                raise TransportError(f"{method} {self.url}{path}: {type(exc).__name__}: {exc}") from exc
-            else:
-                if response.is_success:
-                    return response
-                wait = self._delay(retry, response, None)
-                if wait is None:
-                    raise _problem(response, retry + 1)
-            await self.sleep(wait)
-            retry += 1
+        return await self._run(self._call(method, path, _response, timeout, **kw))
 
     async def health(self) -> dict[str, Any]:
-        return dict((await self.request("GET", "/healthz")).json())
+        return await self._run(self._call("GET", "/healthz", _json))
 
     async def ready(self) -> dict[str, Any]:
-        return dict((await self.request("GET", "/readyz")).json())
+        return await self._run(self._call("GET", "/readyz", _json))
 
     async def speakers(self) -> Speakers:
-        return Speakers.from_json((await self.request("GET", "/v1/speakers")).json())
+        return await self._run(self._speakers())
 
     async def speaker(self, speaker_id: str) -> Speaker:
-        return Speaker.from_json((await self.request("GET", speaker_path(speaker_id))).json())
+        return await self._run(self._speaker(speaker_id))
 
     async def trajectories(
         self,
@@ -416,16 +409,10 @@ class AsyncLipsyncClient(_Base):
         frame_rate: float | None = None,
         target: str = "parameters",
     ) -> Trajectories:
-        body = utterance_body(
-            phones,
-            labels,
-            speaker=speaker,
-            system=system,
-            phone_set=phone_set,
-            frame_rate=frame_rate,
-            target=target,
+        call: Call[Trajectories] = self._trajectories(
+            phones, labels, speaker, system, phone_set, frame_rate, target
         )
-        return Trajectories.from_json((await self.request("POST", "/v1/trajectories", json=body)).json())
+        return await self._run(call)
 
     async def trajectories_csv(
         self,
@@ -438,17 +425,10 @@ class AsyncLipsyncClient(_Base):
         frame_rate: float | None = None,
         target: str = "parameters",
     ) -> str:
-        body = utterance_body(
-            phones,
-            labels,
-            speaker=speaker,
-            system=system,
-            phone_set=phone_set,
-            frame_rate=frame_rate,
-            target=target,
+        call: Call[str] = self._trajectories(
+            phones, labels, speaker, system, phone_set, frame_rate, target, csv=True
         )
-        r = await self.request("POST", "/v1/trajectories", json=body, headers={"Accept": "text/csv"})
-        return r.text
+        return await self._run(call)
 
     async def boundaries(
         self,
@@ -459,8 +439,7 @@ class AsyncLipsyncClient(_Base):
         system: str = "phmm",
         phone_set: str | None = None,
     ) -> Boundaries:
-        body = utterance_body(phones, labels, speaker=speaker, system=system, phone_set=phone_set)
-        return Boundaries.from_json((await self.request("POST", "/v1/boundaries", json=body)).json())
+        return await self._run(self._boundaries(phones, labels, speaker, system, phone_set))
 
     async def render(
         self,
@@ -475,16 +454,6 @@ class AsyncLipsyncClient(_Base):
         phone_set: str | None = None,
         multipart: bool = True,
     ) -> Video:
-        kw = self._render_kwargs(
-            phones,
-            labels,
-            _audio_bytes(audio),
-            size,
-            fps,
-            multipart,
-            speaker=speaker,
-            system=system,
-            phone_set=phone_set,
+        return await self._run(
+            self._render(phones, labels, audio, size, fps, speaker, system, phone_set, multipart)
         )
-        r = await self.request("POST", "/v1/render", timeout=self.render_timeout, **kw)
-        return Video(r.content, r.headers.get("content-type", "video/mp4"))
