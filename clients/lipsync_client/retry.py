@@ -133,6 +133,8 @@ class RetryPolicy:
     def retries(self, fault: Fault) -> bool:
         """Whether ``fault`` is of a kind this policy retries at all (attempts and waits aside). A
         connection fault that carries a gRPC code (``UNAVAILABLE``) needs that code listed too."""
+        if fault.status in NEVER_STATUSES or fault.code in NEVER_CODES:
+            return False  # __post_init__ keeps them out of a policy; a fault may still carry one
         listed = (fault.status is not None and fault.status in self.statuses) or (
             fault.code is not None and fault.code in self.codes
         )
