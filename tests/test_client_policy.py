@@ -59,7 +59,7 @@ def test_without_retry_after_the_backoff_grows_within_max_delay() -> None:
 def test_jitter_moves_the_backoff_by_the_injected_random() -> None:
     policy = RetryPolicy(backoff=1.0, jitter=0.2, random=lambda: 0.75)
     seen, _ = decisions(policy.flow(), [Fault(status=503), None])
-    assert seen[1] == Sleep(pytest.approx(1.1))
+    assert isinstance(seen[1], Sleep) and seen[1].seconds == pytest.approx(1.1)
 
 
 @pytest.mark.parametrize("fault", [

@@ -24,6 +24,8 @@ from .models import check_timeout
 from .retry import Fault, RetryPolicy, Tried, drive, drive_async
 
 T = TypeVar("T")
+B = TypeVar("B", bound="Blocking")
+A = TypeVar("A", bound="Awaiting")
 
 
 def _same(answer: Any) -> Any:
@@ -80,6 +82,16 @@ class Blocking(ClientBase):
     def _send(self, call: Call[Any]) -> Any:
         """One try of ``call``: the answer, or an exception of :attr:`errors` raised."""
 
+    @abstractmethod
+    def close(self) -> None:
+        """Closes the connection."""
+
+    def __enter__(self: B) -> B:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
     def _tried(self, call: Call[Any], send: Callable[[], Any]) -> tuple[Any, int]:
         """The answer of ``send`` (one try of ``call``) under the retry policy, and the tries made."""
         return self._result(call, drive(self.retry, send, self._judge, self.sleep, self.errors))
@@ -96,6 +108,16 @@ class Awaiting(ClientBase):
     @abstractmethod
     async def _send(self, call: Call[Any]) -> Any:
         """One try of ``call``: the answer, or an exception of :attr:`errors` raised."""
+
+    @abstractmethod
+    async def close(self) -> None:
+        """Closes the connection."""
+
+    async def __aenter__(self: A) -> A:
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.close()
 
     async def _tried(self, call: Call[Any], send: Callable[[], Awaitable[Any]]) -> tuple[Any, int]:
         return self._result(call, await drive_async(self.retry, send, self._judge, self.sleep, self.errors))

@@ -8,6 +8,12 @@ full) and ``UNAVAILABLE`` are retried, waiting the ``retry-after`` trailing meta
 
 A ``dns:///host:port`` target is balanced per call over every address (``round_robin``), which is
 how to reach all pods of a headless Kubernetes Service (docs/deploy.md).
+
+Layout (docs/clients.md): :class:`_GrpcBase` owns what both clients share, with no I/O (request
+messages, result decoding, judging a failed call for the retry policy, mapping it to the caller's
+error); :mod:`~lipsync_client.grpc_codec` the protobuf conversions; :mod:`~lipsync_client.grpc_live`
+the live stream's request feeds. The module is over 500 lines because the two public classes'
+typed method signatures, the API, are most of it: each method body is a line or two.
 """
 
 from __future__ import annotations
@@ -15,7 +21,6 @@ from __future__ import annotations
 import asyncio
 import json
 import os
-import threading
 import time
 from collections.abc import (
     AsyncIterable,
@@ -42,7 +47,6 @@ from .grpc_codec import (
     _audio,
     _boundaries,
     _ChunkReader,
-    _pb_phone,
     _speaker,
     _stream_options,
     _trajectories,
@@ -51,6 +55,7 @@ from .grpc_codec import (
     status_code,
     trailing,
 )
+from .grpc_live import _Feed, _utterance_requests, _utterance_requests_async
 from .models import (
     Boundaries,
     Labels,
@@ -88,98 +93,6 @@ def _channel_options(target: str, options: Sequence[tuple[str, Any]]) -> list[tu
     names = {k for k, _ in options}
     return [o for o in opts if o[0] not in names] + list(options)
 
-def _utterance_requests(
-    first: pb.StreamUtteranceRequest, phones: Iterable[PhoneLike]
-) -> Iterator[pb.StreamUtteranceRequest]:
-    """The options, then one message per phone as the iterable gives it (so the server can fix
-    frames while the TTS is still producing), then ``end``."""
-    yield first
-    for p in phones:
-        yield pb.StreamUtteranceRequest(phones=[_pb_phone(p)])
-    yield pb.StreamUtteranceRequest(end=True)
-
-
-class _Feed:
-    """The request iterator of a sync client-streaming call, keeping the exception the caller's
-    iterable raises (a TTS generator that fails, a phone of no known shape): grpc would log it and end
-    the call as UNKNOWN "Exception iterating requests!". The feed cancels the call instead (from
-    grpc's request thread, once :meth:`start` has named the call) and the client raises it."""
-
-    def __init__(self, requests: Iterator[pb.StreamUtteranceRequest]) -> None:
-        self.requests = requests
-        self.error: Exception | None = None
-        self._call: Any = None
-        self._started = threading.Event()
-
-    def start(self, call: Any) -> None:
-        self._call = call
-        self._started.set()
-
-    def __iter__(self) -> Iterator[pb.StreamUtteranceRequest]:
-        try:
-            yield from self.requests
-        except Exception as exc:
-            self.error = exc
-            self._started.wait()
-            if self._call is None:
-                raise
-            self._call.cancel()
-
-
-async def _utterance_requests_async(
-    first: pb.StreamUtteranceRequest,
-    phones: Iterable[PhoneLike] | AsyncIterable[PhoneLike],
-    answered: asyncio.Event,
-    ended: list[bool],
-    failed: list[Exception],
-) -> AsyncIterator[pb.StreamUtteranceRequest]:
-    """:func:`_utterance_requests` for ``grpc.aio``, which reports a write that races the server's
-    end of the call as INTERNAL in place of the server's status (grpc/grpc#36066). So the first
-    phone travels with the options, and the rest waits for the server's first answer (one round
-    trip): a refused option (speaker, target, frame rate) then always arrives as its problem.
-    An exception of ``phones`` goes to ``failed`` (grpc.aio cancels the call on it, and the reader
-    would see only ``CancelledError``)."""
-    try:
-        async for request in _utterance_messages(first, phones, answered, ended):
-            yield request
-    except Exception as exc:
-        failed.append(exc)
-        raise
-
-
-async def _utterance_messages(
-    first: pb.StreamUtteranceRequest,
-    phones: Iterable[PhoneLike] | AsyncIterable[PhoneLike],
-    answered: asyncio.Event,
-    ended: list[bool],
-) -> AsyncIterator[pb.StreamUtteranceRequest]:
-    """The messages of :func:`_utterance_requests_async`, in the order its docstring gives."""
-
-    async def items() -> AsyncIterator[PhoneLike]:
-        if isinstance(phones, AsyncIterable):
-            async for p in phones:
-                yield p
-        else:
-            for p in phones:
-                yield p
-
-    it = items()
-    head = await anext(it, None)
-    if head is None:
-        first.end = True
-        yield first
-        return
-    first.phones.append(_pb_phone(head))
-    yield first
-    await answered.wait()
-    async for p in it:
-        if ended:
-            return
-        yield pb.StreamUtteranceRequest(phones=[_pb_phone(p)])
-    if not ended:
-        yield pb.StreamUtteranceRequest(end=True)
-
-
 
 def _same(answer: T) -> T:
     return answer
@@ -197,7 +110,7 @@ def _speakers(r: pb.ListSpeakersResponse) -> Speakers:
     return Speakers(r.default_speaker, [_speaker(s) for s in r.speakers])
 
 
-def _video(r: pb.RenderResponse) -> Video:
+def _video(r: pb.Video) -> Video:
     return Video(r.mp4)
 
 
@@ -333,12 +246,6 @@ class GrpcClient(_GrpcBase, Blocking):
 
     def close(self) -> None:
         self._channel.close()
-
-    def __enter__(self) -> GrpcClient:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
     def call(self, method: str, request: Any, timeout: float | None = None) -> Any:
         """One unary call of ``lipsync.v1.Lipsync/<method>`` with retries."""
@@ -522,12 +429,6 @@ class AsyncGrpcClient(_GrpcBase, Awaiting):
 
     async def close(self) -> None:
         await self._channel.close()
-
-    async def __aenter__(self) -> AsyncGrpcClient:
-        return self
-
-    async def __aexit__(self, *exc: object) -> None:
-        await self.close()
 
     async def call(self, method: str, request: Any, timeout: float | None = None) -> Any:
         return await self._run(self._call(method, request, timeout=timeout))

@@ -251,12 +251,6 @@ class LipsyncClient(_RestBase, Blocking):
     def close(self) -> None:
         self._http.close()
 
-    def __enter__(self) -> LipsyncClient:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
     def request(self, method: str, path: str, *, timeout: float | None = None, **kw: Any) -> httpx.Response:
         """One call with retries; returns a 2xx response, raises ProblemError / TransportError."""
         return self._run(self._call(method, path, _response, timeout, **kw))
@@ -374,12 +368,6 @@ class AsyncLipsyncClient(_RestBase, Awaiting):
 
     async def close(self) -> None:
         await self._http.aclose()
-
-    async def __aenter__(self) -> AsyncLipsyncClient:
-        return self
-
-    async def __aexit__(self, *exc: object) -> None:
-        await self.close()
 
     async def request(
         self, method: str, path: str, *, timeout: float | None = None, **kw: Any
