@@ -329,4 +329,4 @@ def test_unknown_phone_sets_leave_no_symbol_table_behind(service: object) -> Non
         with pytest.raises(InvalidInput):
             service.prepare(TrajectoryRequest(phones=TimedPhones(["pau"], [0.0], [0.2]),
                                               phone_set=f"nope{k}"))
-    assert not [s for s in service._symbols if s.startswith("nope")]
+    assert not [s for s in service.normaliser.symbols if s.startswith("nope")]

@@ -191,7 +191,7 @@ def test_synthesis_cache(service_models: Path) -> None:
         return svc.metrics.synthesis_cache.labels(result)._value.get()
 
     first = svc.trajectories(req)
-    assert first.frames.flags.writeable and not svc._cache  # seen once: not stored
+    assert first.frames.flags.writeable and not svc.cache.entries  # seen once: not stored
     a = svc.trajectories(req)  # the second request admits it
     b = svc.trajectories(req)
     assert b.frames is a.frames and a.frames is not first.frames and not a.frames.flags.writeable
@@ -200,13 +200,13 @@ def test_synthesis_cache(service_models: Path) -> None:
     for system in ("hmm", "conc"):  # two more entries, each admitted on its second request
         for _ in range(2):
             svc.trajectories(TrajectoryRequest(phones=timed(PHONES), system=system))
-    assert len(svc._cache) == 2 and svc.trajectories(req).frames is not a.frames  # the first was evicted
+    assert len(svc.cache.entries) == 2 and svc.trajectories(req).frames is not a.frames  # first evicted
     assert count("miss") == 7
     many = LipsyncService(Settings(models=service_models, workers=0, synthesis_cache=1), start_renderer=False)
     for k in range(10):  # one-off utterances are never stored and the doorkeeper stays bounded
         many.trajectories(TrajectoryRequest(phones=[PhoneSpec("pau", 0.0, 0.1 + 0.01 * k),
                                                     PhoneSpec("aa", 0.1 + 0.01 * k, 0.4)]))
-    assert not many._cache and len(many._seen) == 4
+    assert not many.cache.entries and len(many.cache.seen) == 4
     off = LipsyncService(Settings(models=service_models, workers=0, synthesis_cache=0), start_renderer=False)
     assert off.trajectories(req).frames is not off.trajectories(req).frames
 

@@ -231,10 +231,11 @@ def test_session_targets_stream_like_offline(control: object, target: str, fps: 
 def test_live_stream_normalizes_and_indexes_faults(control: object) -> None:
     from types import SimpleNamespace as P
 
+    from lipsync.core.prepare import StreamPhones
     from lipsync.errors import UnknownPhone
     from lipsync.streaming import LiveStream, StreamSession
 
-    live = LiveStream(StreamSession(control, target="oculus"), "arpabet", max_phones=8)
+    live = LiveStream(StreamSession(control, target="oculus"), StreamPhones("arpabet", max_phones=8))
     c1 = live.feed([P(phone="pau", start=0.0, end=0.25, duration=None),
                     P(phone="M", start=None, end=None, duration=0.08)])
     c2 = live.feed([P(phone="AA1", start=None, end=None, duration=0.15)])

@@ -26,6 +26,9 @@ phones arrive, so the limit also stays before the first of them (:attr:`Statisti
 Latency = ``lookahead_phones`` phones + ``lookahead`` frames; docs/avatars.md gives the measured
 trade-off.
 
+One file (over 500 lines) because the math, the engine and the session share one frame layout and
+one notion of a settled frame; it imports no protocol.
+
 Pure math (:func:`mlpg_conditioned`) is separate from the engine (:class:`StreamingSynthesizer`),
 which takes any ``statistics(segments) -> Statistics`` callable; :func:`control_statistics` adapts
 the control model's.
@@ -487,20 +490,17 @@ class StreamSession:
 
 
 class LiveStream:
-    """A :class:`StreamSession` fed with raw phones, as a service receives them: symbols of
-    ``phone_set`` (normalised with :func:`lipsync.phones.normalize_segments`), each timed
-    (``start``/``end``, audio-clock seconds) or given by ``duration`` (following the previous phone).
-    ``max_phones`` and ``max_duration`` bound the whole stream. Faults name the field with the
-    phone's index in the stream (``phones/12/end``)."""
+    """A :class:`StreamSession` fed with raw phones, as a service receives them: each batch goes
+    through ``phones`` (the service's normaliser, :class:`lipsync.core.prepare.StreamPhones`:
+    symbols, times or durations, the stream's limits), then to the session."""
 
-    def __init__(self, session: StreamSession, phone_set: str, *, speaker: str = "", system: str = "phmm",
-                 max_phones: int | None = None, max_duration: float | None = None) -> None:
+    def __init__(self, session: StreamSession, phones: Callable[[Sequence[Any], int, float],
+                                                                 tuple[list[Segment], float]],
+                 *, speaker: str = "", system: str = "phmm") -> None:
         self.session = session
-        self.phone_set = phone_set
+        self.normalise = phones
         self.speaker = speaker
         self.system = system
-        self.max_phones = max_phones
-        self.max_duration = max_duration
         self._n_raw = 0
         self._end = 0.0
 
@@ -514,55 +514,14 @@ class LiveStream:
     def feed(self, phones: Sequence[Any]) -> StreamChunk:
         """Add phones (objects with ``phone`` and ``start``/``end`` or ``duration``, e.g.
         :class:`lipsync.core.PhoneSpec`); returns the frames they fix."""
-        from .phones import normalize_segments
-
-        raw: list[Segment] = []
-        errors: list[FieldError] = []
-        t = self._end
-        for i, p in enumerate(phones):
-            where = f"phones/{self._n_raw + i}"
-            start, end, dur = getattr(p, "start", None), getattr(p, "end", None), getattr(p, "duration", None)
-            if dur is not None:
-                if start is not None or end is not None:
-                    errors.append(FieldError(where, "give start and end, or duration, not both"))
-                    continue
-                if not (isinstance(dur, (int, float)) and math.isfinite(dur) and dur > 0):
-                    errors.append(FieldError(f"{where}/duration", f"must be a positive number, got {dur}"))
-                    continue
-                raw.append(Segment(str(p.phone), t, t + float(dur)))
-            else:
-                if start is None or end is None:
-                    errors.append(FieldError(where, "start and end (or duration) are required"))
-                    continue
-                raw.append(Segment(str(p.phone), float(start), float(end)))
-            t = raw[-1].end
-        if self.max_phones is not None and self._n_raw + len(phones) > self.max_phones:
-            errors.append(FieldError("phones", f"the stream exceeds the limit of {self.max_phones} phones"))
-        if raw and self.max_duration is not None and raw[-1].end > self.max_duration:
-            errors.append(FieldError("phones", f"the stream lasts over the limit of {self.max_duration} s"))
-        if errors:
-            raise InvalidInput(f"{len(errors)} fault(s) in the streamed phones", errors)
-        try:
-            segs = normalize_segments(raw, self.phone_set, field="phones")
-        except InvalidInput as exc:
-            raise type(exc)(exc.detail, [_shift_index(e, self._n_raw) for e in exc.errors]) from None
+        segs, end = self.normalise(phones, self._n_raw, self._end)
         chunk = self.session.feed(segs)
         self._n_raw += len(phones)
-        if raw:
-            self._end = raw[-1].end
+        self._end = end
         return chunk
 
     def finish(self) -> StreamChunk:
         return self.session.finish()
-
-
-def _shift_index(e: FieldError, offset: int) -> FieldError:
-    i = _index(e.field)
-    if i is None:
-        return e
-    parts = e.field.split("/")
-    parts[1] = str(i + offset)
-    return FieldError("/".join(parts), e.reason, e.line)
 
 
 @dataclass(frozen=True)
@@ -579,12 +538,12 @@ class StreamOptions:
 
 
 def open_live_stream(clone: Any, opts: StreamOptions, *, speaker: str, frame_rate: float,
-                     max_phones: int | None = None, max_duration: float | None = None) -> LiveStream:
+                     phones: Callable[[str | None], Any]) -> LiveStream:
     """A :class:`LiveStream` on ``clone`` (a :class:`lipsync.clone.Clone`) for validated
     ``speaker`` and output ``frame_rate``; checks the system (an HMM system: ``hmm``, ``phmm``,
-    ``phmm_iterK``), the target, the look-ahead and the phone set, raising
-    :class:`lipsync.errors.InvalidInput` naming the field."""
-    from .phones import PHONE_SETS
+    ``phmm_iterK``), the target and the look-ahead, raising :class:`lipsync.errors.InvalidInput`
+    naming the field; ``phones(phone_set)`` gives the stream's phone normaliser (and checks the set:
+    :meth:`lipsync.core.prepare.Normaliser.stream_phones`)."""
     from .rigs import check_target, rigs_for
 
     systems = [s for s in getattr(clone.control, "systems", ["phmm"]) if s == "hmm" or s.startswith("phmm")]
@@ -595,16 +554,11 @@ def open_live_stream(clone: Any, opts: StreamOptions, *, speaker: str, frame_rat
     lookahead = 0.2 if opts.lookahead_s is None else float(opts.lookahead_s)
     if not (math.isfinite(lookahead) and 0.0 <= lookahead <= 2.0):
         raise InvalidInput("bad look-ahead", [FieldError("lookahead_s", "must lie in [0, 2] seconds")])
-    # as an offline request: ARPAbet (a superset of the internal symbols), not the clone's own set
-    phone_set = opts.phone_set or "arpabet"
-    if phone_set not in PHONE_SETS:
-        raise InvalidInput(f"unknown phone set {phone_set!r}",
-                           [FieldError("phone_set", f"must be one of {', '.join(PHONE_SETS)}")])
+    normalise = phones(opts.phone_set)
     rigs = rigs_for(clone) if target in ("arkit", "oculus") else None
     if target == "arkit" and rigs is None:
         raise InvalidInput("this speaker's clone has no rig maps (and no shape model to fit them from)",
                            [FieldError("target", "arkit needs a clone with a shape model or rigs")])
     session = StreamSession(clone.control, opts.system, target=target, fps=frame_rate, rigs=rigs,
                             lookahead_s=lookahead)
-    return LiveStream(session, phone_set, speaker=speaker, system=opts.system, max_phones=max_phones,
-                      max_duration=max_duration)
+    return LiveStream(session, normalise, speaker=speaker, system=opts.system)
