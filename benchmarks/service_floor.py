@@ -39,7 +39,9 @@ from service import closed_loop, cpu_seconds, free_port, raw_request, utterance,
 def serve(models: Path, port: int) -> None:
     """The ``lipsync serve`` app plus ``POST /bench/echo``, on uvicorn until SIGTERM."""
     import uvicorn
-    from lipsync.api.rest import create_app, read_body, trajectory_json
+    from lipsync.api.http import create_app
+    from lipsync.api.http.requests import read_body
+    from lipsync.api.wire import trajectory_json
     from lipsync.core import LipsyncService, PhoneSpec, TrajectoryRequest
     from lipsync.settings import Settings
     from threadpoolctl import threadpool_limits

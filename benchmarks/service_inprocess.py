@@ -3,7 +3,7 @@
     python benchmarks/service_inprocess.py [--models DIR] [--speaker jd3] [--requests 500] [--repeats 3]
                                            [--steps]
 
-Calls the ASGI app of ``lipsync.api.rest.create_app`` directly (synthesis cache off, rendering off)
+Calls the ASGI app of ``lipsync.api.http.create_app`` directly (synthesis cache off, rendering off)
 with distinct 5-second utterances (benchmarks/service.py's), then ``ControlModel.synthesize`` on the
 same utterances; prints the best of ``--repeats`` rounds in ms per request. ``--steps`` also times
 each step of a trajectory request on its own (µs, best of 7 rounds over the same utterances): body ->
@@ -35,7 +35,7 @@ def main() -> None:
     args = ap.parse_args()
 
     from lipsync import core
-    from lipsync.api.rest import create_app
+    from lipsync.api.http import create_app
     from lipsync.segments import Segment
     from lipsync.settings import Settings
 
@@ -100,7 +100,7 @@ def steps(service: Any, bodies: list[bytes]) -> None:
     """Each step of a trajectory request alone, on the same bodies (µs per request, best of 7)."""
     import numpy as np
     from lipsync.api import schemas
-    from lipsync.api.rest import frames_json
+    from lipsync.api.wire import frames_json
     from lipsync.control.model import load_kernels
 
     reqs = [schemas.fast_request(schemas.TrajectoryIn, b) for b in bodies]
@@ -132,7 +132,7 @@ def steps(service: Any, bodies: list[bytes]) -> None:
         ("synthesis and Trajectory (LipsyncService.trajectories)", best(service.trajectories, prepared)),
         ("  of which the compiled call (kernels.timed_trajectory)",
          best(lambda i: kernels.timed_trajectory(pids[i], prepared[i].starts, prepared[i].ends, *args), idx)),
-        ("frames JSON (rest.frames_json)", best(frames_json, frames)),
+        ("frames JSON (wire.frames_json)", best(frames_json, frames)),
     ]
     print(f"steps of a trajectory request, {len(bodies)} distinct 5-s utterances, best of 7:")
     for name, us in rows:

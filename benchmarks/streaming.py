@@ -163,7 +163,7 @@ def http_benchmark(args: argparse.Namespace) -> None:
     from pathlib import Path
 
     import uvicorn
-    from lipsync.api.rest import create_app
+    from lipsync.api.http import create_app
     from lipsync.control.synthetic import make_corpus
     from lipsync.core import LipsyncService
     from lipsync.settings import Settings

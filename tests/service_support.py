@@ -150,7 +150,7 @@ def running_uvicorn(service: LipsyncService, **app_kw: Any) -> Iterator[str]:
     """A real uvicorn (h11) on a free port in a thread; yields the base URL."""
     import httpx
     import uvicorn
-    from lipsync.api.rest import create_app
+    from lipsync.api.http import create_app
 
     port = free_port()
     server = uvicorn.Server(

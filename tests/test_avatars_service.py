@@ -42,7 +42,7 @@ def face_service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LipsyncSe
 @pytest.fixture(scope="module")
 def client(face_service: LipsyncService) -> Any:
     from fastapi.testclient import TestClient
-    from lipsync.api.rest import create_app
+    from lipsync.api.http import create_app
 
     with TestClient(create_app(face_service)) as c:
         yield c
@@ -91,7 +91,7 @@ def test_unknown_target_is_422(client: Any) -> None:
 
 def test_target_over_grpc(face_service: LipsyncService) -> None:
     import grpc
-    from lipsync.api.grpc_server import GrpcServer
+    from lipsync.api.grpc import GrpcServer
     from lipsync.api.proto.lipsync.v1 import lipsync_pb2 as pb
     from lipsync.api.proto.lipsync.v1 import lipsync_pb2_grpc as pb_grpc
 
@@ -366,7 +366,7 @@ def test_export_gltf_round_trip(client: Any) -> None:
 def test_export_needs_a_shape_model_and_embeds_the_texture(tmp_path: Path) -> None:
     import pygltflib
     from fastapi.testclient import TestClient
-    from lipsync.api.rest import create_app
+    from lipsync.api.http import create_app
     from service_support import build_tiny_clone
 
     build_tiny_clone(tmp_path / "bare", face=False)
@@ -404,7 +404,7 @@ def test_a_stream_that_never_sends_its_options_is_a_504(face_service: LipsyncSer
     """The first line has the idle limit too (it waited for ever), answered as a plain problem."""
     import asyncio
 
-    from lipsync.api.rest import create_app
+    from lipsync.api.http import create_app
 
     svc = LipsyncService(Settings(models=face_service.settings.models, workers=0, stream_idle_timeout=0.3),
                          start_renderer=False)

@@ -1,5 +1,5 @@
-"""The client against a real server: ``lipsync.api.rest.create_app`` under uvicorn on a free port in a
-thread, and ``lipsync.api.grpc_server.GrpcServer`` on port 0, both over one ``LipsyncService``.
+"""The client against a real server: ``lipsync.api.http.create_app`` under uvicorn on a free port in a
+thread, and ``lipsync.api.grpc.GrpcServer`` on port 0, both over one ``LipsyncService``.
 
 The service serves a stub clone whose control model is a known function of the phones (frame t of
 phone k is ``[t, 10 k]``; gestures lead the acoustics by 20 ms), so every value that crosses the wire
@@ -133,8 +133,8 @@ def running(service: core.LipsyncService) -> Iterator[tuple[str, str]]:
     """``service`` on uvicorn (a free port, in a thread) and on gRPC (port 0): its URL and gRPC
     target, until the block ends."""
     import uvicorn
-    from lipsync.api.grpc_server import GrpcServer
-    from lipsync.api.rest import create_app
+    from lipsync.api.grpc import GrpcServer
+    from lipsync.api.http import create_app
 
     sock = socket.socket()
     sock.bind(("127.0.0.1", 0))

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 from grpc_reflection.v1alpha import reflection_pb2, reflection_pb2_grpc
-from lipsync.api.grpc_server import PROBLEM_KEY, SERVICE_NAME, GrpcServer
+from lipsync.api.grpc import PROBLEM_KEY, SERVICE_NAME, GrpcServer
 from lipsync.api.proto.lipsync.v1 import lipsync_pb2 as pb
 from lipsync.api.proto.lipsync.v1 import lipsync_pb2_grpc as pb_grpc
 from lipsync.core import LipsyncService

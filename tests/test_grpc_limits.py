@@ -15,7 +15,7 @@ from typing import Any
 import grpc
 import pytest
 from grpc_health.v1 import health_pb2, health_pb2_grpc
-from lipsync.api.grpc_server import (
+from lipsync.api.grpc import (
     DETAILS_BYTES,
     PROBLEM_BYTES,
     PROBLEM_KEY,
@@ -360,7 +360,7 @@ def test_the_time_limit_is_the_servers_not_the_clients_time_left() -> None:
     was refused as over a 10-s limit)."""
     import time as _time
 
-    from lipsync.api.grpc_server import LipsyncServicer
+    from lipsync.api.grpc import LipsyncServicer
     from lipsync.errors import DeadlineExceeded
 
     class Context:

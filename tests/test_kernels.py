@@ -3,8 +3,6 @@ service's array fast path (TimedPhones) against the per-segment path."""
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -231,26 +229,6 @@ def test_gestures_are_a_lazy_list() -> None:
     assert [s.phone for s in g] == ["a", "b"] and g[-1:] == [g[1]] and g != [g[0]]
 
 
-@settings(max_examples=200, deadline=None)
-@given(st.lists(st.floats(-1e13, 1e13, allow_nan=False), min_size=1, max_size=24), st.integers(0, 6))
-def test_fixed_json_reads_back_as_the_rounded_numbers(values: list[float], decimals: int) -> None:
-    x = np.array(values + [0.5, -0.5, -4e-6, 1e-5, -2.0, 123.456789])[:, None].repeat(2, axis=1)
-    out = kernels.fixed_json(x, decimals)
-    if np.abs(x).max() >= 1e12:
-        assert len(out) == 0
-        return
-    text = out.tobytes().decode("ascii")
-    np.testing.assert_array_equal(np.array(json.loads(text)), np.round(x, decimals))
-    assert "-0." + "0" * decimals + "," not in text and "e" not in text
-
-
-def test_fixed_json_refuses_what_it_cannot_write() -> None:
-    for bad in (np.nan, np.inf, -np.inf, 1e12):
-        assert len(kernels.fixed_json(np.array([[0.0, bad]]), 5)) == 0
-    assert kernels.fixed_json(np.zeros((0, 3)), 5).tobytes() == b"[]"
-    assert kernels.fixed_json(np.array([[1.0, -0.25]]), 2).tobytes() == b"[[1.00,-0.25]]"
-
-
 @settings(max_examples=300, deadline=None)
 @given(st.lists(st.tuples(st.sampled_from([0.0, -0.1, 0.05, 0.2, 1e-7, float("nan"), float("inf"), 130.0]),
                           st.sampled_from([0.0, 0.05, 0.1, -0.01, 1e-7, float("inf")])),
@@ -314,7 +292,7 @@ def test_kernels_compile_without_a_writable_cache_location() -> None:
     code = ("import numba.core.caching as c\n"  # no locator at all (numba's internals; renamed in 0.6x)
             "(getattr(c, 'CacheImpl', None) or c._CacheImpl)._locator_classes = []\n"
             "from lipsync.control import kernels; kernels.warm_up()\n"
-            "print(kernels.fixed_json.__class__.__name__, kernels.fixed_json._cache.__class__.__name__)")
+            "print(kernels.times_ok.__class__.__name__, kernels.times_ok._cache.__class__.__name__)")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     assert r.stdout.split() == ["CPUDispatcher", "NullCache"]

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from fastapi.testclient import TestClient
-from lipsync.api.rest import create_app
+from lipsync.api.http import create_app
 from lipsync.core import LipsyncService
 from lipsync.settings import Settings
 from service_support import BAD_INPUTS, BAD_RENDERS, HTK, PHONES, BadInput, segments, write_wav
@@ -420,14 +420,15 @@ def test_utterances_without_a_frame_are_refused(client: TestClient, path: str, e
 
 
 def test_large_answers_are_encoded_off_the_loop(client: TestClient, monkeypatch: pytest.MonkeyPatch) -> None:
-    """Past rest._INLINE_VALUES the answer is encoded in a worker thread: the same bytes."""
-    import lipsync.api.rest as rest
+    """Past handlers.INLINE_VALUES the answer is encoded in a worker thread: the same bytes."""
+    import lipsync.api.http.handlers as handlers
+    from lipsync.api.http import create_app
 
     inline = client.post("/v1/trajectories", json={"phones": PHONES, "frame_rate": 60.0})
     inline_csv = client.post("/v1/trajectories", json={"phones": PHONES, "frame_rate": 60.0},
                              headers={"Accept": "text/csv"})
     encoded_in: list[str] = []
-    real = rest.trajectory_json
+    real = handlers.trajectory_json
 
     def spy(t):  # type: ignore[no-untyped-def]
         import threading
@@ -435,9 +436,9 @@ def test_large_answers_are_encoded_off_the_loop(client: TestClient, monkeypatch:
         encoded_in.append(threading.current_thread().name)
         return real(t)
 
-    monkeypatch.setattr(rest, "_INLINE_VALUES", 0)
-    monkeypatch.setattr(rest, "trajectory_json", spy)
-    app_client = TestClient(rest.create_app(client.app.state.service))
+    monkeypatch.setattr(handlers, "INLINE_VALUES", 0)
+    monkeypatch.setattr(handlers, "trajectory_json", spy)
+    app_client = TestClient(create_app(client.app.state.service))
     off = app_client.post("/v1/trajectories", json={"phones": PHONES, "frame_rate": 60.0})
     off_csv = app_client.post("/v1/trajectories", json={"phones": PHONES, "frame_rate": 60.0},
                               headers={"Accept": "text/csv"})

@@ -10,7 +10,7 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from lipsync import core
 from lipsync.api import schemas
-from lipsync.api.rest import parse_json_model
+from lipsync.api.http.requests import parse_json_model
 from lipsync.errors import InvalidInput
 
 _numbers = st.one_of(st.floats(allow_nan=False, allow_infinity=False, width=64), st.integers(-10, 10**6))

@@ -18,7 +18,7 @@ from pathlib import Path
 import grpc
 import httpx
 import pytest
-from lipsync.api.grpc_server import GrpcServer
+from lipsync.api.grpc import GrpcServer
 from lipsync.api.proto.lipsync.v1 import lipsync_pb2 as pb
 from lipsync.api.proto.lipsync.v1 import lipsync_pb2_grpc as pb_grpc
 from lipsync.core import LipsyncService, PhoneSpec, RenderRequest

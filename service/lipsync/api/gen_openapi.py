@@ -17,7 +17,7 @@ OPENAPI_YAML = Path(lipsync.__file__).resolve().parents[2] / "openapi.yaml"
 
 def document() -> dict[str, Any]:
     """The app's schema as plain JSON data (tuples become lists, as in the YAML file)."""
-    from .rest import openapi_document
+    from .http import openapi_document
 
     data: dict[str, Any] = json.loads(json.dumps(openapi_document()))
     return data

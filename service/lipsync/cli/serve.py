@@ -86,8 +86,8 @@ def run(settings: Any, log_level: str = "info", options: Collection[str] = ()) -
     import uvicorn
     from threadpoolctl import threadpool_limits
 
-    from ..api.grpc_server import GrpcServer
-    from ..api.rest import create_app
+    from ..api.grpc import GrpcServer
+    from ..api.http import create_app
     from ..core import LipsyncService
 
     # The server's linear algebra is per request and small (a sentence's MLPG); OpenBLAS threads only

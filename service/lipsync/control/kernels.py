@@ -1,5 +1,5 @@
-"""Compiled kernels of the service's hot path (numba): HMM synthesis from timed phones, and the
-fixed-point JSON of its frames.
+"""Compiled kernels of the service's hot path (numba): HMM synthesis from timed phones and the
+array check of timed phones (the fixed-point JSON of the frames is :func:`lipsync.api.wire.fixed_json`).
 
 :func:`timed_trajectory` does in one call what ``ControlModel.synthesize`` does for an HMM system
 with NumPy code: pauses in the gaps, the context model of each phone, the phasing-model shift
@@ -19,28 +19,17 @@ second after). ``NUMBA_DISABLE_JIT=1`` runs the same code as plain Python.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
-from typing import Any, TypeVar
 
-import numba
 import numpy as np
 from numpy.typing import NDArray
 
+from ..jit import jit
+
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
-F = TypeVar("F", bound=Callable[..., Any])
 
 
-def _jit(fn: F) -> F:
-    """``numba.njit``, with its machine code cached on disk where numba finds a writable place (a
-    read-only file system without ``NUMBA_CACHE_DIR`` has none: then each process compiles)."""
-    try:
-        return numba.njit(cache=True, nogil=True)(fn)  # type: ignore[return-value]
-    except RuntimeError:
-        return numba.njit(nogil=True)(fn)  # type: ignore[return-value]
-
-
-@_jit
+@jit
 def fit_durations(dur_mean: FloatArray, dur_var: FloatArray, ids: IntArray, seg_frames: IntArray
                    ) -> IntArray:
     """Integer ML state durations (N, S) of phones ``ids`` (N,) whose segments start at frames
@@ -101,7 +90,7 @@ def fit_durations(dur_mean: FloatArray, dur_var: FloatArray, ids: IntArray, seg_
     return out
 
 
-@_jit
+@jit
 def solve_band(band: FloatArray, rhs: FloatArray) -> int:
     """In place: Cholesky ``A_d = U_dᵀ U_d`` of ``D`` symmetric banded systems given as ``band``
     (T, u+1, D) with ``band[t, o, d] = A_d[t, t+o]``, then ``rhs`` (T, D) overwritten by the solutions
@@ -142,7 +131,7 @@ def solve_band(band: FloatArray, rhs: FloatArray) -> int:
     return 0
 
 
-@_jit
+@jit
 def edge_block(t: int, T: int, L: int) -> int:
     """The block of :func:`state_terms` for frame ``t`` of ``T``: ``(L - l) * (L + 1) + (L - r)``
     with ``l = min(t, L)`` and ``r = min(T-1-t, L)`` the frames the utterance has on each side of
@@ -150,7 +139,7 @@ def edge_block(t: int, T: int, L: int) -> int:
     return (L - min(t, L)) * (L + 1) + (L - min(T - 1 - t, L))
 
 
-@_jit
+@jit
 def frame_rows(ids: IntArray, dur: IntArray, T: int, L: int, R: int) -> IntArray:
     """The term row of each frame of phones ``ids`` (N,) with state durations ``dur`` (N, S) frames,
     as ``rows`` (T + 2L,) with ``rows[t + L]`` for frame ``t`` and ``-1`` for the ``L`` padding
@@ -172,7 +161,7 @@ def frame_rows(ids: IntArray, dur: IntArray, T: int, L: int, R: int) -> IntArray
     return rows
 
 
-@_jit
+@jit
 def assemble(band_terms: FloatArray, rhs_terms: FloatArray, rows: IntArray) -> tuple[FloatArray, FloatArray]:
     """``R = Wᵀ U⁻¹ W`` as ``band`` (T, 2L+1, D) (``band[t, o, d] = R_d[t, t+o]``) and ``r = Wᵀ U⁻¹ M``
     (T, D) (Tokuda et al. 2000, eq. (16)), summed frame by frame from the :func:`state_terms` of
@@ -200,7 +189,7 @@ def assemble(band_terms: FloatArray, rhs_terms: FloatArray, rows: IntArray) -> t
     return band, rhs
 
 
-@_jit
+@jit
 def solve_penta(band_terms: FloatArray, rhs_terms: FloatArray, rows: IntArray) -> tuple[FloatArray, int]:
     """:func:`assemble` then :func:`solve_band` for windows of width 3 (static/Δ/ΔΔ, ``u = 2``) in one
     sweep, without the band: row ``j`` of ``R`` and ``r`` is summed from the state terms of frames
@@ -302,7 +291,7 @@ def state_terms(mean: FloatArray, prec: FloatArray, windows: FloatArray) -> tupl
     return np.ascontiguousarray(band), np.ascontiguousarray(rhs)
 
 
-@_jit
+@jit
 def hmm_trajectory(band_terms: FloatArray, rhs_terms: FloatArray, dur_mean: FloatArray, dur_var: FloatArray,
                    ids: IntArray, seg_frames: IntArray) -> tuple[FloatArray, int]:
     """Static trajectories (T, D) for phones ``ids`` (N,) over frames ``seg_frames`` (N+1,), and 0 or
@@ -324,7 +313,7 @@ def hmm_trajectory(band_terms: FloatArray, rhs_terms: FloatArray, dur_mean: Floa
     return rhs, solve_band(band, rhs)
 
 
-@_jit
+@jit
 def timed_trajectory(pid: IntArray, starts: FloatArray, ends: FloatArray, contexts: IntArray, pause: int,
                      lags: FloatArray, shift: bool, min_dur: float, frame_rate: float, band_terms: FloatArray,
                      rhs_terms: FloatArray, dur_mean: FloatArray, dur_var: FloatArray
@@ -396,84 +385,7 @@ def timed_trajectory(pid: IntArray, starts: FloatArray, ends: FloatArray, contex
     return frames, g, seq, info
 
 
-@_jit
-def fixed_json(x: FloatArray, decimals: int) -> NDArray[np.uint8]:
-    """``x`` (T, D) as the ASCII bytes of a JSON array of rows, each number rounded half-even to
-    ``decimals`` places and written with exactly that many (``-0.20457``, ``1.00000``): what
-    ``json.dumps(np.round(x, decimals).tolist())`` gives up to trailing zeros, several times faster
-    than any float formatter (shortest round-trip repr is not needed for a fixed precision). An
-    empty array where ``x`` holds a number that is not finite or not below ``1e12`` in magnitude
-    (beyond the integers used here)."""
-    T, D = x.shape
-    scale = 10.0 ** decimals
-    out = np.empty(2 + T * (3 + D * (14 + decimals)), dtype=np.uint8)
-    digits = np.empty(24, dtype=np.uint8)
-    ten = np.uint64(10)
-    hundred = np.uint64(100)
-    unit = np.uint64(10 ** decimals)
-    pairs = np.empty(200, dtype=np.uint8)  # "00" .. "99"
-    for k in range(100):
-        pairs[2 * k] = 48 + k // 10
-        pairs[2 * k + 1] = 48 + k % 10
-    n = 0
-    out[n] = 91  # [
-    n += 1
-    for t in range(T):
-        if t:
-            out[n] = 44  # ,
-            n += 1
-        out[n] = 91
-        n += 1
-        for d in range(D):
-            if d:
-                out[n] = 44
-                n += 1
-            v = x[t, d]
-            if not abs(v) < 1e12:  # not finite, or too large for the integers below
-                return np.empty(0, dtype=np.uint8)
-            v = np.rint(v * scale)
-            if v < 0.0:
-                out[n] = 45  # -
-                n += 1
-                v = -v
-            q = np.uint64(v)  # unsigned: division by a constant compiles to a multiplication
-            if decimals == 5:  # the service's precision: a constant divisor
-                ip = q // np.uint64(100000)
-            else:
-                ip = q // unit
-            fr = q - ip * unit
-            if ip < ten:  # the usual case
-                out[n] = 48 + ip
-                n += 1
-            else:
-                m = 0
-                while ip > 0:  # integer digits, least significant first
-                    digits[m] = 48 + ip % ten
-                    ip //= ten
-                    m += 1
-                for j in range(m - 1, -1, -1):
-                    out[n] = digits[j]
-                    n += 1
-            if decimals > 0:
-                out[n] = 46  # .
-                j = decimals
-                while j > 1:  # two digits at a time, from the right
-                    pair = fr % hundred
-                    fr //= hundred
-                    out[n + j - 1] = pairs[2 * pair]
-                    out[n + j] = pairs[2 * pair + 1]
-                    j -= 2
-                if j == 1:
-                    out[n + 1] = 48 + fr
-                n += decimals + 1
-        out[n] = 93  # ]
-        n += 1
-    out[n] = 93
-    n += 1
-    return out[:n]
-
-
-@_jit
+@jit
 def times_ok(start: FloatArray, end: FloatArray, max_duration: float, tolerance: float) -> bool:
     """:func:`lipsync.segments.times_valid` (not contiguous) in one pass: every time finite, starts
     non-negative, every segment longer than zero, none starting more than ``tolerance`` before the
@@ -504,5 +416,4 @@ def warm_up() -> None:
                      50.0, band_terms, rhs_terms, dur, dur)
     # the segment path (label requests) calls it from Python: an entry point of its own
     hmm_trajectory(band_terms, rhs_terms, dur, dur, np.zeros(2, dtype=np.int64), np.array([0, 5, 10]))
-    fixed_json(np.zeros((2, D)), 5)
     times_ok(times, times + 0.1, 1.0, 1e-6)

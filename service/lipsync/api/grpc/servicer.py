@@ -1,0 +1,194 @@
+"""The gRPC handlers of ``lipsync.v1.Lipsync``: each converts its message to the domain
+(:mod:`.convert`), calls the service and converts the answer back; :func:`.status.handled` maps
+faults. The live stream (``StreamUtterance``) is :mod:`.stream`."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Iterator
+from typing import Any
+
+import grpc
+
+from ...core import BoundaryRequest, LipsyncService, RenderRequest, TrajectoryRequest
+from ...errors import DeadlineExceeded, FieldError, NotFound, Overloaded
+from ..proto.lipsync.v1 import lipsync_pb2 as pb
+from ..proto.lipsync.v1 import lipsync_pb2_grpc as pb_grpc
+from ..wire import too_large
+from .convert import events_pb, speaker_pb, utterance_fields
+from .status import decoded, handled
+from .stream import stream_utterance
+
+#: Handler threads kept free of live streams, for unary calls and health checks (an idle
+#: ``StreamUtterance`` holds its thread while it waits for the client's next message).
+FREE_THREADS = 4
+
+
+def live_stream_limit(grpc_threads: int) -> int:
+    """Live ``StreamUtterance`` calls a server takes at once: ``grpc_threads - FREE_THREADS``, at least 1."""
+    return max(1, grpc_threads - FREE_THREADS)
+
+
+class LipsyncServicer(pb_grpc.LipsyncServicer):
+    def __init__(self, service: LipsyncService) -> None:
+        self.service = service
+        self.settings = service.settings
+        self.live_limit = live_stream_limit(self.settings.grpc_threads)
+        self._live = threading.BoundedSemaphore(self.live_limit)
+
+    def _check_size(self, request: Any) -> None:
+        limit = self.settings.max_body_bytes
+        if request.ByteSize() > limit:
+            raise too_large("request", limit)
+
+    def _deadline(self, context: grpc.ServicerContext, limit: float) -> float:
+        remaining = context.time_remaining()
+        return limit if remaining is None else max(0.0, min(limit, remaining))
+
+    def _after(self, context: grpc.ServicerContext, t0: float, limit: float) -> None:
+        """The server's own time limit, checked once the work is done (the client's deadline is
+        grpcio's to enforce: comparing with the time it has left *now* would count the work twice)."""
+        if time.perf_counter() - t0 > limit + 1e-3:
+            raise DeadlineExceeded(f"the request took longer than its time limit ({limit} s)")
+
+    @handled("ListSpeakers")
+    def ListSpeakers(
+        self, request: pb.ListSpeakersRequest, context: grpc.ServicerContext
+    ) -> pb.ListSpeakersResponse:
+        return pb.ListSpeakersResponse(
+            default_speaker=self.service.default_speaker,
+            speakers=[speaker_pb(s) for s in self.service.speakers()],
+        )
+
+    @handled("GetSpeaker")
+    def GetSpeaker(self, request: pb.GetSpeakerRequest, context: grpc.ServicerContext) -> pb.Speaker:
+        if not request.id:  # as REST's /v1/speakers/{id}: no id names no speaker (not the default one)
+            raise NotFound("a speaker id is required", [FieldError("id", "required")])
+        return speaker_pb(self.service.speaker(request.id))
+
+    @handled("Trajectories")
+    def Trajectories(self, request: pb.TrajectoryRequest, context: grpc.ServicerContext) -> pb.Trajectory:
+        self._check_size(request)
+        t0 = time.perf_counter()
+        t = self.service.trajectories(
+            TrajectoryRequest(
+                **utterance_fields(request.utterance), target=request.target or "parameters"
+            )
+        )
+        self._after(context, t0, self.settings.request_timeout)
+        return pb.Trajectory(
+            target=t.target,
+            visemes=events_pb(t.events),
+            speaker=t.speaker,
+            system=t.system,
+            frame_rate=t.frame_rate,
+            parameters=t.parameters,
+            start=t.start,
+            num_frames=t.frames.shape[0],
+            values=t.frames.ravel().tolist(),
+        )
+
+    @handled("StreamTrajectories", streaming=True)
+    def StreamTrajectories(
+        self, request: pb.TrajectoryRequest, context: grpc.ServicerContext
+    ) -> Iterator[pb.TrajectoryChunk]:
+        self._check_size(request)
+        req = TrajectoryRequest(
+            **utterance_fields(request.utterance), target=request.target or "parameters"
+        )
+        first = True
+        t0 = time.perf_counter()
+        for chunk in self.service.trajectory_chunks(req, request.chunk_frames):
+            if first:  # the whole synthesis ran before the first chunk: the unary call's time limit
+                self._after(context, t0, self.settings.request_timeout)
+            msg = pb.TrajectoryChunk(
+                first_frame=chunk.first_frame,
+                num_frames=chunk.frames.shape[0],
+                values=chunk.frames.ravel().tolist(),
+                last=chunk.last,
+                visemes=events_pb(chunk.events),
+            )
+            if first:
+                h = chunk.header
+                msg.speaker, msg.system, msg.frame_rate, msg.start, msg.target = (
+                    h.speaker,
+                    h.system,
+                    h.frame_rate,
+                    h.start,
+                    h.target,
+                )
+                msg.parameters.extend(h.parameters)
+                first = False
+            yield msg
+
+    @handled("StreamUtterance", streaming=True)
+    def StreamUtterance(
+        self, request_iterator: Iterator[Any], context: grpc.ServicerContext
+    ) -> Iterator[pb.TrajectoryChunk]:
+        if not self._live.acquire(blocking=False):
+            raise Overloaded(
+                f"this server already has its {self.live_limit} live streams open",
+                self.settings.retry_after,
+                [
+                    FieldError(
+                        "StreamUtterance",
+                        f"at most {self.live_limit} live streams at once "
+                        f"(LIPSYNC_GRPC_THREADS - {FREE_THREADS})",
+                    )
+                ],
+            )
+        try:
+            yield from stream_utterance(self.service, map(decoded, request_iterator))
+        finally:
+            self._live.release()
+
+    @handled("Boundaries")
+    def Boundaries(self, request: pb.BoundaryRequest, context: grpc.ServicerContext) -> pb.BoundaryResponse:
+        self._check_size(request)
+        t0 = time.perf_counter()
+        b = self.service.boundaries(BoundaryRequest(**utterance_fields(request.utterance)))
+        self._after(context, t0, self.settings.request_timeout)
+        return pb.BoundaryResponse(
+            speaker=b.speaker,
+            system=b.system,
+            phones=[
+                pb.PhoneBoundary(
+                    phone=p.phone,
+                    start=p.start,
+                    end=p.end,
+                    gesture_start=p.gesture_start,
+                    gesture_end=p.gesture_end,
+                    lag=p.lag,
+                )
+                for p in b.phones
+            ],
+        )
+
+    def _render_request(self, request: pb.RenderRequest) -> RenderRequest:
+        self._check_size(request)
+        return RenderRequest(
+            **utterance_fields(request.utterance),
+            size=request.size or None,
+            fps=request.fps or None,
+            audio=request.audio_wav or None,
+        )
+
+    @handled("Render")
+    def Render(self, request: pb.RenderRequest, context: grpc.ServicerContext) -> pb.Video:
+        req = self._render_request(request)
+        result = self.service.render(req, timeout=self._deadline(context, self.settings.render_timeout))
+        return pb.Video(mp4=result.mp4, frames=result.frames)
+
+    @handled("StreamRender", streaming=True)
+    def StreamRender(
+        self, request: pb.RenderRequest, context: grpc.ServicerContext
+    ) -> Iterator[pb.VideoChunk]:
+        req = self._render_request(request)
+        for data in self.service.render_chunks(
+            req,
+            request.chunk_bytes or 64 * 1024,
+            timeout=self._deadline(context, self.settings.render_timeout),
+        ):
+            yield pb.VideoChunk(data=data)
+

@@ -1,0 +1,199 @@
+"""The OpenAPI documentation of what the handlers parse themselves (request bodies in every media
+type, query parameters, the live stream's JSON lines) and of the problem+json errors; ``openapi.yaml``
+is generated from it (``python -m lipsync.api.gen_openapi``)."""
+
+from __future__ import annotations
+
+from typing import Any, get_args
+
+from fastapi import FastAPI
+from pydantic import BaseModel
+
+from .. import schemas
+from ..wire import PROBLEM
+from .requests import QUERY_FIELDS, RENDER_QUERY_FIELDS, TRAJECTORY_QUERY_FIELDS
+
+_ERRORS = {
+    400: "unparsable labels or JSON",
+    401: "missing or wrong bearer token",
+    404: "unknown speaker",
+    406: "not acceptable",
+    413: "body over the size limit",
+    415: "unsupported content type",
+    422: "invalid input: unknown phones, bad segments, limits, render options, bad audio",
+    501: "not offered by this server (rendering with no render workers): do not retry",
+    503: "overloaded (Retry-After) or not ready",
+    504: "time limit exceeded",
+}
+
+
+def error_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
+    return {
+        c: {
+            "description": _ERRORS[c],
+            "model": schemas.Problem,
+            "content": {PROBLEM: {"schema": {"$ref": "#/components/schemas/Problem"}}},
+        }
+        for c in codes
+    }
+
+
+_RAW_LABEL_EXAMPLES = {
+    "text/x-htk-label": "0 2200000 pau\n2200000 2570000 dh\n2570000 3300000 ah\n3300000 5000000 pau\n",
+    "text/x-hts-label": "0 2200000 x^x-pau+dh=ah@x_x/A:...\n2200000 2570000 x^pau-dh+ah=pau@x_x/A:...\n",
+    "application/x-mbrola-pho": "_ 220\nD 37\n@ 73\n_ 170\n",
+    "text/x-textgrid": 'File type = "ooTextFile"\nObject class = "TextGrid"\n...',
+    "text/x-festival-segs": "#\n0.2200 100 pau\n0.2570 100 dh\n0.3300 100 ah\n0.5000 100 pau\n",
+    "application/x-espeak-events+json": '[{"phone":"D","start":0.22,"end":0.257},'
+    '{"phone":"_:","start":0.5,"end":0.5}]',
+}
+
+
+_QUERY_DOC: dict[str, tuple[dict[str, Any], str]] = {
+    "speaker": ({"type": "string"}, "speaker id"),
+    "system": ({"type": "string", "enum": ["phmm", "hmm", "conc", "tda"]}, "trajectory formation system"),
+    "phone_set": ({"type": "string"}, "phone set of the symbols"),
+    "frame_rate": ({"type": "number"}, "output frame rate (Hz)"),
+    "target": ({"type": "string", "enum": list(get_args(schemas.Target))}, "output: parameters (default),"
+               " arkit, oculus or azure"),
+    "size": ({"type": "integer"}, "frame side in pixels, 256-1080"),
+    "fps": ({"type": "number"}, "video frame rate: 25, 30, 50 or 60"),
+}
+
+
+def _query_doc(names: tuple[str, ...]) -> list[dict[str, Any]]:
+    return [
+        {
+            "name": n,
+            "in": "query",
+            "required": False,
+            "schema": _QUERY_DOC[n][0],
+            "description": f"{_QUERY_DOC[n][1]} (raw label bodies; fills an unset JSON field)",
+        }
+        for n in names
+    ]
+
+
+def request_body(schema_name: str, multipart: bool = False, target: bool = False) -> dict[str, Any]:
+    content: dict[str, Any] = {
+        "application/json": {"schema": {"$ref": f"#/components/schemas/{schema_name}"}}
+    }
+    for ct, ex in _RAW_LABEL_EXAMPLES.items():
+        content[ct] = {"schema": {"type": "string"}, "example": ex}
+    if multipart:
+        content["multipart/form-data"] = {
+            "schema": {
+                "type": "object",
+                "required": ["request"],
+                "properties": {
+                    "request": {"type": "string", "description": "the RenderRequest as JSON"},
+                    "audio": {"type": "string", "format": "binary", "description": "PCM WAV to mux"},
+                },
+            }
+        }
+    names = RENDER_QUERY_FIELDS if multipart else TRAJECTORY_QUERY_FIELDS if target else QUERY_FIELDS
+    return {"parameters": _query_doc(names), "requestBody": {"required": True, "content": content}}
+
+
+STREAM_MEDIA_TYPES = ("application/x-ndjson", "text/event-stream")
+
+NDJSON_EXAMPLE = (
+    '{"speaker":"jd3","target":"arkit","frame_rate":60}\n'
+    '{"phones":[{"phone":"pau","start":0,"end":0.22}]}\n'
+    '{"phone":"dh","start":0.22,"end":0.257}\n{"end":true}\n'
+)
+
+_PHONE_SCHEMA = {
+    "type": "object",
+    "required": ["phone"],
+    "properties": {
+        "phone": {"type": "string"},
+        "start": {"type": "number"},
+        "end": {"type": "number"},
+        "duration": {"type": "number"},
+    },
+}
+
+#: The options line (or the whole body as one JSON object).
+STREAM_BODY_SCHEMA = {
+    "type": "object",
+    "properties": {
+        "speaker": {"type": "string"},
+        "system": {"type": "string", "enum": ["phmm", "hmm"]},
+        "phone_set": {"type": "string"},
+        "frame_rate": {"type": "number"},
+        "target": {"type": "string", "enum": ["parameters", "arkit", "oculus", "azure"]},
+        "lookahead_s": {"type": "number"},
+        "phones": {"type": "array", "items": _PHONE_SCHEMA},
+        "end": {"type": "boolean"},
+    },
+}
+
+STREAM_BODY_EXAMPLE = {
+    "target": "oculus",
+    "frame_rate": 60,
+    "phones": [
+        {"phone": "pau", "start": 0.0, "end": 0.22},
+        {"phone": "dh", "start": 0.22, "end": 0.257},
+        {"phone": "ah", "start": 0.257, "end": 0.33},
+        {"phone": "pau", "start": 0.33, "end": 0.5},
+    ],
+}
+
+_FORMAT_PARAM = {
+    "name": "format",
+    "in": "query",
+    "required": False,
+    "schema": {"type": "string", "enum": ["gltf"], "default": "gltf"},
+    "description": "gltf: binary glTF 2.0 (.glb)",
+}
+
+
+def export_doc(body_doc: dict[str, Any]) -> dict[str, Any]:
+    """The trajectory request's OpenAPI body and query parameters, plus ``format``."""
+    return {**body_doc, "parameters": [*body_doc.get("parameters", []), _FORMAT_PARAM]}
+
+
+def install_openapi(app: FastAPI) -> None:
+    """``app.openapi`` with the request models that only ``openapi_extra`` references as
+    components, and problem+json as the only error body."""
+    base_openapi = app.openapi
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is None:
+            schema = base_openapi()
+            comps = schema.setdefault("components", {}).setdefault("schemas", {})
+            for model in (schemas.TrajectoryIn, schemas.BoundaryIn, schemas.RenderIn, schemas.Problem):
+                _add_component(comps, model)
+            _problems_only(schema)
+            app.openapi_schema = schema
+        return app.openapi_schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
+
+
+def _add_component(comps: dict[str, Any], model: type[BaseModel]) -> None:
+    js = model.model_json_schema(ref_template="#/components/schemas/{model}", mode="validation")
+    for name, sub in js.pop("$defs", {}).items():
+        comps.setdefault(name, sub)
+    comps.setdefault(model.__name__, js)
+
+
+
+def _problems_only(schema: dict[str, Any]) -> None:
+    """Error responses are problem+json only: drop the application/json twin FastAPI adds for a
+    response model, and its default 422 (HTTPValidationError), which our handler never sends."""
+    problem = {"$ref": "#/components/schemas/Problem"}
+    for ops in schema.get("paths", {}).values():
+        for op in ops.values():
+            for code, resp in op.get("responses", {}).items():
+                refs = {c.get("schema", {}).get("$ref", "") for c in resp.get("content", {}).values()}
+                if not str(code).startswith(("4", "5")) or any(r.endswith("/Ready") for r in refs):
+                    continue
+                resp["content"] = {PROBLEM: {"schema": problem}}
+                if code == "422" and resp.get("description") == "Validation Error":
+                    resp["description"] = "invalid input"
+    comps = schema.get("components", {}).get("schemas", {})
+    comps.pop("HTTPValidationError", None)
+    comps.pop("ValidationError", None)
+
