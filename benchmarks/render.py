@@ -17,6 +17,9 @@ import tempfile
 import time
 from pathlib import Path
 
+# the test-only stand-ins (tests/standins.py: face, clone, trajectories)
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -33,8 +36,8 @@ def main() -> None:
         return
 
     from lipsync.render import Renderer, render_mp4
-    from lipsync.render.demo import Trajectories, demo_clone, syllables
     from lipsync.render.encode import DEFAULT_PRESET, open_writer
+    from standins import Trajectories, demo_clone, syllables
 
     preset = args.preset or DEFAULT_PRESET
     print(f"cpus={os.cpu_count()} load={os.getloadavg()} PYOPENGL_PLATFORM="
@@ -108,7 +111,7 @@ def appearance_report(texture: int) -> None:
     import json
 
     from lipsync.appearance import build_default_appearance
-    from lipsync.render.demo import sample_params, standin_shape_model
+    from standins import sample_params, standin_shape_model
 
     t = time.perf_counter()
     model = build_default_appearance(standin_shape_model(), sample_params(200), texture_size=texture,

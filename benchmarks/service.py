@@ -1,8 +1,13 @@
-"""Throughput and latency of the REST service, loading 127.0.0.1 only, with bounded loops.
+"""The service benchmarks, one per ``--mode`` (each prints its figures; none is a test):
 
-    python benchmarks/service.py [--models DIR] [--requests 3000] [--concurrency 8] [--rounds 3] [--renders 3]
-                                 [--no-pin] [--workers 1]
+    python benchmarks/service.py --mode load [--models DIR] [--requests 3000] [--concurrency 8] [--rounds 3]
+                                 [--renders 3] [--no-pin] [--workers 1]
+    python benchmarks/service.py --mode ab TREE [TREE ...] [--requests 2000] [--rounds 6]
+    python benchmarks/service.py --mode floor [--models DIR] [--requests 2000] [--rounds 5]
+    python benchmarks/service.py --mode inprocess [--models DIR] [--speaker jd3] [--requests 500]
+                                 [--repeats 3] [--steps]
 
+``load`` -- throughput and latency of the REST service, loading 127.0.0.1 only, with bounded loops.
 Starts ``lipsync serve`` in a subprocess (default clone models/jd3 when present, else a tiny clone
 trained on a synthetic corpus), then measures with a minimal keep-alive HTTP/1.1 client (asyncio
 streams, so the load generator costs little of the shared CPUs):
@@ -12,6 +17,34 @@ streams, so the load generator costs little of the shared CPUs):
 3. the trajectories open loop at half the no-op throughput: p50 / p99 (target p99 < 20 ms), latency
    measured from each request's scheduled send time (no coordinated omission);
 4. ``POST /v1/render`` of the same utterance at 512 px, 25 fps, one at a time.
+
+``ab`` -- server CPU per request of two (or more) versions of the service, loaded in alternation
+(``git worktree add /tmp/base main``, then ``--mode ab /tmp/base/service service``). On a shared
+machine the host's load moves a benchmark by ±30 % from one minute to the next, more than most changes
+are worth. This starts one ``lipsync serve`` per source tree given (``PYTHONPATH`` set to it; every
+server on the first CPU, the load generator on the second), then runs rounds in which every server in
+turn gets the no-op and distinct 5-s trajectory requests, reversing the order each round, so drift
+hits all versions alike. Prints, per version, the median server CPU time per request of each phase and
+the median of the per-round throughput ratio trajectories / no-op.
+
+``floor`` -- what the shape of a trajectory request costs the stack, beside the no-op and the real
+route. Serves the REST app of ``lipsync serve`` with one extra route, ``POST /bench/echo``, added by
+this script only: it reads the body (the service's own reader and size limit) and answers a
+trajectory response made once at start-up (the same 5-s utterance's JSON, the same bytes every time).
+Then loads, in interleaved closed-loop rounds (medians): ``GET /v1/noop``; ``POST /bench/echo`` with
+distinct 5-s utterance bodies (3.7 kB in, 13 kB out, no work: the floor of a trajectory request on
+this stack); ``POST /v1/trajectories`` with distinct 5-s utterances. Prints req/s and the server's
+CPU time per request of each, and each one's throughput relative to the no-op.
+
+``inprocess`` -- per-request cost of the REST app in process (no sockets) and of the control model's
+synthesis. Calls the ASGI app of ``lipsync.api.http.create_app`` directly (synthesis cache off,
+rendering off) with distinct 5-second utterances, then ``ControlModel.synthesize`` on the same
+utterances; prints the best of ``--repeats`` rounds in ms per request. ``--steps`` also times each
+step of a trajectory request on its own (µs, best of 7 rounds over the same utterances): body ->
+domain request, checks, synthesis and its compiled call, frames JSON.
+
+One file over 500 lines: the four modes share the load generator, the utterances and the server
+start-up, and read best side by side.
 """
 
 from __future__ import annotations
@@ -25,9 +58,18 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+from fastapi import Request  # module level: FastAPI resolves the floor handler's annotations here
+from fastapi.responses import Response
+
+MODELS = Path(__file__).resolve().parents[1] / "models"
+
+# the test-only stand-ins (tests/standins.py: face, clone, trajectories)
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 
 def free_port() -> int:
@@ -58,8 +100,8 @@ def tiny_models(root: Path) -> Path:
     from lipsync.clone import Clone, save_clone
     from lipsync.control import train
     from lipsync.control.synthetic import make_corpus
-    from lipsync.render.demo import sample_params, standin_shape_model
     from lipsync.shape import ShapeModel
+    from standins import sample_params, standin_shape_model
 
     corpus = make_corpus(40, seed=1)
     control = train(corpus, progress=False)
@@ -197,19 +239,8 @@ def ms(a: np.ndarray, q: float) -> float:
     return float(np.percentile(a, q) * 1000)
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--models", type=Path, default=None)
-    ap.add_argument("--requests", type=int, default=3000)
-    ap.add_argument("--concurrency", type=int, default=8)
-    ap.add_argument("--renders", type=int, default=3)
-    ap.add_argument("--rounds", type=int, default=3, help="interleaved no-op / trajectories rounds")
-    ap.add_argument("--no-pin", action="store_true",
-                    help="leave the server and this load generator free to share every core (default: "
-                    "server on the first CPU, load generator on the second, when there are two)")
-    ap.add_argument("--workers", type=int, default=1,
-                    help="uvicorn worker processes of the server (lipsync serve --workers)")
-    args = ap.parse_args()
+def load(args: argparse.Namespace) -> None:
+    """``--mode load``."""
     cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
     pin = not args.no_pin and len(cpus) >= 2
 
@@ -347,6 +378,294 @@ def main() -> None:
     finally:
         server.terminate()
         server.wait(60)
+
+
+def ab(args: argparse.Namespace) -> None:
+    """``--mode ab``."""
+    cpus = sorted(os.sched_getaffinity(0))
+    pin = len(cpus) >= 2
+    servers: list[tuple[Path, subprocess.Popen[bytes], int]] = []
+    try:
+        for tree in args.trees:
+            port = free_port()
+            env = {**os.environ, "PYTHONPATH": str(tree.resolve()),
+                   "PYOPENGL_PLATFORM": os.environ.get("PYOPENGL_PLATFORM", "osmesa")}
+            proc = subprocess.Popen(
+                [sys.executable, "-m", "lipsync.cli", "serve", "--models", str(args.models),
+                 "--port", str(port), "--grpc-port", "-1", "--workers", "1", "--log-level", "warning"],
+                env=env, preexec_fn=(lambda: os.sched_setaffinity(0, {cpus[0]})) if pin else None)
+            servers.append((tree, proc, port))
+        if pin:
+            os.sched_setaffinity(0, {cpus[1]})
+        speaker = [wait_ready(port) for _, _, port in servers][0]
+        seeds = iter(range(10**9))
+        n, c = args.requests, args.concurrency
+
+        def distinct(k: int) -> list[bytes]:
+            out = []
+            for _ in range(k):
+                body = {"speaker": speaker, "phones": utterance(5.0, next(seeds))}
+                out.append(raw_request("POST", "/v1/trajectories", json.dumps(body).encode()))
+            return out
+
+        noop = raw_request("GET", "/v1/noop")
+        for _, _, port in servers:  # warm-up
+            asyncio.run(closed_loop(port, distinct(300), 300, c))
+            asyncio.run(closed_loop(port, noop, 300, c))
+        cpu: dict[tuple[int, str], list[float]] = {}
+        rps: dict[tuple[int, str], list[float]] = {}
+        for r in range(args.rounds):
+            order = list(enumerate(servers))
+            for i, (_, proc, port) in order if r % 2 == 0 else order[::-1]:
+                for phase in ("noop", "distinct"):
+                    raws = noop if phase == "noop" else distinct(n)
+                    s0 = cpu_seconds(proc.pid)
+                    rps.setdefault((i, phase), []).append(asyncio.run(closed_loop(port, raws, n, c))[0])
+                    cpu.setdefault((i, phase), []).append((cpu_seconds(proc.pid) - s0) / n)
+        print(f"{n} requests x {args.rounds} rounds per phase and version, {c} connections, "
+              + (f"servers on CPU {cpus[0]}, load generator on CPU {cpus[1]}" if pin else "unpinned"))
+        for i, (tree, _, _) in enumerate(servers):
+            ratio = np.median([a / b for a, b in zip(rps[(i, "distinct")], rps[(i, "noop")], strict=True)])
+            rounds = ", ".join(f"{1e3 * x:.3f}" for x in cpu[(i, "distinct")])
+            noop_ms = 1e3 * np.median(cpu[(i, "noop")])
+            print(f"{str(tree):40s} server CPU per request: no-op {noop_ms:.3f} ms, "
+                  f"distinct 5-s utterance {1e3 * np.median(cpu[(i, 'distinct')]):.3f} ms [{rounds}]; "
+                  f"throughput {100 * ratio:.0f} % of the no-op")
+    finally:
+        for _, proc, _ in servers:
+            proc.terminate()
+        for _, proc, _ in servers:
+            proc.wait(60)
+
+
+def serve(models: Path, port: int) -> None:
+    """The ``lipsync serve`` app plus ``POST /bench/echo``, on uvicorn until SIGTERM."""
+    import uvicorn
+    from lipsync.api.http import create_app
+    from lipsync.api.http.requests import read_body
+    from lipsync.api.wire import trajectory_json
+    from lipsync.core import LipsyncService, PhoneSpec, TrajectoryRequest
+    from lipsync.settings import Settings
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(limits=1, user_api="blas")  # as lipsync serve
+    settings = Settings(models=models, port=port, grpc_port=-1, workers=1)
+    service = LipsyncService(settings)
+    app = create_app(service)
+    phones = [PhoneSpec(str(p["phone"]), float(p["start"]), float(p["end"])) for p in utterance(5.0, 0)]
+    answer = trajectory_json(service.trajectories(TrajectoryRequest(phones=phones)))
+
+    @app.post("/bench/echo")
+    async def echo(request: Request) -> Response:
+        await read_body(request, settings.max_body_bytes)
+        return Response(answer, media_type="application/json")
+
+    uvicorn.run(app, host="127.0.0.1", port=port, log_level="warning", access_log=False)
+
+
+def floor(args: argparse.Namespace) -> None:
+    """``--mode floor``."""
+    if args.serve is not None:
+        serve(args.models, args.serve)
+        return
+
+    cpus = sorted(os.sched_getaffinity(0))
+    pin = len(cpus) >= 2
+    port = free_port()
+    server = subprocess.Popen(
+        [sys.executable, __file__, "--mode", "floor", "--models", str(args.models), "--serve", str(port)],
+        env={**os.environ, "PYOPENGL_PLATFORM": os.environ.get("PYOPENGL_PLATFORM", "osmesa")},
+        preexec_fn=(lambda: os.sched_setaffinity(0, {cpus[0]})) if pin else None,
+    )
+    if pin:
+        os.sched_setaffinity(0, {cpus[1]})
+    try:
+        speaker = wait_ready(port)
+        seeds = iter(range(1, 10**9))
+        n, c = args.requests, args.concurrency
+
+        def bodies(path: str, k: int) -> list[bytes]:
+            out = []
+            for _ in range(k):
+                body = {"speaker": speaker, "phones": utterance(5.0, next(seeds))}
+                out.append(raw_request("POST", path, json.dumps(body).encode()))
+            return out
+
+        noop = raw_request("GET", "/v1/noop")
+        phases: dict[str, Callable[[], bytes | list[bytes]]] = {
+            "GET /v1/noop": lambda: noop,
+            "POST /bench/echo, distinct 5-s bodies, fixed 13-kB answer": lambda: bodies("/bench/echo", n),
+            "POST /v1/trajectories, distinct 5-s utterances": lambda: bodies("/v1/trajectories", n),
+        }
+        for make in phases.values():  # warm-up
+            asyncio.run(closed_loop(port, make(), min(300, n), c))
+        rps: dict[str, list[float]] = {k: [] for k in phases}
+        cpu: dict[str, list[float]] = {k: [] for k in phases}
+        for _ in range(args.rounds):
+            for k, make in phases.items():
+                raws = make()
+                s0 = cpu_seconds(server.pid)
+                rps[k].append(asyncio.run(closed_loop(port, raws, n, c))[0])
+                cpu[k].append((cpu_seconds(server.pid) - s0) / n)
+        first = next(iter(phases))
+        print(f"{n} requests x {args.rounds} rounds, {c} connections, "
+              + (f"server on CPU {cpus[0]}, load generator on CPU {cpus[1]}" if pin else "unpinned"))
+        for k in phases:
+            ratio = float(np.median([a / b for a, b in zip(rps[k], rps[first], strict=True)]))
+            print(f"{k:58s} {np.median(rps[k]):7.0f} req/s  server CPU {1e3 * np.median(cpu[k]):.3f} "
+                  f"ms/request  = {100 * ratio:3.0f} % of the no-op")
+    finally:
+        server.terminate()
+        server.wait(60)
+
+
+def inprocess(args: argparse.Namespace) -> None:
+    """``--mode inprocess``."""
+
+    from lipsync import core
+    from lipsync.api.http import create_app
+    from lipsync.segments import Segment
+    from lipsync.settings import Settings
+
+    service = core.LipsyncService(Settings(models=args.models, workers=0, synthesis_cache=0))
+    app = create_app(service)
+    phones = [utterance(5.0, seed) for seed in range(args.requests)]
+    bodies = [json.dumps({"speaker": args.speaker, "phones": p}).encode() for p in phones]
+
+    async def call(body: bytes, path: str, method: str) -> int:
+        messages = [{"type": "http.request", "body": body, "more_body": False}]
+        status = 0
+
+        async def receive() -> dict[str, Any]:
+            return messages.pop(0) if messages else {"type": "http.disconnect"}
+
+        async def send(message: dict[str, Any]) -> None:
+            nonlocal status
+            if message["type"] == "http.response.start":
+                status = message["status"]
+
+        scope = {
+            "type": "http", "asgi": {"version": "3.0"}, "http_version": "1.1", "method": method,
+            "scheme": "http", "path": path, "raw_path": path.encode(), "query_string": b"",
+            "root_path": "", "headers": [(b"content-type", b"application/json"), (b"host", b"x")],
+            "client": ("127.0.0.1", 1), "server": ("127.0.0.1", 80), "state": {},
+        }
+        await app(scope, receive, send)
+        return status
+
+    async def rounds() -> tuple[float, float]:
+        assert await call(bodies[0], "/v1/trajectories", "POST") == 200
+        best_t = best_n = float("inf")
+        for _ in range(args.repeats):
+            t0 = time.perf_counter()
+            for b in bodies:
+                await call(b, "/v1/trajectories", "POST")
+            t1 = time.perf_counter()
+            for _ in bodies:
+                await call(b"", "/v1/noop", "GET")
+            t2 = time.perf_counter()
+            best_t, best_n = min(best_t, t1 - t0), min(best_n, t2 - t1)
+        return best_t / len(bodies), best_n / len(bodies)
+
+    traj, noop = asyncio.run(rounds())
+    control = service.clones[args.speaker].control
+    segs = [[Segment(str(q["phone"]), float(q["start"]), float(q["end"])) for q in p] for p in phones]
+    best = float("inf")
+    for _ in range(args.repeats):
+        t0 = time.perf_counter()
+        for s in segs:
+            control.synthesize(s)
+        best = min(best, time.perf_counter() - t0)
+    print(f"in process, {args.requests} distinct 5-s utterances, best of {args.repeats}:")
+    print(f"GET /v1/noop                {1e3 * noop:6.3f} ms/request")
+    print(f"POST /v1/trajectories       {1e3 * traj:6.3f} ms/request")
+    print(f"ControlModel.synthesize     {1e3 * best / len(segs):6.3f} ms/utterance")
+    if args.steps:
+        steps(service, bodies)
+
+
+def steps(service: Any, bodies: list[bytes]) -> None:
+    """Each step of a trajectory request alone, on the same bodies (µs per request, best of 7)."""
+    import numpy as np
+    from lipsync.api import schemas
+    from lipsync.api.wire import frames_json
+    from lipsync.control.model import load_kernels
+
+    reqs = [schemas.fast_request(schemas.TrajectoryIn, b) for b in bodies]
+    prepared = [service.prepare(r) for r in reqs]
+    control = prepared[0].clone.control
+    service.trajectories(prepared[0])  # fills the model's kernel arguments
+    args = control._kernel_args[prepared[0].system]
+    ids = control.phone_ids
+    pids = [np.fromiter(map(ids.__getitem__, p.phones), np.int64, len(p.phones)) for p in prepared]
+    frames = [service.trajectories(p).frames for p in prepared]
+    kernels = load_kernels()
+    decoder = schemas._DECODERS[schemas.TrajectoryIn]
+
+    def best(fn: Any, items: list[Any]) -> float:
+        out = float("inf")
+        for _ in range(7):
+            t0 = time.perf_counter()
+            for x in items:
+                fn(x)
+            out = min(out, (time.perf_counter() - t0) / len(items))
+        return 1e6 * out
+
+    idx = list(range(len(bodies)))
+    rows = [
+        ("body -> domain request (schemas.fast_request)",
+         best(lambda b: schemas.fast_request(schemas.TrajectoryIn, b), bodies)),
+        ("  of which msgspec's decode", best(decoder.decode, bodies)),
+        ("checks and normalisation (LipsyncService.prepare)", best(service.prepare, reqs)),
+        ("synthesis and Trajectory (LipsyncService.trajectories)", best(service.trajectories, prepared)),
+        ("  of which the compiled call (kernels.timed_trajectory)",
+         best(lambda i: kernels.timed_trajectory(pids[i], prepared[i].starts, prepared[i].ends, *args), idx)),
+        ("frames JSON (wire.frames_json)", best(frames_json, frames)),
+    ]
+    print(f"steps of a trajectory request, {len(bodies)} distinct 5-s utterances, best of 7:")
+    for name, us in rows:
+        print(f"  {name:58s} {us:6.1f} us")
+
+
+#: each mode's defaults where they differ (as the four scripts this one replaces had them)
+DEFAULTS: dict[str, dict[str, Any]] = {
+    "load": {"requests": 3000, "rounds": 3, "models": None},
+    "ab": {"requests": 2000, "rounds": 6, "models": MODELS},
+    "floor": {"requests": 2000, "rounds": 5, "models": MODELS},
+    "inprocess": {"requests": 500, "models": MODELS},
+}
+MODES: dict[str, Callable[[argparse.Namespace], None]] = {"load": load, "ab": ab, "floor": floor,
+                                                          "inprocess": inprocess}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--mode", choices=list(MODES), default="load")
+    ap.add_argument("trees", nargs="*", type=Path, help="ab: directories holding the lipsync package")
+    ap.add_argument("--models", type=Path, default=None)
+    ap.add_argument("--requests", type=int, default=None)
+    ap.add_argument("--concurrency", type=int, default=8)
+    ap.add_argument("--rounds", type=int, default=None, help="interleaved rounds of the phases")
+    ap.add_argument("--renders", type=int, default=3, help="load: renders timed")
+    ap.add_argument("--no-pin", action="store_true",
+                    help="load: leave the server and this load generator free to share every core (default: "
+                    "server on the first CPU, load generator on the second, when there are two)")
+    ap.add_argument("--workers", type=int, default=1,
+                    help="load: uvicorn worker processes of the server (lipsync serve --workers)")
+    ap.add_argument("--speaker", default="jd3", help="inprocess: the speaker")
+    ap.add_argument("--repeats", type=int, default=3, help="inprocess: rounds, the best reported")
+    ap.add_argument("--steps", action="store_true", help="inprocess: time each step of a request too")
+    ap.add_argument("--serve", type=int, default=None, help=argparse.SUPPRESS)  # floor's server process
+    args = ap.parse_args()
+    for k, v in DEFAULTS[args.mode].items():
+        if getattr(args, k, None) is None:
+            setattr(args, k, v)
+    if args.mode == "ab" and not args.trees:
+        ap.error("--mode ab needs one or more source trees")
+    if args.mode == "floor" and args.serve is not None:
+        serve(args.models, args.serve)
+        return
+    MODES[args.mode](args)
 
 
 if __name__ == "__main__":

@@ -201,8 +201,8 @@ def build_tiny_clone(directory: Path, *, n_utterances: int = 30, seed: int = 1, 
     shape = appearance = None
     if face:
         from lipsync.appearance import build_default_appearance
-        from lipsync.render.demo import sample_params, standin_shape_model
         from lipsync.shape import ShapeModel
+        from standins import sample_params, standin_shape_model
 
         st = standin_shape_model()
         regions = {k: np.asarray(v) for k, v in st.mesh.regions.items()}

@@ -18,7 +18,7 @@ from lipsync.appearance import (
 )
 from lipsync.appearance.mouth import MARGIN
 from lipsync.appearance.raster import rasterize
-from lipsync.render.demo import sample_params, standin_shape_model
+from standins import sample_params, standin_shape_model
 
 
 @pytest.fixture(scope="module")

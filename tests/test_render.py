@@ -11,7 +11,7 @@ import pytest
 from lipsync.appearance import framing_camera
 from lipsync.errors import BadAudio, InvalidInput
 from lipsync.render import Renderer, probe, render_mp4, validate_options, wav_bytes
-from lipsync.render.demo import Trajectories, demo_clone, syllables
+from standins import Trajectories, demo_clone, syllables
 
 SIZE = 256
 MAGENTA = (255, 0, 255)

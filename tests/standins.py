@@ -1,5 +1,5 @@
-"""Stand-ins for tests and benchmarks: a small procedural shape model on the default face mesh, a
-clone assembled in memory, and syllable-like trajectories.
+"""Test-only stand-ins (tests and benchmarks, never the product): a small procedural shape model on the
+default face mesh, a clone assembled in memory, and syllable-like trajectories.
 
 The stand-in shape model is *not* the product's guided-PCA model (:mod:`lipsync.shape`); it only has
 the same interface (``parameters``, ``mean`` (V, 3), ``basis`` (K, V, 3), ``triangles``, ``uv``,
@@ -44,7 +44,7 @@ def _smooth(values: np.ndarray, points: np.ndarray, sigma: float) -> np.ndarray:
 
 def standin_shape_model() -> StandInShape:
     """The stand-in model on :func:`lipsync.shape.facemesh.build_face_mesh` (see module docstring)."""
-    from ..shape.facemesh import build_face_mesh
+    from lipsync.shape.facemesh import build_face_mesh
 
     mesh = build_face_mesh()
     v = mesh.vertices
@@ -112,8 +112,8 @@ def demo_clone(texture_size: int = 256, n_images: int = 40, image_size: int | No
                shape: Any = None) -> Any:
     """A clone assembled in memory (no control model): the stand-in shape model (or ``shape``) and
     an appearance model built from the virtual speaker."""
-    from ..appearance import build_default_appearance
-    from ..clone import Clone
+    from lipsync.appearance import build_default_appearance
+    from lipsync.clone import Clone
 
     shape = shape or standin_shape_model()
     app = build_default_appearance(shape, sample_params(n_images, len(shape.parameters)),
