@@ -8,6 +8,8 @@ of shapes consistent with each other and with the ``parameters``, finite, varian
 indices in range. Each fault is a :class:`~lipsync.errors.FieldError` naming the file and the key
 (``manifest.json/frame_rate``, ``control.npz/store``) and, for a missing array, the system needing it.
 The checks are vectorised reductions over arrays already in memory: a few milliseconds for models/jd3.
+One file (over 500 lines) because it is one table of rules: every component's and system's arrays
+checked against the same manifest, read top to bottom.
 """
 
 from __future__ import annotations

@@ -1,5 +1,8 @@
 """Recording a virtual speaker: the recipe behind ``lipsync clone record`` (models/README.md).
 
+One file (over 500 lines) because it is one pipeline whose steps share a cache layout and the VTL
+binding; each step is a function named after it below.
+
 No facial motion-capture corpus can be downloaded here, so VocalTractLab's JD3 speaker (Birkholz;
 GPL-3.0, imported lazily and only by this module) stands in for the speaker: its articulation follows
 VTL's own rules (target approximation of gestures), not measured human movement. Steps, each cached

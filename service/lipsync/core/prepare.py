@@ -39,8 +39,8 @@ MIN_MODEL_FRAMES = 1
 
 def _check_length(duration: float, model_rate: float, rate: float, field_name: str = "phones") -> None:
     """Refuse an utterance shorter than :data:`MIN_MODEL_FRAMES` frame of the control model, or than
-    one frame at the output ``rate``: no trajectory exists for it (it used to come back as an empty
-    or made-up one, or as a fault of the renderer or exporter)."""
+    one frame at the output ``rate``: no trajectory exists for it, and anything answered instead
+    (an empty or made-up trajectory) would fail later in the renderer or exporter."""
     # lipsync.resample.frame_count's rule, written out: that module imports scipy.signal (1.3 s)
     n_model = math.floor(duration * model_rate + 0.5)
     n_out = math.floor(duration * rate + 0.5)

@@ -17,7 +17,7 @@ def utterance_fields(u: pb.Utterance) -> dict[str, Any]:
     phones: TimedPhones | list[PhoneSpec] | None = None
     labels = None
     if which == "phones" and not any(p.HasField("duration") for p in u.phones.phones):
-        ps = u.phones.phones  # all timed: three lists, no object per phone (lipsync.TimedPhones)
+        ps = u.phones.phones  # all timed: three lists, no object per phone (lipsync.core.TimedPhones)
         phones = TimedPhones([p.phone for p in ps], [p.start for p in ps], [p.end for p in ps])
     elif which == "phones":
         specs: list[PhoneSpec] = []
