@@ -8,6 +8,7 @@ past gRPC's metadata limit (the call would then fail as ``RESOURCE_EXHAUSTED``, 
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import json
 import logging
@@ -158,71 +159,58 @@ def decoded(request: Any) -> Any:
     return request
 
 
+@contextlib.contextmanager
+def _call(metrics: Any, context: grpc.ServicerContext, endpoint: str) -> Iterator[None]:
+    """One RPC's body: its status counted in ``metrics`` (a call the client left as ``CANCELLED`` or
+    ``DEADLINE_EXCEEDED``, logged at debug level), a :class:`LipsyncError` answered by
+    :func:`abort`, anything else as ``INTERNAL`` (logged)."""
+    t0 = time.perf_counter()
+    code = "OK"
+    try:
+        yield
+    except LipsyncError as exc:
+        gone = _gone(context)
+        code = gone or exc.grpc_code
+        if gone:
+            _left(context, endpoint, gone)
+        abort(context, exc)
+    except GeneratorExit:  # grpcio dropped the response stream: the call is over
+        code = _gone(context) or "CANCELLED"
+        # the same debug line as _left's, whichever way grpcio ended the call
+        log.debug("%s: the client left the call (%s)", endpoint, code)
+        raise
+    except Exception:
+        gone = _gone(context)
+        if gone:  # e.g. the request iterator raising on the client's cancellation
+            code = gone
+            _left(context, endpoint, gone)
+        if context.code() is None:  # not an abort of ours
+            code = "INTERNAL"
+            log.exception("internal error in %s", endpoint)
+            context.abort(grpc.StatusCode.INTERNAL, "internal error; the fault is logged")
+        raise
+    finally:
+        metrics.observe(endpoint, "grpc", code, time.perf_counter() - t0)
+
+
 def handled(endpoint: str, streaming: bool = False) -> Callable[[F], F]:
-    """Metrics, error mapping and calls the client left (counted as ``CANCELLED`` or
-    ``DEADLINE_EXCEEDED``, logged at debug level) around one RPC method."""
+    """:func:`_call` around one RPC method of a servicer with a ``service`` (its metrics)."""
 
     def wrap(fn: F) -> F:
         if streaming:
 
             @functools.wraps(fn)
             def stream(self: Any, request: Any, context: grpc.ServicerContext) -> Iterator[Any]:
-                t0 = time.perf_counter()
-                code = "OK"
-                try:
+                with _call(self.service.metrics, context, endpoint):
                     yield from fn(self, decoded(request), context)
-                except LipsyncError as exc:
-                    gone = _gone(context)
-                    code = gone or exc.grpc_code
-                    if gone:
-                        _left(context, endpoint, gone)
-                    abort(context, exc)
-                except GeneratorExit:  # grpcio dropped the response stream: the call is over
-                    code = _gone(context) or "CANCELLED"
-                    # the same debug line as _left's, whichever way grpcio ended the call
-                    log.debug("%s: the client left the call (%s)", endpoint, code)
-                    raise
-                except Exception:
-                    gone = _gone(context)
-                    if gone:  # e.g. the request iterator raising on the client's cancellation
-                        code = gone
-                        _left(context, endpoint, gone)
-                    if context.code() is None:  # not an abort of ours
-                        code = "INTERNAL"
-                        log.exception("internal error in %s", endpoint)
-                        context.abort(grpc.StatusCode.INTERNAL, "internal error; the fault is logged")
-                    raise
-                finally:
-                    self.service.metrics.observe(endpoint, "grpc", code, time.perf_counter() - t0)
 
             return stream  # type: ignore[return-value]
 
         @functools.wraps(fn)
         def unary(self: Any, request: Any, context: grpc.ServicerContext) -> Any:
-            t0 = time.perf_counter()
-            code = "OK"
-            try:
+            with _call(self.service.metrics, context, endpoint):
                 return fn(self, decoded(request), context)
-            except LipsyncError as exc:
-                gone = _gone(context)
-                code = gone or exc.grpc_code
-                if gone:
-                    _left(context, endpoint, gone)
-                abort(context, exc)
-            except Exception:
-                gone = _gone(context)
-                if gone:
-                    code = gone
-                    _left(context, endpoint, gone)
-                if context.code() is None:
-                    code = "INTERNAL"
-                    log.exception("internal error in %s", endpoint)
-                    context.abort(grpc.StatusCode.INTERNAL, "internal error; the fault is logged")
-                raise
-            finally:
-                self.service.metrics.observe(endpoint, "grpc", code, time.perf_counter() - t0)
 
         return unary  # type: ignore[return-value]
 
     return wrap
-
