@@ -11,6 +11,7 @@ from typing_extensions import NotRequired, TypedDict
 
 from .. import core
 from ..errors import FieldError, InvalidInput
+from .wire import speaker_fields
 
 
 def _examples(examples: list[Any]) -> dict[str, Any]:
@@ -276,17 +277,7 @@ class SpeakerOut(BaseModel):
 
     @classmethod
     def from_domain(cls, s: core.SpeakerInfo) -> SpeakerOut:
-        return cls(
-            id=s.id,
-            name=s.name,
-            frame_rate=s.frame_rate,
-            parameters=s.parameters,
-            units=s.units,
-            phone_set=s.phone_set,
-            systems=s.systems,
-            can_render=s.can_render,
-            report=s.report,
-        )
+        return cls(**speaker_fields(s))
 
 
 class SpeakersOut(BaseModel):

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ..core.types import Trajectory
+from ..core.types import PhoneBoundary, SpeakerInfo, Trajectory
 from ..errors import FieldError, InvalidInput, PayloadTooLarge
 from ..jit import jit
 
@@ -252,4 +252,32 @@ def stream_header(live: Any) -> dict[str, Any]:
         "start": 0.0,
         "lookahead_s": s.engine.lookahead_s,
         "lookahead_phones": s.engine.lookahead_phones,
+    }
+
+
+def speaker_fields(s: SpeakerInfo) -> dict[str, Any]:
+    """A speaker's fields as both protocols name them (gRPC sends ``report`` as JSON text)."""
+    return {
+        "id": s.id,
+        "name": s.name,
+        "frame_rate": s.frame_rate,
+        "parameters": s.parameters,
+        "units": s.units,
+        "phone_set": s.phone_set,
+        "systems": s.systems,
+        "can_render": s.can_render,
+        "report": s.report,
+    }
+
+
+def boundary_fields(p: PhoneBoundary) -> dict[str, Any]:
+    """One phone's boundaries as both protocols name them: full doubles over both, so that the
+    clients' ``Boundaries`` compare equal."""
+    return {
+        "phone": p.phone,
+        "start": p.start,
+        "end": p.end,
+        "gesture_start": p.gesture_start,
+        "gesture_end": p.gesture_end,
+        "lag": p.lag,
     }

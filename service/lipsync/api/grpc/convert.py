@@ -10,6 +10,7 @@ from typing import Any
 from ...core import LabelText, PhoneSpec, SpeakerInfo, TimedPhones
 from ...errors import FieldError, InvalidInput
 from ..proto.lipsync.v1 import lipsync_pb2 as pb
+from ..wire import speaker_fields
 
 
 def utterance_fields(u: pb.Utterance) -> dict[str, Any]:
@@ -54,15 +55,7 @@ def events_pb(events: Iterable[Any]) -> list[Any]:
 
 
 def speaker_pb(s: SpeakerInfo) -> pb.Speaker:
-    return pb.Speaker(
-        id=s.id,
-        name=s.name,
-        frame_rate=s.frame_rate,
-        parameters=s.parameters,
-        units=s.units,
-        phone_set=s.phone_set,
-        systems=s.systems,
-        can_render=s.can_render,
-        report_json=json.dumps(s.report),
-    )
+    fields = speaker_fields(s)
+    report = fields.pop("report")
+    return pb.Speaker(**fields, report_json=json.dumps(report))
 

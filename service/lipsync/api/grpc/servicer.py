@@ -15,7 +15,7 @@ from ...core import BoundaryRequest, LipsyncService, RenderRequest, TrajectoryRe
 from ...errors import DeadlineExceeded, FieldError, NotFound, Overloaded
 from ..proto.lipsync.v1 import lipsync_pb2 as pb
 from ..proto.lipsync.v1 import lipsync_pb2_grpc as pb_grpc
-from ..wire import too_large
+from ..wire import boundary_fields, too_large
 from .convert import events_pb, speaker_pb, utterance_fields
 from .status import decoded, handled
 from .stream import stream_utterance
@@ -152,17 +152,7 @@ class LipsyncServicer(pb_grpc.LipsyncServicer):
         return pb.BoundaryResponse(
             speaker=b.speaker,
             system=b.system,
-            phones=[
-                pb.PhoneBoundary(
-                    phone=p.phone,
-                    start=p.start,
-                    end=p.end,
-                    gesture_start=p.gesture_start,
-                    gesture_end=p.gesture_end,
-                    lag=p.lag,
-                )
-                for p in b.phones
-            ],
+            phones=[pb.PhoneBoundary(**boundary_fields(p)) for p in b.phones],
         )
 
     def _render_request(self, request: pb.RenderRequest) -> RenderRequest:

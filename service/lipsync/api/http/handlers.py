@@ -10,7 +10,7 @@ from fastapi.responses import Response
 
 from ...errors import FieldError, InvalidInput, NotAcceptable
 from .. import schemas
-from ..wire import trajectory_csv, trajectory_json
+from ..wire import boundary_fields, trajectory_csv, trajectory_json
 from .context import context, json_response
 from .requests import read_request, read_utterance, wants_csv
 
@@ -42,17 +42,7 @@ async def boundaries(request: Request) -> Response:
         {
             "speaker": b.speaker,
             "system": b.system,
-            "phones": [
-                {  # full doubles, as over gRPC (the clients' Boundaries compare equal)
-                    "phone": p.phone,
-                    "start": p.start,
-                    "end": p.end,
-                    "gesture_start": p.gesture_start,
-                    "gesture_end": p.gesture_end,
-                    "lag": p.lag,
-                }
-                for p in b.phones
-            ],
+            "phones": [boundary_fields(p) for p in b.phones],
         }
     )
 
