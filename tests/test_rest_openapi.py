@@ -13,7 +13,8 @@ import schemathesis
 import yaml
 from hypothesis import HealthCheck, settings
 from lipsync.api.gen_openapi import OPENAPI_YAML, document
-from lipsync.core import LABEL_CONTENT_TYPES, LipsyncService
+from lipsync.core import LipsyncService
+from lipsync.labels import by_media_type
 from lipsync.settings import Settings
 
 os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
@@ -58,7 +59,7 @@ def test_every_body_has_an_example() -> None:
                 assert media.get("example"), (path, ct)
 
 
-@schemathesis.serializer(*LABEL_CONTENT_TYPES)
+@schemathesis.serializer(*by_media_type())
 def _raw_labels(ctx: object, value: object) -> bytes:
     # label bodies are plain text: send strings as they are, anything else as its text form
     return value.encode() if isinstance(value, str) else str(value).encode()

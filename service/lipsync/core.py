@@ -48,31 +48,14 @@ from .errors import (
     Unavailable,
     UnknownPhone,
 )
+from .labels import registry as label_formats
 from .segments import Segment, from_durations, validate_segments
 from .settings import Settings
 
 SYSTEMS = ("phmm", "hmm", "conc", "tda")
 _F64 = np.dtype(np.float64)
 
-#: Label formats and the phone set their symbols are read in when the request names none.
-LABEL_FORMATS: dict[str, str] = {
-    "htk": "arpabet",
-    "hts": "arpabet",
-    "mbrola": "xsampa",
-    "textgrid": "arpabet",
-    "festival": "festival",
-    "espeak": "espeak",
-}
-
-#: Raw label bodies: content type -> label format (documented in docs/service.md and openapi.yaml).
-LABEL_CONTENT_TYPES: dict[str, str] = {
-    "text/x-htk-label": "htk",
-    "text/x-hts-label": "hts",
-    "application/x-mbrola-pho": "mbrola",
-    "text/x-textgrid": "textgrid",
-    "text/x-festival-segs": "festival",
-    "application/x-espeak-events+json": "espeak",
-}
+# Label formats (names, media types, default phone sets): lipsync.labels.registry.
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -819,7 +802,7 @@ class LipsyncService:
             assert req.labels is not None
             lines = self._from_labels(req.labels)
             raw = [ll.segment for ll in lines]
-            phone_set = req.phone_set or LABEL_FORMATS[req.labels.format]
+            phone_set = req.phone_set or label_formats.get(req.labels.format).default_phone_set
             where = "labels"
         try:
             segments = self._normalize(raw, phone_set, where)
@@ -927,11 +910,7 @@ class LipsyncService:
 
     def _from_labels(self, labels: LabelText) -> list[Any]:
         """The label text's segments with their source lines (:class:`lipsync.labels.LabelLine`)."""
-        if labels.format not in LABEL_FORMATS:
-            raise InvalidInput(
-                f"unknown label format {labels.format!r}",
-                [FieldError("labels/format", f"must be one of {', '.join(LABEL_FORMATS)}")],
-            )
+        label_formats.get(labels.format, "labels/format")  # InvalidInput naming the valid ones
         from .labels import parse_label_lines
 
         try:  # a byte-order mark copied with the text into a JSON string is no label
@@ -1230,6 +1209,4 @@ __all__ = [
     "check_wav",
     "decode_base64_audio",
     "resample_frames",
-    "LABEL_CONTENT_TYPES",
-    "LABEL_FORMATS",
 ]

@@ -40,6 +40,7 @@ from ..errors import (
     Unavailable,
     UnsupportedMediaType,
 )
+from ..labels import registry as label_formats
 from ..settings import Settings
 from . import avatars, schemas
 
@@ -307,11 +308,12 @@ async def read_utterance(request: Request, model: type[M], limit: int, own_query
     FastAPI's parameter machinery, which cost about as much as a no-op request."""
     mtype = _media_type(request)
     query = _query(request, model, own_query)
-    if mtype in ("application/json", "") or mtype.endswith("+json") and mtype not in core.LABEL_CONTENT_TYPES:
+    label_types = label_formats.by_media_type()
+    if mtype in ("application/json", "") or mtype.endswith("+json") and mtype not in label_types:
         return _merge_query(parse_json_model(model, await read_body(request, limit)), query), None
-    if mtype in core.LABEL_CONTENT_TYPES:
+    if mtype in label_types:
         return _raw_labels_model(
-            model, core.LABEL_CONTENT_TYPES[mtype], await read_body(request, limit), query, _charset(request)
+            model, label_types[mtype].name, await read_body(request, limit), query, _charset(request)
         ), None
     if mtype == "multipart/form-data" and model is schemas.RenderIn:
         # two files at most: curl -F request=@req.json sends the request part as a file too
@@ -332,7 +334,7 @@ async def read_utterance(request: Request, model: type[M], limit: int, own_query
             return obj, data
         finally:
             await form.close()
-    accepted = ["application/json", *core.LABEL_CONTENT_TYPES]
+    accepted = ["application/json", *label_types]
     if model is schemas.RenderIn:
         accepted.append("multipart/form-data")
     raise UnsupportedMediaType(
@@ -473,15 +475,9 @@ def _error_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
     }
 
 
-_RAW_LABEL_EXAMPLES = {
-    "text/x-htk-label": "0 2200000 pau\n2200000 2570000 dh\n2570000 3300000 ah\n3300000 5000000 pau\n",
-    "text/x-hts-label": "0 2200000 x^x-pau+dh=ah@x_x/A:...\n2200000 2570000 x^pau-dh+ah=pau@x_x/A:...\n",
-    "application/x-mbrola-pho": "_ 220\nD 37\n@ 73\n_ 170\n",
-    "text/x-textgrid": 'File type = "ooTextFile"\nObject class = "TextGrid"\n...',
-    "text/x-festival-segs": "#\n0.2200 100 pau\n0.2570 100 dh\n0.3300 100 ah\n0.5000 100 pau\n",
-    "application/x-espeak-events+json": '[{"phone":"D","start":0.22,"end":0.257},'
-    '{"phone":"_:","start":0.5,"end":0.5}]',
-}
+def _raw_label_examples() -> dict[str, str]:
+    """Canonical media type -> sample body of every registered label format (lipsync.labels.registry)."""
+    return {f.media_types[0]: f.example for f in label_formats.formats()}
 
 
 _QUERY_DOC: dict[str, tuple[dict[str, Any], str]] = {
@@ -513,7 +509,7 @@ def _request_body(schema_name: str, multipart: bool = False, target: bool = Fals
     content: dict[str, Any] = {
         "application/json": {"schema": {"$ref": f"#/components/schemas/{schema_name}"}}
     }
-    for ct, ex in _RAW_LABEL_EXAMPLES.items():
+    for ct, ex in _raw_label_examples().items():
         content[ct] = {"schema": {"type": "string"}, "example": ex}
     if multipart:
         content["multipart/form-data"] = {

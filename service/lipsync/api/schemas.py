@@ -11,6 +11,7 @@ from typing_extensions import NotRequired, TypedDict
 
 from .. import core
 from ..errors import FieldError, InvalidInput
+from ..labels import registry as label_formats
 
 
 def _examples(examples: list[Any]) -> dict[str, Any]:
@@ -20,8 +21,15 @@ def _examples(examples: list[Any]) -> dict[str, Any]:
 #: phmm | hmm | conc | tda (the paper's systems), or another system the speaker lists
 #: (``GET /v1/speakers/{id}``: ``systems``, e.g. ``phmm_iter1``); the core checks it against the clone.
 System = str
-LabelFormat = Literal["htk", "hts", "mbrola", "textgrid", "festival", "espeak"]
+#: A label format and an output target: strings that the core checks against their registries
+#: (lipsync.labels.registry, lipsync.rigs.registry) at request time, so that a format or target
+#: registered at run time is accepted; the schema's enum lists the ones registered at import.
+LabelFormat = str
 Target = Literal["parameters", "arkit", "oculus", "azure"]  # lipsync.rigs.TARGETS
+
+
+def _enum(names: tuple[str, ...]) -> dict[str, Any]:
+    return {"enum": list(names)}
 
 _PHONES_EXAMPLE = [
     {"phone": "pau", "start": 0.0, "end": 0.22},
@@ -68,8 +76,8 @@ class Labels(BaseModel):
         extra="forbid", json_schema_extra=_examples([{"format": "htk", "text": _HTK_EXAMPLE}])
     )
     format: LabelFormat = Field(
-        description="htk (100 ns units), hts (full-context), mbrola (.pho), textgrid "
-        "(MFA phones tier), festival (utt.save.segs), espeak (JSON events)"
+        description=", ".join(f.description for f in label_formats.formats()),
+        json_schema_extra=_enum(label_formats.names()),
     )
     text: str
 
