@@ -392,12 +392,11 @@ def test_export_needs_a_shape_model_and_embeds_the_texture(tmp_path: Path) -> No
 
 
 def test_wire_targets_are_the_rigs_targets() -> None:
-    import typing
-
     from lipsync.api import schemas
     from lipsync.rigs import TARGETS
 
-    assert typing.get_args(schemas.Target) == TARGETS
+    enum = schemas.TrajectoryIn.model_json_schema()["properties"]["target"]["enum"]
+    assert tuple(enum) == TARGETS
 
 
 def test_a_stream_that_never_sends_its_options_is_a_504(face_service: LipsyncService) -> None:

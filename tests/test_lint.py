@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PURE = ["control", "shape", "appearance", "rigs.py", "phones.py", "labels", "corpus.py", "segments.py",
+PURE = ["control", "shape", "appearance", "rigs", "phones.py", "labels", "corpus.py", "segments.py",
         "errors.py", "bundle.py", "resample.py", "streaming.py"]
 FORBIDDEN = ("fastapi", "starlette", "uvicorn", "grpc", "pyrender", "OpenGL")
 

@@ -429,9 +429,10 @@ class StreamSession:
                  fps: float | None = None, rigs: Any = None, lookahead_phones: int = 1,
                  lookahead_s: float = 0.2) -> None:
         from .resample import Resampler
-        from .rigs import check_target
+        from .rigs import registry as targets
 
-        self.target = check_target(target)
+        self._target = targets.get(target)
+        self.target = self._target.name
         self.parameters = list(control.parameters)
         self.rigs = rigs
         rate = float(control.frame_rate)
@@ -456,7 +457,7 @@ class StreamSession:
         return self._convert(self.engine.finish(), final=True)
 
     def _convert(self, chunk: FrameChunk, final: bool) -> StreamChunk:
-        from .rigs import azure_events, target_output
+        from .rigs import target_output
 
         if self._resampler is None:
             times, frames = chunk.times, chunk.frames
@@ -470,8 +471,8 @@ class StreamSession:
         frames = np.asarray(frames, dtype=np.float64).reshape(-1, len(self.parameters))
         gestures = list(self.engine.gestures)
         out = target_output(self.target, frames, times, gestures, self.parameters, self.rigs)
-        if self.target == "azure":
-            events = azure_events(gestures)
+        if self._target.events:
+            events = out.events
             if not final:
                 horizon = float(times[-1]) if len(times) else -1.0
                 # An event is sent once the frames up to its onset are out: gestures before the
@@ -506,10 +507,9 @@ class LiveStream:
 
     @property
     def names(self) -> list[str]:
-        from .rigs import ARKIT_NAMES, OCULUS_NAMES
+        from .rigs import registry as targets
 
-        return {"arkit": list(ARKIT_NAMES), "oculus": list(OCULUS_NAMES), "azure": []}.get(
-            self.session.target, self.session.parameters)
+        return targets.get(self.session.target).columns(self.session.parameters)
 
     def feed(self, phones: Sequence[Any]) -> StreamChunk:
         """Add phones (objects with ``phone`` and ``start``/``end`` or ``duration``, e.g.
@@ -585,13 +585,18 @@ def open_live_stream(clone: Any, opts: StreamOptions, *, speaker: str, frame_rat
     ``phmm_iterK``), the target, the look-ahead and the phone set, raising
     :class:`lipsync.errors.InvalidInput` naming the field."""
     from .phones import PHONE_SETS
-    from .rigs import check_target, rigs_for
+    from .rigs import registry as targets
+    from .rigs import rigs_for
 
     systems = [s for s in getattr(clone.control, "systems", ["phmm"]) if s == "hmm" or s.startswith("phmm")]
     if opts.system not in systems:
         raise InvalidInput(f"system {opts.system!r} cannot stream for speaker {speaker!r}",
                            [FieldError("system", f"streaming needs one of {', '.join(systems)}")])
-    target = check_target(opts.target)
+    target = targets.get(opts.target)
+    if not target.streaming:
+        live = ", ".join(targets.streaming_names())
+        raise InvalidInput(f"target {target.name!r} cannot stream",
+                           [FieldError("target", f"streaming needs one of {live}")])
     lookahead = 0.2 if opts.lookahead_s is None else float(opts.lookahead_s)
     if not (math.isfinite(lookahead) and 0.0 <= lookahead <= 2.0):
         raise InvalidInput("bad look-ahead", [FieldError("lookahead_s", "must lie in [0, 2] seconds")])
@@ -600,11 +605,9 @@ def open_live_stream(clone: Any, opts: StreamOptions, *, speaker: str, frame_rat
     if phone_set not in PHONE_SETS:
         raise InvalidInput(f"unknown phone set {phone_set!r}",
                            [FieldError("phone_set", f"must be one of {', '.join(PHONE_SETS)}")])
-    rigs = rigs_for(clone) if target in ("arkit", "oculus") else None
-    if target == "arkit" and rigs is None:
-        raise InvalidInput("this speaker's clone has no rig maps (and no shape model to fit them from)",
-                           [FieldError("target", "arkit needs a clone with a shape model or rigs")])
-    session = StreamSession(clone.control, opts.system, target=target, fps=frame_rate, rigs=rigs,
+    rigs = rigs_for(clone) if target.rigs != "none" else None
+    targets.check_rigs(target, rigs)
+    session = StreamSession(clone.control, opts.system, target=target.name, fps=frame_rate, rigs=rigs,
                             lookahead_s=lookahead)
     return LiveStream(session, phone_set, speaker=speaker, system=opts.system, max_phones=max_phones,
                       max_duration=max_duration)

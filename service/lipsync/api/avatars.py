@@ -27,6 +27,7 @@ from fastapi.responses import Response, StreamingResponse
 from starlette.requests import ClientDisconnect
 
 from ..errors import DeadlineExceeded, FieldError, InvalidInput, LipsyncError, NotAcceptable, PayloadTooLarge
+from ..rigs import registry as targets
 from . import schemas
 
 log = logging.getLogger("lipsync.api.avatars")
@@ -59,7 +60,7 @@ _STREAM_BODY_SCHEMA = {
         "system": {"type": "string", "enum": ["phmm", "hmm"]},
         "phone_set": {"type": "string"},
         "frame_rate": {"type": "number"},
-        "target": {"type": "string", "enum": ["parameters", "arkit", "oculus", "azure"]},
+        "target": {"type": "string", "enum": list(targets.streaming_names())},
         "lookahead_s": {"type": "number"},
         "phones": {"type": "array", "items": _PHONE_SCHEMA},
         "end": {"type": "boolean"},

@@ -15,7 +15,7 @@ import logging
 import time
 from collections.abc import Awaitable, Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
-from typing import Any, TypeVar, get_args
+from typing import Any, TypeVar
 
 import numpy as np
 from fastapi import FastAPI, Request
@@ -41,6 +41,7 @@ from ..errors import (
     UnsupportedMediaType,
 )
 from ..labels import registry as label_formats
+from ..rigs import registry as targets
 from ..settings import Settings
 from . import avatars, schemas
 
@@ -397,7 +398,7 @@ def trajectory_csv(t: core.Trajectory) -> bytes:
     JSON (the same compiled formatter); for ``azure`` (no columns) the viseme events instead:
     header ``viseme_id,offset,audio_offset_ticks``, one row per event (as the Python client's
     ``Trajectories.to_csv``)."""
-    if t.target == "azure":
+    if targets.get(t.target).events:
         rows = [f"{e.viseme_id},{e.offset:.6f},{e.audio_offset_ticks}\n" for e in t.events]
         return ("viseme_id,offset,audio_offset_ticks\n" + "".join(rows)).encode()
     head = ("time," + ",".join(t.parameters) + "\n").encode()
@@ -480,13 +481,18 @@ def _raw_label_examples() -> dict[str, str]:
     return {f.media_types[0]: f.example for f in label_formats.formats()}
 
 
+def _choices(names: Sequence[str]) -> str:
+    """``a, b, c or d``."""
+    return " or ".join([", ".join(names[:-1]), names[-1]]) if len(names) > 1 else "".join(names)
+
+
 _QUERY_DOC: dict[str, tuple[dict[str, Any], str]] = {
     "speaker": ({"type": "string"}, "speaker id"),
     "system": ({"type": "string", "enum": ["phmm", "hmm", "conc", "tda"]}, "trajectory formation system"),
     "phone_set": ({"type": "string"}, "phone set of the symbols"),
     "frame_rate": ({"type": "number"}, "output frame rate (Hz)"),
-    "target": ({"type": "string", "enum": list(get_args(schemas.Target))}, "output: parameters (default),"
-               " arkit, oculus or azure"),
+    "target": ({"type": "string", "enum": list(targets.names())}, "output: " + _choices(
+        [f"{n} (default)" if n == targets.DEFAULT else n for n in targets.names()])),
     "size": ({"type": "integer"}, "frame side in pixels, 256-1080"),
     "fps": ({"type": "number"}, "video frame rate: 25, 30, 50 or 60"),
 }

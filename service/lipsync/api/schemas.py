@@ -3,7 +3,7 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any
 
 import msgspec
 from pydantic import BaseModel, ConfigDict, Field, Strict, with_config
@@ -12,6 +12,7 @@ from typing_extensions import NotRequired, TypedDict
 from .. import core
 from ..errors import FieldError, InvalidInput
 from ..labels import registry as label_formats
+from ..rigs import registry as targets
 
 
 def _examples(examples: list[Any]) -> dict[str, Any]:
@@ -25,7 +26,7 @@ System = str
 #: (lipsync.labels.registry, lipsync.rigs.registry) at request time, so that a format or target
 #: registered at run time is accepted; the schema's enum lists the ones registered at import.
 LabelFormat = str
-Target = Literal["parameters", "arkit", "oculus", "azure"]  # lipsync.rigs.TARGETS
+Target = str
 
 
 def _enum(names: tuple[str, ...]) -> dict[str, Any]:
@@ -131,9 +132,9 @@ class TrajectoryIn(UtteranceIn):
     )
 
     target: Target = Field(
-        "parameters",
-        description="parameters (the clone's own) | arkit (52 blendshape weights) | oculus (15 viseme "
-        "weights) | azure (viseme id events); docs/avatars.md",
+        targets.DEFAULT,
+        description=" | ".join(targets.get(n).description for n in targets.names()) + "; docs/avatars.md",
+        json_schema_extra=_enum(targets.names()),
     )
 
     def to_domain(self) -> core.TrajectoryRequest:

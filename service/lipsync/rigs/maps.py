@@ -1,5 +1,6 @@
-"""Rig maps: drive other avatars (ARKit blendshape rigs, Oculus viseme rigs, Azure viseme events) from
-the clone's articulatory parameters.
+"""Rig maps: the clone's articulatory parameters as measures of the reconstructed mesh, and the
+clipped linear ARKit map fitted from them (:class:`RigMaps`, stored in a clone as ``rigs.npz``). The
+targets of this package (``arkit``, ``oculus``) read them.
 
 ARKit. Every ARKit weight is a clipped linear function of the parameters ``p`` (K,):
 ``w = clip(b + M p, 0, 1)`` (piecewise linear: one linear piece per direction of a movement, e.g.
@@ -11,13 +12,10 @@ the parameters by least squares; a weight of 1 is the largest value the measure 
 parameter range. Shapes the lips and jaw do not move (eyes, brows, cheeks, nose, tongue) keep a zero
 row. docs/avatars.md has the table; :attr:`RigMaps.report` the fit's R² and scales.
 
-Oculus visemes and Azure viseme ids also depend on the phone identity (:func:`lipsync.phones.info`).
-Oculus: each frame's phone activation is a one-hot of the viseme of the phone whose *gestural*
-segment holds it, cross-faded with a raised cosine over ``crossfade_s`` around each boundary; the
-articulation then scales it: the bilabial ``PP`` by the lip closure, vowel visemes by
-``0.25 + 0.75 x`` the mouth opening; the weight removed goes to ``sil`` (neutral), so the 15 weights
-sum to 1. Azure: one event per phone, at the gestural onset (the time the face starts the gesture,
-on the audio clock), consecutive equal ids merged.
+Oculus weights (:meth:`RigMaps.oculus`): each frame's phone activation
+(:func:`lipsync.rigs.visemes.viseme_activation`) scaled by the articulation: the bilabial ``PP`` by the
+lip closure, vowel visemes by ``0.25 + 0.75 x`` the mouth opening; the weight removed goes to ``sil``
+(neutral), so the 15 weights sum to 1.
 """
 
 from __future__ import annotations
@@ -30,7 +28,8 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from .segments import Segment
+from ..segments import Segment
+from .visemes import OCULUS_NAMES, OCULUS_VOWELS, viseme_activation
 
 FloatArray = NDArray[np.float64]
 
@@ -51,12 +50,6 @@ ARKIT_NAMES: tuple[str, ...] = (
     "tongueOut",
 )
 
-#: The 15 Oculus (Meta) Lipsync visemes, in the SDK's order.
-OCULUS_NAMES: tuple[str, ...] = ("sil", "PP", "FF", "TH", "DD", "kk", "CH", "SS", "nn", "RR",
-                                 "aa", "E", "ih", "oh", "ou")
-OCULUS_VOWELS: frozenset[str] = frozenset({"aa", "E", "ih", "oh", "ou"})
-
-TARGETS: tuple[str, ...] = ("parameters", "arkit", "oculus", "azure")
 
 FORMAT = "lipsync-rigs/1"
 
@@ -432,161 +425,6 @@ def _corners(box: FloatArray) -> FloatArray:
     return np.where(bits == 1, box[:, 1], box[:, 0])
 
 
-# --- phone-driven parts -------------------------------------------------------------------------------
-
-def viseme_activation(times: FloatArray, segments: Sequence[Segment],
-                      crossfade_s: float = 0.06) -> FloatArray:
-    """Phone activation (T, 15) of the Oculus visemes at ``times`` (T,) s: a one-hot of the viseme
-    of the segment holding each time (``lipsync.phones.info(phone).oculus``; before the first and
-    after the last segment: ``sil``), cross-faded over ``crossfade_s`` around each boundary with a
-    raised cosine (clamped to half the shorter neighbour). Rows sum to 1."""
-    from .phones import info  # the phone table is read on first use
-
-    t = np.asarray(times, dtype=np.float64)
-    n_v = len(OCULUS_NAMES)
-    if not segments:
-        out = np.zeros((len(t), n_v))
-        out[:, 0] = 1.0
-        return out
-    # Pieces: leading silence, each segment, trailing silence (gaps between segments are silence).
-    starts, ends, vis = [], [], []
-    prev_end = -math.inf
-    for s in segments:
-        if s.start > prev_end + 1e-9:
-            starts.append(prev_end)
-            ends.append(s.start)
-            vis.append(0)
-        starts.append(s.start)
-        ends.append(s.end)
-        vis.append(OCULUS_NAMES.index(info(s.phone).oculus))
-        prev_end = s.end
-    starts.append(prev_end)
-    ends.append(math.inf)
-    vis.append(0)
-    st, en = np.asarray(starts), np.asarray(ends)
-    out = np.zeros((len(t), n_v))
-    # Each piece's membership is a product of two soft steps (rising at its start, falling at its
-    # end); the steps at a shared boundary are complementary, so memberships sum to 1.
-    dur = en - st
-    for k in range(len(st)):
-        rise = _soft_step(t, st[k], _half_width(crossfade_s, dur, k - 1, k)) if k > 0 else np.ones_like(t)
-        fall = (1.0 - _soft_step(t, en[k], _half_width(crossfade_s, dur, k, k + 1))
-                if k < len(st) - 1 else np.ones_like(t))
-        out[:, vis[k]] += rise * fall
-    return out
-
-
-def _half_width(crossfade_s: float, dur: FloatArray, a: int, b: int) -> float:
-    return float(min(crossfade_s / 2.0, 0.5 * dur[a], 0.5 * dur[b]))
-
-
-def _soft_step(t: FloatArray, at: float, half: float) -> FloatArray:
-    """0 before ``at - half``, 1 after ``at + half``, a raised cosine between."""
-    if half <= 0:
-        return (t >= at).astype(np.float64)
-    u = np.clip((t - (at - half)) / (2.0 * half), 0.0, 1.0)
-    return np.asarray(0.5 - 0.5 * np.cos(np.pi * u))
-
-
-@dataclass(frozen=True)
-class VisemeEvent:
-    """An Azure viseme event: ``viseme_id`` 0-21 at ``offset`` seconds on the audio clock."""
-
-    viseme_id: int
-    offset: float
-
-    @property
-    def audio_offset_ticks(self) -> int:
-        """Azure's unit: 100-ns ticks."""
-        return int(round(self.offset * 1e7))
-
-
-def azure_events(segments: Sequence[Segment]) -> list[VisemeEvent]:
-    """Azure viseme events of the (gestural) ``segments``: one per phone, id from
-    ``lipsync.phones.info(phone).azure``, at the segment start clamped to >= 0, repeats merged."""
-    from .phones import info
-
-    out: list[VisemeEvent] = []
-    for s in segments:
-        vid = int(info(s.phone).azure)
-        t = max(0.0, float(s.start))
-        if out and out[-1].viseme_id == vid:
-            continue
-        if out and t <= out[-1].offset:
-            out[-1] = VisemeEvent(vid, out[-1].offset)  # a gesture that starts no later replaces it
-            continue
-        out.append(VisemeEvent(vid, t))
-    return out
-
-
-# --- one entry point for the service ------------------------------------------------------------------
-
-@dataclass(frozen=True)
-class TargetOutput:
-    """One request's output for a ``target`` (:data:`TARGETS`): ``names`` the columns of ``frames``
-    (T, C) (the clone's parameters, the 52 ARKit shapes or the 15 Oculus visemes; C = 0 for
-    ``azure``), ``times`` (T,) s on the audio clock, and the Azure viseme ``events`` (``azure``)."""
-
-    target: str
-    names: list[str]
-    times: FloatArray
-    frames: FloatArray
-    events: list[VisemeEvent] = field(default_factory=list)
-
-
-def check_target(target: str | None, field_name: str = "target") -> str:
-    """``target`` (default ``parameters``) or :class:`lipsync.errors.InvalidInput` naming the field."""
-    from .errors import FieldError, InvalidInput
-
-    t = "parameters" if target in (None, "") else str(target)
-    if t not in TARGETS:
-        raise InvalidInput(f"unknown target {t!r}",
-                           [FieldError(field_name, f"must be one of {', '.join(TARGETS)}")])
-    return t
-
-
-def target_output(target: str, params: FloatArray, times: FloatArray, gestures: Sequence[Segment],
-                  parameters: Sequence[str], rigs: RigMaps | None) -> TargetOutput:
-    """Convert parameter frames ``params`` (T, K) at audio ``times`` (T,) to ``target``, using the
-    (gestural) phone segments ``gestures`` for the phone-dependent rigs. ``arkit`` needs ``rigs``
-    (:class:`lipsync.errors.InvalidInput` without); ``oculus`` without ``rigs`` is the phone
-    activation alone (no articulatory modulation)."""
-    from .errors import FieldError, InvalidInput
-
-    t = check_target(target)
-    p = np.asarray(params, dtype=np.float64)
-    tm = np.asarray(times, dtype=np.float64)
-    if t == "parameters":
-        return TargetOutput(t, list(parameters), tm, p)
-    if t == "azure":
-        return TargetOutput(t, [], tm, np.zeros((len(tm), 0)), azure_events(gestures))
-    if t == "arkit":
-        if rigs is None:
-            raise InvalidInput("this speaker's clone has no rig maps (and no shape model to fit them from)",
-                               [FieldError("target", "arkit needs a clone with a shape model or rigs")])
-        return TargetOutput(t, list(ARKIT_NAMES), tm, rigs.arkit(p))
-    if rigs is None:
-        return TargetOutput(t, list(OCULUS_NAMES), tm, viseme_activation(tm, gestures))
-    return TargetOutput(t, list(OCULUS_NAMES), tm, rigs.oculus(p, tm, gestures))
-
-
-def convert_trajectory(clone: Any, target: str | None, frames: FloatArray, rate: float, fps: float,
-                       duration: float, gestures: Sequence[Segment]) -> TargetOutput:
-    """A synthesis (``frames`` (T, K) at ``rate``, gestural segments) as ``target`` at ``fps`` on the
-    audio clock: :func:`lipsync.resample.resample` (the caller checks ``fps``), then
-    :func:`target_output` with the clone's rig maps (:func:`rigs_for`)."""
-    from .resample import frame_times, resample
-
-    t = check_target(target)
-    x = np.asarray(frames, dtype=np.float64)
-    if abs(float(rate) - float(fps)) < 1e-9:
-        times = frame_times(len(x), rate)
-    else:
-        times, x = resample(x, rate, fps, duration, check=False)
-    rigs = rigs_for(clone) if t in ("arkit", "oculus") else None
-    return target_output(t, x, times, gestures, list(clone.parameters), rigs)
-
-
 def rigs_for(clone: Any) -> RigMaps | None:
     """The clone's rig maps: its ``rigs`` component, else fitted once from its ``shape`` component
     (kept in ``clone.extra["rigs"]``), else ``None``."""
@@ -640,26 +478,3 @@ def describe(rigs: RigMaps) -> str:
         lines.append(f"| {shape} | {mname} | {'+' if sign > 0 else '-'} | {scale_s} | {r2_s} | {coefs} |")
     return "\n".join(lines)
 
-
-def main(argv: Sequence[str] | None = None) -> None:
-    """``python -m lipsync.rigs CLONE_DIR``: print the clone's ARKit table (rigs fitted from its
-    shape model when it stores none)."""
-    import sys
-
-    from .clone import load_clone
-
-    args = list(sys.argv[1:] if argv is None else argv)
-    if len(args) != 1:
-        raise SystemExit("usage: python -m lipsync.rigs CLONE_DIR")
-    clone = load_clone(args[0])
-    rigs = rigs_for(clone)
-    if rigs is None:
-        raise SystemExit(f"{args[0]}: no rigs and no shape model")
-    print(describe(rigs))
-    ranges = zip(rigs.parameters, rigs.report.get("box", []), strict=False)
-    box = ", ".join(f"{n} [{lo:.2f}, {hi:.2f}]" for n, (lo, hi) in ranges)
-    print(f"\nopen_ref = {rigs.open_ref:.2f} mm, close_ref = {rigs.close_ref:.2f} mm, range: {box}")
-
-
-if __name__ == "__main__":
-    main()

@@ -1,0 +1,5 @@
+"""``python -m lipsync.rigs CLONE_DIR``: :func:`lipsync.rigs.main`."""
+
+from . import main
+
+main()

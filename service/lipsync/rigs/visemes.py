@@ -1,0 +1,78 @@
+"""Phone-driven visemes: the Oculus viseme names and the cross-faded phone activation that the
+``oculus`` target (and :meth:`lipsync.rigs.maps.RigMaps.oculus`) scale by the articulation.
+
+Each frame's phone activation is a one-hot of the viseme of the phone whose *gestural* segment holds
+it, cross-faded with a raised cosine over ``crossfade_s`` around each boundary."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..segments import Segment
+
+FloatArray = NDArray[np.float64]
+
+#: The 15 Oculus (Meta) Lipsync visemes, in the SDK's order.
+OCULUS_NAMES: tuple[str, ...] = ("sil", "PP", "FF", "TH", "DD", "kk", "CH", "SS", "nn", "RR",
+                                 "aa", "E", "ih", "oh", "ou")
+OCULUS_VOWELS: frozenset[str] = frozenset({"aa", "E", "ih", "oh", "ou"})
+
+
+def viseme_activation(times: FloatArray, segments: Sequence[Segment],
+                      crossfade_s: float = 0.06) -> FloatArray:
+    """Phone activation (T, 15) of the Oculus visemes at ``times`` (T,) s: a one-hot of the viseme
+    of the segment holding each time (``lipsync.phones.info(phone).oculus``; before the first and
+    after the last segment: ``sil``), cross-faded over ``crossfade_s`` around each boundary with a
+    raised cosine (clamped to half the shorter neighbour). Rows sum to 1."""
+    from ..phones import info  # the phone table is read on first use
+
+    t = np.asarray(times, dtype=np.float64)
+    n_v = len(OCULUS_NAMES)
+    if not segments:
+        out = np.zeros((len(t), n_v))
+        out[:, 0] = 1.0
+        return out
+    # Pieces: leading silence, each segment, trailing silence (gaps between segments are silence).
+    starts, ends, vis = [], [], []
+    prev_end = -math.inf
+    for s in segments:
+        if s.start > prev_end + 1e-9:
+            starts.append(prev_end)
+            ends.append(s.start)
+            vis.append(0)
+        starts.append(s.start)
+        ends.append(s.end)
+        vis.append(OCULUS_NAMES.index(info(s.phone).oculus))
+        prev_end = s.end
+    starts.append(prev_end)
+    ends.append(math.inf)
+    vis.append(0)
+    st, en = np.asarray(starts), np.asarray(ends)
+    out = np.zeros((len(t), n_v))
+    # Each piece's membership is a product of two soft steps (rising at its start, falling at its
+    # end); the steps at a shared boundary are complementary, so memberships sum to 1.
+    dur = en - st
+    for k in range(len(st)):
+        rise = _soft_step(t, st[k], _half_width(crossfade_s, dur, k - 1, k)) if k > 0 else np.ones_like(t)
+        fall = (1.0 - _soft_step(t, en[k], _half_width(crossfade_s, dur, k, k + 1))
+                if k < len(st) - 1 else np.ones_like(t))
+        out[:, vis[k]] += rise * fall
+    return out
+
+
+def _half_width(crossfade_s: float, dur: FloatArray, a: int, b: int) -> float:
+    return float(min(crossfade_s / 2.0, 0.5 * dur[a], 0.5 * dur[b]))
+
+
+def _soft_step(t: FloatArray, at: float, half: float) -> FloatArray:
+    """0 before ``at - half``, 1 after ``at + half``, a raised cosine between."""
+    if half <= 0:
+        return (t >= at).astype(np.float64)
+    u = np.clip((t - (at - half)) / (2.0 * half), 0.0, 1.0)
+    return np.asarray(0.5 - 0.5 * np.cos(np.pi * u))
+
+
