@@ -33,6 +33,7 @@ import numpy as np
 from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram
 
 from .clone import Clone, check_clone, load_clone
+from .control import systems as control_systems
 from .control.model import load_kernels
 from .errors import (
     BadAudio,
@@ -52,7 +53,6 @@ from .labels import registry as label_formats
 from .segments import Segment, from_durations, validate_segments
 from .settings import Settings
 
-SYSTEMS = ("phmm", "hmm", "conc", "tda")
 _F64 = np.dtype(np.float64)
 
 # Label formats (names, media types, default phone sets): lipsync.labels.registry.
@@ -756,7 +756,8 @@ class LipsyncService:
         """The systems a clone offers (fixed once loaded: computed once per clone)."""
         systems = self._systems_of.get(id(clone))
         if systems is None:
-            systems = self._systems_of[id(clone)] = list(getattr(clone.control, "systems", SYSTEMS))
+            offered = getattr(clone.control, "systems", control_systems.names())
+            systems = self._systems_of[id(clone)] = list(offered)
         return systems
 
     def _frame_rate(self, clone: Clone, requested: float | None) -> float:

@@ -584,11 +584,13 @@ def open_live_stream(clone: Any, opts: StreamOptions, *, speaker: str, frame_rat
     ``speaker`` and output ``frame_rate``; checks the system (an HMM system: ``hmm``, ``phmm``,
     ``phmm_iterK``), the target, the look-ahead and the phone set, raising
     :class:`lipsync.errors.InvalidInput` naming the field."""
+    from .control import systems as control_systems
     from .phones import PHONE_SETS
     from .rigs import registry as targets
     from .rigs import rigs_for
 
-    systems = [s for s in getattr(clone.control, "systems", ["phmm"]) if s == "hmm" or s.startswith("phmm")]
+    systems = [s for s in getattr(clone.control, "systems", ["phmm"])
+               if (cls := control_systems.find(s)) is not None and cls.streaming]
     if opts.system not in systems:
         raise InvalidInput(f"system {opts.system!r} cannot stream for speaker {speaker!r}",
                            [FieldError("system", f"streaming needs one of {', '.join(systems)}")])

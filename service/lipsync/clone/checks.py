@@ -39,7 +39,6 @@ SECTION_FORMATS: dict[str, tuple[str | None, ...]] = {
 }
 #: The unit dictionaries of the ``conc`` and ``tda`` systems (``lipsync.control.conc.UnitDictionary``).
 UNIT_ARRAYS = ("a", "b", "prev", "next", "start", "join", "end", "lo", "hi", "utt_key", "left", "right")
-_SYSTEM = re.compile(r"hmm|phmm|phmm_iter[1-9][0-9]*|conc|tda|baseline|baseline_cd")
 
 
 # ---- manifest fields ------------------------------------------------------------------------------
@@ -240,7 +239,9 @@ def _control_section(body: dict[str, Any], manifest: Mapping[str, Any], at: str)
         if (why := _names_fault(systems)) is not None:
             faults.append(FieldError(at + "systems", why))
         else:
-            bad = [s for s in systems if not _SYSTEM.fullmatch(s)]
+            from ..control import systems as control_systems  # lazily: it imports the control model
+
+            bad = [s for s in systems if control_systems.find(s) is None]
             if bad:
                 faults.append(FieldError(at + "systems", f"unknown system(s) {bad}"))
     return faults

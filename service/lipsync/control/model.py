@@ -22,6 +22,7 @@ from scipy.linalg import LinAlgError
 from ..errors import FieldError, InvalidInput
 from ..segments import Segment, validate_segments
 from . import baseline as _baseline
+from . import systems as _systems
 from .conc import UnitDictionary, Weights, build_units, render, select
 from .durations import fit_state_durations
 from .features import WINDOWS, dynamic_features
@@ -58,6 +59,9 @@ PAUSE = "pau"
 #: The utterance-initial pause is modelled as a phone of its own: the rest posture before speech and the
 #: prephonatory gesture out of it (sec. 4.4) share nothing with phrase-internal pauses.
 INITIAL_PAUSE = "^pau"
+#: The built-in trainable systems, the default of ``TrainConfig.systems`` (the registry,
+#: :func:`lipsync.control.systems.trainable_names`, lists them and any registered since;
+#: tests/test_registries.py checks the two agree).
 ALL_SYSTEMS = ("hmm", "phmm", "conc", "tda", "baseline")
 FORMAT = "lipsync-control/1"
 
@@ -95,10 +99,11 @@ class TrainConfig:
     lag_prior: float = 0.0
 
     def __post_init__(self) -> None:
-        bad = [s for s in self.systems if s not in ALL_SYSTEMS]
+        known = _systems.trainable_names()
+        bad = [s for s in self.systems if s not in known]
         if bad:
             raise InvalidInput(f"unknown system(s) {bad}",
-                               [FieldError("systems", f"choose from {ALL_SYSTEMS}")])
+                               [FieldError("systems", f"choose from {known}")])
         if self.align_with not in ("phone", "context") or self.align_passes < 1:
             raise InvalidInput("bad alignment options", [FieldError("align_with", "phone or context; "
                                                                     "align_passes >= 1")])
@@ -260,6 +265,8 @@ class ControlModel:
         self._has_classes = any("+@" in c for c in self.contexts)
         self._S = S
         self._store64 = None if self.store is None else np.asarray(self.store, dtype=np.float64)
+        self._system_of: dict[str, _systems.System] = {}  # served name -> system object
+        self._system_gen = -1  # the registry generation _system_of was made under
 
     # ---- introspection -------------------------------------------------------------------------
     @property
@@ -272,16 +279,22 @@ class ControlModel:
 
     @property
     def systems(self) -> list[str]:
-        out = ["hmm"]
-        if self.n_phmm_iterations:
-            out += ["phmm"] + [f"phmm_iter{k}" for k in range(1, self.n_phmm_iterations + 1)]
-        if self.conc is not None:
-            out.append("conc")
-        if self.tda is not None:
-            out.append("tda")
-        if self.base_means is not None:
-            out += ["baseline", "baseline_cd"]
-        return out
+        """The systems this model offers (:func:`lipsync.control.systems.offered`)."""
+        return _systems.offered(self)
+
+    def system(self, name: str) -> _systems.System:
+        """The system object serving ``name`` on this model (made once per registry state), or
+        :class:`InvalidInput` naming ``system`` when the model does not offer it."""
+        if self._system_gen != _systems.generation():
+            self._system_of, self._system_gen = {}, _systems.generation()
+        obj = self._system_of.get(name)
+        if obj is None:
+            offered = self.systems
+            if name not in offered:
+                raise InvalidInput(f"unknown system {name!r}",
+                                   [FieldError("system", f"choose from {offered}")])
+            obj = self._system_of[name] = _systems.get(name)(self, name)
+        return obj
 
     # ---- phone and model look-up -----------------------------------------------------------------
     def phone_id(self, phone: str) -> int:
@@ -416,8 +429,13 @@ class ControlModel:
     def synthesize_timed(self, phones: Sequence[str], starts: FloatArray, ends: FloatArray,
                          system: str = "phmm") -> Synthesis:
         """:meth:`synthesize` of phones (N,) with ``starts`` / ``ends`` (N,) seconds that already
-        passed :func:`lipsync.segments.validate_segments`, without an object per phone: for the HMM
-        systems and phones the model knows, one compiled call
+        passed :func:`lipsync.segments.validate_segments`, without an object per phone where the
+        system has a timed path (:meth:`lipsync.control.systems.System.synthesize_timed`)."""
+        return self.system(system).synthesize_timed(phones, starts, ends)
+
+    def _synthesize_timed_hmm(self, phones: Sequence[str], starts: FloatArray, ends: FloatArray,
+                              system: str) -> Synthesis:
+        """The HMM systems' timed path: for phones the model knows, one compiled call
         (:func:`lipsync.control.kernels.timed_trajectory`)."""
         args = self._kernel_args.get(system)
         if args is None and (system == "hmm" or system.startswith("phmm")):
@@ -443,24 +461,32 @@ class ControlModel:
     def synthesize(self, segments: Sequence[Segment], system: str = "phmm") -> Synthesis:
         """Trajectories for timed phones ``segments`` (acoustic boundaries, seconds) with ``system``:
         ``frames`` (T, D), ``T = round(end * frame_rate)``. A training utterance given to ``conc`` or
-        ``tda`` is synthesized without its own units (sec. 4.4)."""
-        if system not in self.systems:
-            raise InvalidInput(f"unknown system {system!r}",
-                               [FieldError("system", f"choose from {self.systems}")])
-        if system == "hmm" or system.startswith("phmm"):
-            return self._synthesize_hmm(*complete_segments(segments), system)
+        ``tda`` is synthesized without its own units (sec. 4.4). Dispatched through the system registry
+        (:mod:`lipsync.control.systems`)."""
+        return self.system(system).synthesize(segments)
+
+    def _acoustic(self, segments: Sequence[Segment]) -> tuple[list[str], FloatArray, int, list[Segment]]:
+        """Phones, boundaries (N+1,) s, frame count and acoustic segments of ``segments``."""
         phones, bounds = complete_segments(segments)
         T = int(math.floor(bounds[-1] * self.frame_rate + 0.5))
         acoustic = [Segment(p, float(a), float(b))
                     for p, a, b in zip(phones, bounds[:-1], bounds[1:], strict=True)]
-        if system.startswith("baseline"):
-            assert self.base_means is not None and self.base_sigma is not None
-            ids = self.model_ids(phones) if system == "baseline_cd" else np.array(
-                [self.phone_id(p) for p in model_phones(phones)], dtype=np.int64)
-            f = segment_frames(bounds, self.frame_rate, T)
-            sig = float(self.base_sigma[1 if system == "baseline_cd" else 0]) * self.frame_rate
-            return Synthesis(_baseline.smooth(_baseline.step_trajectory(self.base_means, ids, f), sig),
-                             self.frame_rate, acoustic, system)
+        return phones, bounds, T, acoustic
+
+    def _synthesize_baseline(self, segments: Sequence[Segment], system: str) -> Synthesis:
+        """``baseline`` / ``baseline_cd``: smoothed per-phone / per-context means."""
+        phones, bounds, T, acoustic = self._acoustic(segments)
+        assert self.base_means is not None and self.base_sigma is not None
+        ids = self.model_ids(phones) if system == "baseline_cd" else np.array(
+            [self.phone_id(p) for p in model_phones(phones)], dtype=np.int64)
+        f = segment_frames(bounds, self.frame_rate, T)
+        sig = float(self.base_sigma[1 if system == "baseline_cd" else 0]) * self.frame_rate
+        return Synthesis(_baseline.smooth(_baseline.step_trajectory(self.base_means, ids, f), sig),
+                         self.frame_rate, acoustic, system)
+
+    def _synthesize_units(self, segments: Sequence[Segment], system: str) -> Synthesis:
+        """``conc`` and ``tda``: unit selection and rendering (sec. 4.4, 6.1)."""
+        phones, bounds, T, acoustic = self._acoustic(segments)
         assert self._store64 is not None and self.scale is not None
         pid = np.array([self.phone_id(p) for p in model_phones(phones)], dtype=np.int64)
         if len(phones) < 2:
@@ -569,8 +595,12 @@ def _segments_of(data: _Data, bounds: list[FloatArray], frame_rate: float, n_pho
     return seg_start, seg_len, seg_model, frames
 
 
-def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: bool = True) -> ControlModel:
-    """Train every system of ``config.systems`` on ``corpus`` (sec. 4.1, 4.3, 4.4, 6.1)."""
+def train(corpus: Corpus, config: TrainConfig | None = None, progress: bool = True) -> ControlModel:
+    """Train every system of ``config.systems`` (default: :class:`TrainConfig`'s) on ``corpus`` (sec. 4.1,
+    4.3, 4.4, 6.1)."""
+    # None rather than a TrainConfig() default: its check reads the system registry, which is filled
+    # after this module is imported (lipsync.control.builtin)
+    config = TrainConfig() if config is None else config
     from tqdm import tqdm
 
     if not corpus.utterances:
@@ -733,8 +763,12 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: bool = 
               "context_models": len(contexts), "phmm_iterations": len(iterations) - 1,
               "boundary_movement_s": movements, "mean_lag_s": mean_lag}
     cfg = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(config).items()}
-    return ControlModel(parameters=list(corpus.parameters), frame_rate=fr, phones=inventory,
-                        contexts=contexts, iterations=iterations, lags=np.stack(lags),
-                        min_phone_s=config.min_phone_s, store=store, scale=scale, conc=conc, tda=tda,
-                        base_means=base_means, base_sigma=base_sigma, train_keys=keys, report=report,
-                        config=cfg)
+    model = ControlModel(parameters=list(corpus.parameters), frame_rate=fr, phones=inventory,
+                         contexts=contexts, iterations=iterations, lags=np.stack(lags),
+                         min_phone_s=config.min_phone_s, store=store, scale=scale, conc=conc, tda=tda,
+                         base_means=base_means, base_sigma=base_sigma, train_keys=keys, report=report,
+                         config=cfg)
+    for cls in _systems.classes():  # each system's own training hook, after the shared passes
+        if cls.name in config.systems:
+            cls.train(model, corpus, config)
+    return model
