@@ -98,6 +98,8 @@ paths:
           - hmm
           - conc
           - tda
+          - baseline
+          - baseline_cd
         description: trajectory formation system (raw label bodies; fills an unset JSON field)
       - name: phone_set
         in: query
@@ -265,6 +267,8 @@ paths:
           - hmm
           - conc
           - tda
+          - baseline
+          - baseline_cd
         description: trajectory formation system (raw label bodies; fills an unset JSON field)
       - name: phone_set
         in: query
@@ -427,6 +431,8 @@ paths:
           - hmm
           - conc
           - tda
+          - baseline
+          - baseline_cd
         description: trajectory formation system (raw label bodies; fills an unset JSON field)
       - name: phone_set
         in: query
@@ -893,6 +899,8 @@ paths:
           - hmm
           - conc
           - tda
+          - baseline
+          - baseline_cd
         description: trajectory formation system (raw label bodies; fills an unset JSON field)
       - name: phone_set
         in: query

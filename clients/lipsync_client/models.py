@@ -24,8 +24,11 @@ from typing import TYPE_CHECKING, Any, Literal, Union
 if TYPE_CHECKING:
     import numpy as np
 
-System = Literal["phmm", "hmm", "conc", "tda"]
-SYSTEMS: tuple[str, ...] = ("phmm", "hmm", "conc", "tda")
+#: Trajectory formation systems (``lipsync.control.systems.names()``; a speaker may offer more, e.g.
+#: ``phmm_iter1``: ``GET /v1/speakers/{id}``). This package imports no ``lipsync``: tests/test_registries.py
+#: checks this list, :data:`TARGETS`, :data:`LABEL_FORMATS` and :data:`SUFFIX_FORMATS` against the registries.
+System = Literal["phmm", "hmm", "conc", "tda", "baseline", "baseline_cd"]
+SYSTEMS: tuple[str, ...] = ("phmm", "hmm", "conc", "tda", "baseline", "baseline_cd")
 
 #: Output targets of a trajectory request (docs/avatars.md): the clone's own parameters, the 52 ARKit
 #: blendshape weights, the 15 Oculus viseme weights, or Azure viseme events (no columns).

@@ -26,6 +26,7 @@ from fastapi import Request
 from fastapi.responses import Response, StreamingResponse
 from starlette.requests import ClientDisconnect
 
+from ..control import systems as control_systems
 from ..errors import DeadlineExceeded, FieldError, InvalidInput, LipsyncError, NotAcceptable, PayloadTooLarge
 from ..rigs import registry as targets
 from . import schemas
@@ -57,7 +58,7 @@ _STREAM_BODY_SCHEMA = {
     "type": "object",
     "properties": {
         "speaker": {"type": "string"},
-        "system": {"type": "string", "enum": ["phmm", "hmm"]},
+        "system": {"type": "string", "enum": list(control_systems.streaming_names())},
         "phone_set": {"type": "string"},
         "frame_rate": {"type": "number"},
         "target": {"type": "string", "enum": list(targets.streaming_names())},

@@ -27,6 +27,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from .. import core
+from ..control import systems as control_systems
 from ..control.model import load_kernels
 from ..errors import (
     DeadlineExceeded,
@@ -488,7 +489,7 @@ def _choices(names: Sequence[str]) -> str:
 
 _QUERY_DOC: dict[str, tuple[dict[str, Any], str]] = {
     "speaker": ({"type": "string"}, "speaker id"),
-    "system": ({"type": "string", "enum": ["phmm", "hmm", "conc", "tda"]}, "trajectory formation system"),
+    "system": ({"type": "string", "enum": list(control_systems.names())}, "trajectory formation system"),
     "phone_set": ({"type": "string"}, "phone set of the symbols"),
     "frame_rate": ({"type": "number"}, "output frame rate (Hz)"),
     "target": ({"type": "string", "enum": list(targets.names())}, "output: " + _choices(

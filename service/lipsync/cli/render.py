@@ -9,6 +9,8 @@ from typing import Annotated, Any
 
 import typer
 
+from ..labels import registry as label_formats
+
 
 def default_model() -> Path:
     """The default clone: ``$LIPSYNC_MODELS`` (a clone, or a directory holding ``jd3``), else
@@ -104,8 +106,8 @@ def render_cmd(
     model: Model = None,
     audio: Annotated[Path | None, typer.Option("--audio", help="PCM WAV of the utterance.", exists=True,
                                                dir_okay=False)] = None,
-    fmt: Annotated[str, typer.Option("--format", help="Label format: htk, hts, mbrola, textgrid, festival, "
-                                     "espeak.")] = "htk",
+    fmt: Annotated[str, typer.Option("--format", help=f"Label format: {', '.join(label_formats.names())}."
+                                     )] = "htk",
     size: Size = 512,
     fps: Fps = 50,
     system: System = "phmm",
@@ -130,7 +132,7 @@ def render_cmd(
         raise named(exc, labels.name) from None
     segs = [ll.segment for ll in lines]
     # espeak's numbers are JSON items and textgrid's none (0): no line to give
-    by_line = lines and fmt in ("htk", "hts", "mbrola", "festival")
+    by_line = lines and label_formats.get(fmt, "--format").addressing == "line"
     check_duration(labels.name, segs, limit, lines[-1].line if by_line else None)
     _render(model, segs, out, audio=audio, size=size, fps=fps, system=system, framing=framing,
             background=background, phone_set=phone_set, fallback=fallback, preset=preset)
