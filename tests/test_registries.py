@@ -112,7 +112,8 @@ def test_system_lists() -> None:
 
     names = control_systems.names()
     assert names == ("phmm", "hmm", "conc", "tda", "baseline", "baseline_cd")
-    assert control_systems.trainable_names() == ALL_SYSTEMS
+    builtin = tuple(c.name for c in control_systems.classes() if c.__module__ == "lipsync.control.builtin")
+    assert builtin == ALL_SYSTEMS and set(builtin) <= set(control_systems.trainable_names())
     assert cm.SYSTEMS == names
     doc = _openapi()
     assert _query_enum(doc, "system") == {names}
@@ -126,7 +127,7 @@ def test_system_lists() -> None:
         meta = cmd.__annotations__["system"]
         listed = _typer_help(meta).rsplit(": ", 1)[-1].rstrip(".")
         helps[cmd.__name__] = [n.strip() for n in listed.split(",")]
-    assert helps["train_cmd"] == ["all", *ALL_SYSTEMS]
+    assert helps["train_cmd"] == ["all", *control_systems.trainable_names()]
     assert set(helps["synthesize_cmd"]) == {*names, *control_systems.families()}
 
 
@@ -187,6 +188,7 @@ class ToyHalf(System):
     name = "toy_half"
     description = "half the hmm trajectory (test)"
     needs = ("iterations",)
+    trainable = False
 
     def synthesize(self, segs: Sequence[Segment]) -> Synthesis:
         hmm = self.model.synthesize(segs, "hmm")
@@ -267,3 +269,38 @@ def test_a_registered_name_cannot_be_registered_twice() -> None:
         targets.register(targets.get("arkit"))
     with pytest.raises(ValueError):
         control_systems.register(control_systems.get("tda"))
+
+
+class ToyTrained(System):
+    """A system with data of its own: the training corpus's mean frame, computed by its train hook."""
+
+    name = "toy_mean"
+    needs = ("iterations",)
+
+    @classmethod
+    def train(cls, model: Any, corpus: Any, config: Any) -> None:
+        model.report["toy_mean"] = np.concatenate([u.frames for u in corpus.utterances]).mean(0).tolist()
+
+    def synthesize(self, segs: Sequence[Segment]) -> Synthesis:
+        n = round(segs[-1].end * self.model.frame_rate)
+        mean = np.asarray(self.model.report["toy_mean"])
+        return Synthesis(np.tile(mean, (n, 1)), self.model.frame_rate, list(segs), self.system)
+
+
+def test_a_registered_system_is_trained_by_its_hook_and_offered() -> None:
+    from lipsync.control import TrainConfig, train
+    from lipsync.control.synthetic import make_corpus
+
+    control_systems.register(ToyTrained)
+    try:
+        assert "toy_mean" in TrainConfig().systems
+        corpus = make_corpus(6, seed=3)
+        model = train(corpus, TrainConfig(systems=("hmm", "toy_mean"), n_iterations=0), progress=False)
+        assert model.systems == ["hmm", "toy_mean"]
+        syn = model.synthesize(segments(PHONES), "toy_mean")
+        want = np.concatenate([u.frames for u in corpus.utterances]).mean(0)
+        assert syn.frames.shape == (round(0.5 * model.frame_rate), len(want))
+        np.testing.assert_allclose(syn.frames[0], want)
+    finally:
+        control_systems.unregister("toy_mean")
+    assert "toy_mean" not in model.systems and "toy_mean" not in TrainConfig().systems

@@ -45,7 +45,8 @@ def train_cmd(
 ) -> None:
     """Train the control model (every system by default) and write it as a clone bundle."""
     from ..clone import Clone, save_clone
-    from ..control import ALL_SYSTEMS, TrainConfig, train
+    from ..control import TrainConfig, train
+    from ..control.systems import trainable_names
     from ..corpus import load_corpus
     from ._common import check_bundle_out, check_control_out, check_name
 
@@ -53,7 +54,7 @@ def train_cmd(
     check_control_out(out)
     if name:
         check_name("--name", name)
-    systems = ALL_SYSTEMS if not system or "all" in system else tuple(system)
+    systems = trainable_names() if not system or "all" in system else tuple(system)
     config = TrainConfig(systems=systems, n_iterations=iterations, min_context_count=min_context_count)
     data = load_corpus(corpus)
     check_trainable(data)

@@ -59,9 +59,8 @@ PAUSE = "pau"
 #: The utterance-initial pause is modelled as a phone of its own: the rest posture before speech and the
 #: prephonatory gesture out of it (sec. 4.4) share nothing with phrase-internal pauses.
 INITIAL_PAUSE = "^pau"
-#: The built-in trainable systems, the default of ``TrainConfig.systems`` (the registry,
-#: :func:`lipsync.control.systems.trainable_names`, lists them and any registered since;
-#: tests/test_registries.py checks the two agree).
+#: The built-in trainable systems (:mod:`lipsync.control.builtin`; tests/test_registries.py checks them).
+#: ``TrainConfig.systems`` defaults to the registry's trainable names: these and any registered since.
 ALL_SYSTEMS = ("hmm", "phmm", "conc", "tda", "baseline")
 FORMAT = "lipsync-control/1"
 
@@ -82,7 +81,7 @@ class TrainConfig:
     ``phone+@viseme-of-next`` model (built where it has ``min_context_count`` samples); ``lag_prior``:
     shrink each context's lag towards its phone's with a prior worth this many samples."""
 
-    systems: tuple[str, ...] = ALL_SYSTEMS
+    systems: tuple[str, ...] = field(default_factory=_systems.trainable_names)
     n_iterations: int = 4
     min_context_count: int = 10
     n_states: int = 3
