@@ -12,14 +12,20 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..segments import Segment
-from .model import ControlModel, Synthesis, complete_segments
-from .systems import System, register
+from .model import ControlModel, complete_segments
+from .systems import ModelLike, Synthesis, System, register
 
 _ITER = "phmm_iter"
 
 
+class _Builtin(System):
+    """The built-in systems read the model's own synthesis methods."""
+
+    model: ControlModel
+
+
 @register
-class HMM(System):
+class HMM(_Builtin):
     name = "hmm"
     description = "context-dependent HMMs on the acoustic boundaries (PHMM iteration 0)"
     needs = ("iterations", "lags")
@@ -45,13 +51,13 @@ class PHMM(HMM):
         return name == cls.name or (name.startswith(_ITER) and k.isdigit() and k[0] != "0")
 
     @classmethod
-    def offered(cls, model: ControlModel) -> list[str]:
-        n = model.n_phmm_iterations
+    def offered(cls, model: ModelLike) -> list[str]:
+        n = getattr(model, "n_phmm_iterations", 0)
         return ["phmm", *(f"{_ITER}{k}" for k in range(1, n + 1))] if n else []
 
 
 @register
-class Conc(System):
+class Conc(_Builtin):
     name = "conc"
     description = "concatenation of multi-represented diphones selected on the acoustic boundaries"
     needs = ("conc", "store", "scale")
@@ -61,7 +67,7 @@ class Conc(System):
 
 
 @register
-class TDA(System):
+class TDA(_Builtin):
     name = "tda"
     description = "gestural units selected by their distance to the PHMM trajectory"
     needs = ("tda", "store", "scale")
@@ -71,7 +77,7 @@ class TDA(System):
 
 
 @register
-class Baseline(System):
+class Baseline(_Builtin):
     name = "baseline"
     names = ("baseline", "baseline_cd")
     description = "smoothed per-phone (baseline) or per-context (baseline_cd) means"

@@ -27,6 +27,7 @@ from .conc import UnitDictionary, Weights, build_units, render, select
 from .durations import fit_state_durations
 from .features import WINDOWS, dynamic_features
 from .phmm import align_utterances, estimate_lags, shift_boundaries
+from .systems import Synthesis  # the systems' output type, defined with their base class
 from .tda import prediction_cost
 from .training import (
     END,
@@ -156,17 +157,6 @@ class Gestures(Sequence[Segment]):
 
     def __repr__(self) -> str:
         return f"Gestures({self._list()!r})"
-
-
-@dataclass
-class Synthesis:
-    """Generated trajectories ``frames`` (T, D) at ``frame_rate`` with the gestural boundaries used
-    (``gestures``; for systems anchored on acoustics, the acoustic ones)."""
-
-    frames: np.ndarray
-    frame_rate: float
-    gestures: Sequence[Segment]
-    system: str = "phmm"
 
 
 def phone_key(phones: Sequence[str]) -> int:

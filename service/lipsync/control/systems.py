@@ -21,7 +21,8 @@ circle. See ``docs/DESIGN.md``, "How to add a control system".
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import TYPE_CHECKING, Any, ClassVar, TypeVar
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, ClassVar, Protocol, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -31,10 +32,31 @@ from ..segments import Segment
 
 if TYPE_CHECKING:
     from ..corpus import Corpus
-    from .model import ControlModel, Synthesis, TrainConfig
 
 #: The system of a request that names none.
 DEFAULT = "phmm"
+
+
+@dataclass
+class Synthesis:
+    """Generated trajectories ``frames`` (T, D) at ``frame_rate`` with the gestural boundaries used
+    (``gestures``; for systems anchored on acoustics, the acoustic ones)."""
+
+    frames: np.ndarray
+    frame_rate: float
+    gestures: Sequence[Segment]
+    system: str = "phmm"
+
+
+class ModelLike(Protocol):
+    """What every system may use of its :class:`lipsync.control.model.ControlModel` (typed here as a
+    protocol: this module imports no model code). A system that needs more of it annotates
+    ``model: ControlModel`` in its own class, as :mod:`lipsync.control.builtin` does."""
+
+    parameters: list[str]
+    frame_rate: float
+
+    def synthesize(self, segments: Sequence[Segment], system: str = ...) -> Synthesis: ...
 
 
 class System:
@@ -55,7 +77,7 @@ class System:
     trainable: ClassVar[bool] = True
     streaming: ClassVar[bool] = False
 
-    def __init__(self, model: ControlModel, name: str) -> None:
+    def __init__(self, model: ModelLike, name: str) -> None:
         self.model = model
         self.system = name  # the served name (phmm_iter2), one of the class's
 
@@ -70,15 +92,16 @@ class System:
         return name in cls.served()
 
     @classmethod
-    def offered(cls, model: ControlModel) -> list[str]:
+    def offered(cls, model: ModelLike) -> list[str]:
         """The names a trained ``model`` offers: all of :meth:`served` when it has every :attr:`needs`."""
         if all(getattr(model, a, None) is not None for a in cls.needs):
             return list(cls.served())
         return []
 
     @classmethod
-    def train(cls, model: ControlModel, corpus: Corpus, config: TrainConfig) -> None:
-        """Add what this system needs to a model trained by :func:`lipsync.control.model.train` (its
+    def train(cls, model: ModelLike, corpus: Corpus, config: Any) -> None:
+        """Add what this system needs to a ``model`` trained by :func:`lipsync.control.model.train`
+        with ``config`` (a :class:`lipsync.control.model.TrainConfig`) on ``corpus`` (its
         HMM and PHMM passes, frame store and unit dictionaries are done). The built-in systems are
         trained by those passes, so theirs does nothing; a new system that needs data of its own
         computes it here."""
@@ -166,7 +189,7 @@ def streaming_names() -> tuple[str, ...]:
     return tuple(n for n in names() if (c := find(n)) is not None and c.streaming)
 
 
-def offered(model: ControlModel) -> list[str]:
+def offered(model: ModelLike) -> list[str]:
     """The names a trained model offers, over every registered class in order."""
     return [n for c in _SYSTEMS.values() for n in c.offered(model)]
 
