@@ -3,7 +3,7 @@
 ==============  =====================================================================
 module          owns
 ==============  =====================================================================
-``types``       request / result dataclasses, :class:`Prepared`, the names tables
+``types``       request / result dataclasses, :class:`Prepared`
 ``prepare``     the one normaliser (:class:`Normaliser`): every check of a request
 ``cache``       the synthesis cache (LRU with a doorkeeper)
 ``pool``        the render pool: spawned worker processes and their supervisor
@@ -22,9 +22,6 @@ from .pool import RenderPool
 from .prepare import MIN_MODEL_FRAMES, Normaliser, StreamPhones
 from .service import LipsyncService, phone_gestures, resample_frames
 from .types import (
-    LABEL_CONTENT_TYPES,
-    LABEL_FORMATS,
-    SYSTEMS,
     Boundaries,
     BoundaryRequest,
     LabelText,
@@ -44,10 +41,7 @@ from .types import (
 )
 
 __all__ = [
-    "LABEL_CONTENT_TYPES",
-    "LABEL_FORMATS",
     "MIN_MODEL_FRAMES",
-    "SYSTEMS",
     "Boundaries",
     "BoundaryRequest",
     "LabelText",

@@ -1,7 +1,6 @@
 """The domain types every protocol speaks: request dataclasses (:class:`Utterance` and its
 subclasses), the validated :class:`Prepared` request, and the results (:class:`Trajectory`,
-:class:`Boundaries`, :class:`RenderResult`, :class:`SpeakerInfo`); plus the tables of names a request
-may use (control systems, label formats and their raw-body media types).
+:class:`Boundaries`, :class:`RenderResult`, :class:`SpeakerInfo`).
 
 Request dataclasses are plain dataclasses with defaults, so a new option is a new field with a
 default; wire adapters build them, :mod:`lipsync.core.prepare` checks them.
@@ -19,32 +18,8 @@ import numpy as np
 from ..clone import Clone
 from ..segments import Segment
 
-SYSTEMS = ("phmm", "hmm", "conc", "tda")
-_F64 = np.dtype(np.float64)
-
-#: Label formats and the phone set their symbols are read in when the request names none.
-LABEL_FORMATS: dict[str, str] = {
-    "htk": "arpabet",
-    "hts": "arpabet",
-    "mbrola": "xsampa",
-    "textgrid": "arpabet",
-    "festival": "festival",
-    "espeak": "espeak",
-}
-
-#: Raw label bodies: content type -> label format (documented in docs/service.md and openapi.yaml).
-LABEL_CONTENT_TYPES: dict[str, str] = {
-    "text/x-htk-label": "htk",
-    "text/x-hts-label": "hts",
-    "application/x-mbrola-pho": "mbrola",
-    "text/x-textgrid": "textgrid",
-    "text/x-festival-segs": "festival",
-    "application/x-espeak-events+json": "espeak",
-}
-
-
-
-
+# The names a request may use come from their registries: label formats (lipsync.labels.registry),
+# rig targets (lipsync.rigs.registry), control systems (lipsync.control.systems).
 
 
 @dataclass(frozen=True)

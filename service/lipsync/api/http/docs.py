@@ -4,11 +4,15 @@ is generated from it (``python -m lipsync.api.gen_openapi``)."""
 
 from __future__ import annotations
 
-from typing import Any, get_args
+from collections.abc import Sequence
+from typing import Any
 
 from fastapi import FastAPI
 from pydantic import BaseModel
 
+from ...control import systems as control_systems
+from ...labels import registry as label_formats
+from ...rigs import registry as targets
 from .. import schemas
 from ..wire import PROBLEM
 from .requests import QUERY_FIELDS, RENDER_QUERY_FIELDS, TRAJECTORY_QUERY_FIELDS
@@ -38,24 +42,23 @@ def error_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
     }
 
 
-_RAW_LABEL_EXAMPLES = {
-    "text/x-htk-label": "0 2200000 pau\n2200000 2570000 dh\n2570000 3300000 ah\n3300000 5000000 pau\n",
-    "text/x-hts-label": "0 2200000 x^x-pau+dh=ah@x_x/A:...\n2200000 2570000 x^pau-dh+ah=pau@x_x/A:...\n",
-    "application/x-mbrola-pho": "_ 220\nD 37\n@ 73\n_ 170\n",
-    "text/x-textgrid": 'File type = "ooTextFile"\nObject class = "TextGrid"\n...',
-    "text/x-festival-segs": "#\n0.2200 100 pau\n0.2570 100 dh\n0.3300 100 ah\n0.5000 100 pau\n",
-    "application/x-espeak-events+json": '[{"phone":"D","start":0.22,"end":0.257},'
-    '{"phone":"_:","start":0.5,"end":0.5}]',
-}
+def _raw_label_examples() -> dict[str, str]:
+    """Canonical media type -> sample body of every registered label format (lipsync.labels.registry)."""
+    return {f.media_types[0]: f.example for f in label_formats.formats()}
+
+
+def _choices(names: Sequence[str]) -> str:
+    """``a, b, c or d``."""
+    return " or ".join([", ".join(names[:-1]), names[-1]]) if len(names) > 1 else "".join(names)
 
 
 _QUERY_DOC: dict[str, tuple[dict[str, Any], str]] = {
     "speaker": ({"type": "string"}, "speaker id"),
-    "system": ({"type": "string", "enum": ["phmm", "hmm", "conc", "tda"]}, "trajectory formation system"),
+    "system": ({"type": "string", "enum": list(control_systems.names())}, "trajectory formation system"),
     "phone_set": ({"type": "string"}, "phone set of the symbols"),
     "frame_rate": ({"type": "number"}, "output frame rate (Hz)"),
-    "target": ({"type": "string", "enum": list(get_args(schemas.Target))}, "output: parameters (default),"
-               " arkit, oculus or azure"),
+    "target": ({"type": "string", "enum": list(targets.names())}, "output: " + _choices(
+        [f"{n} (default)" if n == targets.DEFAULT else n for n in targets.names()])),
     "size": ({"type": "integer"}, "frame side in pixels, 256-1080"),
     "fps": ({"type": "number"}, "video frame rate: 25, 30, 50 or 60"),
 }
@@ -78,7 +81,7 @@ def request_body(schema_name: str, multipart: bool = False, target: bool = False
     content: dict[str, Any] = {
         "application/json": {"schema": {"$ref": f"#/components/schemas/{schema_name}"}}
     }
-    for ct, ex in _RAW_LABEL_EXAMPLES.items():
+    for ct, ex in _raw_label_examples().items():
         content[ct] = {"schema": {"type": "string"}, "example": ex}
     if multipart:
         content["multipart/form-data"] = {
@@ -119,10 +122,10 @@ STREAM_BODY_SCHEMA = {
     "type": "object",
     "properties": {
         "speaker": {"type": "string"},
-        "system": {"type": "string", "enum": ["phmm", "hmm"]},
+        "system": {"type": "string", "enum": list(control_systems.streaming_names())},
         "phone_set": {"type": "string"},
         "frame_rate": {"type": "number"},
-        "target": {"type": "string", "enum": ["parameters", "arkit", "oculus", "azure"]},
+        "target": {"type": "string", "enum": list(targets.streaming_names())},
         "lookahead_s": {"type": "number"},
         "phones": {"type": "array", "items": _PHONE_SCHEMA},
         "end": {"type": "boolean"},
