@@ -150,7 +150,7 @@ def running_uvicorn(service: LipsyncService, **app_kw: Any) -> Iterator[str]:
     """A real uvicorn (h11) on a free port in a thread; yields the base URL."""
     import httpx
     import uvicorn
-    from lipsync.api.rest import create_app
+    from lipsync.api.http import create_app
 
     port = free_port()
     server = uvicorn.Server(
@@ -201,8 +201,8 @@ def build_tiny_clone(directory: Path, *, n_utterances: int = 30, seed: int = 1, 
     shape = appearance = None
     if face:
         from lipsync.appearance import build_default_appearance
-        from lipsync.render.demo import sample_params, standin_shape_model
         from lipsync.shape import ShapeModel
+        from standins import sample_params, standin_shape_model
 
         st = standin_shape_model()
         regions = {k: np.asarray(v) for k, v in st.mesh.regions.items()}

@@ -26,6 +26,9 @@ phones arrive, so the limit also stays before the first of them (:attr:`Statisti
 Latency = ``lookahead_phones`` phones + ``lookahead`` frames; docs/avatars.md gives the measured
 trade-off.
 
+One file (over 500 lines) because the math, the engine and the session share one frame layout and
+one notion of a settled frame; it imports no protocol.
+
 Pure math (:func:`mlpg_conditioned`) is separate from the engine (:class:`StreamingSynthesizer`),
 which takes any ``statistics(segments) -> Statistics`` callable; :func:`control_statistics` adapts
 the control model's.
@@ -429,9 +432,10 @@ class StreamSession:
                  fps: float | None = None, rigs: Any = None, lookahead_phones: int = 1,
                  lookahead_s: float = 0.2) -> None:
         from .resample import Resampler
-        from .rigs import check_target
+        from .rigs import registry as targets
 
-        self.target = check_target(target)
+        self._target = targets.get(target)
+        self.target = self._target.name
         self.parameters = list(control.parameters)
         self.rigs = rigs
         rate = float(control.frame_rate)
@@ -456,7 +460,7 @@ class StreamSession:
         return self._convert(self.engine.finish(), final=True)
 
     def _convert(self, chunk: FrameChunk, final: bool) -> StreamChunk:
-        from .rigs import azure_events, target_output
+        from .rigs import target_output
 
         if self._resampler is None:
             times, frames = chunk.times, chunk.frames
@@ -470,8 +474,8 @@ class StreamSession:
         frames = np.asarray(frames, dtype=np.float64).reshape(-1, len(self.parameters))
         gestures = list(self.engine.gestures)
         out = target_output(self.target, frames, times, gestures, self.parameters, self.rigs)
-        if self.target == "azure":
-            events = azure_events(gestures)
+        if self._target.events:
+            events = out.events
             if not final:
                 horizon = float(times[-1]) if len(times) else -1.0
                 # An event is sent once the frames up to its onset are out: gestures before the
@@ -487,82 +491,37 @@ class StreamSession:
 
 
 class LiveStream:
-    """A :class:`StreamSession` fed with raw phones, as a service receives them: symbols of
-    ``phone_set`` (normalised with :func:`lipsync.phones.normalize_segments`), each timed
-    (``start``/``end``, audio-clock seconds) or given by ``duration`` (following the previous phone).
-    ``max_phones`` and ``max_duration`` bound the whole stream. Faults name the field with the
-    phone's index in the stream (``phones/12/end``)."""
+    """A :class:`StreamSession` fed with raw phones, as a service receives them: each batch goes
+    through ``phones`` (the service's normaliser, :class:`lipsync.core.prepare.StreamPhones`:
+    symbols, times or durations, the stream's limits), then to the session."""
 
-    def __init__(self, session: StreamSession, phone_set: str, *, speaker: str = "", system: str = "phmm",
-                 max_phones: int | None = None, max_duration: float | None = None) -> None:
+    def __init__(self, session: StreamSession, phones: Callable[[Sequence[Any], int, float],
+                                                                 tuple[list[Segment], float]],
+                 *, speaker: str = "", system: str = "phmm") -> None:
         self.session = session
-        self.phone_set = phone_set
+        self.normalise = phones
         self.speaker = speaker
         self.system = system
-        self.max_phones = max_phones
-        self.max_duration = max_duration
         self._n_raw = 0
         self._end = 0.0
 
     @property
     def names(self) -> list[str]:
-        from .rigs import ARKIT_NAMES, OCULUS_NAMES
+        from .rigs import registry as targets
 
-        return {"arkit": list(ARKIT_NAMES), "oculus": list(OCULUS_NAMES), "azure": []}.get(
-            self.session.target, self.session.parameters)
+        return targets.get(self.session.target).columns(self.session.parameters)
 
     def feed(self, phones: Sequence[Any]) -> StreamChunk:
         """Add phones (objects with ``phone`` and ``start``/``end`` or ``duration``, e.g.
         :class:`lipsync.core.PhoneSpec`); returns the frames they fix."""
-        from .phones import normalize_segments
-
-        raw: list[Segment] = []
-        errors: list[FieldError] = []
-        t = self._end
-        for i, p in enumerate(phones):
-            where = f"phones/{self._n_raw + i}"
-            start, end, dur = getattr(p, "start", None), getattr(p, "end", None), getattr(p, "duration", None)
-            if dur is not None:
-                if start is not None or end is not None:
-                    errors.append(FieldError(where, "give start and end, or duration, not both"))
-                    continue
-                if not (isinstance(dur, (int, float)) and math.isfinite(dur) and dur > 0):
-                    errors.append(FieldError(f"{where}/duration", f"must be a positive number, got {dur}"))
-                    continue
-                raw.append(Segment(str(p.phone), t, t + float(dur)))
-            else:
-                if start is None or end is None:
-                    errors.append(FieldError(where, "start and end (or duration) are required"))
-                    continue
-                raw.append(Segment(str(p.phone), float(start), float(end)))
-            t = raw[-1].end
-        if self.max_phones is not None and self._n_raw + len(phones) > self.max_phones:
-            errors.append(FieldError("phones", f"the stream exceeds the limit of {self.max_phones} phones"))
-        if raw and self.max_duration is not None and raw[-1].end > self.max_duration:
-            errors.append(FieldError("phones", f"the stream lasts over the limit of {self.max_duration} s"))
-        if errors:
-            raise InvalidInput(f"{len(errors)} fault(s) in the streamed phones", errors)
-        try:
-            segs = normalize_segments(raw, self.phone_set, field="phones")
-        except InvalidInput as exc:
-            raise type(exc)(exc.detail, [_shift_index(e, self._n_raw) for e in exc.errors]) from None
+        segs, end = self.normalise(phones, self._n_raw, self._end)
         chunk = self.session.feed(segs)
         self._n_raw += len(phones)
-        if raw:
-            self._end = raw[-1].end
+        self._end = end
         return chunk
 
     def finish(self) -> StreamChunk:
         return self.session.finish()
-
-
-def _shift_index(e: FieldError, offset: int) -> FieldError:
-    i = _index(e.field)
-    if i is None:
-        return e
-    parts = e.field.split("/")
-    parts[1] = str(i + offset)
-    return FieldError("/".join(parts), e.reason, e.line)
 
 
 @dataclass(frozen=True)
@@ -579,32 +538,32 @@ class StreamOptions:
 
 
 def open_live_stream(clone: Any, opts: StreamOptions, *, speaker: str, frame_rate: float,
-                     max_phones: int | None = None, max_duration: float | None = None) -> LiveStream:
+                     phones: Callable[[str | None], Any]) -> LiveStream:
     """A :class:`LiveStream` on ``clone`` (a :class:`lipsync.clone.Clone`) for validated
     ``speaker`` and output ``frame_rate``; checks the system (an HMM system: ``hmm``, ``phmm``,
-    ``phmm_iterK``), the target, the look-ahead and the phone set, raising
-    :class:`lipsync.errors.InvalidInput` naming the field."""
-    from .phones import PHONE_SETS
-    from .rigs import check_target, rigs_for
+    ``phmm_iterK``), the target and the look-ahead, raising :class:`lipsync.errors.InvalidInput`
+    naming the field; ``phones(phone_set)`` gives the stream's phone normaliser (and checks the set:
+    :meth:`lipsync.core.prepare.Normaliser.stream_phones`)."""
+    from .control import systems as control_systems
+    from .rigs import registry as targets
+    from .rigs import rigs_for
 
-    systems = [s for s in getattr(clone.control, "systems", ["phmm"]) if s == "hmm" or s.startswith("phmm")]
+    systems = [s for s in getattr(clone.control, "systems", ["phmm"])
+               if (cls := control_systems.find(s)) is not None and cls.streaming]
     if opts.system not in systems:
         raise InvalidInput(f"system {opts.system!r} cannot stream for speaker {speaker!r}",
                            [FieldError("system", f"streaming needs one of {', '.join(systems)}")])
-    target = check_target(opts.target)
+    target = targets.get(opts.target)
+    if not target.streaming:
+        live = ", ".join(targets.streaming_names())
+        raise InvalidInput(f"target {target.name!r} cannot stream",
+                           [FieldError("target", f"streaming needs one of {live}")])
     lookahead = 0.2 if opts.lookahead_s is None else float(opts.lookahead_s)
     if not (math.isfinite(lookahead) and 0.0 <= lookahead <= 2.0):
         raise InvalidInput("bad look-ahead", [FieldError("lookahead_s", "must lie in [0, 2] seconds")])
-    # as an offline request: ARPAbet (a superset of the internal symbols), not the clone's own set
-    phone_set = opts.phone_set or "arpabet"
-    if phone_set not in PHONE_SETS:
-        raise InvalidInput(f"unknown phone set {phone_set!r}",
-                           [FieldError("phone_set", f"must be one of {', '.join(PHONE_SETS)}")])
-    rigs = rigs_for(clone) if target in ("arkit", "oculus") else None
-    if target == "arkit" and rigs is None:
-        raise InvalidInput("this speaker's clone has no rig maps (and no shape model to fit them from)",
-                           [FieldError("target", "arkit needs a clone with a shape model or rigs")])
-    session = StreamSession(clone.control, opts.system, target=target, fps=frame_rate, rigs=rigs,
+    normalise = phones(opts.phone_set)
+    rigs = rigs_for(clone) if target.rigs != "none" else None
+    targets.check_rigs(target, rigs)
+    session = StreamSession(clone.control, opts.system, target=target.name, fps=frame_rate, rigs=rigs,
                             lookahead_s=lookahead)
-    return LiveStream(session, phone_set, speaker=speaker, system=opts.system, max_phones=max_phones,
-                      max_duration=max_duration)
+    return LiveStream(session, normalise, speaker=speaker, system=opts.system)
