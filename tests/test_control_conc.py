@@ -100,18 +100,20 @@ def test_conc_resynthesizes_a_training_utterance_from_its_own_units(trained) -> 
         np.testing.assert_allclose(y, np.asarray(utt.frames)[:T], atol=1e-5)  # the store is float32
 
 
-def test_tda_units_are_cut_between_aligned_frames(trained) -> None:  # type: ignore[no-untyped-def]
+def test_tda_units_are_cut_at_the_phasing_boundaries(trained) -> None:  # type: ignore[no-untyped-def]
+    """TDA's dictionary is cut where synthesis puts its targets: the acoustic boundaries shifted by the
+    lags (PHMM's gestural boundaries), not at a forced alignment's."""
     model, corpus = trained
     assert model.tda is not None and model._store64 is not None
     lens = [len(u.frames) for u in corpus.utterances]
     u = 5
     lo = int(np.sum(lens[:u]))
-    _, bounds = complete_segments(corpus.utterances[u].segments)
+    phones, bounds = complete_segments(corpus.utterances[u].segments)
     units = _own_units(model.tda, lo)
     gb = np.concatenate([model.tda.start[units[:1]], model.tda.join[units], model.tda.end[units[-1:]]]) - lo
-    np.testing.assert_allclose(gb[[0, -1]], bounds[[0, -1]] * model.frame_rate, atol=1e-9)
-    inner = gb[1:-1]
-    np.testing.assert_allclose(inner - np.floor(inner), 0.5)  # between frames k-1 and k: k - 1/2
+    _, phasing = model.gestural_boundaries(phones, bounds, "phmm")
+    assert np.abs(phasing - bounds).max() > 0.01  # the lags moved them
+    np.testing.assert_allclose(gb, phasing * model.frame_rate, atol=1e-9)
     assert (np.diff(gb) > 0).all()
     T = int(math.floor(bounds[-1] * model.frame_rate + 0.5))
     np.testing.assert_allclose(render(model.tda, model._store64, units, gb, T), model._store64[lo:lo + T],

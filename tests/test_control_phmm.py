@@ -127,3 +127,60 @@ def test_shift_boundaries_keeps_30_ms() -> None:
     np.testing.assert_allclose(g, [0.0, 0.1, 0.13, 0.18, 0.5])
     g = shift_boundaries(b, np.array([0.2, 0.2, 0.2]), 0.03)
     assert g[0] == 0.0 and g[-1] == 0.5 and (np.diff(g) >= 0.03 - 1e-12).all()
+
+
+def _mean_lag(model: ControlModel, corpus, k: int = -1) -> float:  # type: ignore[no-untyped-def]
+    """Mean lag (s) over the interior boundaries of ``corpus`` under the lags of iteration ``k``."""
+    lags = [model.lags[k][model.model_ids([s.phone for s in u.segments])[:-1]] for u in corpus.utterances]
+    return float(np.mean(np.concatenate(lags)))
+
+
+@pytest.fixture(scope="module")
+def early() -> object:
+    """A corpus whose gestures lead the acoustic boundaries by 60 ms (three frames)."""
+    return make_corpus(100, -LAG, seed=0)
+
+
+def test_training_recovers_a_negative_lag_within_a_frame(early) -> None:  # type: ignore[no-untyped-def]
+    model = train(early, TrainConfig(systems=("hmm", "phmm")), progress=False)
+    assert abs(_mean_lag(model, early) + LAG) < 1.0 / early.frame_rate
+    assert model.n_phmm_iterations >= 2
+
+
+def test_stopping_rule_measures_the_change_of_the_lags(early) -> None:  # type: ignore[no-untyped-def]
+    """Iteration 1's change is the lag itself (under a frame here): the loop must not stop there."""
+    config = TrainConfig(systems=("hmm", "phmm"), n_iterations=4, tolerance_frames=1.0)
+    model = train(early, config, progress=False)
+    change = model.report["lag_change_s"]
+    assert model.n_phmm_iterations >= 2
+    assert change[-1] < 1.0 / early.frame_rate or model.n_phmm_iterations == 4
+    assert all(c >= 0 for c in change) and len(change) == model.n_phmm_iterations
+    # it stops once the lags settle: a loose tolerance stops early, a tight one runs on
+    tight = train(early, TrainConfig(systems=("hmm", "phmm"), n_iterations=4, tolerance_frames=0.0),
+                  progress=False)
+    assert tight.n_phmm_iterations == 4
+
+
+def test_no_late_drift_where_the_truth_is_zero() -> None:
+    corpus = make_corpus(100, 0.0, seed=0)
+    model = train(corpus, TrainConfig(systems=("hmm", "phmm"), tolerance_frames=0.0), progress=False)
+    drift = [_mean_lag(model, corpus, k) for k in range(1, model.n_phmm_iterations + 1)]
+    assert max(abs(d) for d in drift) < 0.005, drift  # the paper's alignment: +8.5 ... +22.8 ms
+
+
+def test_left_context_models_and_their_back_off(model: ControlModel) -> None:
+    left = [c for c in model.contexts if "-" in c]
+    assert any("+" in c for c in left) and any("+" not in c for c in left)  # l-p+q and l-p models
+    # every phone triple's table entry is the Python back-off's choice
+    table = model._context_table()
+    P = len(model.phones)
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        a, b, c = (int(x) for x in rng.integers(0, P, 3))
+        pa, pb, pc = model.phones[a], model.phones[b], model.phones[c]
+        assert table[a, b, c] == model._model_id(pa, pb, pc)
+    # a triphone model is preferred where it exists
+    tri = next(c for c in model.contexts if "-" in c and "+" in c)
+    a, rest = tri.split("-", 1)
+    b, c = rest.split("+", 1)
+    assert model._model_id(a, b, c) == model.context_ids[tri]

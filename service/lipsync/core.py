@@ -134,7 +134,8 @@ class Utterance:
     phones: Sequence[PhoneLike] | TimedPhones | None = None
     labels: LabelText | None = None
     speaker: str | None = None
-    system: str = "phmm"
+    #: ``None``: the clone's default system (its manifest's ``default_system``, else ``phmm``)
+    system: str | None = None
     phone_set: str | None = None
     frame_rate: float | None = None
 
@@ -795,9 +796,10 @@ class LipsyncService:
         speaker = req.speaker or self.default_speaker
         clone = self._clone(speaker)
         systems = self._systems(clone)
-        if req.system not in systems:
+        system = req.system or str(clone.meta.get("default_system") or "phmm")
+        if system not in systems:
             raise InvalidInput(
-                f"system {req.system!r} is not offered by speaker {speaker!r}",
+                f"system {system!r} is not offered by speaker {speaker!r}",
                 [FieldError("system", f"must be one of {', '.join(systems)}")],
             )
         rate = self._frame_rate(clone, req.frame_rate)
@@ -810,7 +812,7 @@ class LipsyncService:
             fast = self._prepare_timed(req.phones, req.phone_set or "arpabet")
             if fast is not None:
                 _check_length(float(fast[2][-1]), clone.frame_rate, rate)
-                return Prepared(speaker, clone, req.system, fast[0], fast[1], fast[2], rate, req)
+                return Prepared(speaker, clone, system, fast[0], fast[1], fast[2], rate, req)
         if req.phones is not None:
             raw = self._from_phones(req.phones)
             phone_set = req.phone_set or "arpabet"  # a superset of the internal symbols
@@ -841,7 +843,7 @@ class LipsyncService:
             segments = [g for g in segments if not (g.phone == "pau" and g.end == g.start)]
         validate_segments(segments, field=where, max_duration=s.max_duration, max_phones=s.max_phones)
         _check_length(segments[-1].end, clone.frame_rate, rate, where)
-        return Prepared.of_segments(speaker, clone, req.system, segments, rate, req)
+        return Prepared.of_segments(speaker, clone, system, segments, rate, req)
 
     def _prepare_timed(self, tp: TimedPhones, phone_set: str
                        ) -> tuple[tuple[str, ...], np.ndarray, np.ndarray] | None:

@@ -280,7 +280,7 @@ def utterance_fields(u: pb.Utterance) -> dict[str, Any]:
         "phones": phones,
         "labels": labels,
         "speaker": u.speaker or None,
-        "system": u.system or "phmm",
+        "system": u.system or None,
         "phone_set": u.phone_set or None,
         # unset: the clone's rate; a value (0 included) is checked by the core, as over REST
         "frame_rate": u.frame_rate if u.HasField("frame_rate") else None,

@@ -79,11 +79,12 @@ class UtteranceIn(BaseModel):
     speaker: str | None = Field(
         None, min_length=1, description="speaker id; default: the server's default speaker"
     )
-    system: System = Field(
-        "phmm",
+    system: System | None = Field(
+        None,
         max_length=64,
-        description="trajectory formation system: phmm (default), hmm, conc or tda, or another one the "
-        "speaker lists (GET /v1/speakers/{id}: systems, e.g. phmm_iter1 after one phasing iteration)",
+        description="trajectory formation system: phmm, hmm, conc or tda, or another one the speaker "
+        "lists (GET /v1/speakers/{id}: systems, e.g. phmm_iter1 after one phasing iteration); default: "
+        "the speaker's default system (chosen by cross-validation when the clone was built; else phmm)",
     )
     phone_set: str | None = Field(
         None,
@@ -364,7 +365,7 @@ _Name = Annotated[str, msgspec.Meta(min_length=1)]  # "" is a fault, as for pyda
 class _Fast(msgspec.Struct, forbid_unknown_fields=True, gc=False):
     phones: list[_TimedPhone]
     speaker: _Name | None = None
-    system: System = "phmm"
+    system: System | None = None
     phone_set: _Name | None = None
     frame_rate: float | None = None
 

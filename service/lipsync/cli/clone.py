@@ -165,6 +165,15 @@ def build_cmd(
     min_context_count: Annotated[
         int, typer.Option(help="samples needed for a context-dependent model (the paper: 10)")
     ] = 10,
+    select: Annotated[
+        str,
+        typer.Option(help="auto: phasing settings, iterations (at most --iterations) and the default "
+                     "system chosen by cross-validation on the training sentences; none: as given"),
+    ] = "none",
+    folds: Annotated[int, typer.Option(help="cross-validation folds of --select auto")] = 5,
+    default_system: Annotated[
+        str, typer.Option(help="the clone's default system (default: the cross-validated winner, else phmm)")
+    ] = "",
 ) -> None:
     """Train the control model (PHMM) on the corpus and write the clone with its shape model,
     appearance model and rig maps."""
@@ -172,11 +181,13 @@ def build_cmd(
     from ..control import TrainConfig
     from ..errors import CloneError, CorpusError, FieldError
     from ._common import check_bundle_out, check_name, check_positive
+    from .control import check_selection
 
     check_bundle_out(out, corpus)
     check_name("--name", name)
     check_positive("--tolerance", tolerance, inclusive=True)
     TrainConfig(n_iterations=iterations, tolerance_frames=tolerance, min_context_count=min_context_count)
+    check_selection(select, folds, default_system)
     if not corpus.is_dir():
         raise CorpusError(f"{corpus} is not a directory", [FieldError(str(corpus), "missing directory")])
     if not (corpus / "shape_model").is_dir():
@@ -191,6 +202,9 @@ def build_cmd(
         iterations=iterations,
         tolerance_frames=tolerance,
         min_context_count=min_context_count,
+        select=select,
+        folds=folds,
+        default_system=default_system or None,
     )
     typer.echo(f"wrote {path}")
 

@@ -30,6 +30,22 @@ def check_trainable(corpus: Any) -> None:
                                                         "frame long: phones shorter than a frame)")])
 
 
+def check_selection(select: str, folds: int, default_system: str) -> None:
+    """Usage faults of ``--select``, ``--folds`` and ``--default-system`` (before any work)."""
+    from ..control import ALL_SYSTEMS
+    from ._common import usage
+
+    if select not in ("auto", "none"):
+        raise usage("--select", f"{select!r}: auto or none")
+    if folds < 2:
+        raise usage("--folds", f"{folds}: at least 2")
+    offered = ("hmm", "phmm", "conc", "tda", "baseline", "baseline_cd")
+    if default_system and default_system not in offered and not (
+            default_system.startswith("phmm_iter") and default_system[9:].isdigit()):
+        raise usage("--default-system", f"{default_system!r}: one of {', '.join(offered)} or phmm_iter<k>")
+    assert set(ALL_SYSTEMS) <= set(offered)
+
+
 def train_cmd(
     corpus: Annotated[Path, typer.Option("--corpus", help="lipsync-corpus/1 directory to train on.")],
     out: Annotated[Path, typer.Option("--out", help="MODEL_DIR: the clone bundle to write (new, empty, or a "
@@ -42,9 +58,17 @@ def train_cmd(
         "--min-context-count", help="Samples needed for a context-dependent model.")] = 10,
     name: Annotated[str, typer.Option("--name", help="Clone name (default: the corpus name).")] = "",
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+    select: Annotated[str, typer.Option(
+        "--select", help="auto: phasing settings, iterations (at most -n) and the default system chosen "
+        "by cross-validation on the training sentences; none: as given.")] = "none",
+    folds: Annotated[int, typer.Option("--folds", help="Cross-validation folds of --select auto.")] = 5,
+    default_system: Annotated[str, typer.Option(
+        "--default-system", help="The clone's default system (default: the cross-validated winner, "
+        "else phmm).")] = "",
 ) -> None:
     """Train the control model (every system by default) and write it as a clone bundle."""
     from ..clone import Clone, save_clone
+    from ..clone.build import choose_training, pick_default_system
     from ..control import ALL_SYSTEMS, TrainConfig, train
     from ..corpus import load_corpus
     from ._common import check_bundle_out, check_control_out, check_name
@@ -53,23 +77,27 @@ def train_cmd(
     check_control_out(out)
     if name:
         check_name("--name", name)
+    check_selection(select, folds, default_system)
     systems = ALL_SYSTEMS if not system or "all" in system else tuple(system)
     config = TrainConfig(systems=systems, n_iterations=iterations, min_context_count=min_context_count)
     data = load_corpus(corpus)
     check_trainable(data)
     t0 = time.perf_counter()
+    selection, config = choose_training(data, config, select, folds, not quiet)
     model = train(data, config, progress=not quiet)
     elapsed = time.perf_counter() - t0
+    default = pick_default_system(model.systems, selection, default_system or None)
     meta: dict[str, Any] = {"name": name or data.name, "frame_rate": data.frame_rate,
                             "parameters": list(data.parameters), "units": dict(data.units),
-                            "phone_set": data.phone_set,
-                            "report": {"control": {**model.report, "train_seconds": round(elapsed, 2)}}}
+                            "phone_set": data.phone_set, "default_system": default,
+                            "report": {"control": {**model.report, "train_seconds": round(elapsed, 2)},
+                                       "selection": selection}}
     save_clone(out, Clone(meta=meta, control=model))
     r = model.report
     typer.echo(f"trained {', '.join(model.systems)} on {r['utterances']} utterances in {elapsed:.1f} s: "
                f"{r['phones']} phones, {r['context_models']} context models, "
                f"{r['phmm_iterations']} PHMM iteration(s), mean lag "
-               f"{[round(1000 * x, 1) for x in r['mean_lag_s']]} ms")
+               f"{[round(1000 * x, 1) for x in r['mean_lag_s']]} ms; default system {default}")
     typer.echo(f"wrote {out} ({_dir_size(out) / 1e6:.1f} MB)")
 
 

@@ -41,6 +41,37 @@ def allophone_samples(corpus: Any, max_samples: int = 600) -> np.ndarray:
     return arr
 
 
+def choose_training(corpus: Any, config: Any, select: str, folds: int, progress: bool
+                    ) -> tuple[dict[str, Any] | None, Any]:
+    """``(selection report or None, training config)``: with ``select == "auto"`` the config that
+    :func:`lipsync.control.select.select_training` chose on ``corpus``; else ``config`` unchanged."""
+    if select == "none":
+        return None, config
+    if select != "auto":
+        from ..errors import FieldError, InvalidInput
+
+        raise InvalidInput(f"unknown selection {select!r}", [FieldError("select", "auto or none")])
+    from ..control.select import apply_selection, select_training
+
+    selection = select_training(corpus, config, k=folds, progress=progress)
+    return selection, apply_selection(config, selection)
+
+
+def pick_default_system(systems: list[str], selection: dict[str, Any] | None, override: str | None) -> str:
+    """The clone's default system: ``override``, else the cross-validated winner, else ``phmm`` (else
+    the first system); an ``override`` the clone does not have raises ``InvalidInput``."""
+    from ..errors import FieldError, InvalidInput
+
+    if override:
+        if override not in systems:
+            raise InvalidInput(f"default system {override!r} is not trained",
+                               [FieldError("default_system", f"choose from {systems}")])
+        return override
+    if selection is not None and selection.get("default_system") in systems:
+        return str(selection["default_system"])
+    return "phmm" if "phmm" in systems else systems[0]
+
+
 def build_clone(
     corpus_dir: str | os.PathLike[str],
     out: str | os.PathLike[str],
@@ -52,8 +83,16 @@ def build_clone(
     tolerance_frames: float = 0.0,
     min_context_count: int = 10,
     progress: bool = True,
+    select: str = "none",
+    folds: int = 5,
+    default_system: str | None = None,
 ) -> Path:
-    """Train and write the clone at ``out`` (atomically, :func:`lipsync.clone.save_clone`)."""
+    """Train and write the clone at ``out`` (atomically, :func:`lipsync.clone.save_clone`).
+
+    ``select="auto"``: the phasing settings and iterations, and the default system, chosen by
+    ``folds``-fold cross-validation on the training sentences (:func:`lipsync.control.select.
+    select_training`; ``iterations`` is then the most tried); the choice is recorded in the manifest
+    (``report.selection``). ``default_system`` overrides the chosen default (else ``phmm``)."""
     from ..control import TrainConfig, train
     from ..corpus import load_corpus
 
@@ -66,12 +105,11 @@ def build_clone(
         )
     # tolerance 0: every phasing iteration runs, so the report can show each one (they converge
     # within one or two, as in the paper's Figure 9).
-    control = train(
-        corpus,
-        TrainConfig(n_iterations=iterations, tolerance_frames=tolerance_frames,
-                    min_context_count=min_context_count),
-        progress=progress,
-    )
+    config = TrainConfig(n_iterations=iterations, tolerance_frames=tolerance_frames,
+                         min_context_count=min_context_count)
+    selection, config = choose_training(corpus, config, select, folds, progress)
+    control = train(corpus, config, progress=progress)
+    default = pick_default_system(control.systems, selection, default_system)
     app = None
     if appearance:
         from ..appearance.speaker import build_default_appearance
@@ -96,10 +134,12 @@ def build_clone(
         "ranges": shape.ranges,
         "phone_set": "internal",
         "source": recording.get("speaker", corpus.name),
+        "default_system": default,
         "report": {
             "corpus": corpus.name,
             "train_utterances": len(corpus.utterances),
             "min_context_count": min_context_count,
+            "selection": selection,
             "shape_model": {
                 k: recording.get("shape_model", {}).get(k) for k in ("variance_explained_total", "held_out")
             },

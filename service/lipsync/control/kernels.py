@@ -336,8 +336,9 @@ def timed_trajectory(pid: IntArray, starts: FloatArray, ends: FloatArray, contex
 
     The steps, each the same arithmetic as its NumPy reference: gaps become pauses
     (``lipsync.control.model.complete_segments``); the model of each phone in context is
-    ``contexts[row, next]`` (``contexts`` (P+1, P+1): rows the phones and, last, the utterance-initial
-    pause; columns the phones and, last, the end; ``ControlModel.model_ids``); the acoustic boundaries
+    ``contexts[prev, row, next]`` (``contexts`` (P+2, P+1, P+1): ``row`` the phone or, ``P``, the
+    utterance-initial pause; ``prev`` the same or, ``P+1``, the start; ``next`` the phone or, ``P``, the
+    end; ``ControlModel.model_ids``); the acoustic boundaries
     shifted by the models' ``lags`` (M,) s when ``shift``, each phone kept ``min_dur`` s
     (``lipsync.control.phmm.shift_boundaries``, sec. 4.3); their frames
     (``lipsync.control.training.segment_frames``); then :func:`hmm_trajectory`.
@@ -363,11 +364,13 @@ def timed_trajectory(pid: IntArray, starts: FloatArray, ends: FloatArray, contex
         seq[j] = pid[i]
         b[j + 1] = max(ends[i], b[j])
         j += 1
-    P = contexts.shape[1] - 1
+    P = contexts.shape[2] - 1
     ids = np.empty(n, dtype=np.int64)
+    left = P + 1
     for i in range(n):
         row = P if (i == 0 and seq[0] == pause) else seq[i]
-        ids[i] = contexts[row, seq[i + 1] if i + 1 < n else P]
+        ids[i] = contexts[left, row, seq[i + 1] if i + 1 < n else P]
+        left = row
     g = b.copy()
     if shift and n >= 2:
         for i in range(1, n):
@@ -498,7 +501,7 @@ def warm_up() -> None:
     windows = np.array([[0.0, 1.0, 0.0], [-0.5, 0.0, 0.5], [1.0, -2.0, 1.0]])
     band_terms, rhs_terms = state_terms(np.zeros((4 * S, 3 * D)), np.ones((4 * S, 3 * D)), windows)
     dur = np.ones((4, S))
-    contexts = np.zeros((3, 3), dtype=np.int64)
+    contexts = np.zeros((4, 3, 3), dtype=np.int64)
     times = np.array([0.1, 0.3])
     timed_trajectory(np.zeros(2, dtype=np.int64), times, times + 0.1, contexts, 0, np.zeros(4), True, 0.03,
                      50.0, band_terms, rhs_terms, dur, dur)

@@ -33,7 +33,10 @@ from .training import (
     assign_models,
     class_key,
     context_key,
+    context_keys,
     frame_to_time,
+    neighbours,
+    phone_class,
     segment_frames,
     train_models,
 )
@@ -68,12 +71,16 @@ class TrainConfig:
     ``n_iterations``: at most this many phasing iterations; ``min_context_count``: samples needed for a
     context-dependent model (the paper: 10); ``min_phone_s``: shortest gestural phone (30 ms);
     ``max_shift_s``: how far forced alignment may move a boundary from the acoustic one;
-    ``tolerance_frames``: stop once the training boundaries move less than this on average;
+    ``tolerance_frames``: stop once the lags change less than this between two iterations (the mean
+    over the training boundaries of |lag_k − lag_(k−1)|; never after iteration 1, whose change is the
+    lag itself); ``left_context``: carry-over models ``l-p+q`` and ``l-p`` besides ``p+q``
+    (:func:`lipsync.control.training.context_keys`);
     ``align_passes``: forced alignments per iteration, each but the last followed by re-estimation on
-    the aligned segmentation (embedded training); ``align_with``: ``"context"`` aligns with the
-    context-dependent models as the paper does (best trajectories on the VocalTractLab corpus), whose
-    right-only context drags boundaries late (+17 ms of lag where the truth is 0 on the synthetic
-    corpus); ``"phone"`` aligns with the context-independent models (no such drift);
+    the aligned segmentation (embedded training); ``align_with``: ``"phone"`` aligns with the
+    context-independent models, which cannot absorb a lag (docs/control.md: the lag is recovered, no
+    drift); ``"context"`` with the context-dependent models as the paper does, which absorb
+    anticipation (``p+q``) and carry-over (``l-p``) and so find only part of the lag, and drift late
+    with right-only contexts (+23 ms where the truth is 0 on the synthetic corpus);
     ``class_backoff``: between a missing ``phone+next`` model and the context-independent one, try a
     ``phone+@viseme-of-next`` model (built where it has ``min_context_count`` samples); ``lag_prior``:
     shrink each context's lag towards its phone's with a prior worth this many samples."""
@@ -88,11 +95,12 @@ class TrainConfig:
     var_floor: float = 0.01
     dur_var_floor: float = 0.5
     align_skip: float = 0.02
-    tolerance_frames: float = 1.0
+    tolerance_frames: float = 0.1
     align_passes: int = 3
-    align_with: str = "context"
+    align_with: str = "phone"
     class_backoff: bool = False
     lag_prior: float = 0.0
+    left_context: bool = True
 
     def __post_init__(self) -> None:
         bad = [s for s in self.systems if s not in ALL_SYSTEMS]
@@ -258,6 +266,7 @@ class ControlModel:
         self._terms: dict[int, tuple[FloatArray, FloatArray]] = {}
         self._kernel_args: dict[str, tuple[Any, ...]] = {}  # timed_trajectory's model arguments per system
         self._has_classes = any("+@" in c for c in self.contexts)
+        self._has_left = any("-" in c for c in self.contexts)
         self._S = S
         self._store64 = None if self.store is None else np.asarray(self.store, dtype=np.float64)
 
@@ -332,27 +341,64 @@ class ControlModel:
         return terms
 
     def _context_table(self) -> IntArray:
-        """Model ids (P+1, P+1) of :meth:`model_ids` for every phone pair: ``[i, j]`` is phone ``i``
-        followed by phone ``j``; row ``P`` is the utterance-initial pause, column ``P`` the end."""
+        """Model ids (P+2, P+1, P+1) of :meth:`model_ids` for every phone triple: ``[l, i, j]`` is phone
+        ``i`` after ``l`` and before ``j``; on the middle axis ``P`` is the utterance-initial pause; on the
+        first, ``P`` is the initial pause as a predecessor and ``P+1`` the start; on the last, ``P`` the
+        end. Painted from the least specific back-off level to the most (``l-p`` < ``p+@c`` < ``p+q``
+        < ``l-p+q``), so each cell holds :meth:`_model_id`'s choice."""
         if self._contexts is None:
-            rows = [*self.phones, INITIAL_PAUSE]
-            cols = [*self.phones, END]
-            self._contexts = np.array([[self._model_id(p, q) for q in cols] for p in rows], dtype=np.int64)
+            P = len(self.phones)
+            mids = [*self.phones, INITIAL_PAUSE]
+            mid_of: dict[str, list[int]] = {}
+            for i, p in enumerate(mids):
+                mid_of.setdefault(p, []).append(i)
+            left_of = {p: list(v) for p, v in mid_of.items()}
+            left_of[END] = [P + 1]
+            right_of = {p: [i] for i, p in enumerate(self.phones)}
+            right_of[END] = [P]
+            t = np.empty((P + 2, P + 1, P + 1), dtype=np.int64)
+            t[:] = np.array([self.phone_id(p) for p in mids], dtype=np.int64)[None, :, None]
+            levels: list[list[tuple[list[int], list[int], list[int], int]]] = [[], [], [], []]
+            every_l, every_r = list(range(P + 2)), list(range(P + 1))
+            for c, m in self.context_ids.items():
+                if "+@" in c:  # p+@class
+                    b, klass = c.split("+@", 1)
+                    cols = [i for q, v in right_of.items() if phone_class(q) == klass for i in v]
+                    levels[1].append((every_l, mid_of.get(b, []), cols, m))
+                elif "+" in c and "-" in c.split("+", 1)[0]:  # l-p+q
+                    a, rest = c.split("-", 1)
+                    b, q = rest.split("+", 1)
+                    levels[3].append((left_of.get(a, []), mid_of.get(b, []), right_of.get(q, []), m))
+                elif "+" in c:  # p+q
+                    b, q = c.split("+", 1)
+                    levels[2].append((every_l, mid_of.get(b, []), right_of.get(q, []), m))
+                else:  # l-p
+                    a, b = c.split("-", 1)
+                    levels[0].append((left_of.get(a, []), mid_of.get(b, []), every_r, m))
+            for level in levels:  # least specific first: the more specific overwrite
+                for ls, bs, qs, m in level:
+                    if ls and bs and qs:
+                        t[np.ix_(ls, bs, qs)] = m
+            self._contexts = t
         return self._contexts
 
-    def _model_id(self, p: str, q: str) -> int:
-        """The model of phone ``p`` followed by ``q``: its context model, its class-context model,
-        else its phone's (:meth:`phone_id`, with back-off)."""
-        cd = self.context_ids.get(f"{p}+{q}")
-        if cd is None and self._has_classes:
-            cd = self.context_ids.get(class_key(p, q))
-        return cd if cd is not None else self.phone_id(p)
+    def _model_id(self, a: str | None, p: str, q: str | None) -> int:
+        """The model of phone ``p`` after ``a`` and before ``q`` (``None``: an utterance edge): its most
+        specific context model (:func:`~lipsync.control.training.context_keys`), else its phone's
+        (:meth:`phone_id`, with back-off)."""
+        for k in context_keys(a, p, q, left=self._has_left, classes=self._has_classes):
+            cd = self.context_ids.get(k)
+            if cd is not None:
+                return cd
+        return self.phone_id(p)
 
     def model_ids(self, phones: Sequence[str]) -> IntArray:
-        """Model id (N,) of each phone in its context (figure 6: the phone and its following phone),
-        backing off to the context-independent model, then to the closest phone."""
+        """Model id (N,) of each phone in its context (figure 6: the phone and its following phone;
+        with left context, its preceding one too), backing off to the context-independent model, then
+        to the closest phone."""
         phones = model_phones(phones)
-        return np.array([self._model_id(p, q) for p, q in zip(phones, [*phones[1:], END], strict=True)],
+        prev, nxt = neighbours(phones)
+        return np.array([self._model_id(a, p, q) for a, p, q in zip(prev, phones, nxt, strict=True)],
                         dtype=np.int64)
 
     def _iteration(self, system: str) -> int:
@@ -537,7 +583,8 @@ class ControlModel:
 class _Data:
     """The training corpus as flat arrays: ``obs`` (F, 3D), ``static`` (F, D), ``utt_offset`` (U+1,),
     ``occ_offset`` (U+1,); per occurrence (O,): ``phone``, ``model``, ``is_last``; per utterance the
-    acoustic boundaries (N_u+1,) in seconds and the phone strings."""
+    acoustic boundaries (N_u+1,) in seconds and the phone strings; ``member_occ``, ``member_model``
+    (R,): every (occurrence, context-dependent model it matches) pair, back-off levels included."""
 
     obs: FloatArray
     static: FloatArray
@@ -548,12 +595,14 @@ class _Data:
     is_last: NDArray[np.bool_]
     acoustic: list[FloatArray]
     phones: list[list[str]]
+    member_occ: IntArray
+    member_model: IntArray
 
 
 def _segments_of(data: _Data, bounds: list[FloatArray], frame_rate: float, n_phones: int
                  ) -> tuple[IntArray, IntArray, IntArray, list[IntArray]]:
     """Training segments (global start, length, model) for boundaries in seconds: every occurrence once
-    for its context-independent model and once more for its context-dependent one where it has one."""
+    for its context-independent model and once more for each context-dependent model it matches."""
     starts, lens, frames = [], [], []
     for u, b in enumerate(bounds):
         T = int(data.utt_offset[u + 1] - data.utt_offset[u])
@@ -562,10 +611,10 @@ def _segments_of(data: _Data, bounds: list[FloatArray], frame_rate: float, n_pho
         starts.append(f[:-1] + data.utt_offset[u])
         lens.append(np.diff(f))
     st, ln = np.concatenate(starts), np.concatenate(lens)
-    cd = data.model >= n_phones
-    seg_start = np.concatenate([st, st[cd]])
-    seg_len = np.concatenate([ln, ln[cd]])
-    seg_model = np.concatenate([data.phone, data.model[cd]])
+    mo = data.member_occ
+    seg_start = np.concatenate([st, st[mo]])
+    seg_len = np.concatenate([ln, ln[mo]])
+    seg_model = np.concatenate([data.phone, data.member_model])
     return seg_start, seg_len, seg_model, frames
 
 
@@ -594,11 +643,12 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: bool = 
     phone_ids = {p: i for i, p in enumerate(inventory)}
     counts: dict[str, int] = {}
     for ps in phones_u:
-        for i, ph in enumerate(ps):
-            key = context_key(ph, ps[i + 1] if i + 1 < len(ps) else None)
-            counts[key] = counts.get(key, 0) + 1
+        prev, nxt = neighbours(ps)
+        for a, ph, q in zip(prev, ps, nxt, strict=True):
+            for key in context_keys(a, ph, q, left=config.left_context, classes=False):
+                counts[key] = counts.get(key, 0) + 1
     contexts = sorted(k for k, c in counts.items() if c >= config.min_context_count)
-    if config.class_backoff:  # class contexts from the occurrences left without a context model
+    if config.class_backoff:  # class contexts from the occurrences left without a phone+next model
         have = set(contexts)
         ccounts: dict[str, int] = {}
         for ps in phones_u:
@@ -617,12 +667,18 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: bool = 
     static = np.concatenate(statics)
     utt_offset = np.concatenate([[0], np.cumsum([len(x) for x in statics])]).astype(np.int64)
     occ_phone = np.array([phone_ids[p] for ps in phones_u for p in ps], dtype=np.int64)
-    occ_model = np.concatenate([assign_models(ps, [*ps[1:], None], phone_ids, context_ids)
-                                for ps in phones_u])
+    assigned = [assign_models(ps, phone_ids, context_ids, left=config.left_context,
+                              classes=config.class_backoff) for ps in phones_u]
+    occ_model = np.concatenate([a for a, _ in assigned])
     occ_offset = np.concatenate([[0], np.cumsum([len(ps) for ps in phones_u])]).astype(np.int64)
+    pairs = [(o0 + i, m) for (_, members), o0 in zip(assigned, occ_offset[:-1].tolist(), strict=True)
+             for i, ms_ in enumerate(members) for m in ms_]
+    member_occ = np.array([o for o, _ in pairs], dtype=np.int64)
+    member_model = np.array([m for _, m in pairs], dtype=np.int64)
     is_last = np.zeros(len(occ_phone), dtype=bool)
     is_last[occ_offset[1:] - 1] = True
-    data = _Data(obs, static, utt_offset, occ_offset, occ_phone, occ_model, is_last, acoustic, phones_u)
+    data = _Data(obs, static, utt_offset, occ_offset, occ_phone, occ_model, is_last, acoustic, phones_u,
+                 member_occ, member_model)
     var_floor = config.var_floor * np.maximum(obs.var(0), 1e-12)
     bar.update(1)
 
@@ -642,6 +698,7 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: bool = 
     max_shift = int(round(config.max_shift_s * fr))
     current = acoustic
     movements: list[float] = []
+    changes: list[float] = []
     mean_lag: list[float] = []
 
     align_ids = occ_phone if config.align_with == "phone" else occ_model
@@ -662,20 +719,23 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: bool = 
             if r + 1 < config.align_passes:  # embedded re-estimation on the aligned segmentation
                 ms, _ = fit([np.concatenate([[0.0], frame_to_time(ends[occ_offset[u]:occ_offset[u + 1]], fr)])
                              for u in range(len(acoustic))])
-        lag = estimate_lags(frame_to_time(ends, fr), acoustic_end_s, occ_model, occ_phone, is_last, M, P,
-                            config.lag_prior)
+        lag = estimate_lags(frame_to_time(ends, fr), acoustic_end_s, occ_phone, is_last, member_occ,
+                            member_model, M, P, config.lag_prior)
         new = [shift_boundaries(acoustic[u], lag[occ_model[occ_offset[u]:occ_offset[u + 1] - 1]],
                                 config.min_phone_s) for u in range(len(acoustic))]
         move = float(np.mean(np.abs(np.concatenate([a[1:-1] - b[1:-1] for a, b in zip(new, current,
                                                                                        strict=True)]))))
+        # convergence is the change of the lags, not the lags: iteration 1's change is the lag itself
+        change = float(np.mean(np.abs(lag - lags[-1])[occ_model[~is_last]]))
         models, _ = fit(new)
         iterations.append(models)
         lags.append(lag)
         movements.append(move)
+        changes.append(change)
         mean_lag.append(float(np.mean(lag[occ_model[~is_last]])))
         current = new
         bar.update(1)
-        if move < config.tolerance_frames / fr:
+        if it >= 2 and change < config.tolerance_frames / fr:
             bar.update(n_iter - it)
             break
 
@@ -693,11 +753,9 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: bool = 
         bar.update(1)
     if "tda" in config.systems and len(iterations) > 1:
         bar.set_postfix_str("tda")
-        first = align(iterations[-1])
-        # an aligned segment starting at frame k has its boundary between frames k-1 and k, at k - 1/2
-        # (frame_to_time); the utterance edges are the acoustic ones, as in the PHMM gestures
-        gbounds = [np.concatenate([acoustic[u][:1] * fr, first[occ_offset[u] + 1:occ_offset[u + 1]] - 0.5,
-                                   acoustic[u][-1:] * fr]) for u in range(len(phones_u))]
+        # cut at the phasing boundaries (acoustic + lags, the last iteration's), the boundaries TDA's
+        # targets are given at in synthesis: forced-alignment boundaries are another segmentation
+        gbounds = [b * fr for b in current]
         tda = build_units(store64, utt_offset, gbounds, pids, keys, scale)
         bar.update(1)
 
@@ -731,7 +789,7 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: bool = 
 
     report = {"utterances": len(corpus.utterances), "frames": int(len(obs)), "phones": P,
               "context_models": len(contexts), "phmm_iterations": len(iterations) - 1,
-              "boundary_movement_s": movements, "mean_lag_s": mean_lag}
+              "boundary_movement_s": movements, "lag_change_s": changes, "mean_lag_s": mean_lag}
     cfg = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(config).items()}
     return ControlModel(parameters=list(corpus.parameters), frame_rate=fr, phones=inventory,
                         contexts=contexts, iterations=iterations, lags=np.stack(lags),

@@ -94,32 +94,34 @@ def align_utterances(obs: FloatArray, utt_offset: IntArray, occ_offset: IntArray
     return out
 
 
-def estimate_lags(aligned_end_s: FloatArray, acoustic_end_s: FloatArray, occ_model: IntArray,
-                  occ_phone: IntArray, is_last: NDArray[np.bool_], n_models: int, n_phones: int,
-                  prior: float = 0.0) -> FloatArray:
+def estimate_lags(aligned_end_s: FloatArray, acoustic_end_s: FloatArray, occ_phone: IntArray,
+                  is_last: NDArray[np.bool_], member_occ: IntArray, member_model: IntArray, n_models: int,
+                  n_phones: int, prior: float = 0.0) -> FloatArray:
     """The phasing model: lag (M,) in seconds of each model's right boundary (sec. 4.3, step (3)).
 
     ``aligned_end_s``, ``acoustic_end_s`` (O,): aligned and acoustic right boundaries of each phone
-    occurrence; ``occ_model``, ``occ_phone`` (O,); ``is_last`` (O,) marks utterance-final phones (their
-    right boundary is the utterance end, never moved). A context-dependent model's lag is the mean over its
-    occurrences; a context-independent one's (ids ``< n_phones``) the mean over all occurrences of the
-    phone, as it is the back-off of every context of that phone. ``prior`` > 0 shrinks a
-    context-dependent lag towards its phone's: ``(Σ dev + prior · lag_phone) / (n + prior)``, the
-    posterior mean under a prior worth ``prior`` samples (for models built from few samples).
+    occurrence; ``occ_phone`` (O,); ``is_last`` (O,) marks utterance-final phones (their right boundary
+    is the utterance end, never moved). ``member_occ``, ``member_model`` (R,): the pairs (occurrence,
+    context-dependent model it matches), every back-off level included. A context-dependent model's lag
+    is the mean over the occurrences it matches; a context-independent one's (ids ``< n_phones``) the
+    mean over all occurrences of the phone, as it is the back-off of every context of that phone.
+    ``prior`` > 0 shrinks a context-dependent lag towards its phone's: ``(Σ dev + prior · lag_phone) /
+    (n + prior)``, the posterior mean under a prior worth ``prior`` samples.
     """
-    dev = (aligned_end_s - acoustic_end_s)[~is_last]
-    mdl = occ_model[~is_last]
-    ph = occ_phone[~is_last]
-    lags = np.zeros(n_models)
+    dev_all = aligned_end_s - acoustic_end_s
+    keep = ~is_last
+    dev, ph = dev_all[keep], occ_phone[keep]
     pc = np.bincount(ph, minlength=n_phones)
     ps = np.bincount(ph, weights=dev, minlength=n_phones)
     ci = np.zeros(n_phones)
     ci[pc > 0] = ps[pc > 0] / pc[pc > 0]
-    cnt = np.bincount(mdl, minlength=n_models).astype(np.float64)
-    s = np.bincount(mdl, weights=dev, minlength=n_models)
-    # the phone of each model: that of any of its occurrences
+    mk = keep[member_occ]
+    mo, mm = member_occ[mk], member_model[mk]
+    cnt = np.bincount(mm, minlength=n_models).astype(np.float64)
+    s = np.bincount(mm, weights=dev_all[mo], minlength=n_models)
     model_phone = np.zeros(n_models, dtype=np.int64)
-    model_phone[mdl] = ph
+    model_phone[mm] = occ_phone[mo]
+    lags = np.zeros(n_models)
     cd = cnt > 0
     lags[cd] = (s[cd] + prior * ci[model_phone[cd]]) / (cnt[cd] + prior)
     lags[:n_phones] = ci

@@ -1,6 +1,8 @@
 """Model selection on the training sentences only: k-fold cross-validation of the context threshold
-(``min_context_count``, section 4.4 of Bailly et al. 2009) and of the number of phasing iterations
-(section 4.3), so that the held-out test set is used once, for the reported figures.
+(``min_context_count``, section 4.4 of Bailly et al. 2009), of the number of phasing iterations and the
+phasing settings (section 4.3; :func:`select_training`, ``--select auto`` of ``lipsync train`` and
+``lipsync clone build``) and of the default system, so that the held-out test set is used once, for
+the reported figures.
 
     python -m lipsync.control.select --corpus corpora/jd3 [--folds 5] [--thresholds 3 5 7 10]
                                      [--iterations 4] [--json OUT.json]
@@ -79,6 +81,93 @@ def cross_validate(corpus: Corpus, thresholds: Sequence[int], k: int = 5, n_iter
                 for name, s in systems.items() if name.startswith("phmm")), key=lambda x: x[2])
     out["best"] = {"system": best[0], "min_context_count": int(best[1]), "mean_correlation": best[2]}
     return out
+
+
+#: The phasing settings ``--select auto`` compares (docs/control.md): the paper's (alignment with the
+#: right-context models, three passes), and alignment with the context-independent models, with and
+#: without left context, with one and three passes.
+GRID: tuple[dict[str, Any], ...] = (
+    {"align_with": "context", "left_context": False, "align_passes": 3},
+    {"align_with": "phone", "left_context": False, "align_passes": 3},
+    {"align_with": "phone", "left_context": True, "align_passes": 1},
+    {"align_with": "phone", "left_context": True, "align_passes": 3},
+)
+
+#: The systems the service offers, among which the clone's default is chosen.
+DEFAULT_CANDIDATES = ("phmm", "hmm", "conc", "tda")
+
+
+def _better(a: dict[str, float], b: dict[str, float] | None) -> bool:
+    """Is score ``a`` better than ``b``: higher mean correlation, ties (to 1e-4) to the lower RMSE."""
+    if b is None:
+        return True
+    if abs(a["mean_correlation"] - b["mean_correlation"]) > 1e-4:
+        return a["mean_correlation"] > b["mean_correlation"]
+    return a["mean_rmse"] < b["mean_rmse"]
+
+
+def select_training(corpus: Corpus, base: Any = None, k: int = 5, grid: Sequence[dict[str, Any]] = GRID,
+                    progress: bool = False) -> dict[str, Any]:
+    """``--select auto``: k-fold cross-validation on ``corpus`` (the training sentences only) of the
+    phasing settings of :data:`GRID` and of the number of phasing iterations (every iteration of a fold
+    is scored, ``phmm_iterK``), then of the default system among :data:`DEFAULT_CANDIDATES`.
+
+    ``base`` is the :class:`~lipsync.control.model.TrainConfig` the settings are laid over (its
+    ``n_iterations`` is the most tried). Returns ``{"folds", "utterances", "criterion", "candidates":
+    [{"settings", "scores": {system: {"mean_correlation", "mean_rmse"}}}], "chosen": {"settings",
+    "n_iterations", "scores"}, "default_system", "default_scores"}``. The criterion is the pooled mean
+    correlation, ties to the lower mean RMSE (training sd units). TDA's fold scores are those of the
+    fold's last iteration.
+    """
+    from dataclasses import replace
+
+    from .evaluate import evaluate
+    from .model import TrainConfig, train
+
+    base = base if base is not None else TrainConfig()
+    parts = folds(corpus.ids(), k)
+    want = tuple(s for s in ("hmm", "phmm", "conc", "tda") if s in base.systems or s in ("hmm", "phmm"))
+    out: dict[str, Any] = {"folds": k, "utterances": len(corpus), "criterion":
+                           "pooled mean correlation over held-out folds, ties to the lower mean RMSE",
+                           "candidates": []}
+    best: tuple[dict[str, Any], int, dict[str, float], dict[str, dict[str, float]]] | None = None
+    for g in grid:
+        config = replace(base, systems=want, tolerance_frames=0.0, **g)
+        scores = []
+        for f, held in enumerate(parts):
+            fit, test = corpus.split(held)
+            if progress:
+                print(f"settings {g}, fold {f + 1}/{k}", file=sys.stderr)
+            model = train(fit, config, progress=False)
+            scores.append((len(test), evaluate(model, test)))
+        pool = pooled(scores)
+        out["candidates"].append({"settings": dict(g), "scores": pool})
+        for name, sc in pool.items():
+            if name.startswith("phmm_iter") and (best is None or _better(sc, best[2])):
+                best = (dict(g), int(name[len("phmm_iter"):]), sc, pool)
+    if best is None:
+        raise ValueError("no PHMM iteration could be scored")
+    settings, n_iter, sc, pool = best
+    out["chosen"] = {"settings": settings, "n_iterations": n_iter, "scores": sc}
+    cand = {"phmm": sc, **{s: pool[s] for s in DEFAULT_CANDIDATES if s != "phmm" and s in pool}}
+    winner = None
+    for name, s_ in cand.items():
+        if winner is None or _better(s_, cand[winner]):
+            winner = name
+    assert winner is not None
+    out["default_system"] = winner
+    out["default_scores"] = cand
+    return out
+
+
+def apply_selection(base: Any, selection: dict[str, Any]) -> Any:
+    """``base`` (a :class:`~lipsync.control.model.TrainConfig`) with the settings and the number of
+    iterations that :func:`select_training` chose; every chosen iteration runs (tolerance 0)."""
+    from dataclasses import replace
+
+    chosen = selection["chosen"]
+    return replace(base, n_iterations=int(chosen["n_iterations"]), tolerance_frames=0.0,
+                   **chosen["settings"])
 
 
 def main(argv: Sequence[str] | None = None) -> None:

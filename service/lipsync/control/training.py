@@ -6,6 +6,11 @@ written ``"p+q"``; ``"p+#"`` at the end of an utterance) with one diagonal Gauss
 the training data holds at least ``min_context_count`` samples; otherwise the context-independent model
 of the phone serves (model ids ``0..P-1`` are the context-independent models, ``P..`` the others).
 
+With left context (carry-over), a phone also has ``"l-p+q"`` (triphone) and ``"l-p"`` (left biphone)
+models, and the back-off is HTS's order of decreasing specificity where a context is too rare:
+``l-p+q`` → ``p+q`` → (``p+@class``) → ``l-p`` → ``p`` (:func:`context_keys`). Every model is trained
+on every occurrence it matches, so a back-off model is a proper pooled model of its contexts.
+
 Estimation is segmental k-means (Viterbi training, Juang & Rabiner 1990) inside each segment: uniform
 initial state split, Gaussian re-estimation, Viterbi re-segmentation of all segments at once.
 """
@@ -29,6 +34,29 @@ END = "#"  # the "following phone" of an utterance's last phone
 def context_key(phone: str, following: str | None) -> str:
     """The key of a context-dependent model: ``"phone+following"`` (figure 6 of the paper)."""
     return f"{phone}+{following if following is not None else END}"
+
+
+def left_key(preceding: str | None, phone: str) -> str:
+    """The key of a left-context model: ``"preceding-phone"`` (``"#-p"`` at the start)."""
+    return f"{preceding if preceding is not None else END}-{phone}"
+
+
+def triphone_key(preceding: str | None, phone: str, following: str | None) -> str:
+    """The key of a triphone model: ``"preceding-phone+following"`` (HTS's ``l-c+r``)."""
+    return f"{preceding if preceding is not None else END}-{context_key(phone, following)}"
+
+
+def context_keys(preceding: str | None, phone: str, following: str | None, *, left: bool,
+                 classes: bool) -> list[str]:
+    """The context-dependent keys of a phone in context, most specific first (the back-off order):
+    ``l-p+q``, ``p+q``, ``p+@class`` (with ``classes``), ``l-p`` (the left ones only with ``left``)."""
+    keys = [triphone_key(preceding, phone, following)] if left else []
+    keys.append(context_key(phone, following))
+    if classes:
+        keys.append(class_key(phone, following))
+    if left:
+        keys.append(left_key(preceding, phone))
+    return keys
 
 
 @dataclass
@@ -228,15 +256,24 @@ def class_key(phone: str, following: str | None) -> str:
     return f"{phone}+@{phone_class(following)}"
 
 
-def assign_models(phones: Sequence[str], following: Sequence[str | None], phone_ids: dict[str, int],
-                  context_ids: dict[str, int]) -> IntArray:
-    """Model id of each phone in context: its context-dependent model where one exists, else its
-    class-context model where one exists (only with ``class_backoff``), else the context-independent
-    one (ids from ``context_ids`` / ``phone_ids``)."""
+def neighbours(phones: Sequence[str]) -> tuple[list[str | None], list[str | None]]:
+    """The preceding and following phone (``None`` at the edges) of each of ``phones`` (N,)."""
+    prev: list[str | None] = [None, *phones[:-1]]
+    nxt: list[str | None] = [*phones[1:], None]
+    return prev, nxt
+
+
+def assign_models(phones: Sequence[str], phone_ids: dict[str, int], context_ids: dict[str, int], *,
+                  left: bool = False, classes: bool = False) -> tuple[IntArray, list[list[int]]]:
+    """The model of each phone in context (N,): its most specific context model that exists
+    (:func:`context_keys`), else the context-independent one; and, per phone, the ids of every
+    context model it matches (the models it trains and whose lag it informs), most specific first."""
+    prev, nxt = neighbours(phones)
     out = np.empty(len(phones), dtype=np.int64)
-    for i, (p, q) in enumerate(zip(phones, following, strict=True)):
-        cd = context_ids.get(context_key(p, q))
-        if cd is None:
-            cd = context_ids.get(class_key(p, q))
-        out[i] = cd if cd is not None else phone_ids[p]
-    return out
+    members: list[list[int]] = []
+    for i, p in enumerate(phones):
+        ids = [c for c in (context_ids.get(k) for k in context_keys(prev[i], p, nxt[i], left=left,
+                                                                   classes=classes)) if c is not None]
+        members.append(ids)
+        out[i] = ids[0] if ids else phone_ids[p]
+    return out, members
