@@ -1437,12 +1437,15 @@ components:
           description: 'speaker id; default: the server''s default speaker'
           title: Speaker
         system:
-          default: phmm
-          description: 'trajectory formation system: phmm (default), hmm, conc or tda, or another one the speaker
-            lists (GET /v1/speakers/{id}: systems, e.g. phmm_iter1 after one phasing iteration)'
-          maxLength: 64
+          anyOf:
+          - maxLength: 64
+            type: string
+          - type: 'null'
+          default: null
+          description: 'trajectory formation system: phmm, hmm, conc or tda, or another one the speaker lists (GET
+            /v1/speakers/{id}: systems, e.g. phmm_iter1 after one phasing iteration); default: the speaker''s default
+            system (chosen by cross-validation when the clone was built; else phmm)'
           title: System
-          type: string
         phone_set:
           anyOf:
           - minLength: 1
@@ -1514,12 +1517,15 @@ components:
           description: 'speaker id; default: the server''s default speaker'
           title: Speaker
         system:
-          default: phmm
-          description: 'trajectory formation system: phmm (default), hmm, conc or tda, or another one the speaker
-            lists (GET /v1/speakers/{id}: systems, e.g. phmm_iter1 after one phasing iteration)'
-          maxLength: 64
+          anyOf:
+          - maxLength: 64
+            type: string
+          - type: 'null'
+          default: null
+          description: 'trajectory formation system: phmm, hmm, conc or tda, or another one the speaker lists (GET
+            /v1/speakers/{id}: systems, e.g. phmm_iter1 after one phasing iteration); default: the speaker''s default
+            system (chosen by cross-validation when the clone was built; else phmm)'
           title: System
-          type: string
         phone_set:
           anyOf:
           - minLength: 1
@@ -1582,12 +1588,15 @@ components:
           description: 'speaker id; default: the server''s default speaker'
           title: Speaker
         system:
-          default: phmm
-          description: 'trajectory formation system: phmm (default), hmm, conc or tda, or another one the speaker
-            lists (GET /v1/speakers/{id}: systems, e.g. phmm_iter1 after one phasing iteration)'
-          maxLength: 64
+          anyOf:
+          - maxLength: 64
+            type: string
+          - type: 'null'
+          default: null
+          description: 'trajectory formation system: phmm, hmm, conc or tda, or another one the speaker lists (GET
+            /v1/speakers/{id}: systems, e.g. phmm_iter1 after one phasing iteration); default: the speaker''s default
+            system (chosen by cross-validation when the clone was built; else phmm)'
           title: System
-          type: string
         phone_set:
           anyOf:
           - minLength: 1

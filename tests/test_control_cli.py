@@ -29,7 +29,8 @@ def test_train_synthesize_evaluate(tmp_path: Path) -> None:
     report = json.loads(rep.read_text())
     assert {"hmm", "phmm", "phmm_iter1", "conc", "tda", "baseline"} <= set(report["systems"])
     p = report["systems"]["phmm"]
-    assert set(p["parameters"]["jaw1"]) == {"correlation_mean", "correlation_sd", "rmse_mean", "rmse_sd"}
+    assert set(p["parameters"]["jaw1"]) == {"correlation_mean", "correlation_sd", "unit", "rmse_mean", "rmse_sd",
+                                            "rmse_sd_units_mean", "rmse_sd_units_sd"}
     assert p["mean_correlation"] > report["systems"]["hmm"]["mean_correlation"]
     b = report["boundaries"]
     assert b["phmm_mae_ms"] < b["acoustic_mae_ms"]
@@ -56,3 +57,62 @@ def test_train_synthesize_evaluate(tmp_path: Path) -> None:
 
     r = runner.invoke(app, ["synthesize", "--model", str(tmp_path / "m"), str(lab), "-s", "nope"])
     assert r.exit_code == 2 and "unknown system" in r.output
+
+
+def test_train_select_auto_records_the_choice_and_the_default_system(tmp_path: Path) -> None:
+    write_corpus(tmp_path / "train", make_corpus(30, -0.06, seed=0))
+    runner = CliRunner()
+    r = runner.invoke(app, ["train", "--corpus", str(tmp_path / "train"), "--out", str(tmp_path / "m"),
+                            "-s", "hmm", "-s", "phmm", "-s", "conc", "--iterations", "2",
+                            "--min-context-count", "5", "--select", "auto", "--folds", "3", "-q"])
+    assert r.exit_code == 0, r.output
+    manifest = json.loads((tmp_path / "m" / "manifest.json").read_text())
+    sel = manifest["report"]["selection"]
+    assert sel["folds"] == 3 and len(sel["candidates"]) >= 2
+    chosen = sel["chosen"]
+    assert 1 <= chosen["n_iterations"] <= 2 and set(chosen["settings"]) >= {"align_with", "align_passes"}
+    assert manifest["default_system"] == sel["default_system"] in ("phmm", "hmm", "conc")
+    assert manifest["control"]["n_phmm_iterations"] == chosen["n_iterations"]
+    for key, value in chosen["settings"].items():
+        assert manifest["control"]["config"][key] == value
+    # the winner is the best cross-validated score among the candidates
+    best = max(sel["default_scores"].values(), key=lambda s: s["mean_correlation"])
+    assert sel["default_scores"][manifest["default_system"]]["mean_correlation"] >= best["mean_correlation"] - 1e-4
+
+    r = runner.invoke(app, ["train", "--corpus", str(tmp_path / "train"), "--out", str(tmp_path / "m2"),
+                            "-s", "hmm", "-s", "phmm", "--iterations", "1", "--default-system", "hmm", "-q"])
+    assert r.exit_code == 0, r.output
+    assert json.loads((tmp_path / "m2" / "manifest.json").read_text())["default_system"] == "hmm"
+    r = runner.invoke(app, ["train", "--corpus", str(tmp_path / "train"), "--out", str(tmp_path / "m3"),
+                            "--select", "sometimes"])
+    assert r.exit_code == 2 and "--select" in r.output
+
+
+def test_train_and_evaluate_with_overlapping_gesture_references(tmp_path: Path) -> None:
+    """Gesture annotations of real data: onsets that overlap the previous gesture or leave gaps."""
+    for name, n, seed in (("train", 30, 0), ("test", 5, 1)):
+        write_corpus(tmp_path / name, make_corpus(n, 0.06, seed=seed))
+        for g in (tmp_path / name).glob("*.gestures.lab"):
+            rows = [ln.split() for ln in g.read_text().splitlines()]
+            out = []
+            for i, (a, b, p) in enumerate(rows):
+                if i % 3 == 1:  # overlaps the next gesture by 40 ms
+                    out.append(f"{a} {int(b) + 400000} {p}")
+                elif i % 3 == 2:  # onset only
+                    out.append(f"{a} {p}")
+                else:  # ends 20 ms early: a gap
+                    out.append(f"{a} {max(int(a) + 1, int(b) - 200000)} {p}")
+            g.write_text("\n".join(out) + "\n")
+    runner = CliRunner()
+    r = runner.invoke(app, ["train", "--corpus", str(tmp_path / "train"), "--out", str(tmp_path / "m"),
+                            "--iterations", "2", "--min-context-count", "5", "-q"])
+    assert r.exit_code == 0, r.output
+    rep = tmp_path / "rep.json"
+    r = runner.invoke(app, ["evaluate", "--model", str(tmp_path / "m"), "--corpus", str(tmp_path / "test"),
+                            "--json", str(rep), "-q"])
+    assert r.exit_code == 0, r.output
+    report = json.loads(rep.read_text())
+    b = report["boundaries"]
+    assert b["utterances"] == 5 and b["phmm_mae_ms"] < b["acoustic_mae_ms"]
+    assert report["landmarks"]["phmm_mae_ms"] < report["landmarks"]["acoustic_mae_ms"]
+    assert "reference gesture onsets" in r.output and "movement landmarks" in r.output

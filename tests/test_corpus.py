@@ -251,3 +251,36 @@ def test_split_is_deterministic() -> None:
     with pytest.raises(KeyError):
         c.split(["nope"])
     assert len(c.split(0.001)[1]) == 1
+
+
+def test_gesture_references_are_onset_lists_that_may_overlap_or_leave_gaps(written: Path) -> None:
+    """Real gesture annotations: onsets in any order, overlapping or with gaps, ends optional."""
+    lab = [ln.split() for ln in (written / "u01.lab").read_text().splitlines()]
+    onsets = [0, 700000, 600000, 1900000, 2600000, 3300000]  # the 3rd starts before the 2nd: overlap
+    lines = [f"{onsets[0]} {lab[0][2]}",  # onset only
+             f"{onsets[1]} 2500000 {lab[1][2]}",  # an end past the next onsets: overlap
+             f"{onsets[2]} 900000 {lab[2][2]}",  # ends before the next onset: a gap
+             f"{onsets[3]} {lab[3][2]} 0.93",  # an extra column, ignored
+             f"{onsets[4]} {lab[4][2]}",
+             f"{onsets[5]} {lab[5][2]}"]
+    (written / "u01.gestures.lab").write_text("\n".join(lines) + "\n")
+    g = load_corpus(written).utterance("u01").gestures
+    assert g is not None
+    assert [s.start for s in g] == pytest.approx([o / 1e7 for o in onsets])
+    assert [s.phone for s in g] == [s.phone for s in load_corpus(written).utterance("u01").segments]
+    assert g[1].end == pytest.approx(0.25) and g[0].end == pytest.approx(0.07)  # given, else next onset
+
+
+def test_malformed_gesture_references_are_refused_by_line(written: Path) -> None:
+    g = written / "u01.gestures.lab"
+    rows = [ln.split() for ln in g.read_text().splitlines()]
+    _edit_lines(g, {1: "abc pau", 2: f"-100 {rows[1][2]}", 3: f"{rows[2][0]} {rows[2][1]}",
+                    4: f"999999999 {rows[3][2]}", 5: f"{rows[4][0]} zz"})
+    errs = _faults(written)
+    assert _has(errs, "u01.gestures.lab", "expected 'onset [end] phone'", line=1)
+    assert _has(errs, "u01.gestures.lab", "negative onset", line=2)
+    assert _has(errs, "u01.gestures.lab", "no phone after the times", line=3)
+    assert _has(errs, "u01.gestures.lab", "after the end of the utterance", line=4)
+    assert _has(errs, "u01.gestures.lab", "unknown arpabet phone 'zz'", line=5)
+    g.write_text("\n\n")
+    assert _has(_faults(written), "u01.gestures.lab", "no onsets")

@@ -125,6 +125,21 @@ def test_trajectories_match_the_control_model(service: LipsyncService) -> None:
     assert fast.frames.shape[0] == 50 and fast.frame_rate == 100.0
 
 
+def test_a_request_without_a_system_gets_the_clone_default(service: LipsyncService) -> None:
+    clone = service.clones["tiny"]
+    old = clone.meta.get("default_system")
+    try:
+        for default in ("hmm", "conc"):
+            clone.meta["default_system"] = default
+            assert service.prepare(TrajectoryRequest(phones=timed(PHONES))).system == default
+            assert service.prepare(TrajectoryRequest(phones=timed(PHONES), system="phmm")).system == "phmm"
+        clone.meta.pop("default_system")
+        assert service.prepare(TrajectoryRequest(phones=timed(PHONES))).system == "phmm"
+    finally:
+        if old is not None:
+            clone.meta["default_system"] = old
+
+
 def test_unknown_system(service: LipsyncService) -> None:
     with pytest.raises(InvalidInput) as info:
         service.prepare(TrajectoryRequest(phones=timed(PHONES), system="neural"))

@@ -8,7 +8,9 @@ A corpus is a directory (spec for users: ``docs/formats.md``)::
     <id>.csv           header = parameter names in corpus.json order, then one row per frame;
                        row k is at time k / frame_rate
     <id>.wav           optional audio
-    <id>.gestures.lab  optional reference gestural boundaries (HTK, same phones as <id>.lab)
+    <id>.gestures.lab  optional reference gesture onsets, one line per phone of <id>.lab in its order:
+                       ``onset [end] phone`` in 100 ns units; onsets may overlap or leave gaps, the
+                       end is optional and ignored (gesture annotations of real data look like this)
     <id>.markers.npy   optional fleshpoint trajectories, (frames, markers, 3) in mm
 
 :func:`load_corpus` checks everything and raises one :class:`~lipsync.errors.CorpusError` whose
@@ -50,7 +52,9 @@ MAX_FRAME_RATE = 1000.0
 class Utterance:
     """One utterance: ``segments`` are internal phones at the acoustic boundaries (seconds);
     ``frames`` is ``(T, D)`` float64, row k at time ``k / frame_rate``; ``gestures`` are the reference
-    gestural boundaries (same phones) where the data source knows them."""
+    gestural boundaries (same phones) where the data source knows them: ``start`` is the gesture's
+    onset, the only time scored; ``end`` is the next onset (or the utterance end) where the reference
+    gave none, and references may overlap or leave gaps."""
 
     id: str
     segments: list[Segment]
@@ -239,6 +243,64 @@ def _read_labels(
     return out
 
 
+def _read_onsets(path: Path, phone_set: str, fallback: bool, errors: list[FieldError], utt_end: float | None
+                 ) -> list[Segment] | None:
+    """Reference gesture onsets (``<id>.gestures.lab``): one line per phone, ``onset [end] phone
+    [ignored columns]`` in 100 ns units, onsets in any order and overlapping or leaving gaps. Faults
+    (appended to ``errors``; returns None): not UTF-8, a line without an onset and a phone, an onset
+    that is no finite number, negative, or after the utterance's end (``utt_end`` s), an unknown phone,
+    no lines. The returned segments start at the onsets; their ends are the given ones where they
+    follow the onset, else the next line's onset (or the utterance end)."""
+    fname = path.name
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError:
+        errors.append(FieldError(fname, "not UTF-8 text"))
+        return None
+    n0 = len(errors)
+    rows: list[tuple[int, float, float | None, str]] = []
+    for lineno, raw in enumerate(text.splitlines(), 1):
+        toks = raw.split()
+        if not toks or toks == ["."]:
+            continue
+        start = _finite(toks[0])
+        if len(toks) < 2 or start is None:
+            errors.append(FieldError(fname, "expected 'onset [end] phone' (100 ns units), got "
+                                            f"{raw.strip()!r}", lineno))
+            continue
+        end = _finite(toks[1])
+        if end is not None and len(toks) < 3:
+            errors.append(FieldError(fname, f"no phone after the times in {raw.strip()!r}", lineno))
+            continue
+        phone = toks[2] if end is not None else toks[1]
+        t0 = start / _labels.HTK_PER_SECOND
+        if t0 < 0:
+            errors.append(FieldError(fname, f"negative onset {t0:g} s", lineno))
+        elif utt_end is not None and t0 > utt_end + 1e-6:
+            errors.append(FieldError(fname, f"onset {t0:g} s after the end of the utterance ({utt_end:g} s)",
+                                     lineno))
+        rows.append((lineno, t0, None if end is None else end / _labels.HTK_PER_SECOND, phone))
+    if not rows and len(errors) == n0:
+        errors.append(FieldError(fname, "no onsets"))
+    out: list[Segment] = []
+    for i, (lineno, t0, t1, phone) in enumerate(rows):
+        nxt = rows[i + 1][1] if i + 1 < len(rows) else (utt_end if utt_end is not None else t0)
+        e = t1 if t1 is not None and t1 > t0 else max(nxt, t0)
+        try:
+            out += _phones.normalize_segments([Segment(phone, t0, e)], phone_set, fallback)
+        except UnknownPhone:
+            errors.append(FieldError(fname, f"unknown {phone_set} phone {phone!r}", lineno))
+    return None if len(errors) > n0 else out
+
+
+def _finite(tok: str) -> float | None:
+    try:
+        v = float(tok)
+    except ValueError:
+        return None
+    return v if math.isfinite(v) else None
+
+
 def _read_frames(path: Path, parameters: list[str], errors: list[FieldError]) -> np.ndarray | None:
     fname = path.name
     try:
@@ -348,10 +410,12 @@ def load_corpus(directory: str | os.PathLike[str], *, fallback: bool = False) ->
         gestures: list[Segment] | None = None
         glab = root / f"{uid}.gestures.lab"
         if glab.is_file():
-            gestures = _read_labels(glab, meta.phone_set, fallback, errors)
+            gestures = _read_onsets(glab, meta.phone_set, fallback, errors,
+                                    None if segs is None else segs[-1].end)
             if gestures is not None and segs is not None:
                 if [s.phone for s in gestures] != [s.phone for s in segs]:
-                    errors.append(FieldError(glab.name, f"phones differ from {lab.name}"))
+                    errors.append(FieldError(glab.name, f"phones differ from {lab.name}: one onset per "
+                                                        "phone, in order"))
         markers = root / f"{uid}.markers.npy"
         if markers.is_file():
             _check_markers(markers, meta, None if frames is None else len(frames), errors)

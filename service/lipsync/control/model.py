@@ -682,9 +682,14 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: bool = 
     var_floor = config.var_floor * np.maximum(obs.var(0), 1e-12)
     bar.update(1)
 
-    def fit(bounds: list[FloatArray]) -> tuple[ModelSet, list[IntArray]]:
+    def fit(bounds: list[FloatArray], phones_only: bool = False) -> tuple[ModelSet, list[IntArray]]:
+        """Models trained within ``bounds``: all ``M``, or (``phones_only``) the ``P`` context-independent
+        ones, all that an alignment with them needs."""
         st, ln, md, frames = _segments_of(data, bounds, fr, P)
-        return train_models(obs, st, ln, md, M, S, var_floor, config.dur_var_floor,
+        if phones_only:
+            keep = md < P
+            st, ln, md = st[keep], ln[keep], md[keep]
+        return train_models(obs, st, ln, md, P if phones_only else M, S, var_floor, config.dur_var_floor,
                             config.kmeans_iterations), frames
 
     # -- HMM: iteration 0, acoustic boundaries
@@ -718,7 +723,7 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: bool = 
             ends = np.where(is_last, np.repeat(n_u, np.diff(occ_offset)), nxt)
             if r + 1 < config.align_passes:  # embedded re-estimation on the aligned segmentation
                 ms, _ = fit([np.concatenate([[0.0], frame_to_time(ends[occ_offset[u]:occ_offset[u + 1]], fr)])
-                             for u in range(len(acoustic))])
+                             for u in range(len(acoustic))], phones_only=config.align_with == "phone")
         lag = estimate_lags(frame_to_time(ends, fr), acoustic_end_s, occ_phone, is_last, member_occ,
                             member_model, M, P, config.lag_prior)
         new = [shift_boundaries(acoustic[u], lag[occ_model[occ_offset[u]:occ_offset[u + 1] - 1]],
