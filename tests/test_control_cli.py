@@ -29,8 +29,8 @@ def test_train_synthesize_evaluate(tmp_path: Path) -> None:
     report = json.loads(rep.read_text())
     assert {"hmm", "phmm", "phmm_iter1", "conc", "tda", "baseline"} <= set(report["systems"])
     p = report["systems"]["phmm"]
-    assert set(p["parameters"]["jaw1"]) == {"correlation_mean", "correlation_sd", "unit", "rmse_mean", "rmse_sd",
-                                            "rmse_sd_units_mean", "rmse_sd_units_sd"}
+    assert set(p["parameters"]["jaw1"]) == {"correlation_mean", "correlation_sd", "unit", "rmse_mean",
+                                            "rmse_sd", "rmse_sd_units_mean", "rmse_sd_units_sd"}
     assert p["mean_correlation"] > report["systems"]["hmm"]["mean_correlation"]
     b = report["boundaries"]
     assert b["phmm_mae_ms"] < b["acoustic_mae_ms"]
@@ -77,7 +77,8 @@ def test_train_select_auto_records_the_choice_and_the_default_system(tmp_path: P
         assert manifest["control"]["config"][key] == value
     # the winner is the best cross-validated score among the candidates
     best = max(sel["default_scores"].values(), key=lambda s: s["mean_correlation"])
-    assert sel["default_scores"][manifest["default_system"]]["mean_correlation"] >= best["mean_correlation"] - 1e-4
+    winner = sel["default_scores"][manifest["default_system"]]
+    assert winner["mean_correlation"] >= best["mean_correlation"] - 1e-4
 
     r = runner.invoke(app, ["train", "--corpus", str(tmp_path / "train"), "--out", str(tmp_path / "m2"),
                             "-s", "hmm", "-s", "phmm", "--iterations", "1", "--default-system", "hmm", "-q"])

@@ -51,7 +51,8 @@ def _scaled(corpus, factor: float):  # type: ignore[no-untyped-def]
 def test_rmse_is_averaged_in_training_sd_units_and_kept_raw_per_parameter() -> None:
     """A parameter given in a unit 1000 times smaller must not dominate the mean RMSE."""
     config = TrainConfig(systems=("hmm", "phmm"), n_iterations=1)
-    plain = evaluate(train(make_corpus(30, 0.04, seed=0), config, progress=False), make_corpus(4, 0.04, seed=3))
+    plain = evaluate(train(make_corpus(30, 0.04, seed=0), config, progress=False),
+                     make_corpus(4, 0.04, seed=3))
     big = evaluate(train(_scaled(make_corpus(30, 0.04, seed=0), 1000.0), config, progress=False),
                    _scaled(make_corpus(4, 0.04, seed=3), 1000.0))
     for name in ("hmm", "phmm"):

@@ -187,7 +187,7 @@ def evaluate(model: ControlModel, corpus: Corpus, systems: Sequence[str] | None 
                     gest_err[s].append(np.abs(_onsets(syn.gestures) - truth))
     out_systems: dict[str, Any] = {}
     for s in names:
-        params = {}
+        params: dict[str, dict[str, Any]] = {}
         for d, p in enumerate(model.parameters):
             c, r = corr[s][:, d], rmse[s][:, d]
             params[p] = {"correlation_mean": _f(np.nanmean(c)), "correlation_sd": _f(np.nanstd(c)),

@@ -643,8 +643,8 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: bool = 
     phone_ids = {p: i for i, p in enumerate(inventory)}
     counts: dict[str, int] = {}
     for ps in phones_u:
-        prev, nxt = neighbours(ps)
-        for a, ph, q in zip(prev, ps, nxt, strict=True):
+        before, after = neighbours(ps)
+        for a, ph, q in zip(before, ps, after, strict=True):
             for key in context_keys(a, ph, q, left=config.left_context, classes=False):
                 counts[key] = counts.get(key, 0) + 1
     contexts = sorted(k for k, c in counts.items() if c >= config.min_context_count)
