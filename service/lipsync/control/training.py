@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from .hmm import left_to_right_viterbi
+from .hmm import gaussian_loglik, left_to_right_viterbi
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -133,9 +133,14 @@ def estimate(obs: FloatArray, frame_idx: IntArray, model_of_frame: IntArray, sta
     x = obs[frame_idx]
     MS = n_models * n_states
     cnt, s, ss = _stats(model_of_frame * n_states + state_of_frame, x, MS)
-    mcnt, ms, mss = _stats(model_of_frame, x, n_models)
-    g_mean = x.mean(0)
-    g_var = x.var(0)
+    F = x.shape[1]
+    # a model's pooled statistics are the sums of its states': no second pass over the frames
+    mcnt = cnt.reshape(n_models, n_states).sum(1)
+    ms = s.reshape(n_models, n_states, F).sum(1)
+    mss = ss.reshape(n_models, n_states, F).sum(1)
+    n_all = max(float(cnt.sum()), 1.0)
+    g_mean = s.sum(0) / n_all
+    g_var = np.maximum(ss.sum(0) / n_all - g_mean**2, 0.0)
     with np.errstate(invalid="ignore", divide="ignore"):
         m_mean = np.where(mcnt[:, None] > 0, ms / mcnt[:, None], g_mean)
         m_var = np.where(mcnt[:, None] > 1, mss / np.maximum(mcnt, 1)[:, None] - m_mean**2, g_var)
@@ -174,6 +179,27 @@ def transition_logprobs(dur_mean: FloatArray, skip: float = 0.0) -> tuple[FloatA
             stay, -np.inf)
 
 
+def _segment_logliks(obs: FloatArray, seg_start: IntArray, seg_len: IntArray, seg_model: IntArray,
+                     models: ModelSet) -> FloatArray:
+    """Log densities (Σ seg_len, S) of every frame of every segment under each state of the segment's
+    model, in segment order. Frames are grouped by model so that each group is two matrix products
+    (:func:`lipsync.control.hmm.gaussian_loglik`), with no (frames, S, F) gather."""
+    S = models.n_states
+    n = int(seg_len.sum())
+    out = np.empty((n, S))
+    if n == 0:
+        return out
+    first = np.repeat(seg_start - (np.cumsum(seg_len) - seg_len), seg_len)
+    fidx = first + np.arange(n)
+    rmodel = np.repeat(seg_model, seg_len)
+    order = np.argsort(rmodel, kind="stable")
+    cuts = np.flatnonzero(np.diff(rmodel[order])) + 1
+    for blk in np.split(order, cuts):
+        m = int(rmodel[blk[0]])
+        out[blk] = gaussian_loglik(obs[fidx[blk]], models.means[m], models.variances[m])
+    return out
+
+
 def realign_segments(obs: FloatArray, seg_start: IntArray, seg_len: IntArray, seg_model: IntArray,
                      models: ModelSet) -> IntArray:
     """Viterbi state segmentation inside every segment at once (E-step of segmental k-means).
@@ -186,8 +212,7 @@ def realign_segments(obs: FloatArray, seg_start: IntArray, seg_len: IntArray, se
     seg, k, state = _initial_states(seg_len, S)
     offsets = np.concatenate([[0], np.cumsum(seg_len)[:-1]])
     log_stay, log_next, _ = transition_logprobs(models.dur_mean)
-    prec = 1.0 / models.variances
-    lognorm = -0.5 * np.log(2 * np.pi * models.variances).sum(2)  # (M, S)
+    ll = _segment_logliks(obs, seg_start, seg_len, seg_model, models)
     # bucket segments by length so that padding stays small
     edges = [S, 8, 16, 32, 64, 128, 256, 1 << 30]
     for lo, hi in zip(edges[:-1], edges[1:], strict=True):
@@ -198,16 +223,12 @@ def realign_segments(obs: FloatArray, seg_start: IntArray, seg_len: IntArray, se
         G = len(sel)
         emit = np.full((G, Lmax, S), -np.inf)
         rows = np.repeat(np.arange(G), seg_len[sel])
-        cols = np.concatenate([np.arange(n) for n in seg_len[sel]])
-        fidx = np.repeat(seg_start[sel], seg_len[sel]) + cols
-        m = np.repeat(seg_model[sel], seg_len[sel])
-        x = obs[fidx]  # (n, F)
-        d = x[:, None, :] - models.means[m]
-        emit[rows, cols] = -0.5 * (d * d * prec[m]).sum(2) + lognorm[m]
+        cols = np.arange(len(rows)) - np.repeat(np.cumsum(seg_len[sel]) - seg_len[sel], seg_len[sel])
+        pos = np.repeat(offsets[sel], seg_len[sel]) + cols
+        emit[rows, cols] = ll[pos]
         _, path = left_to_right_viterbi(emit, seg_len[sel], np.full(G, S), log_stay[seg_model[sel]],
                                         log_next[seg_model[sel]])
         good = path[rows, cols] >= 0
-        pos = np.repeat(offsets[sel], seg_len[sel]) + cols
         state[pos[good]] = path[rows, cols][good]
     return state
 
