@@ -179,8 +179,28 @@ def main(argv: Sequence[str] | None = None) -> None:
     ap.add_argument("--thresholds", type=int, nargs="+", default=[3, 5, 7, 10])
     ap.add_argument("--iterations", type=int, default=4)
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--settings", action="store_true",
+                    help="cross-validate the phasing settings (GRID) and the default system at the first "
+                         "threshold instead, as --select auto does")
     args = ap.parse_args(argv)
     corpus = load_corpus(args.corpus)
+    if args.settings:
+        from .model import TrainConfig
+
+        base = TrainConfig(n_iterations=args.iterations, min_context_count=args.thresholds[0])
+        sel = select_training(corpus, base, args.folds, progress=True)
+        print(f"{args.folds}-fold cross-validation on {sel['utterances']} utterances of {args.corpus}, "
+              f"min count {args.thresholds[0]}: mean r / RMSE (sd units)")
+        for c in sel["candidates"]:
+            cells = [f"{n} {v['mean_correlation']:.3f} / {v['mean_rmse']:.3f}"
+                     for n, v in c["scores"].items()]
+            print(f"{c['settings']}: " + ", ".join(cells))
+        ch = sel["chosen"]
+        print(f"chosen: {ch['settings']}, {ch['n_iterations']} iteration(s); default system "
+              f"{sel['default_system']}")
+        if args.json is not None:
+            args.json.write_text(json.dumps(sel, indent=1) + "\n")
+        return
     result = cross_validate(corpus, args.thresholds, args.folds, args.iterations, progress=True)
     names = sorted({n for s in result["thresholds"].values() for n in s})
     print(f"{args.folds}-fold cross-validation on {result['utterances']} utterances of {args.corpus}: "
