@@ -117,3 +117,35 @@ def test_train_and_evaluate_with_overlapping_gesture_references(tmp_path: Path) 
     assert b["utterances"] == 5 and b["phmm_mae_ms"] < b["acoustic_mae_ms"]
     assert report["landmarks"]["phmm_mae_ms"] < report["landmarks"]["acoustic_mae_ms"]
     assert "reference gesture onsets" in r.output and "movement landmarks" in r.output
+
+
+def test_clone_build_select_auto_records_the_winner_as_the_default(tmp_path: Path) -> None:
+    """`lipsync clone build --select auto`: settings and iterations chosen on the training sentences,
+    the winner the clone's default system (what the rebuild of models/jd3 runs)."""
+    from lipsync.bundle import write_bundle
+    from lipsync.clone import load_clone
+    from lipsync.render.demo import standin_shape_model
+    from lipsync.shape import ShapeModel
+
+    corpus = make_corpus(24, -0.06, seed=0)
+    write_corpus(tmp_path / "train", corpus)
+    st = standin_shape_model()
+    shape = ShapeModel(parameters=list(corpus.parameters), mean=st.mean, basis=st.basis,
+                       triangles=st.triangles, uv=st.uv,
+                       regions={k: np.asarray(v) for k, v in st.mesh.regions.items()},
+                       mouth_opening=np.asarray(getattr(st.mesh, "mouth_opening", np.zeros(0, np.int64))))
+    section, arrays = shape.to_bundle()
+    write_bundle(tmp_path / "train" / "shape_model", {"name": "t-shape", "shape": section}, {"shape": arrays})
+    r = CliRunner().invoke(app, ["clone", "build", "--corpus", str(tmp_path / "train"), "--out",
+                                 str(tmp_path / "c"), "--no-appearance", "--no-rigs", "--iterations", "2",
+                                 "--min-context-count", "5", "--select", "auto", "--folds", "2"])
+    assert r.exit_code == 0, r.output
+    clone = load_clone(tmp_path / "c")
+    sel = clone.meta["report"]["selection"]
+    assert clone.meta["default_system"] == sel["default_system"] in clone.control.systems
+    assert clone.control.n_phmm_iterations == sel["chosen"]["n_iterations"]
+    r = CliRunner().invoke(app, ["clone", "build", "--corpus", str(tmp_path / "train"), "--out",
+                                 str(tmp_path / "c"), "--no-appearance", "--no-rigs", "--iterations", "1",
+                                 "--default-system", "conc"])
+    assert r.exit_code == 0, r.output
+    assert load_clone(tmp_path / "c").meta["default_system"] == "conc"
