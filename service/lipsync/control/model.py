@@ -80,7 +80,7 @@ class TrainConfig:
     context-independent models, which cannot absorb a lag (docs/control.md: the lag is recovered, no
     drift); ``"context"`` with the context-dependent models as the paper does, which absorb
     anticipation (``p+q``) and carry-over (``l-p``) and so find only part of the lag, and drift late
-    with right-only contexts (+23 ms where the truth is 0 on the synthetic corpus);
+    with right-only contexts (+28 ms after 4 iterations where the truth is 0, docs/control.md);
     ``class_backoff``: between a missing ``phone+next`` model and the context-independent one, try a
     ``phone+@viseme-of-next`` model (built where it has ``min_context_count`` samples); ``lag_prior``:
     shrink each context's lag towards its phone's with a prior worth this many samples."""
