@@ -8,8 +8,8 @@ Part ``drift``: for true lags of -60, 0 and +60 ms (``make_corpus``), the mean l
 last. Part ``systems``: train on ``--utterances`` and test on ``--test`` held-out utterances of a
 deterministic corpus (two recordings of a phone string are identical) and a variable one
 (``lipsync.control.synthetic.VARIABLE``: 20 ms boundary jitter, speaking rate, token targets, smooth
-noise), for the paper's alignment setting, the default one and the default without left context
-(``no-left``): mean r and mean RMSE (training sd
+noise), for the paper's alignment setting, the default one and the default with left context
+(``+left``): mean r and mean RMSE (training sd
 units) per system, and the mean absolute error of the gestural boundaries against the true ones and
 against the movement landmarks. Every corpus is seeded: the figures repeat. Runs on older checkouts
 too (settings they lack are dropped, the variable corpus is skipped), to measure a change.
@@ -35,12 +35,12 @@ SETTINGS: dict[str, dict[str, Any]] = {
                                              "align_passes": 1},
     "left+right context, align with it, 3 passes": {"align_with": "context", "left_context": True,
                                                     "align_passes": 3},
-    "right context, align with phones, 3 passes": {"align_with": "phone", "left_context": False,
-                                                   "align_passes": 3},
+    "default: right context, align with phones, 3 passes": {"align_with": "phone", "left_context": False,
+                                                            "align_passes": 3},
     "left+right context, align with phones, 1 pass": {"align_with": "phone", "left_context": True,
                                                       "align_passes": 1},
-    "default: left+right context, align with phones, 3 passes": {"align_with": "phone", "left_context": True,
-                                                                 "align_passes": 3},
+    "left+right context, align with phones, 3 passes": {"align_with": "phone", "left_context": True,
+                                                        "align_passes": 3},
 }
 SYSTEMS = ("hmm", "phmm", "conc", "tda")
 
@@ -79,7 +79,8 @@ def systems(n: int, n_test: int) -> None:
     except ImportError:
         pass
     kinds = [("deterministic", {})] + ([("variable", variable)] if variable is not None else [])
-    chosen = [k for k in SETTINGS if k.startswith(("paper", "default", "right context, align with phones"))]
+    chosen = [k for k in SETTINGS
+              if k.startswith(("paper", "default", "left+right context, align with phones, 3"))]
     for kind, extra in kinds:
         for lag in (-0.06, 0.06):
             tr = make_corpus(n, lag, seed=0, **extra)
@@ -99,7 +100,7 @@ def systems(n: int, n_test: int) -> None:
                      f"{b.get('phmm_mae_ms', float('nan')):.1f}"
                 if lm:
                     bd += f"; landmarks: acoustic {lm['acoustic_mae_ms']:.1f} phmm {lm['phmm_mae_ms']:.1f}"
-                short = name.split(":")[0] if ":" in name else "no-left"
+                short = name.split(":")[0] if ":" in name else "+left"
                 print(f"{kind:<13} lag {1000 * lag:+4.0f}  {short:<8} r/RMSE(sd): {cells}")
                 print(f"{'':<13} {'':<8}  {'':<8} boundary MAE ms ({bd}); lag "
                       f"{1000 * mean_lag(m, tr, -1):+.1f} ms; {time.perf_counter() - t0:.1f} s")

@@ -168,7 +168,9 @@ def test_no_late_drift_where_the_truth_is_zero() -> None:
     assert max(abs(d) for d in drift) < 0.005, drift  # the paper's alignment: +8.5 ... +22.8 ms
 
 
-def test_left_context_models_and_their_back_off(model: ControlModel) -> None:
+def test_left_context_models_and_their_back_off(corpora) -> None:  # type: ignore[no-untyped-def]
+    model = train(corpora[0], TrainConfig(systems=("hmm", "phmm"), n_iterations=1, left_context=True),
+                  progress=False)
     left = [c for c in model.contexts if "-" in c]
     assert any("+" in c for c in left) and any("+" not in c for c in left)  # l-p+q and l-p models
     # every phone triple's table entry is the Python back-off's choice
@@ -184,3 +186,11 @@ def test_left_context_models_and_their_back_off(model: ControlModel) -> None:
     a, rest = tri.split("-", 1)
     b, c = rest.split("+", 1)
     assert model._model_id(a, b, c) == model.context_ids[tri]
+    # the compiled path (3D table) gives the Python path's trajectories and gestures
+    for u in corpora[1].utterances[:5]:
+        ph = [s.phone for s in u.segments]
+        fast = model.synthesize_timed(ph, np.array([s.start for s in u.segments]),
+                                      np.array([s.end for s in u.segments]), "phmm")
+        slow = model.synthesize(u.segments, "phmm")
+        np.testing.assert_allclose(fast.frames, slow.frames, atol=1e-9)
+        assert list(fast.gestures) == list(slow.gestures)

@@ -74,7 +74,8 @@ class TrainConfig:
     ``tolerance_frames``: stop once the lags change less than this between two iterations (the mean
     over the training boundaries of |lag_k − lag_(k−1)|; never after iteration 1, whose change is the
     lag itself); ``left_context``: carry-over models ``l-p+q`` and ``l-p`` besides ``p+q``
-    (:func:`lipsync.control.training.context_keys`);
+    (:func:`lipsync.control.training.context_keys`; off by default: on the synthetic corpora it cost
+    0.003–0.007 in r and cross-validation never chose it there, ``--select auto`` tries it);
     ``align_passes``: forced alignments per iteration, each but the last followed by re-estimation on
     the aligned segmentation (embedded training); ``align_with``: ``"phone"`` aligns with the
     context-independent models, which cannot absorb a lag (docs/control.md: the lag is recovered, no
@@ -100,7 +101,7 @@ class TrainConfig:
     align_with: str = "phone"
     class_backoff: bool = False
     lag_prior: float = 0.0
-    left_context: bool = True
+    left_context: bool = False
 
     def __post_init__(self) -> None:
         bad = [s for s in self.systems if s not in ALL_SYSTEMS]
