@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 from lipsync import core
 from lipsync.rigs import ARKIT_NAMES, OCULUS_NAMES
+from lipsync.segments import Segment
 from lipsync.settings import Settings
 from lipsync_client import (
     AsyncGrpcClient,
@@ -107,7 +108,11 @@ def test_oculus_gives_15_visemes_summing_to_one(client: Any, servers: FaceServer
     o = t.as_array()
     assert o.shape[1] == 15 and o.min() >= 0.0 and o.max() <= 1.0
     np.testing.assert_allclose(o.sum(axis=1), 1.0, atol=1e-4)
-    mid_aa = o[round(0.415 * t.frame_rate)]
+    # the middle of /aa/'s *gestural* segment (the visemes follow PHMM's boundaries, not the acoustic ones)
+    control = servers.service.clones["face"].control
+    g = control.synthesize([Segment(p.phone, p.start, p.end) for p in PHONES], "phmm").gestures[2]
+    assert g.phone == "aa"
+    mid_aa = o[round(0.5 * (g.start + g.end) * t.frame_rate)]
     assert mid_aa[t.names.index("aa")] > 0.1
     assert mid_aa.sum() - mid_aa[t.names.index("aa")] - mid_aa[t.names.index("sil")] < 1e-6, "aa + rest only"
     _close_to(t, offline(servers.service, "oculus"))
