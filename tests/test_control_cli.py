@@ -87,6 +87,9 @@ def test_train_select_auto_records_the_choice_and_the_default_system(tmp_path: P
     r = runner.invoke(app, ["train", "--corpus", str(tmp_path / "train"), "--out", str(tmp_path / "m3"),
                             "--select", "sometimes"])
     assert r.exit_code == 2 and "--select" in r.output
+    r = runner.invoke(app, ["train", "--corpus", str(tmp_path / "train"), "--out", str(tmp_path / "m3"),
+                            "--select", "auto", "--folds", "31"])
+    assert r.exit_code == 2 and "folds" in r.output and not (tmp_path / "m3").exists()
 
 
 def test_train_and_evaluate_with_overlapping_gesture_references(tmp_path: Path) -> None:

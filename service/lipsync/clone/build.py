@@ -53,6 +53,12 @@ def choose_training(corpus: Any, config: Any, select: str, folds: int, progress:
         raise InvalidInput(f"unknown selection {select!r}", [FieldError("select", "auto or none")])
     from ..control.select import apply_selection, select_training
 
+    if not 2 <= folds <= len(corpus.utterances):
+        from ..errors import FieldError, InvalidInput
+
+        raise InvalidInput(f"{folds} folds for {len(corpus.utterances)} utterances",
+                           [FieldError("folds", f"need 2 <= folds <= {len(corpus.utterances)} (the training "
+                                                "utterances)")])
     selection = select_training(corpus, config, k=folds, progress=progress)
     return selection, apply_selection(config, selection)
 
