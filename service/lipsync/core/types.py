@@ -77,7 +77,8 @@ class Utterance:
     phones: Sequence[PhoneLike] | TimedPhones | None = None
     labels: LabelText | None = None
     speaker: str | None = None
-    system: str = "phmm"
+    #: ``None``: the clone's default system (its manifest's ``default_system``, else ``phmm``)
+    system: str | None = None
     phone_set: str | None = None
     frame_rate: float | None = None
 
