@@ -127,8 +127,8 @@ def test_clone_build_select_auto_records_the_winner_as_the_default(tmp_path: Pat
     the winner the clone's default system (what the rebuild of models/jd3 runs)."""
     from lipsync.bundle import write_bundle
     from lipsync.clone import load_clone
-    from standins import standin_shape_model
     from lipsync.shape import ShapeModel
+    from standins import standin_shape_model
 
     corpus = make_corpus(24, -0.06, seed=0)
     write_corpus(tmp_path / "train", corpus)
