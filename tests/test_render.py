@@ -24,7 +24,7 @@ def clone():
 
 @pytest.fixture(scope="module")
 def renderer():
-    with Renderer(SIZE, background=MAGENTA) as r:
+    with Renderer(SIZE, framing="face", background=MAGENTA) as r:
         yield r
 
 
@@ -100,7 +100,7 @@ def test_open_mouth_shows_no_hole(renderer, clone):
 
 
 def test_renderer_changes_size_and_framing_in_place(clone):
-    with Renderer(256) as r:
+    with Renderer(256, framing="face") as r:
         a = r.render(clone, _params(clone))
         r.configure(size=320, framing="head_and_shoulders")
         b = r.render(clone, _params(clone))

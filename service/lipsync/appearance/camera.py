@@ -18,8 +18,10 @@ import numpy as np
 FRAMINGS: dict[str, tuple[float, float, float]] = {
     # Nose to larynx: the articulating lower face fills the frame.
     "face": (0.0, -30.0, 230.0),
-    # A wider, head-and-shoulders style shot: the face mesh occupies the upper middle of the frame.
-    "head_and_shoulders": (0.0, -70.0, 420.0),
+    # The whole head, chin to crown, and the top of the neck.
+    "head": (0.0, 28.0, 360.0),
+    # Head, neck and shoulders.
+    "head_and_shoulders": (0.0, -45.0, 540.0),
 }
 
 #: Camera distance from the mouth (mm): a portrait tele lens, so perspective is mild.

@@ -36,7 +36,7 @@ Model = Annotated[Path | None, typer.Option("--model", help="Clone directory (de
 Size = Annotated[int, typer.Option("--size", help="Frame side in pixels (256..1080, even).")]
 Fps = Annotated[int, typer.Option("--fps", help="Video frame rate: 25, 30, 50 or 60.")]
 System = Annotated[str, typer.Option("--system", "-s", help="Control system (phmm, hmm, conc, tda, ...).")]
-Framing = Annotated[str, typer.Option("--framing", help="face or head_and_shoulders.")]
+Framing = Annotated[str, typer.Option("--framing", help="head, face or head_and_shoulders.")]
 Background = Annotated[str, typer.Option("--background", help="Background colour R,G,B (0..255).")]
 Out = Annotated[Path, typer.Option("--out", "-o", help="MP4 file to write.")]
 Preset = Annotated[str, typer.Option("--preset", help="x264 preset: ultrafast (fastest, default), superfast, "
@@ -109,7 +109,7 @@ def render_cmd(
     size: Size = 512,
     fps: Fps = 50,
     system: System = "phmm",
-    framing: Framing = "face",
+    framing: Framing = "head",
     background: Background = "40,44,52",
     phone_set: Annotated[str, typer.Option("--phone-set", help="Phone set of the labels (default: the "
                                            "clone's).")] = "",
@@ -143,7 +143,7 @@ def say_cmd(
     size: Size = 512,
     fps: Fps = 50,
     system: System = "phmm",
-    framing: Framing = "face",
+    framing: Framing = "head",
     background: Background = "40,44,52",
     voice: Annotated[str, typer.Option("--voice", help="Festival voice.")] = "kal_diphone",
     preset: Preset = "ultrafast",

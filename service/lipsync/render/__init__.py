@@ -22,6 +22,7 @@ from typing import IO, Any
 import numpy as np
 
 from ..errors import FieldError, InvalidInput
+from ..idle import idle_track
 from ..resample import frame_count, resample
 from .encode import (
     DEFAULT_PRESET,
@@ -37,6 +38,7 @@ from .encode import (
 from .gl import Renderer
 from .options import (
     DEFAULT_BACKGROUND,
+    DEFAULT_FRAMING,
     DEFAULT_SIZE,
     FPS_CHOICES,
     MAX_SIZE,
@@ -46,7 +48,8 @@ from .options import (
 )
 
 __all__ = [
-    "DEFAULT_BACKGROUND", "DEFAULT_SIZE", "FPS_CHOICES", "MAX_SIZE", "MIN_SIZE", "MediaInfo", "RenderOptions",
+    "DEFAULT_BACKGROUND", "DEFAULT_FRAMING", "DEFAULT_SIZE", "FPS_CHOICES", "MAX_SIZE", "MIN_SIZE",
+    "MediaInfo", "RenderOptions",
     "RenderResult", "Renderer", "check_wav", "probe", "render_mp4",
     "shared_renderer", "validate_options", "warm_up", "wav_bytes",
 ]
@@ -91,10 +94,11 @@ class RenderResult:
 
 def render_mp4(clone: Any, synthesis: Any, out: str | os.PathLike[str] | IO[bytes], *,
                size: int = DEFAULT_SIZE,
-               fps: int = 50, framing: str = "face", background: tuple[int, int, int] = DEFAULT_BACKGROUND,
+               fps: int = 50, framing: str = DEFAULT_FRAMING,
+               background: tuple[int, int, int] = DEFAULT_BACKGROUND,
                audio_wav: AudioSource | None = None, renderer: Renderer | None = None,
                preset: str = DEFAULT_PRESET, crf: int = 20,
-               duration: float | None = None) -> RenderResult:
+               duration: float | None = None, idle: bool = True, seed: int = 0) -> RenderResult:
     """Render ``synthesis`` (``frames`` (T, K) at ``frame_rate`` Hz) of ``clone`` to an MP4 at
     ``out`` (a path, written to a temporary sibling and renamed, or a binary file object).
 
@@ -107,7 +111,9 @@ def render_mp4(clone: Any, synthesis: Any, out: str | os.PathLike[str] | IO[byte
     s of that duration, else :class:`lipsync.errors.BadAudio`) is muxed as AAC, padded/trimmed to
     the video; both start at 0.
     Bad options raise :class:`lipsync.errors.InvalidInput` naming the field. ``preset`` and ``crf``
-    are x264's speed/size trade-off and quality (see docs/rendering.md for measured figures)."""
+    are x264's speed/size trade-off and quality (see docs/rendering.md for measured figures).
+    ``idle`` adds the idle behaviour of :func:`lipsync.idle.idle_track` (blinks, gaze, head
+    motion), the same for the same ``seed``."""
     t0 = time.perf_counter()
     opts = validate_options(size=size, fps=fps, framing=framing, background=background)
     frames = np.asarray(synthesis.frames, np.float64)
@@ -133,7 +139,8 @@ def render_mp4(clone: Any, synthesis: Any, out: str | os.PathLike[str] | IO[byte
         try:
             writer = open_writer(tmp, opts.size, opts.fps, n, audio, preset=preset, crf=crf)
             try:
-                for frame in r.frames(clone, params, options=opts):
+                track = idle_track(n / opts.fps, opts.fps, seed, n_frames=n) if idle else None
+                for frame in r.frames(clone, params, options=opts, idle=track):
                     writer.send(frame)
             finally:
                 writer.close()

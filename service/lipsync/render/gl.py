@@ -37,12 +37,17 @@ from typing import Any
 import numpy as np
 
 from ..appearance.camera import framing_camera
+from ..appearance.head import head_for
 from ..errors import FieldError, InvalidInput
-from .options import DEFAULT_BACKGROUND, DEFAULT_SIZE, RenderOptions, validate_options
+from ..idle import IdleTrack, apply_pose, pose_weight, rotations
+from .options import DEFAULT_BACKGROUND, DEFAULT_FRAMING, DEFAULT_SIZE, RenderOptions, validate_options
 
 _SENTINEL = object()
 #: Clones whose GL objects stay uploaded at once.
 MAX_SCENES = 4
+#: Head rotation: pivot (mm, in the neck) and the heights (mm) over which the neck bends.
+POSE_PIVOT = np.array([0.0, -95.0, -75.0])
+POSE_SPAN = (-150.0, -60.0)
 log = logging.getLogger(__name__)
 
 
@@ -102,7 +107,8 @@ class _CloneScene:
         neutral = np.asarray(shape.reconstruct(np.zeros((1, k)))[0], np.float32)
         self.n_face = len(neutral)
         uv = np.asarray(shape.uv, np.float32)
-        tris = np.asarray(shape.triangles, np.int32)
+        self.head = head_for(clone)
+        tris = self.head.face_triangles
         sampler = pr.Sampler(magFilter=gl.GL_LINEAR, minFilter=gl.GL_LINEAR,
                              wrapS=gl.GL_CLAMP_TO_EDGE, wrapT=gl.GL_CLAMP_TO_EDGE)
         # RGBA, not RGB: llvmpipe takes RGBA sub-image uploads ~4x faster (0.14 vs 0.64 ms at 512 px).
@@ -117,9 +123,18 @@ class _CloneScene:
         mouth_mat = pr.MetallicRoughnessMaterial(baseColorFactor=(1.0, 1.0, 1.0, 1.0), doubleSided=True)
         self.mouth = pr.Primitive(positions=mv, color_0=mouth.colors, indices=mouth.triangles,
                                   material=mouth_mat)
+        head_mat = pr.MetallicRoughnessMaterial(baseColorFactor=(1.0, 1.0, 1.0, 1.0), doubleSided=True)
+        hv = self.head.frame_vertices(neutral[None].astype(np.float64))[0]
+        self.head_prim = pr.Primitive(positions=hv, color_0=self.head.colors, indices=self.head.triangles,
+                                      material=head_mat)
         self.face_data = np.ascontiguousarray(np.hstack([neutral, uv]), np.float32)
         self.mouth_data = np.ascontiguousarray(np.hstack([mv, mouth.colors]), np.float32)
-        self.mesh = pr.Mesh([self.face, self.mouth])
+        self.head_data = np.ascontiguousarray(np.hstack([hv, self.head.colors]), np.float32)
+        # Head rotation weights (idle behaviour): the neck bends, the shoulders stay.
+        self.w_face = pose_weight(neutral[:, 1], *POSE_SPAN).astype(np.float32)
+        self.w_mouth = pose_weight(mouth.vertices[:, 1], *POSE_SPAN).astype(np.float32)
+        self.w_head = pose_weight(self.head.vertices[:, 1], *POSE_SPAN).astype(np.float32)
+        self.mesh = pr.Mesh([self.face, self.mouth, self.head_prim])
         self.node: Any = None
         self.box = app.patch_box()
         self.tex_size = app.size
@@ -135,10 +150,14 @@ class _CloneScene:
         if self.box[1] > self.box[0] and self.box[3] > self.box[2]:
             self.app.texture_patch(params, out=self.upload_view)
 
-    def upload(self, face: np.ndarray, mouth: np.ndarray) -> None:
-        """Write one frame's vertices (V, 3), (M, 3) and the filled texture patch into the GL
+    def upload(self, face: np.ndarray, mouth: np.ndarray, head: np.ndarray) -> None:
+        """Write one frame's vertices (V, 3), (M, 3), (H, 3) and the filled texture patch into the GL
         objects (GL copies client memory before returning, so the buffer is free again after)."""
         from OpenGL import GL as gl
+
+        self.head_data[:, :3] = head
+        gl.glBindBuffer(gl.GL_ARRAY_BUFFER, self.head_prim._buffers[0])
+        gl.glBufferSubData(gl.GL_ARRAY_BUFFER, 0, self.head_data.nbytes, self.head_data)
 
         self.face_data[:, :3] = face
         gl.glBindBuffer(gl.GL_ARRAY_BUFFER, self.face._buffers[0])
@@ -153,7 +172,7 @@ class _CloneScene:
             gl.glBindTexture(gl.GL_TEXTURE_2D, self.texture._texid)
             gl.glPixelStorei(gl.GL_UNPACK_ALIGNMENT, 1)
             gl.glTexSubImage2D(gl.GL_TEXTURE_2D, 0, c0, self.tex_size - r1, c1 - c0, r1 - r0,
-                               gl.GL_RGBA, gl.GL_UNSIGNED_BYTE, self.upload_buf)
+                               gl.GL_RGBA, gl.GL_UNSIGNED_BYTE, self.upload_buf)  # type: ignore[arg-type]
             gl.glBindTexture(gl.GL_TEXTURE_2D, 0)
 
 
@@ -325,12 +344,12 @@ def _check_clone(clone: Any) -> None:
 class Renderer:
     """Draws a clone's face headlessly; owns one GL context, on its own thread.
 
-    ``Renderer(size=512, framing="face", background=(r, g, b))``; reuse one per process across
+    ``Renderer(size=512, framing="head", background=(r, g, b))``; reuse one per process across
     requests (GL objects of the last clone stay uploaded). :meth:`frames` yields (S, S, 4) uint8
     RGBA frames for parameter vectors (N, K); :meth:`render` one (S, S, 3) RGB frame. Invalid options
     raise :class:`lipsync.errors.InvalidInput`. Use as a context manager, or call :meth:`close`."""
 
-    def __init__(self, size: int = DEFAULT_SIZE, framing: str = "face",
+    def __init__(self, size: int = DEFAULT_SIZE, framing: str = DEFAULT_FRAMING,
                  background: tuple[int, int, int] = DEFAULT_BACKGROUND) -> None:
         self._options = validate_options(size=size, framing=framing, background=background)
         self._pool = _GLThread()
@@ -359,9 +378,12 @@ class Renderer:
         return self._state
 
     def frames(self, clone: Any, params: np.ndarray, *, chunk: int = 32,
-               depth: int = 6, options: RenderOptions | None = None) -> Generator[np.ndarray, None, None]:
+               depth: int = 6, options: RenderOptions | None = None,
+               idle: IdleTrack | None = None) -> Generator[np.ndarray, None, None]:
         """Yield one (S, S, 4) uint8 RGBA frame per row of ``params`` (N, K). The GL thread runs up
         to ``depth`` frames ahead, so the caller (e.g. an encoder) works in parallel with it.
+        ``idle`` (at least N frames; :func:`lipsync.idle.idle_track`) blinks the eyes, moves the
+        gaze and turns the head; None keeps them still.
         ``options`` (validated) override the renderer's for this call only, so concurrent callers
         of a shared renderer cannot change each other's size or framing."""
         if self._closed:
@@ -374,6 +396,8 @@ class Renderer:
                                [FieldError("frames", f"expected (T, {k})")])
         if len(params) == 0:
             return
+        if idle is not None and len(idle) < len(params):
+            raise ValueError(f"the idle track has {len(idle)} frames, the trajectories {len(params)}")
         out: queue.Queue[Any] = queue.Queue(maxsize=depth)
         cancel = threading.Event()
         options = self._options if options is None else options
@@ -403,10 +427,18 @@ class Renderer:
                         p = params[start:start + chunk]
                         face = np.asarray(clone.shape.reconstruct(p), np.float64)
                         mv = mouth.frame_vertices(face)
+                        sl = slice(start, start + len(p))
+                        hv = cs.head.frame_vertices(face, None if idle is None else idle.blink[sl],
+                                                    None if idle is None else idle.gaze[sl])
+                        if idle is not None and np.any(idle.head[sl]):
+                            rot = rotations(idle.head[sl])
+                            face = apply_pose(face, rot, POSE_PIVOT, cs.w_face)
+                            mv = apply_pose(mv, rot, POSE_PIVOT, cs.w_mouth)
+                            hv = apply_pose(hv, rot, POSE_PIVOT, cs.w_head)
                         face32 = face.astype(np.float32)
                         for j in range(len(p)):
                             i = start + j
-                            cs.upload(face32[j], mv[j])
+                            cs.upload(face32[j], mv[j], hv[j])
                             nxt = None if i + 1 == len(params) else params[i + 1]
                             frame = st.draw(cs, None if nxt is None else (lambda q=nxt: cs.fill_texture(q)))
                             if not put(frame):
@@ -436,9 +468,9 @@ class Renderer:
 
         self._pool.submit(init).result()
 
-    def render(self, clone: Any, params: np.ndarray) -> np.ndarray:
-        """One (S, S, 3) uint8 RGB frame for ``params`` (K,)."""
-        gen = self.frames(clone, np.asarray(params, np.float64)[None])
+    def render(self, clone: Any, params: np.ndarray, idle: IdleTrack | None = None) -> np.ndarray:
+        """One (S, S, 3) uint8 RGB frame for ``params`` (K,) (``idle``: its first frame's pose)."""
+        gen = self.frames(clone, np.asarray(params, np.float64)[None], idle=idle)
         try:
             frame = next(gen)
         finally:

@@ -13,6 +13,8 @@ from ..errors import FieldError, InvalidInput
 MIN_SIZE, MAX_SIZE, DEFAULT_SIZE = 256, 1080, 512
 FPS_CHOICES = (25, 30, 50, 60)
 DEFAULT_BACKGROUND = (40, 44, 52)
+#: The whole head (lipsync.appearance.head), chin to crown.
+DEFAULT_FRAMING = "head"
 
 
 @dataclass(frozen=True)
@@ -22,11 +24,11 @@ class RenderOptions:
 
     size: int = DEFAULT_SIZE
     fps: int = 50
-    framing: str = "face"
+    framing: str = DEFAULT_FRAMING
     background: tuple[int, int, int] = DEFAULT_BACKGROUND
 
 
-def validate_options(size: object = DEFAULT_SIZE, fps: object = 50, framing: object = "face",
+def validate_options(size: object = DEFAULT_SIZE, fps: object = 50, framing: object = DEFAULT_FRAMING,
                      background: object = DEFAULT_BACKGROUND) -> RenderOptions:
     """Check every option, raising one :class:`InvalidInput` that names each bad field."""
     errors: list[FieldError] = []
