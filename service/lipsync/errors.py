@@ -110,6 +110,14 @@ class BadAudio(InvalidInput):
     type_slug = "bad-audio"
 
 
+class BadAvatar(InvalidInput):
+    """An avatar (GLB) that is not a glTF 2.0 binary, has no mesh, no usable morph targets or an
+    unreadable texture (:mod:`lipsync.avatar`); ``errors`` names the part."""
+
+    title = "Bad avatar"
+    type_slug = "bad-avatar"
+
+
 class NotFound(LipsyncError):
     status = 404
     grpc_code = "NOT_FOUND"
@@ -196,6 +204,7 @@ STATUS_TABLE: dict[str, tuple[int, str]] = {
         NotAcceptable,
         PayloadTooLarge,
         BadAudio,
+        BadAvatar,
         NotFound,
         Unauthenticated,
         Overloaded,

@@ -21,9 +21,11 @@ from typing import IO, Any
 
 import numpy as np
 
+from ..avatar import Avatar, avatar_weights
 from ..errors import FieldError, InvalidInput
-from ..idle import idle_track
+from ..idle import IdleTrack, idle_track
 from ..resample import frame_count, resample
+from ..rigs import rigs_for
 from .encode import (
     DEFAULT_PRESET,
     AudioSource,
@@ -53,6 +55,29 @@ __all__ = [
     "RenderResult", "Renderer", "check_wav", "probe", "render_mp4",
     "shared_renderer", "validate_options", "warm_up", "wav_bytes",
 ]
+
+def drive_avatar(avatar: Avatar, clone: Any, params: np.ndarray, fps: float, gestures: Sequence[Any],
+                 track: IdleTrack | None) -> np.ndarray:
+    """Morph weights (N, K) of ``avatar`` for the clone's trajectories ``params`` (N, P) at ``fps``:
+    the clone's ARKit (or, for viseme-only avatars, Oculus; ``gestures`` are the phone segments)
+    output, plus the idle ``track``'s blinks and gaze."""
+    rigs = rigs_for(clone)
+    if rigs is None:
+        raise InvalidInput("the clone cannot drive an avatar: it has no shape model",
+                           [FieldError("clone/shape", "missing")])
+    arkit = rigs.arkit(params)
+    oculus = None
+    if avatar.drives_mouth_with == "oculus":
+        times = np.arange(len(params)) / fps
+        oculus = rigs.oculus(params, times, list(gestures)) if gestures else None
+        if oculus is None:
+            # No phone segments: the open vowel scaled by the mouth opening, the rest silence.
+            opening, _ = rigs.openness(params)
+            oculus = np.zeros((len(params), 15))
+            oculus[:, 10], oculus[:, 0] = opening, 1 - opening
+    return avatar_weights(avatar, arkit, oculus, None if track is None else track.blink[: len(params)],
+                          None if track is None else track.gaze[: len(params)])
+
 
 _shared: Renderer | None = None
 _shared_lock = threading.Lock()
@@ -98,7 +123,8 @@ def render_mp4(clone: Any, synthesis: Any, out: str | os.PathLike[str] | IO[byte
                background: tuple[int, int, int] = DEFAULT_BACKGROUND,
                audio_wav: AudioSource | None = None, renderer: Renderer | None = None,
                preset: str = DEFAULT_PRESET, crf: int = 20,
-               duration: float | None = None, idle: bool = True, seed: int = 0) -> RenderResult:
+               duration: float | None = None, idle: bool = True, seed: int = 0,
+               avatar: Avatar | None = None) -> RenderResult:
     """Render ``synthesis`` (``frames`` (T, K) at ``frame_rate`` Hz) of ``clone`` to an MP4 at
     ``out`` (a path, written to a temporary sibling and renamed, or a binary file object).
 
@@ -113,7 +139,8 @@ def render_mp4(clone: Any, synthesis: Any, out: str | os.PathLike[str] | IO[byte
     Bad options raise :class:`lipsync.errors.InvalidInput` naming the field. ``preset`` and ``crf``
     are x264's speed/size trade-off and quality (see docs/rendering.md for measured figures).
     ``idle`` adds the idle behaviour of :func:`lipsync.idle.idle_track` (blinks, gaze, head
-    motion), the same for the same ``seed``."""
+    motion), the same for the same ``seed``. ``avatar`` (:func:`lipsync.avatar.load_avatar`) draws
+    the caller's avatar instead of the clone's face, driven by the clone's ARKit (or Oculus) output."""
     t0 = time.perf_counter()
     opts = validate_options(size=size, fps=fps, framing=framing, background=background)
     frames = np.asarray(synthesis.frames, np.float64)
@@ -140,7 +167,14 @@ def render_mp4(clone: Any, synthesis: Any, out: str | os.PathLike[str] | IO[byte
             writer = open_writer(tmp, opts.size, opts.fps, n, audio, preset=preset, crf=crf)
             try:
                 track = idle_track(n / opts.fps, opts.fps, seed, n_frames=n) if idle else None
-                for frame in r.frames(clone, params, options=opts, idle=track):
+                if avatar is None:
+                    frames_it = r.frames(clone, params, options=opts, idle=track)
+                else:
+                    gestures = getattr(synthesis, "gestures", [])
+                    w = drive_avatar(avatar, clone, params, opts.fps, gestures, track)
+                    head = None if track is None else track.head
+                    frames_it = r.avatar_frames(avatar, w, head, options=opts)
+                for frame in frames_it:
                     writer.send(frame)
             finally:
                 writer.close()

@@ -38,8 +38,10 @@ import numpy as np
 
 from ..appearance.camera import framing_camera
 from ..appearance.head import head_for
+from ..avatar import Avatar
 from ..errors import FieldError, InvalidInput
 from ..idle import IdleTrack, apply_pose, pose_weight, rotations
+from .avatar_gl import AvatarScene, avatar_camera
 from .options import DEFAULT_BACKGROUND, DEFAULT_FRAMING, DEFAULT_SIZE, RenderOptions, validate_options
 
 _SENTINEL = object()
@@ -189,24 +191,45 @@ class _GLState:
         if not self.osmesa:
             self.renderer._read_main_framebuffer = self._read_rgba
         self.size = options.size
-        self.scenes: dict[int, tuple[Any, _CloneScene]] = {}
+        self.scenes: dict[int, tuple[Any, Any]] = {}
         self.scene = self.pr.Scene(bg_color=(0, 0, 0, 1.0), ambient_light=(0, 0, 0))
         self.camera = self.pr.PerspectiveCamera(yfov=1.0, znear=100.0, zfar=3000.0, aspectRatio=1.0)
         self.cam_node = self.scene.add(self.camera)
         self._make_current()
 
-    def set_options(self, options: RenderOptions) -> None:
-        cam = framing_camera(options.framing, options.size)
+    def set_options(self, options: RenderOptions, camera: Any = None) -> None:
+        cam = framing_camera(options.framing, options.size) if camera is None else camera
         self.camera.yfov = cam.yfov
         self.camera.znear, self.camera.zfar = cam.znear, cam.zfar
         self.scene.set_pose(self.cam_node, cam.pose())
         self.scene.bg_color = np.array([*(c / 255.0 for c in options.background), 1.0])
 
-    def _activate(self, cs: _CloneScene, options: RenderOptions) -> _CloneScene:
+    def _activate(self, cs: Any, options: RenderOptions, camera: Any = None) -> Any:
         for _, other in self.scenes.values():
             other.mesh.is_visible = other is cs
-        self.set_options(options)
+        self.set_options(options, camera)
         return cs
+
+    def _evict(self) -> None:
+        while len(self.scenes) >= MAX_SCENES:
+            self.scene.remove_node(self.scenes.pop(next(iter(self.scenes)))[1].node)
+
+    def avatar_scene_for(self, avatar: Avatar, options: RenderOptions) -> AvatarScene:
+        """The avatar's GL objects (uploaded on first use; shares the clones' cache of scenes)."""
+        key = id(avatar)
+        cam = avatar_camera(avatar, options.framing, options.size)
+        hit = self.scenes.pop(key, None)
+        if hit is not None and hit[0] is avatar:
+            self.scenes[key] = hit
+            return self._activate(hit[1], options, cam)  # type: ignore[no-any-return]
+        if hit is not None:
+            self.scene.remove_node(hit[1].node)
+        self._evict()
+        sc = AvatarScene(self.pr, avatar)
+        sc.node = self.scene.add(sc.mesh)
+        self.renderer._update_context(self.scene, self.pr.RenderFlags.FLAT)
+        self.scenes[key] = (avatar, sc)
+        return self._activate(sc, options, cam)  # type: ignore[no-any-return]
 
     def _make_current(self) -> None:
         self.offscreen._platform.make_current()
@@ -253,8 +276,7 @@ class _GLState:
             return self._activate(hit[1], options)
         if hit is not None:
             self.scene.remove_node(hit[1].node)
-        while len(self.scenes) >= MAX_SCENES:
-            self.scene.remove_node(self.scenes.pop(next(iter(self.scenes)))[1].node)
+        self._evict()
         cs = _CloneScene(self.pr, clone)
         cs.node = self.scene.add(cs.mesh)
         # Uploads the new clone's objects and frees those of the clones removed above.
@@ -262,7 +284,7 @@ class _GLState:
         self.scenes[key] = (clone.appearance, cs)
         return self._activate(cs, options)
 
-    def draw(self, cs: _CloneScene, meanwhile: Any = None) -> np.ndarray:
+    def draw(self, cs: Any, meanwhile: Any = None) -> np.ndarray:
         """Draw the scene and return the (S, S, 4) RGBA frame. ``meanwhile()`` runs between
         issuing the draw and waiting for it: llvmpipe rasterises on its own threads after the flush."""
         from OpenGL import GL as gl
@@ -341,6 +363,10 @@ def _check_clone(clone: Any) -> None:
                                                            f"model's {n_vertices} vertices")])
 
 
+def _empty() -> Generator[np.ndarray, None, None]:
+    yield from ()
+
+
 class Renderer:
     """Draws a clone's face headlessly; owns one GL context, on its own thread.
 
@@ -379,7 +405,7 @@ class Renderer:
 
     def frames(self, clone: Any, params: np.ndarray, *, chunk: int = 32,
                depth: int = 6, options: RenderOptions | None = None,
-               idle: IdleTrack | None = None) -> Generator[np.ndarray, None, None]:
+               idle: IdleTrack | None = None) -> Generator[np.ndarray, None, None]:  # noqa: C901
         """Yield one (S, S, 4) uint8 RGBA frame per row of ``params`` (N, K). The GL thread runs up
         to ``depth`` frames ahead, so the caller (e.g. an encoder) works in parallel with it.
         ``idle`` (at least N frames; :func:`lipsync.idle.idle_track`) blinks the eyes, moves the
@@ -395,12 +421,71 @@ class Renderer:
             raise InvalidInput(f"trajectories have {params.shape[1]} parameters, the clone {k}",
                                [FieldError("frames", f"expected (T, {k})")])
         if len(params) == 0:
-            return
+            return _empty()
         if idle is not None and len(idle) < len(params):
             raise ValueError(f"the idle track has {len(idle)} frames, the trajectories {len(params)}")
+        options = self._options if options is None else options
+
+        def body(put: Any) -> None:
+            st = self._gl(options)
+            cs = st.scene_for(clone, options)
+            mouth = clone.appearance.mouth
+            cs.fill_texture(params[0])
+            for start in range(0, len(params), chunk):
+                p = params[start:start + chunk]
+                face = np.asarray(clone.shape.reconstruct(p), np.float64)
+                mv = mouth.frame_vertices(face)
+                sl = slice(start, start + len(p))
+                hv = cs.head.frame_vertices(face, None if idle is None else idle.blink[sl],
+                                            None if idle is None else idle.gaze[sl])
+                if idle is not None and np.any(idle.head[sl]):
+                    rot = rotations(idle.head[sl])
+                    face = apply_pose(face, rot, POSE_PIVOT, cs.w_face)
+                    mv = apply_pose(mv, rot, POSE_PIVOT, cs.w_mouth)
+                    hv = apply_pose(hv, rot, POSE_PIVOT, cs.w_head)
+                face32 = face.astype(np.float32)
+                for j in range(len(p)):
+                    i = start + j
+                    cs.upload(face32[j], mv[j], hv[j])
+                    nxt = None if i + 1 == len(params) else params[i + 1]
+                    frame = st.draw(cs, None if nxt is None else (lambda q=nxt: cs.fill_texture(q)))
+                    if not put(frame):
+                        return
+
+        return self._stream(body, depth)
+
+    def avatar_frames(self, avatar: Avatar, weights: np.ndarray, head: np.ndarray | None = None, *,
+                      depth: int = 6,
+                      options: RenderOptions | None = None) -> Generator[np.ndarray, None, None]:
+        """Yield one (S, S, 4) uint8 RGBA frame of the caller's ``avatar`` per row of morph
+        ``weights`` (N, K) (:func:`lipsync.avatar.avatar_weights`), its head turned by ``head``
+        (N, 3) (yaw, pitch, roll rad; None: still); framed on its face (:func:`avatar_camera`)."""
+        if self._closed:
+            raise RuntimeError("the renderer is closed")
+        w = np.atleast_2d(np.asarray(weights, np.float64))
+        if w.shape[1] != len(avatar.target_names):
+            raise ValueError(f"weights have {w.shape[1]} columns, "
+                             f"the avatar {len(avatar.target_names)} targets")
+        if len(w) == 0:
+            return _empty()
+        rot = None if head is None or not np.any(head) else rotations(np.asarray(head)[: len(w)])
+        options = self._options if options is None else options
+
+        def body(put: Any) -> None:
+            st = self._gl(options)
+            sc = st.avatar_scene_for(avatar, options)
+            for i in range(len(w)):
+                sc.upload(sc.frame(w[i], None if rot is None else rot[i]))
+                if not put(st.draw(sc)):
+                    return
+
+        return self._stream(body, depth)
+
+    def _stream(self, body: Any, depth: int) -> Generator[np.ndarray, None, None]:
+        """Run ``body(put)`` on the GL thread (holding the renderer and one BLAS thread) and yield
+        what it ``put``s, at most ``depth`` frames ahead; its exceptions are re-raised here."""
         out: queue.Queue[Any] = queue.Queue(maxsize=depth)
         cancel = threading.Event()
-        options = self._options if options is None else options
 
         def put(item: Any) -> bool:
             while not cancel.is_set():
@@ -419,30 +504,8 @@ class Renderer:
                 # multi-threaded BLAS fighting llvmpipe's threads (and ffmpeg) for 2 cores was
                 # measured 10x slower. Note threadpool_limits is process-wide while it lasts.
                 with self._lock, threadpool_limits(limits=1, user_api="blas"):
-                    st = self._gl(options)
-                    cs = st.scene_for(clone, options)
-                    mouth = clone.appearance.mouth
-                    cs.fill_texture(params[0])
-                    for start in range(0, len(params), chunk):
-                        p = params[start:start + chunk]
-                        face = np.asarray(clone.shape.reconstruct(p), np.float64)
-                        mv = mouth.frame_vertices(face)
-                        sl = slice(start, start + len(p))
-                        hv = cs.head.frame_vertices(face, None if idle is None else idle.blink[sl],
-                                                    None if idle is None else idle.gaze[sl])
-                        if idle is not None and np.any(idle.head[sl]):
-                            rot = rotations(idle.head[sl])
-                            face = apply_pose(face, rot, POSE_PIVOT, cs.w_face)
-                            mv = apply_pose(mv, rot, POSE_PIVOT, cs.w_mouth)
-                            hv = apply_pose(hv, rot, POSE_PIVOT, cs.w_head)
-                        face32 = face.astype(np.float32)
-                        for j in range(len(p)):
-                            i = start + j
-                            cs.upload(face32[j], mv[j], hv[j])
-                            nxt = None if i + 1 == len(params) else params[i + 1]
-                            frame = st.draw(cs, None if nxt is None else (lambda q=nxt: cs.fill_texture(q)))
-                            if not put(frame):
-                                return
+                    if body(put) is False:
+                        return
                 put(_SENTINEL)
             except BaseException as exc:  # handed to the consumer, which re-raises it
                 put(exc)
