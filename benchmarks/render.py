@@ -1,6 +1,7 @@
 """Rendering and encoding speed: frames per second for rendering alone, encoding alone and both
-(render_mp4, 5-second utterance), at 256, 512 and 720 px, beside the same mesh drawn by the bare GL
-stack with no per-frame work (no vertex or texture update, no read-back: the ceiling here).
+(render_mp4, 5-second utterance, idle behaviour on), at 256, 512 and 720 px, beside the same scene
+drawn by the bare GL stack with no per-frame work (no vertex or texture update, no read-back: the
+ceiling here); for the default clone's whole head and for a ~23k-triangle GLB avatar.
 
     PYOPENGL_PLATFORM=osmesa python3 benchmarks/render.py [--frames 250] [--sizes 256 512 720]
     python3 benchmarks/render.py --appearance-report   # texture PSNR of the default recipe instead
@@ -25,6 +26,9 @@ def main() -> None:
     ap.add_argument("--texture", type=int, default=512, help="appearance texture size (texels)")
     ap.add_argument("--preset", default=None, help="x264 preset (default: lipsync's)")
     ap.add_argument("--model", type=Path, default=None, help="a clone directory (default: a demo clone)")
+    ap.add_argument("--avatar-subdiv", type=int, default=5,
+                    help="also time a GLB avatar (the tests' builder; icosphere subdivision 5 = ~23k "
+                         "triangles); 0 skips it")
     ap.add_argument("--appearance-report", action="store_true",
                     help="build the default appearance model (512 px, 96 images) and print its PSNR report")
     args = ap.parse_args()
@@ -89,18 +93,71 @@ def main() -> None:
             both = time.perf_counter() - t
             rows.append((size, ceiling, render_fps, encode_fps, n / both, both, res.duration,
                          (Path(tmp) / "both.mp4").stat().st_size))
+        if args.avatar_subdiv:
+            rows += avatar_rows(r, clone, params, args, preset, Path(tmp))
     print(f"\n{'size':>5} {'GL ceiling':>11} {'render':>8} {'encode':>8} {'both':>8}   "
           f"{'both s':>7} {'x real time':>11} {'MP4 KB':>7}   (frames per second; {n} frames)")
-    for size, ceil, ren, enc, bo, secs, dur, nbytes in rows:
+    for size, ceil, ren, enc, bo, secs, dur, nbytes, *what in rows:
+        label = what[0] if what else "default head"
         print(f"{size:>5} {ceil:>11.0f} {ren:>8.0f} {enc:>8.0f} {bo:>8.0f}   {secs:>7.2f} {dur / secs:>11.2f}"
-              f" {nbytes / 1024:>7.0f}")
+              f" {nbytes / 1024:>7.0f}   {label}")
     for size, *_rest in rows:
         if size == 512:
             secs = _rest[4]
-            print(f"\n{n / 50:.1f} s utterance at 512 px, 50 fps: rendered and encoded in {secs:.2f} s "
+            label = _rest[7] if len(_rest) > 7 else "default head"
+            print(f"{n / 50:.1f} s utterance at 512 px, 50 fps, {label}: rendered and encoded in "
+                  f"{secs:.2f} s "
                   f"(target < {n / 100:.2f} s: {'met' if secs < n / 100 else 'NOT met'})")
     print(f"load={os.getloadavg()}")
     sys.stdout.flush()
+
+
+def avatar_rows(r, clone, params, args, preset: str, tmp: Path) -> list[tuple]:
+    """The same measurements for a GLB avatar with ARKit targets driven by ``clone``."""
+    import numpy as np
+    from lipsync.avatar import load_avatar
+    from lipsync.render import render_mp4
+    from lipsync.render.demo import Trajectories
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    from glb_support import build_glb
+
+    av = load_avatar(build_glb("arkit", head_subdiv=args.avatar_subdiv), "bench")
+    n = len(params)
+    w = np.zeros((n, len(av.target_names)))
+    w[:, av.arkit["jawOpen"]] = 0.5 + 0.5 * np.sin(np.arange(n) / 4.0)
+    head = np.zeros((n, 3))
+    head[:, 0] = 0.03 * np.sin(np.arange(n) / 30.0)
+    out = []
+    label = f"avatar, {av.n_triangles} triangles"
+    for size in args.sizes:
+        r.configure(size=size)
+        list(r.avatar_frames(av, w[:5]))
+        st = r._state
+
+        def bare(count: int, st=st) -> float:
+            from OpenGL import GL as gl
+
+            st.avatar_scene_for(av, r.options)
+            t = time.perf_counter()
+            for _ in range(count):
+                st.renderer._forward_pass(st.scene, st.pr.RenderFlags.FLAT |
+                                          (0 if st.osmesa else st.pr.RenderFlags.OFFSCREEN))
+                gl.glFinish()
+            return count / (time.perf_counter() - t)
+
+        ceiling = r._pool.submit(lambda: bare(n)).result()
+        t = time.perf_counter()
+        for _ in r.avatar_frames(av, w, head):
+            pass
+        render_fps = n / (time.perf_counter() - t)
+        t = time.perf_counter()
+        res = render_mp4(clone, Trajectories(params, 50.0), tmp / "avatar.mp4", size=size, fps=50,
+                         renderer=r, preset=preset, avatar=av)
+        both = time.perf_counter() - t
+        out.append((size, ceiling, render_fps, float("nan"), n / both, both, res.duration,
+                    (tmp / "avatar.mp4").stat().st_size, label))
+    return out
 
 
 def appearance_report(texture: int) -> None:

@@ -126,7 +126,16 @@ def pose_weight(y: np.ndarray, bottom: float, top: float) -> np.ndarray:
 def apply_pose(vertices: np.ndarray, rot: np.ndarray, pivot: np.ndarray, weight: np.ndarray) -> np.ndarray:
     """Rotate vertices (T, N, 3) by ``rot`` (T, 3, 3) about ``pivot`` (3,), blended per vertex by
     ``weight`` (N,) or (T, N) (linear blend skinning with one bone: v + w (R (v - p) + p - v))."""
-    v = np.asarray(vertices, np.float64)
-    turned = np.einsum("tij,tnj->tni", rot, v - pivot) + pivot
-    w = weight if np.ndim(weight) == 2 else np.broadcast_to(weight, v.shape[:2])
-    return v + w[..., None] * (turned - v)
+    v = np.asarray(vertices)
+    v = v if v.dtype == np.float32 else v.astype(np.float64)
+    w = np.asarray(weight, v.dtype)
+    r = np.asarray(rot, v.dtype)
+    p = np.asarray(pivot, v.dtype)
+    # einsum with optimize is ~8x faster than a batched matmul of 3x3 matrices here, and in-place
+    # arithmetic over whole arrays much faster than gathering the moving vertices.
+    turned = np.einsum("tnj,tij->tni", v - p, r, optimize=True)
+    turned += p
+    turned -= v
+    turned *= w[..., None] if w.ndim == 2 else w[None, :, None]
+    turned += v
+    return turned

@@ -53,7 +53,7 @@ SHIRT = np.array([0.17, 0.27, 0.36])
 SCLERA = np.array([0.93, 0.91, 0.87])
 IRIS = np.array([0.36, 0.25, 0.15])
 #: Shell rings along each meridian and column refinement of the border.
-RINGS, REFINE = 40, 2
+RINGS, REFINE = 30, 2
 #: Eyelid edge elevations (degrees) at the centre of the eye, open, and at the corners.
 UPPER_OPEN, LOWER_EDGE, CORNER = 24.0, -25.0, -4.0
 
@@ -173,6 +173,9 @@ class WholeHead:
     lid_upper: np.ndarray
     torso: tuple[int, int]
 
+    def __post_init__(self) -> None:
+        self._following = np.flatnonzero(self.follow_w.sum(axis=1) > 1e-4)
+
     def frame_vertices(self, face: np.ndarray, blink: np.ndarray | None = None,
                        gaze: np.ndarray | None = None) -> np.ndarray:
         """Vertices (T, H, 3) float32 for deformed faces (T, V, 3), blink closure (T,) or (T, 2)
@@ -180,8 +183,11 @@ class WholeHead:
         face = np.asarray(face, np.float64)
         t_n = len(face)
         d = face[:, self.border] - self.border_rest  # (T, B, 3)
-        out = np.repeat(self.vertices[None].astype(np.float64), t_n, axis=0)
-        out += (d[:, self.follow] * self.follow_w[None, :, :, None]).sum(axis=2)
+        out = np.repeat(self.vertices[None], t_n, axis=0)
+        # Only the vertices that follow the border at all (a band of the shell next to it).
+        act = self._following
+        f, fw = self.follow[act], self.follow_w[act]
+        out[:, act] += (d[:, f[:, 0]] * fw[None, :, 0, None] + d[:, f[:, 1]] * fw[None, :, 1, None])
         if gaze is not None:
             g = np.asarray(gaze, np.float64)
             rot = rotations(np.column_stack([g[:, 0], g[:, 1], np.zeros(t_n)]))
@@ -192,7 +198,7 @@ class WholeHead:
         closure = np.broadcast_to(closure, (t_n, 2)) if closure.shape[1] == 1 else closure
         a, b = self.lids
         out[:, a:b] = lid_positions(self.lid_uv, self.lid_upper, self.eyes, closure)
-        return out.astype(np.float32)
+        return out
 
 
 def lid_positions(lid_uv: np.ndarray, upper: np.ndarray, eyes: np.ndarray, closure: np.ndarray) -> np.ndarray:
@@ -310,6 +316,7 @@ def _shell(mask: np.ndarray, border: np.ndarray) -> tuple[np.ndarray, np.ndarray
     col1 = np.concatenate([np.tile(i1, RINGS - 1), [0]])
     fr = np.concatenate([np.tile(frac, RINGS - 1), [0.0]])
     follow[n_b:, 0], follow[n_b:, 1] = col0, col1
+    fw = np.where(fw > 1e-3, fw, 0.0)
     follow_w[n_b:, 0], follow_w[n_b:, 1] = fw * (1 - fr), fw * fr
     feature = np.concatenate([np.zeros(n_b), (1 - fade).ravel(), [1.0]])
     return verts, _orient(triangles, verts, CENTER), follow, follow_w, feature
@@ -333,7 +340,7 @@ def _eyeball(centre: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One eyeball looking along +z: (vertices, triangles, colours (N, 3)): pupil within 13 deg,
     iris to 28 deg with a darker limbal ring, sclera beyond."""
     polar = np.array([176, 150, 120, 95, 75, 60, 46, 36, 30, 28.5, 27.5, 25, 20, 14, 13, 8, 4.0])
-    v, tris = _sphere(28, polar)
+    v, tris = _sphere(24, polar)
     th = np.degrees(np.arccos(np.clip(v[:, 2], -1, 1)))
     iris = IRIS * (0.75 + 0.35 * (th[:, None] / 28.0) * (th[:, None] < 26))
     col = np.where((th <= 13.5)[:, None], np.array([0.04, 0.03, 0.03]),
@@ -377,11 +384,11 @@ def _torso() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     # (height, half width, half depth) of the profile: neck, the slope of the shoulders, chest.
     prof = np.array([(-132, 55.5, 41.5), (-148, 57.0, 43.0), (-158, 68.0, 50.0), (-166, 100.0, 66.0),
                      (-176, 140.0, 82.0), (-192, 168.0, 90.0), (-225, 179.0, 95.0), (-430, 182.0, 96.0)])
-    ys = np.concatenate([np.linspace(-132, -196, 33), np.linspace(-204, -430, 8)])
+    ys = np.concatenate([np.linspace(-132, -196, 17), np.linspace(-210, -430, 4)])
     rx = np.interp(-ys, -prof[:, 0], prof[:, 1])
     rz = np.interp(-ys, -prof[:, 0], prof[:, 2])
     cz = -82.0 - 10.0 * _smoothstep(ys, -150.0, -200.0)
-    n = 72
+    n = 56
     a = np.arange(n) * 2 * np.pi / n
     x = rx[:, None] * np.sign(np.cos(a)) * np.abs(np.cos(a)) ** 0.8
     z = cz[:, None] + rz[:, None] * np.sin(a)

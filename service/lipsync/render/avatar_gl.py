@@ -2,8 +2,9 @@
 per-frame morph + head pose + lighting on the CPU, and automatic framing on its face.
 
 Drawn like the default head, unlit (``RenderFlags.FLAT``), so a frame costs one draw per primitive:
-the studio lighting of the virtual speaker is computed per vertex from the morphed, posed normals
-and goes in ``COLOR_0``, which pyrender's flat shader multiplies with the base-colour texture.
+the studio lighting of the virtual speaker is computed per vertex (at rest, and for each morph
+target at full weight, blended with the same weights as the shapes; it turns with the head) and
+goes in ``COLOR_0``, which pyrender's flat shader multiplies with the base-colour texture.
 """
 
 from __future__ import annotations
@@ -74,13 +75,27 @@ class AvatarScene:
         self.span = (float(lo[1] - 0.9 * height), float(lo[1] - 0.2 * height))
         self.weights = [pose_weight(p.positions[:, 1], *self.span).astype(np.float32)
                         for p in avatar.primitives]
+        # Lighting is blended like the shapes: rest lighting (N,) plus, per target, the change
+        # (K, N) its full weight makes (one tensordot per frame instead of normals of the morphed
+        # mesh, which cost ~6x the rest of a frame on 20k triangles).
+        self.light0: list[np.ndarray] = []
+        self.dlight: list[np.ndarray] = []
+        for p in avatar.primitives:
+            l0 = light(_normals(p.positions, p.triangles))
+            moved = np.abs(p.targets).reshape(len(p.targets), -1).max(axis=1) > 0 if len(p.targets) else []
+            dl = np.zeros((len(p.targets), len(p.positions)), np.float32)
+            for k in np.flatnonzero(moved):
+                dl[k] = light(_normals(p.positions + p.targets[k], p.triangles)) - l0
+            self.light0.append(l0)
+            self.dlight.append(dl)
         for p in avatar.primitives:
             sampler = pr.Sampler(magFilter=gl.GL_LINEAR, minFilter=gl.GL_LINEAR)
             mat = pr.MetallicRoughnessMaterial(
                 baseColorFactor=(1.0, 1.0, 1.0, 1.0), doubleSided=True,
                 baseColorTexture=None if p.texture is None else pr.Texture(
                     source=p.texture, source_channels="RGBA", sampler=sampler))
-            col = self._colors(p, p.positions, _normals(p.positions, p.triangles))
+            col = p.colors.copy()
+            col[:, :3] *= self.light0[len(self.prims)][:, None]
             uv = p.uv if p.texture is not None else None
             prim = pr.Primitive(positions=p.positions, texcoord_0=uv, color_0=col, indices=p.triangles,
                                 material=mat)
@@ -90,12 +105,6 @@ class AvatarScene:
             self.has_uv.append(uv is not None)
         self.mesh = pr.Mesh(self.prims)
         self.node: Any = None
-
-    @staticmethod
-    def _colors(p: Any, v: np.ndarray, normals: np.ndarray) -> np.ndarray:
-        col = p.colors.copy()
-        col[:, :3] *= light(normals)[:, None]
-        return np.clip(col, 0, 1)
 
     def frame(self, weights: np.ndarray, rot: np.ndarray | None) -> list[np.ndarray]:
         """Vertex data of every primitive for morph ``weights`` (K,) and head rotation (3, 3)."""
@@ -107,9 +116,12 @@ class AvatarScene:
                 v = v + np.tensordot(weights[active].astype(np.float32), p.targets[active], axes=1)
             if rot is not None:
                 v = apply_pose(v[None], rot[None], self.pivot, self.weights[i])[0].astype(np.float32)
+            lit = self.light0[i]
+            if len(active):
+                lit = lit + np.tensordot(weights[active].astype(np.float32), self.dlight[i][active], axes=1)
             d = self.data[i]
             d[:, :3] = v
-            d[:, -4:] = self._colors(p, v, _normals(v, p.triangles))
+            d[:, -4:-1] = p.colors[:, :3] * np.clip(lit, 0.0, 2.0)[:, None]
             out.append(d)
         return out
 

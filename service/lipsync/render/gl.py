@@ -125,7 +125,8 @@ class _CloneScene:
         mouth_mat = pr.MetallicRoughnessMaterial(baseColorFactor=(1.0, 1.0, 1.0, 1.0), doubleSided=True)
         self.mouth = pr.Primitive(positions=mv, color_0=mouth.colors, indices=mouth.triangles,
                                   material=mouth_mat)
-        head_mat = pr.MetallicRoughnessMaterial(baseColorFactor=(1.0, 1.0, 1.0, 1.0), doubleSided=True)
+        # Every head part faces outwards (head._orient): back faces are culled, half the raster work.
+        head_mat = pr.MetallicRoughnessMaterial(baseColorFactor=(1.0, 1.0, 1.0, 1.0), doubleSided=False)
         hv = self.head.frame_vertices(neutral[None].astype(np.float64))[0]
         self.head_prim = pr.Primitive(positions=hv, color_0=self.head.colors, indices=self.head.triangles,
                                       material=head_mat)
