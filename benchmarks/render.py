@@ -118,12 +118,10 @@ def main() -> None:
 def avatar_rows(r, clone, params, args, preset: str, tmp: Path) -> list[tuple]:
     """The same measurements for a GLB avatar with ARKit targets driven by ``clone``."""
     import numpy as np
+    from glb_support import build_glb
     from lipsync.avatar import load_avatar
     from lipsync.render import render_mp4
-    from lipsync.render.demo import Trajectories
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-    from glb_support import build_glb
+    from standins import Trajectories
 
     av = load_avatar(build_glb("arkit", head_subdiv=args.avatar_subdiv), "bench")
     n = len(params)

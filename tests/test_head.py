@@ -9,8 +9,8 @@ from lipsync.appearance import framing_camera
 from lipsync.appearance.head import border_loop, build_whole_head, hair_mask, head_for
 from lipsync.idle import idle_track, still_track
 from lipsync.render import Renderer
-from lipsync.render.demo import demo_clone, syllables
 from lipsync.shape.facemesh import build_face_mesh
+from standins import demo_clone, syllables
 
 SIZE = 256
 BG = (255, 0, 255)
