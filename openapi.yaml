@@ -458,6 +458,25 @@ paths:
         schema:
           type: number
         description: 'video frame rate: 25, 30, 50 or 60 (raw label bodies; fills an unset JSON field)'
+      - name: avatar
+        in: query
+        required: false
+        schema:
+          type: string
+        description: id of a server-side avatar (GET /v1/avatars) (raw label bodies; fills an unset JSON field)
+      - name: idle
+        in: query
+        required: false
+        schema:
+          type: boolean
+        description: 'idle behaviour: blinks, gaze, head motion (default true) (raw label bodies; fills an unset
+          JSON field)'
+      - name: seed
+        in: query
+        required: false
+        schema:
+          type: integer
+        description: seed of the idle behaviour (default 0) (raw label bodies; fills an unset JSON field)
       requestBody:
         required: true
         content:
@@ -535,6 +554,11 @@ paths:
                   type: string
                   format: binary
                   description: PCM WAV to mux
+                avatar:
+                  type: string
+                  format: binary
+                  description: your avatar (model/gltf-binary, a GLB with ARKit or viseme_* morph targets), rendered
+                    instead of the face
   /v1/speakers:
     get:
       tags:
@@ -600,6 +624,31 @@ paths:
                 $ref: '#/components/schemas/Problem'
         '422':
           description: invalid input
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+  /v1/avatars:
+    get:
+      tags:
+      - v1
+      summary: Server-side avatars (the .glb files of LIPSYNC_AVATARS)
+      operationId: avatars_v1_avatars_get
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/AvatarsOut'
+        '401':
+          description: missing or wrong bearer token
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '503':
+          description: overloaded (Retry-After) or not ready
           content:
             application/problem+json:
               schema:
@@ -989,6 +1038,65 @@ paths:
             example: '[{"phone":"D","start":0.22,"end":0.257},{"phone":"_:","start":0.5,"end":0.5}]'
 components:
   schemas:
+    AvatarOut:
+      properties:
+        id:
+          type: string
+          title: Id
+        name:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Name
+        triangles:
+          anyOf:
+          - type: integer
+          - type: 'null'
+          title: Triangles
+        targets:
+          anyOf:
+          - type: integer
+          - type: 'null'
+          title: Targets
+        arkit:
+          items:
+            type: string
+          type: array
+          title: Arkit
+          description: ARKit morph targets it has
+        oculus:
+          items:
+            type: string
+          type: array
+          title: Oculus
+          description: Oculus visemes it has
+        drives:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Drives
+          description: 'what moves its mouth: arkit or oculus'
+        error:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Error
+          description: why the file cannot be used, if it cannot
+      type: object
+      required:
+      - id
+      title: AvatarOut
+    AvatarsOut:
+      properties:
+        avatars:
+          items:
+            $ref: '#/components/schemas/AvatarOut'
+          type: array
+          title: Avatars
+      type: object
+      required:
+      - avatars
+      title: AvatarsOut
     BoundariesOut:
       properties:
         speaker:
@@ -1648,5 +1756,29 @@ components:
           default: null
           description: base64 of a PCM WAV file to mux
           title: Audio
+        avatar:
+          anyOf:
+          - type: string
+          - type: 'null'
+          default: null
+          description: id of a server-side avatar (GET /v1/avatars) to render instead of the face; upload your own
+            as the multipart part `avatar`
+          title: Avatar
+        idle:
+          anyOf:
+          - type: boolean
+          - type: 'null'
+          default: null
+          description: 'idle behaviour: blinks, gaze shifts, head motion (default true)'
+          title: Idle
+        seed:
+          anyOf:
+          - exclusiveMaximum: 2147483648
+            minimum: 0
+            type: integer
+          - type: 'null'
+          default: null
+          description: 'seed of the idle behaviour (default 0): same seed, same video'
+          title: Seed
       title: RenderIn
       type: object

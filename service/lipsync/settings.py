@@ -126,6 +126,11 @@ class Settings(BaseSettings):
     # rendering defaults passed to lipsync.render (None = the renderer's default)
     framing: str | None = None
     background: Annotated[tuple[int, int, int] | None, NoDecode] = None
+    # the callers' avatars (docs/avatars.md): a directory of .glb files served by id, and the size limit
+    avatars: Path | None = Field(
+        default=None, description="directory of server-side .glb avatars (id = file stem)")
+    max_avatar_bytes: int = Field(
+        default=16 * 1024 * 1024, gt=0, description="largest avatar accepted (bytes)")
 
     @field_validator("api_keys", mode="before")
     @classmethod

@@ -163,8 +163,15 @@ class RenderIn(UtteranceIn):
         None, description="video frame rate: 25, 30, 50 or 60 (default 25)"
     )
     audio: str | None = Field(None, description="base64 of a PCM WAV file to mux")
+    avatar: str | None = Field(
+        None, description="id of a server-side avatar (GET /v1/avatars) to render instead of the "
+                          "face; upload your own as the multipart part `avatar`")
+    idle: Annotated[bool | None, Strict()] = Field(
+        None, description="idle behaviour: blinks, gaze shifts, head motion (default true)")
+    seed: Annotated[int | None, Strict()] = Field(
+        None, ge=0, lt=2**31, description="seed of the idle behaviour (default 0): same seed, same video")
 
-    def to_domain(self, audio: bytes | None = None) -> core.RenderRequest:
+    def to_domain(self, audio: bytes | None = None, avatar: bytes | None = None) -> core.RenderRequest:
         if audio is not None and self.audio is not None:
             raise InvalidInput(
                 "the audio is given twice: as a multipart part and as base64 in the request",
@@ -172,7 +179,8 @@ class RenderIn(UtteranceIn):
             )
         if audio is None and self.audio is not None:
             audio = core.decode_base64_audio(self.audio)
-        return core.RenderRequest(**self.utterance_fields(), size=self.size, fps=self.fps, audio=audio)
+        return core.RenderRequest(**self.utterance_fields(), size=self.size, fps=self.fps, audio=audio,
+                                  avatar=avatar, avatar_id=self.avatar, idle=self.idle, seed=self.seed)
 
 
 class VisemeEventOut(BaseModel):
@@ -295,6 +303,21 @@ class SpeakersOut(BaseModel):
     )  # type: ignore[index]
     default: str
     speakers: list[SpeakerOut]
+
+
+class AvatarOut(BaseModel):
+    id: str
+    name: str | None = None
+    triangles: int | None = None
+    targets: int | None = None
+    arkit: list[str] = Field(default_factory=list, description="ARKit morph targets it has")
+    oculus: list[str] = Field(default_factory=list, description="Oculus visemes it has")
+    drives: str | None = Field(None, description="what moves its mouth: arkit or oculus")
+    error: str | None = Field(None, description="why the file cannot be used, if it cannot")
+
+
+class AvatarsOut(BaseModel):
+    avatars: list[AvatarOut]
 
 
 class FieldErrorOut(BaseModel):

@@ -33,6 +33,10 @@ class _Frames:
     frames: np.ndarray
     frame_rate: float
     duration: float | None = None
+    #: the gestural phone segments (an Oculus-viseme avatar's visemes follow them)
+    gestures: tuple[Any, ...] = ()
+    idle: bool = True
+    seed: int = 0
 
 
 @dataclass(frozen=True)
@@ -83,8 +87,25 @@ def _worker_ping() -> str | None:
     return _WORKER.get("error")
 
 
+def _worker_avatar(glb: bytes | None) -> Any:
+    """The avatar of these GLB bytes (already validated by the parent), the last 4 kept."""
+    if glb is None:
+        return None
+    import hashlib
+
+    from ..avatar import load_avatar
+
+    cache: dict[str, Any] = _WORKER.setdefault("avatars", {})
+    key = hashlib.sha256(glb).hexdigest()
+    if key not in cache:
+        while len(cache) >= 4:
+            cache.pop(next(iter(cache)))
+        cache[key] = load_avatar(glb, max_bytes=len(glb))
+    return cache[key]
+
+
 def _worker_render(
-    speaker: str, synthesis: _Frames, size: int, fps: int, audio: bytes | None
+    speaker: str, synthesis: _Frames, size: int, fps: int, audio: bytes | None, avatar: bytes | None = None
 ) -> RenderResult | _Failure:
     from ..render import render_mp4
 
@@ -105,6 +126,9 @@ def _worker_render(
                 fps=fps,
                 audio_wav=audio,
                 duration=synthesis.duration,
+                idle=synthesis.idle,
+                seed=synthesis.seed,
+                avatar=_worker_avatar(avatar),
                 **_render_options(_WORKER["options"]),
             )
             data = out.read_bytes()
@@ -171,7 +195,8 @@ class RenderPool:
         return self._admitted
 
     def submit(
-        self, speaker: str, synthesis: _Frames, size: int, fps: int, audio: bytes | None
+        self, speaker: str, synthesis: _Frames, size: int, fps: int, audio: bytes | None,
+        avatar: bytes | None = None,
     ) -> Future[RenderResult | _Failure]:
         if self._executor is None:
             raise Disabled("rendering is disabled on this server (workers = 0)",
@@ -187,7 +212,7 @@ class RenderPool:
             self._admitted += 1
             self.metrics.render_queue.set(self._admitted)
         try:
-            fut = self._executor.submit(_worker_render, speaker, synthesis, size, fps, audio)
+            fut = self._executor.submit(_worker_render, speaker, synthesis, size, fps, audio, avatar)
         except (BrokenProcessPool, RuntimeError) as exc:
             self._release(None)
             self.restart()

@@ -20,9 +20,10 @@ from typing import Any
 
 import numpy as np
 
+from ..avatar import Avatar, avatar_ids, load_avatar, read_avatar_file
 from ..clone import Clone
 from ..clone.discovery import load_checked_clones
-from ..errors import CloneError, DeadlineExceeded, FieldError, InvalidInput, Unavailable
+from ..errors import CloneError, DeadlineExceeded, FieldError, InvalidInput, LipsyncError, Unavailable
 from ..segments import Segment
 from ..settings import Settings
 from .audio import check_wav
@@ -109,6 +110,8 @@ class LipsyncService:
     ) -> None:
         self.settings = settings or Settings()
         self.metrics = Metrics()
+        #: server-side avatars by id: (file mtime, validated avatar)
+        self._avatars: dict[str, tuple[int | None, Avatar]] = {}
         self.clones: dict[str, Clone] = (
             dict(clones) if clones is not None else load_checked_clones(Path(self.settings.models))
         )
@@ -338,7 +341,47 @@ class LipsyncService:
                 f"speaker {p.speaker!r} has no shape and appearance model to render with",
                 [FieldError("speaker", "cannot be rendered")],
             )
+        if req.seed is not None and (isinstance(req.seed, bool) or not isinstance(req.seed, int)
+                                     or not 0 <= req.seed < 2**31):
+            raise InvalidInput("invalid seed", [FieldError("seed", "an integer in [0, 2^31)")])
         return p, int(size), int(fps)
+
+    def avatar_bytes(self, req: RenderRequest) -> bytes | None:
+        """The request's avatar as validated GLB bytes: its upload or the server-side ``avatar_id``
+        (``settings.avatars``); :class:`BadAvatar`, :class:`PayloadTooLarge` or :class:`NotFound`
+        naming the field ``avatar`` otherwise. Validated here so a bad avatar never reaches a worker."""
+        if req.avatar is not None and req.avatar_id is not None:
+            raise InvalidInput("two avatars: an upload and a server-side id",
+                               [FieldError("avatar", "give the GLB part or the avatar id, not both")])
+        if req.avatar is None and req.avatar_id is None:
+            return None
+        if req.avatar is not None:
+            load_avatar(req.avatar, "upload", max_bytes=self.settings.max_avatar_bytes)
+            return req.avatar
+        self.avatar(str(req.avatar_id))
+        return (Path(str(self.settings.avatars)) / f"{req.avatar_id}.glb").read_bytes()
+
+    def avatar(self, avatar_id: str) -> Avatar:
+        """A server-side avatar by id (validated and cached; :class:`NotFound` if unknown)."""
+        path = None if self.settings.avatars is None else Path(self.settings.avatars) / f"{avatar_id}.glb"
+        stamp = path.stat().st_mtime_ns if path is not None and path.is_file() else None
+        hit = self._avatars.get(avatar_id)
+        if hit is not None and hit[0] == stamp:
+            return hit[1]
+        a = read_avatar_file(self.settings.avatars, avatar_id, max_bytes=self.settings.max_avatar_bytes)
+        self._avatars[avatar_id] = (stamp, a)
+        return a
+
+    def avatars(self) -> list[dict[str, Any]]:
+        """The server-side avatars (``settings.avatars``): id and summary each; a file that fails
+        validation is listed with its ``error`` instead of hiding the directory."""
+        out: list[dict[str, Any]] = []
+        for aid in avatar_ids(self.settings.avatars):
+            try:
+                out.append({"id": aid, **self.avatar(aid).summary()})
+            except LipsyncError as exc:
+                out.append({"id": aid, "error": str(exc)})
+        return out
 
     def submit_render(self, req: RenderRequest) -> Future[RenderResult | _Failure]:
         """Validate and synthesize here (a few ms), render in the pool; :class:`Overloaded` at once
@@ -346,11 +389,14 @@ class LipsyncService:
         if self.draining:
             raise Unavailable("the server is shutting down")
         p, size, fps = self._render_args(req)
+        avatar = self.avatar_bytes(req)
         syn = self._synthesize(p)
-        frames = _Frames(np.asarray(syn.frames, dtype=np.float64), float(syn.frame_rate), p.duration)
+        frames = _Frames(np.asarray(syn.frames, dtype=np.float64), float(syn.frame_rate), p.duration,
+                         tuple(syn.gestures) if avatar is not None else (),
+                         idle=req.idle is not False, seed=int(req.seed or 0))
         if req.audio is not None:
             check_wav(req.audio, frames.frames.shape[0] / frames.frame_rate)
-        return self.pool.submit(p.speaker, frames, size, fps, req.audio)
+        return self.pool.submit(p.speaker, frames, size, fps, req.audio, avatar)
 
     @staticmethod
     def _unwrap(result: RenderResult | _Failure) -> RenderResult:

@@ -97,6 +97,12 @@ class BoundaryRequest(Utterance):
 
 @dataclass
 class RenderRequest(Utterance):
+    #: the caller's GLB bytes (``avatar``) or a server-side avatar's id (``avatar_id``), or neither
+    avatar: bytes | None = None
+    avatar_id: str | None = None
+    #: idle behaviour (blinks, gaze, head motion; on unless False) and its seed
+    idle: bool | None = None
+    seed: int | None = None
     size: int | None = None
     fps: float | None = None
     #: WAV bytes to mux, or ``None`` for a silent video.

@@ -162,6 +162,10 @@ class LipsyncServicer(pb_grpc.LipsyncServicer):
             size=request.size or None,
             fps=request.fps or None,
             audio=request.audio_wav or None,
+            avatar=request.avatar_glb or None,
+            avatar_id=request.avatar_id or None,
+            idle=request.idle if request.HasField("idle") else None,
+            seed=request.seed if request.HasField("seed") else None,
         )
 
     @handled("Render")

@@ -100,6 +100,10 @@ ROUTES: list[Route] = [
     Route("GET", "/v1/speakers/{speaker_id}", handlers.speaker, dict(
         tags=["v1"], response_model=schemas.SpeakerOut, responses=error_responses(401, 404, 503),
     )),
+    Route("GET", "/v1/avatars", handlers.avatars, dict(
+        tags=["v1"], summary="Server-side avatars (the .glb files of LIPSYNC_AVATARS)",
+        response_model=schemas.AvatarsOut, responses=error_responses(401, 503),
+    )),
     Route("GET", "/v1/noop", handlers.noop, dict(
         tags=["ops"], summary="Does nothing: the stack's ceiling for benchmarks",
         response_model=schemas.Health,

@@ -61,6 +61,9 @@ _QUERY_DOC: dict[str, tuple[dict[str, Any], str]] = {
         [f"{n} (default)" if n == targets.DEFAULT else n for n in targets.names()])),
     "size": ({"type": "integer"}, "frame side in pixels, 256-1080"),
     "fps": ({"type": "number"}, "video frame rate: 25, 30, 50 or 60"),
+    "avatar": ({"type": "string"}, "id of a server-side avatar (GET /v1/avatars)"),
+    "idle": ({"type": "boolean"}, "idle behaviour: blinks, gaze, head motion (default true)"),
+    "seed": ({"type": "integer"}, "seed of the idle behaviour (default 0)"),
 }
 
 
@@ -91,6 +94,9 @@ def request_body(schema_name: str, multipart: bool = False, target: bool = False
                 "properties": {
                     "request": {"type": "string", "description": "the RenderRequest as JSON"},
                     "audio": {"type": "string", "format": "binary", "description": "PCM WAV to mux"},
+                    "avatar": {"type": "string", "format": "binary",
+                               "description": "your avatar (model/gltf-binary, a GLB with ARKit or "
+                                              "viseme_* morph targets), rendered instead of the face"},
                 },
             }
         }

@@ -51,8 +51,8 @@ async def render(request: Request) -> Response:
     ctx = context(request)
     ctx.auth(request)
     service = ctx.service()
-    body, audio = await read_utterance(request, schemas.RenderIn, ctx.settings.max_body_bytes)
-    result = await service.render_async(body.to_domain(audio), ctx.executor)
+    body, audio, avatar = await read_utterance(request, schemas.RenderIn, ctx.settings.max_body_bytes)
+    result = await service.render_async(body.to_domain(audio, avatar), ctx.executor)
     return Response(
         result.mp4,
         media_type="video/mp4",
@@ -101,6 +101,13 @@ async def speaker(request: Request, speaker_id: str) -> schemas.SpeakerOut:
     ctx = context(request)
     ctx.auth(request)
     return schemas.SpeakerOut.from_domain(ctx.service().speaker(speaker_id))
+
+
+async def avatars(request: Request) -> schemas.AvatarsOut:
+    ctx = context(request)
+    ctx.auth(request)
+    listed = await ctx.limited(ctx.service().avatars)
+    return schemas.AvatarsOut(avatars=[schemas.AvatarOut(**a) for a in listed])
 
 
 async def noop(request: Request) -> Response:

@@ -82,7 +82,7 @@ def _raw_labels_model(model: type[M], fmt: str, body: bytes, query: dict[str, An
 #: query parameters of the POST endpoints (for raw label bodies; they fill unset JSON fields)
 QUERY_FIELDS = ("speaker", "system", "phone_set", "frame_rate")
 TRAJECTORY_QUERY_FIELDS = (*QUERY_FIELDS, "target")
-RENDER_QUERY_FIELDS = (*QUERY_FIELDS, "size", "fps")
+RENDER_QUERY_FIELDS = (*QUERY_FIELDS, "size", "fps", "avatar", "idle", "seed")
 
 
 def _query_names(model: type[BaseModel]) -> tuple[str, ...]:
@@ -116,7 +116,16 @@ def _query(request: Request, model: type[BaseModel], own: tuple[str, ...] = ()) 
     return out
 
 
-_QUERY_NUMBERS: dict[str, Callable[[str], Any]] = {"frame_rate": float, "fps": float, "size": int}
+def _flag(text: str) -> bool:
+    if text.lower() in ("true", "1", "yes", "on"):
+        return True
+    if text.lower() in ("false", "0", "no", "off"):
+        return False
+    raise ValueError(text)
+
+
+_QUERY_NUMBERS: dict[str, Callable[[str], Any]] = {"frame_rate": float, "fps": float, "size": int,
+                                                   "seed": int, "idle": _flag}
 
 
 def _merge_query(obj: M, query: dict[str, Any]) -> M:
@@ -131,22 +140,22 @@ def _merge_query(obj: M, query: dict[str, Any]) -> M:
 
 
 async def read_utterance(request: Request, model: type[M], limit: int, own_query: tuple[str, ...] = ()
-                         ) -> tuple[M, bytes | None]:
+                         ) -> tuple[M, bytes | None, bytes | None]:
     """The request model from a JSON body, a raw label body, or (render) multipart, with the query
-    parameters; plus the uploaded audio bytes of a multipart body. Parsed here rather than by
-    FastAPI's parameter machinery, which cost about as much as a no-op request."""
+    parameters; plus the uploaded audio and avatar bytes of a multipart body. Parsed here rather
+    than by FastAPI's parameter machinery, which cost about as much as a no-op request."""
     mtype = _media_type(request)
     query = _query(request, model, own_query)
     label_types = label_formats.by_media_type()
     if mtype in ("application/json", "") or mtype.endswith("+json") and mtype not in label_types:
-        return _merge_query(parse_json_model(model, await read_body(request, limit)), query), None
+        return _merge_query(parse_json_model(model, await read_body(request, limit)), query), None, None
     if mtype in label_types:
         return _raw_labels_model(
             model, label_types[mtype].name, await read_body(request, limit), query, _charset(request)
-        ), None
+        ), None, None
     if mtype == "multipart/form-data" and model is schemas.RenderIn:
         # two files at most: curl -F request=@req.json sends the request part as a file too
-        form = await request.form(max_files=2, max_fields=4, max_part_size=limit)
+        form = await request.form(max_files=3, max_fields=5, max_part_size=limit)
         try:
             raw = form.get("request")
             if raw is None:
@@ -156,11 +165,12 @@ async def read_utterance(request: Request, model: type[M], limit: int, own_query
                 )
             text = raw if isinstance(raw, str) else (await raw.read()).decode("utf-8", "replace")
             obj = _merge_query(parse_json_model(model, text, "request"), query)
-            audio = form.get("audio")
-            data: bytes | None = None
-            if audio is not None:
-                data = audio.encode() if isinstance(audio, str) else await audio.read()
-            return obj, data
+            parts: list[bytes | None] = []
+            for name in ("audio", "avatar"):
+                part = form.get(name)
+                parts.append(None if part is None else
+                             part.encode() if isinstance(part, str) else await part.read())
+            return obj, parts[0], parts[1]
         finally:
             await form.close()
     accepted = ["application/json", *label_types]
@@ -183,7 +193,7 @@ async def read_request(
         body = await read_body(request, limit)
         fast = schemas.fast_request(model, body)
         return fast if fast is not None else parse_json_model(model, body).to_domain()
-    obj, _ = await read_utterance(request, model, limit, own_query)
+    obj, _, _ = await read_utterance(request, model, limit, own_query)
     return obj.to_domain()
 
 

@@ -177,18 +177,26 @@ class BoundaryResponse(_message.Message):
     def __init__(self, speaker: _Optional[str] = ..., system: _Optional[str] = ..., phones: _Optional[_Iterable[_Union[PhoneBoundary, _Mapping]]] = ...) -> None: ...
 
 class RenderRequest(_message.Message):
-    __slots__ = ("utterance", "size", "fps", "audio_wav", "chunk_bytes")
+    __slots__ = ("utterance", "size", "fps", "audio_wav", "chunk_bytes", "avatar_glb", "avatar_id", "idle", "seed")
     UTTERANCE_FIELD_NUMBER: _ClassVar[int]
     SIZE_FIELD_NUMBER: _ClassVar[int]
     FPS_FIELD_NUMBER: _ClassVar[int]
     AUDIO_WAV_FIELD_NUMBER: _ClassVar[int]
     CHUNK_BYTES_FIELD_NUMBER: _ClassVar[int]
+    AVATAR_GLB_FIELD_NUMBER: _ClassVar[int]
+    AVATAR_ID_FIELD_NUMBER: _ClassVar[int]
+    IDLE_FIELD_NUMBER: _ClassVar[int]
+    SEED_FIELD_NUMBER: _ClassVar[int]
     utterance: Utterance
     size: int
     fps: float
     audio_wav: bytes
     chunk_bytes: int
-    def __init__(self, utterance: _Optional[_Union[Utterance, _Mapping]] = ..., size: _Optional[int] = ..., fps: _Optional[float] = ..., audio_wav: _Optional[bytes] = ..., chunk_bytes: _Optional[int] = ...) -> None: ...
+    avatar_glb: bytes
+    avatar_id: str
+    idle: bool
+    seed: int
+    def __init__(self, utterance: _Optional[_Union[Utterance, _Mapping]] = ..., size: _Optional[int] = ..., fps: _Optional[float] = ..., audio_wav: _Optional[bytes] = ..., chunk_bytes: _Optional[int] = ..., avatar_glb: _Optional[bytes] = ..., avatar_id: _Optional[str] = ..., idle: _Optional[bool] = ..., seed: _Optional[int] = ...) -> None: ...
 
 class Video(_message.Message):
     __slots__ = ("mp4", "frames")
