@@ -1390,6 +1390,17 @@ components:
           title: Target
           description: the request's target; `parameters` names the columns
           default: parameters
+        head:
+          anyOf:
+          - items:
+              items:
+                type: number
+              type: array
+            type: array
+          - type: 'null'
+          title: Head
+          description: 'arkit with idle behaviour: the head rotation per frame, [yaw, pitch, roll] in radians (yaw
+            towards the image right, pitch up, roll counter-clockwise)'
         events:
           items:
             $ref: '#/components/schemas/VisemeEventOut'
@@ -1601,6 +1612,22 @@ components:
           - azure
           title: Target
           type: string
+        idle:
+          anyOf:
+          - type: boolean
+          - type: 'null'
+          default: null
+          description: 'target arkit: idle blinks and gaze in the eye shapes and a `head` rotation (default true)'
+          title: Idle
+        seed:
+          anyOf:
+          - exclusiveMaximum: 2147483648
+            minimum: 0
+            type: integer
+          - type: 'null'
+          default: null
+          description: seed of the idle behaviour (default 0)
+          title: Seed
       title: TrajectoryIn
       type: object
     BoundaryIn:

@@ -154,3 +154,23 @@ def test_grpc_renders_an_avatar_and_refuses_a_bad_one(stub: pb_grpc.LipsyncStub,
         assert info.value.code() == code
         problem = json.loads(dict(info.value.trailing_metadata())[PROBLEM_KEY])
         assert field in [e["field"] for e in problem["errors"]]
+
+
+def test_arkit_output_blinks_like_the_video_and_carries_the_head_rotation(
+        url: str, stub: pb_grpc.LipsyncStub) -> None:
+    body = {"phones": _phones(), "target": "arkit", "frame_rate": float(FPS), "seed": SEED}
+    t = httpx.post(url + "/v1/trajectories", json=body, timeout=60).json()
+    frames, head = np.array(t["frames"]), np.array(t["head"])
+    track = idle_track(len(frames) / FPS, FPS, SEED, n_frames=len(frames))
+    blink = frames[:, t["parameters"].index("eyeBlinkLeft")]
+    assert head.shape == (len(frames), 3) and np.abs(head).max() > 1e-3
+    np.testing.assert_allclose(blink[track.blink[:, 0] > 0.99], 1.0, atol=1e-5)
+    np.testing.assert_allclose(head, track.head, atol=1e-5)
+    still = httpx.post(url + "/v1/trajectories", json={**body, "idle": False}, timeout=60).json()
+    still_blink = np.array(still["frames"])[:, t["parameters"].index("eyeBlinkLeft")]
+    assert "head" not in still and still_blink.max() < 0.5
+    utt = pb.Utterance(phones=pb.PhoneList(phones=[pb.Phone(**p) for p in _phones()]), frame_rate=float(FPS))
+    g = stub.Trajectories(pb.TrajectoryRequest(utterance=utt, target="arkit", seed=SEED))
+    np.testing.assert_allclose(np.array(g.head).reshape(-1, 3), track.head, atol=1e-9)
+    off = stub.Trajectories(pb.TrajectoryRequest(utterance=utt, target="arkit", idle=False))
+    assert len(off.head) == 0

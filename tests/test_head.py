@@ -90,14 +90,15 @@ def test_idle_track_is_seeded_and_blinks_every_two_to_six_seconds():
     durations = a.blinks[:, 1] - a.blinks[:, 0]
     assert 5 <= len(starts) <= 15
     gaps = np.diff(starts) - durations[:-1]
-    assert gaps.min() >= 2.0 - 1e-9 and gaps.max() <= 6.0 + 1e-9
+    # (each blink moves by up to half a frame to put its shut phase on a frame)
+    assert gaps.min() >= 2.0 - 0.02 and gaps.max() <= 6.0 + 0.02
     assert durations.min() >= 0.1 and durations.max() <= 0.3
     assert np.abs(a.head).max() < np.radians(4) and np.abs(a.head).max() > np.radians(0.5)
     # Every blink shows fully shut eyes on some frame, even at 25 fps.
     for seed in range(20):
         t = idle_track(6.0, 25.0, seed=seed)
         assert len(t.blinks) >= 1
-        for s, e in t.blinks:
+        for s, e in t.blinks[t.blinks[:, 1] < 6.0 - 0.04]:  # not one the end cuts off
             frames = t.blink[int(np.floor(s * 25)):int(np.ceil(e * 25)) + 1, 0]
             assert frames.max() > 0.99
 
@@ -173,3 +174,10 @@ def test_idle_is_optional_and_reproducible(renderer, clone):
     assert all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
     with pytest.raises(ValueError):
         list(renderer.frames(clone, np.zeros((5, len(clone.parameters))), idle=t))
+
+
+def test_a_longer_idle_track_starts_with_the_shorter_one():
+    a, b = idle_track(3.0, 50, seed=4), idle_track(9.0, 50, seed=4)
+    n = len(a)
+    assert np.array_equal(a.blink, b.blink[:n]) and np.array_equal(a.head, b.head[:n])
+    assert np.array_equal(a.gaze, b.gaze[:n])

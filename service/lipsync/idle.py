@@ -59,7 +59,11 @@ def idle_track(duration: float, rate: float, seed: int = 0, *, n_frames: int | N
     so even at 25 fps every blink shows the eyes closed."""
     n = int(round(duration * rate)) if n_frames is None else int(n_frames)
     t = np.arange(n) / rate
-    rng = np.random.default_rng(np.random.SeedSequence([int(seed) & 0xFFFFFFFF, 15]))
+    # One random stream per component, so that a longer track starts with the shorter one (a live
+    # stream's frames match the whole utterance's) whatever the number of blinks drawn.
+    blink_rng, head_rng, gaze_rng = (np.random.default_rng(s) for s in
+                                     np.random.SeedSequence([int(seed) & 0xFFFFFFFF, 15]).spawn(3))
+    rng = blink_rng
     blink = np.zeros(n)
     blinks = []
     at = rng.uniform(*FIRST_BLINK)
@@ -72,6 +76,7 @@ def idle_track(duration: float, rate: float, seed: int = 0, *, n_frames: int | N
         blinks.append((start, start + dur))
         at += dur + rng.uniform(*BLINK_INTERVAL)
     head = np.zeros((n, 3))
+    rng = head_rng
     for axis, amp in enumerate(HEAD_AMPLITUDE):
         freqs = rng.uniform(0.1, 0.6, 3)
         phases = rng.uniform(0, 2 * np.pi, 3)
@@ -79,6 +84,7 @@ def idle_track(duration: float, rate: float, seed: int = 0, *, n_frames: int | N
         wave = (weights[:, None] * np.sin(2 * np.pi * freqs[:, None] * t[None] + phases[:, None])).sum(0)
         head[:, axis] = np.radians(amp) * wave / weights.sum()
     gaze = np.zeros((n, 2))
+    rng = gaze_rng
     at, prev = 0.0, np.zeros(2)
     while at < duration:
         fix = rng.uniform(*FIXATION)
@@ -92,6 +98,25 @@ def idle_track(duration: float, rate: float, seed: int = 0, *, n_frames: int | N
         prev, at = target, at + fix
     return IdleTrack(rate=float(rate), blink=np.stack([blink, blink], 1), head=head, gaze=gaze,
                      blinks=np.asarray(blinks, np.float64).reshape(-1, 2))
+
+
+def arkit_idle(names: list[str] | tuple[str, ...], frames: np.ndarray, track: IdleTrack) -> np.ndarray:
+    """ARKit weights (T, 52) with the idle ``track``'s blinks (``eyeBlinkLeft/Right`` raised to the
+    closure) and gaze (``eyeLook*``, full weight at 25 degrees) merged in; ``names`` the columns."""
+    out = np.array(frames, dtype=np.float64, copy=True)
+    t_n = min(len(out), len(track))
+    col = {n: i for i, n in enumerate(names)}
+    for side, name in enumerate(("eyeBlinkLeft", "eyeBlinkRight")):
+        if name in col:
+            out[:t_n, col[name]] = np.maximum(out[:t_n, col[name]], track.blink[:t_n, side])
+    full = np.radians(25.0)
+    yaw, pitch = track.gaze[:t_n, 0] / full, track.gaze[:t_n, 1] / full
+    for name, v in (("eyeLookOutLeft", yaw), ("eyeLookInRight", yaw), ("eyeLookInLeft", -yaw),
+                    ("eyeLookOutRight", -yaw), ("eyeLookUpLeft", pitch), ("eyeLookUpRight", pitch),
+                    ("eyeLookDownLeft", -pitch), ("eyeLookDownRight", -pitch)):
+        if name in col:
+            out[:t_n, col[name]] = np.clip(np.maximum(out[:t_n, col[name]], v), 0.0, 1.0)
+    return out
 
 
 def still_track(n_frames: int, rate: float) -> IdleTrack:

@@ -138,8 +138,15 @@ class TrajectoryIn(UtteranceIn):
         json_schema_extra=_enum(targets.names()),
     )
 
+    idle: Annotated[bool | None, Strict()] = Field(
+        None, description="target arkit: idle blinks and gaze in the eye shapes and a `head` rotation "
+                          "(default true)")
+    seed: Annotated[int | None, Strict()] = Field(
+        None, ge=0, lt=2**31, description="seed of the idle behaviour (default 0)")
+
     def to_domain(self) -> core.TrajectoryRequest:
-        return core.TrajectoryRequest(**self.utterance_fields(), target=self.target)
+        return core.TrajectoryRequest(**self.utterance_fields(), target=self.target, idle=self.idle,
+                                      seed=self.seed)
 
 
 class BoundaryIn(UtteranceIn):
@@ -211,6 +218,9 @@ class TrajectoryOut(BaseModel):
     start: float = Field(description="time (s) of the first frame; frame t is at start + t / frame_rate")
     frames: list[list[float]] = Field(description="one row per frame, one column per parameter")
     target: str = Field("parameters", description="the request's target; `parameters` names the columns")
+    head: list[list[float]] | None = Field(
+        None, description="arkit with idle behaviour: the head rotation per frame, [yaw, pitch, roll] in "
+                          "radians (yaw towards the image right, pitch up, roll counter-clockwise)")
     events: list[VisemeEventOut] = Field(
         default_factory=list, description="Azure viseme events (target azure)"
     )

@@ -221,7 +221,9 @@ def trajectory_json(t: Trajectory) -> bytes:
     frames = t.memo.get("frames_json")
     if frames is None:
         frames = t.memo["frames_json"] = frames_json(t.frames)
-    return b"".join((head, b',"events":', events, b',"frames":', frames, b"}"))  # one copy of the frames
+    pose = b"" if t.head is None else b',"head":' + frames_json(t.head)
+    # one copy of the frames
+    return b"".join((head, b',"events":', events, pose, b',"frames":', frames, b"}"))
 
 
 def trajectory_csv(t: Trajectory) -> bytes:

@@ -97,6 +97,15 @@ def _can_render(clone: Clone) -> bool:
 
 
 
+def _check_seed(seed: object) -> int:
+    """The idle behaviour's seed (None: 0); :class:`InvalidInput` naming ``seed`` otherwise."""
+    if seed is None:
+        return 0
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**31:
+        raise InvalidInput("invalid seed", [FieldError("seed", "an integer in [0, 2^31)")])
+    return int(seed)
+
+
 class LipsyncService:
     """The one core object. ``clones`` (speaker id -> :class:`Clone`) replaces loading from
     ``settings.models`` (tests); a clone without ``path`` cannot be rendered by the worker pool."""
@@ -238,15 +247,26 @@ class LipsyncService:
             out = convert_trajectory(
                 p.clone, target, syn.frames, rate_in, p.frame_rate, p.duration, list(syn.gestures)
             )
+            frames_out, head = out.frames, None
+            asked = p.request
+            if out.target == "arkit" and getattr(asked, "idle", None) is not False:
+                # the renderer's idle behaviour (same seed, same blinks) for avatars driven elsewhere
+                from ..idle import arkit_idle, idle_track
+
+                seed = _check_seed(getattr(asked, "seed", None))
+                n = len(frames_out)
+                track = idle_track(n / p.frame_rate, p.frame_rate, seed, n_frames=n)
+                frames_out, head = arkit_idle(out.names, frames_out, track), track.head
             return Trajectory(
                 p.speaker,
                 p.system,
                 p.frame_rate,
                 out.names,
                 0.0,
-                out.frames,
+                frames_out,
                 target=out.target,
                 events=out.events,
+                head=head,
             )
         frames = syn.frames
         if frames.dtype != _F64:  # not asarray(dtype=): it makes a new view of numba's arrays
@@ -341,9 +361,7 @@ class LipsyncService:
                 f"speaker {p.speaker!r} has no shape and appearance model to render with",
                 [FieldError("speaker", "cannot be rendered")],
             )
-        if req.seed is not None and (isinstance(req.seed, bool) or not isinstance(req.seed, int)
-                                     or not 0 <= req.seed < 2**31):
-            raise InvalidInput("invalid seed", [FieldError("seed", "an integer in [0, 2^31)")])
+        _check_seed(req.seed)
         return p, int(size), int(fps)
 
     def avatar_bytes(self, req: RenderRequest) -> bytes | None:

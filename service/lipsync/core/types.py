@@ -88,6 +88,9 @@ class TrajectoryRequest(Utterance):
 
     #: parameters (the clone's own) | arkit | oculus | azure (docs/avatars.md)
     target: str = "parameters"
+    #: arkit: idle blinks and gaze in the eye shapes and a ``head`` rotation (on unless False), seeded
+    idle: bool | None = None
+    seed: int | None = None
 
 
 @dataclass
@@ -160,6 +163,8 @@ class Trajectory:
     target: str = "parameters"
     #: Azure viseme events (``lipsync.rigs.VisemeEvent``) of the ``azure`` target
     events: list[Any] = field(default_factory=list)
+    #: arkit with idle behaviour: head rotation (T, 3) (yaw, pitch, roll) in radians, per frame
+    head: np.ndarray | None = None
 
 
 @dataclass(frozen=True)

@@ -73,7 +73,9 @@ class LipsyncServicer(pb_grpc.LipsyncServicer):
         t0 = time.perf_counter()
         t = self.service.trajectories(
             TrajectoryRequest(
-                **utterance_fields(request.utterance), target=request.target or "parameters"
+                **utterance_fields(request.utterance), target=request.target or "parameters",
+                idle=request.idle if request.HasField("idle") else None,
+                seed=request.seed if request.HasField("seed") else None,
             )
         )
         self._after(context, t0, self.settings.request_timeout)
@@ -87,6 +89,7 @@ class LipsyncServicer(pb_grpc.LipsyncServicer):
             start=t.start,
             num_frames=t.frames.shape[0],
             values=t.frames.ravel().tolist(),
+            head=[] if t.head is None else t.head.ravel().tolist(),
         )
 
     @handled("StreamTrajectories", streaming=True)
@@ -95,7 +98,9 @@ class LipsyncServicer(pb_grpc.LipsyncServicer):
     ) -> Iterator[pb.TrajectoryChunk]:
         self._check_size(request)
         req = TrajectoryRequest(
-            **utterance_fields(request.utterance), target=request.target or "parameters"
+            **utterance_fields(request.utterance), target=request.target or "parameters",
+            idle=request.idle if request.HasField("idle") else None,
+            seed=request.seed if request.HasField("seed") else None,
         )
         first = True
         t0 = time.perf_counter()

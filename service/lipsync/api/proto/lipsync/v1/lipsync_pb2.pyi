@@ -49,17 +49,21 @@ class Utterance(_message.Message):
     def __init__(self, speaker: _Optional[str] = ..., system: _Optional[str] = ..., phone_set: _Optional[str] = ..., frame_rate: _Optional[float] = ..., phones: _Optional[_Union[PhoneList, _Mapping]] = ..., labels: _Optional[_Union[Labels, _Mapping]] = ...) -> None: ...
 
 class TrajectoryRequest(_message.Message):
-    __slots__ = ("utterance", "chunk_frames", "target")
+    __slots__ = ("utterance", "chunk_frames", "target", "idle", "seed")
     UTTERANCE_FIELD_NUMBER: _ClassVar[int]
     CHUNK_FRAMES_FIELD_NUMBER: _ClassVar[int]
     TARGET_FIELD_NUMBER: _ClassVar[int]
+    IDLE_FIELD_NUMBER: _ClassVar[int]
+    SEED_FIELD_NUMBER: _ClassVar[int]
     utterance: Utterance
     chunk_frames: int
     target: str
-    def __init__(self, utterance: _Optional[_Union[Utterance, _Mapping]] = ..., chunk_frames: _Optional[int] = ..., target: _Optional[str] = ...) -> None: ...
+    idle: bool
+    seed: int
+    def __init__(self, utterance: _Optional[_Union[Utterance, _Mapping]] = ..., chunk_frames: _Optional[int] = ..., target: _Optional[str] = ..., idle: _Optional[bool] = ..., seed: _Optional[int] = ...) -> None: ...
 
 class Trajectory(_message.Message):
-    __slots__ = ("speaker", "system", "frame_rate", "parameters", "start", "num_frames", "values", "target", "visemes")
+    __slots__ = ("speaker", "system", "frame_rate", "parameters", "start", "num_frames", "values", "target", "visemes", "head")
     SPEAKER_FIELD_NUMBER: _ClassVar[int]
     SYSTEM_FIELD_NUMBER: _ClassVar[int]
     FRAME_RATE_FIELD_NUMBER: _ClassVar[int]
@@ -69,6 +73,7 @@ class Trajectory(_message.Message):
     VALUES_FIELD_NUMBER: _ClassVar[int]
     TARGET_FIELD_NUMBER: _ClassVar[int]
     VISEMES_FIELD_NUMBER: _ClassVar[int]
+    HEAD_FIELD_NUMBER: _ClassVar[int]
     speaker: str
     system: str
     frame_rate: float
@@ -78,7 +83,8 @@ class Trajectory(_message.Message):
     values: _containers.RepeatedScalarFieldContainer[float]
     target: str
     visemes: _containers.RepeatedCompositeFieldContainer[VisemeEvent]
-    def __init__(self, speaker: _Optional[str] = ..., system: _Optional[str] = ..., frame_rate: _Optional[float] = ..., parameters: _Optional[_Iterable[str]] = ..., start: _Optional[float] = ..., num_frames: _Optional[int] = ..., values: _Optional[_Iterable[float]] = ..., target: _Optional[str] = ..., visemes: _Optional[_Iterable[_Union[VisemeEvent, _Mapping]]] = ...) -> None: ...
+    head: _containers.RepeatedScalarFieldContainer[float]
+    def __init__(self, speaker: _Optional[str] = ..., system: _Optional[str] = ..., frame_rate: _Optional[float] = ..., parameters: _Optional[_Iterable[str]] = ..., start: _Optional[float] = ..., num_frames: _Optional[int] = ..., values: _Optional[_Iterable[float]] = ..., target: _Optional[str] = ..., visemes: _Optional[_Iterable[_Union[VisemeEvent, _Mapping]]] = ..., head: _Optional[_Iterable[float]] = ...) -> None: ...
 
 class TrajectoryChunk(_message.Message):
     __slots__ = ("speaker", "system", "frame_rate", "parameters", "start", "first_frame", "num_frames", "values", "last", "target", "visemes", "times")
