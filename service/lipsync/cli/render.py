@@ -40,6 +40,11 @@ Fps = Annotated[int, typer.Option("--fps", help="Video frame rate: 25, 30, 50 or
 System = Annotated[str, typer.Option("--system", "-s", help="Control system (phmm, hmm, conc, tda, ...).")]
 Framing = Annotated[str, typer.Option("--framing", help="head, face or head_and_shoulders.")]
 Background = Annotated[str, typer.Option("--background", help="Background colour R,G,B (0..255).")]
+Avatar = Annotated[Path | None, typer.Option("--avatar", help="Your GLB avatar (ARKit or viseme_* morph "
+                                             "targets) instead of the clone's face.", exists=True,
+                                             dir_okay=False)]
+Idle = Annotated[bool, typer.Option("--idle/--no-idle", help="Blinks, gaze shifts and head motion.")]
+Seed = Annotated[int, typer.Option("--seed", help="Seed of the idle behaviour.", min=0)]
 Out = Annotated[Path, typer.Option("--out", "-o", help="MP4 file to write.")]
 Preset = Annotated[str, typer.Option("--preset", help="x264 preset: ultrafast (fastest, default), superfast, "
                                      "veryfast (smallest files)...")]
@@ -63,7 +68,7 @@ def _check_clone(clone: Any) -> None:
 
 def _render(model: Path | None, segments: Any, out: Path, *, audio: Path | None, size: int, fps: int,
             system: str, framing: str, background: str, phone_set: str, fallback: bool,
-            preset: str) -> None:
+            preset: str, avatar: Path | None = None, idle: bool = True, seed: int = 0) -> None:
     from .. import phones as _phones
     from ..clone import load_clone
     from ..render import render_mp4, validate_options
@@ -71,6 +76,11 @@ def _render(model: Path | None, segments: Any, out: Path, *, audio: Path | None,
 
     bg = _background(background)
     validate_options(size=size, fps=fps, framing=framing, background=bg)  # fail before loading anything
+    glb = None
+    if avatar is not None:  # refused before anything is synthesized
+        from ..avatar import load_avatar
+
+        glb = load_avatar(avatar.read_bytes(), avatar.stem)
     clone = load_clone(model or default_model())
     _check_clone(clone)
     if phone_set != "internal":
@@ -80,7 +90,7 @@ def _render(model: Path | None, segments: Any, out: Path, *, audio: Path | None,
     syn = clone.control.synthesize(segments, system)
     t1 = time.perf_counter()
     res = render_mp4(clone, syn, out, size=size, fps=fps, framing=framing, background=bg, audio_wav=audio,
-                     duration=segments[-1].end, preset=preset)
+                     duration=segments[-1].end, preset=preset, avatar=glb, idle=idle, seed=seed)
     honour_umask(out)  # written through mkstemp (0600)
     typer.echo(f"wrote {out}: {res.frames} frames at {res.fps} fps ({res.duration:.2f} s, {res.size} px"
                f"{', with audio' if res.audio else ''}); synthesis {t1 - t0:.2f} s, render+encode "
@@ -118,6 +128,9 @@ def render_cmd(
     fallback: Annotated[bool, typer.Option("--fallback", help="Map unknown phones to a class.")] = False,
     preset: Preset = "ultrafast",
     max_duration: MaxDuration = None,
+    avatar: Avatar = None,
+    idle: Idle = True,
+    seed: Seed = 0,
 ) -> None:
     """Render the clone articulating LABELS to an MP4 (H.264), with the audio if given."""
     from .. import labels as _labels
@@ -135,7 +148,8 @@ def render_cmd(
     by_line = lines and label_formats.get(fmt, "--format").addressing == "line"
     check_duration(labels.name, segs, limit, lines[-1].line if by_line else None)
     _render(model, segs, out, audio=audio, size=size, fps=fps, system=system, framing=framing,
-            background=background, phone_set=phone_set, fallback=fallback, preset=preset)
+            background=background, phone_set=phone_set, fallback=fallback, preset=preset, avatar=avatar,
+            idle=idle, seed=seed)
 
 
 def say_cmd(
@@ -150,6 +164,9 @@ def say_cmd(
     voice: Annotated[str, typer.Option("--voice", help="Festival voice.")] = "kal_diphone",
     preset: Preset = "ultrafast",
     max_duration: MaxDuration = None,
+    avatar: Avatar = None,
+    idle: Idle = True,
+    seed: Seed = 0,
 ) -> None:
     """Speak TEXT with the local TTS front end (Festival: phone timings and audio) and render the
     clone saying it, audio included."""
@@ -165,7 +182,7 @@ def say_cmd(
         check_duration("TEXT", speech.segments, limit, None)
         _render(model, speech.segments, out, audio=speech.wav, size=size, fps=fps, system=system,
                 framing=framing, background=background, phone_set="internal", fallback=False,
-                preset=preset)
+                preset=preset, avatar=avatar, idle=idle, seed=seed)
 
 
 def register(app: typer.Typer) -> None:
