@@ -28,6 +28,8 @@ colour is continuous across the border whatever the clone's skin tone or lightin
 Eyes: each eyeball is a sphere whose polar rings put the pupil and iris borders on exact rings;
 the eyelids are two spherical patches slightly larger than the eyeball whose edge elevation moves
 with the blink closure (0 open, 1 shut: the upper edge comes down onto the lower one).
+
+(~600 lines: the parts share the head frame's constants and the shading; split them off if they grow.)
 """
 
 from __future__ import annotations
@@ -578,8 +580,15 @@ def head_for(clone: object) -> WholeHead:
         return hit[2]
     k = len(shape.parameters)
     neutral = np.asarray(shape.reconstruct(np.zeros((1, k)))[0], np.float64)
-    head = build_whole_head(neutral, np.asarray(shape.triangles), np.asarray(shape.uv, np.float64),
-                            app.static_texture())
+    try:
+        head = build_whole_head(neutral, np.asarray(shape.triangles), np.asarray(shape.uv, np.float64),
+                                app.static_texture())
+    except (ValueError, IndexError) as exc:
+        from ..errors import FieldError, InvalidInput
+
+        why = f"the mesh has no usable outer border ({exc})"
+        raise InvalidInput("no whole head can be built around this clone's face mesh",
+                           [FieldError("clone/shape", why)]) from exc
     while len(_CACHE) >= _CACHE_SIZE:
         _CACHE.pop(next(iter(_CACHE)))
     _CACHE[key] = (shape, app, head)

@@ -22,6 +22,9 @@ Workarounds for pyrender 0.1.45 on these machines (docs/rendering.md):
 
 Do not fork a process after it has created a :class:`Renderer` (the child hangs at its first
 texture upload): create renderers inside worker processes.
+
+(~560 lines: the GL state, its thread and the clone scene share one context; the avatar scene lives
+in :mod:`.avatar_gl`.)
 """
 
 from __future__ import annotations
