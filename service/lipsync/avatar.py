@@ -62,6 +62,8 @@ class AvatarPrimitive:
     colors: np.ndarray
     texture: np.ndarray | None
     targets: np.ndarray
+    #: the material's alphaMode: OPAQUE, MASK or BLEND (hair cards, lashes)
+    alpha_mode: str = "OPAQUE"
 
 
 @dataclass
@@ -338,8 +340,11 @@ def load_avatar(data: bytes, name: str = "avatar", *, max_bytes: int = MAX_BYTES
             c = rd.accessor(int(attrs["COLOR_0"])).astype(np.float32)
             colors[:, : c.shape[1]] = c[:, :4]
         texture = None
+        alpha_mode = "OPAQUE"
         mat_i = prim.get("material")
         if isinstance(mat_i, int) and 0 <= mat_i < len(materials):
+            alpha_mode = str(materials[mat_i].get("alphaMode", "OPAQUE")).upper()
+            alpha_mode = alpha_mode if alpha_mode in ("OPAQUE", "MASK", "BLEND") else "OPAQUE"
             pbr = materials[mat_i].get("pbrMetallicRoughness", {})
             colors *= np.asarray(pbr.get("baseColorFactor", (1, 1, 1, 1)), np.float32)[None]
             tex = pbr.get("baseColorTexture")
@@ -355,7 +360,8 @@ def load_avatar(data: bytes, name: str = "avatar", *, max_bytes: int = MAX_BYTES
             raise _bad("avatar/meshes", "positions or morph deltas are not finite")
         prims.append(AvatarPrimitive(positions=positions.astype(np.float32),
                                      triangles=idx.reshape(-1, 3).astype(np.int32), uv=uv,
-                                     colors=np.clip(colors, 0, 1), texture=texture, targets=targets))
+                                     colors=np.clip(colors, 0, 1), texture=texture, targets=targets,
+                                     alpha_mode=alpha_mode))
     arkit: dict[str, int] = {}
     oculus: dict[str, int] = {}
     for k, nm in enumerate(names):

@@ -90,8 +90,10 @@ class AvatarScene:
             self.dlight.append(dl)
         for p in avatar.primitives:
             sampler = pr.Sampler(magFilter=gl.GL_LINEAR, minFilter=gl.GL_LINEAR)
+            # pyrender's flat shader has no alpha cutoff: MASK is drawn blended as BLEND is.
             mat = pr.MetallicRoughnessMaterial(
                 baseColorFactor=(1.0, 1.0, 1.0, 1.0), doubleSided=True,
+                alphaMode="OPAQUE" if p.alpha_mode == "OPAQUE" else "BLEND",
                 baseColorTexture=None if p.texture is None else pr.Texture(
                     source=p.texture, source_channels="RGBA", sampler=sampler))
             col = p.colors.copy()
