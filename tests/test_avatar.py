@@ -171,3 +171,24 @@ def test_an_avatar_mp4_says_m_and_aa_and_blinks(tmp_path, avatar, renderer):
     eye = _at(avatar, "head", EYES)[0]
     eyes = np.array([_patch(f, eye).mean() for f in frames])
     assert eyes[shut].min() > eyes[track.blink[:, 0] < 0.01].mean() + 40
+
+
+@pytest.mark.skipif(not (JD3 / "manifest.json").is_file(), reason="models/jd3 is not in this checkout")
+def test_cli_renders_an_avatar_and_refuses_a_bad_one(tmp_path):
+    from lipsync.cli import app
+    from lipsync.labels import write_htk
+    from lipsync.segments import from_durations
+    from typer.testing import CliRunner
+
+    lab = tmp_path / "u.lab"
+    lab.write_text(write_htk(from_durations([("pau", 0.2), ("m", 0.1), ("aa", 0.2), ("pau", 0.3)])))
+    glb = tmp_path / "me.glb"
+    glb.write_bytes(build_glb("arkit"))
+    out = tmp_path / "u.mp4"
+    args = ["render", "--model", str(JD3), str(lab), "--size", "256", "--fps", "25", "--seed", "2"]
+    res = CliRunner().invoke(app, [*args, "--avatar", str(glb), "-o", str(out)])
+    assert res.exit_code == 0, res.output
+    assert probe(out).frames == 20
+    glb.write_bytes(b"not a model")
+    bad = CliRunner().invoke(app, [*args, "--avatar", str(glb), "-o", str(tmp_path / "x.mp4")])
+    assert bad.exit_code != 0 and "not a GLB" in bad.output and not (tmp_path / "x.mp4").exists()
