@@ -192,3 +192,23 @@ def test_cli_renders_an_avatar_and_refuses_a_bad_one(tmp_path):
     glb.write_bytes(b"not a model")
     bad = CliRunner().invoke(app, [*args, "--avatar", str(glb), "-o", str(tmp_path / "x.mp4")])
     assert bad.exit_code != 0 and "not a GLB" in bad.output and not (tmp_path / "x.mp4").exists()
+
+
+@pytest.mark.skipif(not (JD3 / "manifest.json").is_file(), reason="models/jd3 is not in this checkout")
+def test_live_arkit_stream_blinks_like_the_whole_utterance():
+    from lipsync.core import LipsyncService, PhoneSpec, TrajectoryRequest
+    from lipsync.settings import Settings
+    from lipsync.streaming import StreamOptions
+
+    svc = LipsyncService(Settings(models=JD3, workers=0), start_renderer=False)
+    try:
+        specs = [PhoneSpec(p, start=a, end=b) for p, a, b in
+                 [("pau", 0, 0.3), ("m", 0.3, 0.5), ("aa", 0.5, 0.9), ("pau", 0.9, 4.0)]]
+        whole = svc.trajectories(TrajectoryRequest(phones=specs, target="arkit", frame_rate=50.0))
+        live = svc.open_stream(StreamOptions(target="arkit", frame_rate=50.0))
+        got = np.concatenate([c.output.frames for c in [*(live.feed([s]) for s in specs), live.finish()]])
+        k = whole.parameters.index("eyeBlinkLeft")
+        assert whole.frames[:, k].max() == 1.0  # a blink within the 4 s
+        np.testing.assert_allclose(got[:, k], whole.frames[:, k], atol=1e-12)
+    finally:
+        svc.close()

@@ -497,11 +497,14 @@ class LiveStream:
 
     def __init__(self, session: StreamSession, phones: Callable[[Sequence[Any], int, float],
                                                                  tuple[list[Segment], float]],
-                 *, speaker: str = "", system: str = "phmm") -> None:
+                 *, speaker: str = "", system: str = "phmm", idle: bool = True, seed: int = 0) -> None:
         self.session = session
         self.normalise = phones
         self.speaker = speaker
         self.system = system
+        #: arkit: the idle blinks and gaze of :mod:`lipsync.idle` (as the offline output, same seed)
+        self.idle = idle and session.target == "arkit"
+        self.seed = seed
         self._n_raw = 0
         self._end = 0.0
 
@@ -518,10 +521,28 @@ class LiveStream:
         chunk = self.session.feed(segs)
         self._n_raw += len(phones)
         self._end = end
-        return chunk
+        return self._with_idle(chunk)
 
     def finish(self) -> StreamChunk:
-        return self.session.finish()
+        return self._with_idle(self.session.finish())
+
+    def _with_idle(self, chunk: StreamChunk) -> StreamChunk:
+        """The chunk's ARKit frames with the idle track's blinks and gaze: a longer track starts
+        with the shorter one, so frame i gets what the whole utterance's output gives it."""
+        out = chunk.output
+        n = len(out.frames)
+        if not self.idle or n == 0:
+            return chunk
+        from .idle import arkit_idle, idle_track
+
+        rate = self.session.fps
+        end = chunk.first_frame + n
+        track = idle_track(end / rate, rate, self.seed, n_frames=end)
+        part = type(track)(track.rate, track.blink[chunk.first_frame:], track.head[chunk.first_frame:],
+                           track.gaze[chunk.first_frame:], track.blinks)
+        frames = arkit_idle(out.names, out.frames, part)
+        return type(chunk)(chunk.first_frame, type(out)(out.target, out.names, out.times, frames, out.events),
+                           chunk.final)
 
 
 @dataclass(frozen=True)
