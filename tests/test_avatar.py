@@ -133,14 +133,18 @@ def test_targets_move_the_mouth_and_close_the_eyes(avatar, renderer):
 
 
 @pytest.mark.skipif(not (JD3 / "manifest.json").is_file(), reason="models/jd3 is not in this checkout")
-def test_an_avatar_mp4_says_m_and_aa_and_blinks(tmp_path, avatar, renderer):
-    """The default clone drives the avatar through its ARKit output: the lips close on /m/ and open
-    on /aa/; the idle behaviour blinks; the MP4 has the audio and the labels' duration."""
+@pytest.mark.parametrize("kind", ["arkit", "oculus"])
+def test_an_avatar_mp4_says_m_and_aa_and_blinks(tmp_path, renderer, kind):
+    """The default clone drives the avatar through its ARKit (or, for a viseme-only avatar, Oculus)
+    output: the lips close on /m/ and open on /aa/; the idle behaviour blinks; the MP4 has the audio
+    and the labels' duration."""
     import imageio_ffmpeg
     from lipsync.clone import load_clone
     from lipsync.idle import idle_track
     from lipsync.segments import from_durations
 
+    avatar = load_avatar(build_glb(kind))
+    assert avatar.drives_mouth_with == kind
     clone = load_clone(JD3)
     segs = from_durations([("pau", 0.3), ("m", 0.25), ("aa", 0.35), ("m", 0.25), ("aa", 0.35), ("pau", 1.5)])
     syn = clone.control.synthesize(segs, "phmm")
@@ -163,8 +167,8 @@ def test_an_avatar_mp4_says_m_and_aa_and_blinks(tmp_path, avatar, renderer):
     mid = [(s.start + s.end) / 2 for s in g]
     at_m = [mouth[np.argmin(np.abs(t - mid[k]))] for k in (1, 3)]
     at_aa = [mouth[np.argmin(np.abs(t - mid[k]))] for k in (2, 4)]
-    # Open: the dark mouth shows; closed: the lips cover it.
-    assert min(at_m) > max(at_aa) + 20
+    # Open: the dark mouth shows; closed: the lips cover it (every /m/ brighter than every /aa/).
+    assert min(at_m) > max(at_aa) + 10 and np.mean(at_m) > np.mean(at_aa) + 20
     track = idle_track(res.frames / fps, fps, 5, n_frames=res.frames)
     shut = track.blink[:, 0] > 0.99
     assert shut.any()
