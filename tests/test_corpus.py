@@ -190,8 +190,8 @@ def test_every_unknown_phone_listed(written: Path) -> None:
     errs = _faults(written)
     assert _has(errs, "u03.lab", "'xx'", line=2) and _has(errs, "u03.lab", "'yy'", line=4)
     (written / "u03.gestures.lab").unlink()
-    c = load_corpus(written, fallback=True)
-    assert [s.phone for s in c.utterance("u03").segments][1] != "xx"
+    with pytest.raises(CorpusError):  # an ARPAbet symbol outside the table has no features to go by
+        load_corpus(written, approximate=True)
 
 
 def test_frame_count_off(written: Path) -> None:

@@ -113,11 +113,17 @@ def test_unknown_phone_set() -> None:
         phones.normalize(["aa"], "sampa-de")
 
 
-def test_fallback_broad_classes() -> None:
-    got = phones.normalize(["ø", "qq", "?!", "ʈ", "bb", "ɑ"], "ipa", fallback=True)
-    assert got == ["ah", "k", "pau", "hh", "b", "aa"]
-    assert phones.fallback_phone("eu") == "ah"
-    assert phones.fallback_phone("ʃʃ") == "sh"
+def test_symbols_outside_the_table_map_by_features() -> None:
+    # French /y/ and /ø/ keep their rounding, nasal vowels their oral vowel; truly unknown ARPAbet
+    # symbols still fail, and IPA letters without features are named
+    got = phones.normalize(["ø", "y", "ɔ̃", "ʈ", "ɑ"], "ipa")
+    assert got == ["ow", "uw", "ao", "t", "aa"]
+    with pytest.raises(UnknownPhone) as e:
+        phones.normalize(["aa", "qq"], "arpabet")
+    assert [x.field for x in e.value.errors] == ["phones/1"]
+    with pytest.raises(UnknownPhone) as e:
+        phones.normalize(["a", "?!", "☺"], "ipa")
+    assert [x.field for x in e.value.errors] == ["phones/1", "phones/2"]
 
 
 def test_multi_phone_expansions() -> None:
@@ -135,13 +141,18 @@ def test_normalize_segments_splits_time() -> None:
     assert out[-1] == Segment("pau", 0.3, 0.5)
 
 
-def test_normalize_segments_lists_unknown_and_falls_back() -> None:
+def test_normalize_segments_lists_unknown_and_approximates() -> None:
     segs = [Segment("b", 0.0, 0.1), Segment("??x", 0.1, 0.2), Segment("qq", 0.2, 0.3)]
     with pytest.raises(UnknownPhone) as e:
         phones.normalize_segments(segs, "arpabet")
     assert [x.field for x in e.value.errors] == ["phones/1", "phones/2"]
-    out = phones.normalize_segments(segs, "arpabet", fallback=True)
-    assert [s.phone for s in out] == ["b", "k", "k"]
+    ipa = [Segment("b", 0.0, 0.1), Segment("y", 0.1, 0.2), Segment("u", 0.2, 0.3)]
+    m = phones.map_segments(ipa, "ipa")
+    assert [s.phone for s in m.segments] == ["b", "uw", "uw"]
+    assert [(a.field, a.phones) for a in m.approximations] == [("phones/1", ("uw",))]
+    with pytest.raises(UnknownPhone) as e:
+        phones.normalize_segments(ipa, "ipa", approximate=False)
+    assert [x.field for x in e.value.errors] == ["phones/1"]
 
 
 @pytest.mark.parametrize("phone", INTERNAL)

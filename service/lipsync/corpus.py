@@ -214,7 +214,7 @@ def _discover(directory: Path) -> list[str]:
 
 
 def _read_labels(
-    path: Path, phone_set: str, fallback: bool, errors: list[FieldError], *, contiguous: bool = True
+    path: Path, phone_set: str, approximate: bool, errors: list[FieldError], *, contiguous: bool = True
 ) -> list[Segment] | None:
     """Internal-phone segments of an HTK label file, or None after appending its faults."""
     fname = path.name
@@ -230,7 +230,7 @@ def _read_labels(
     out: list[Segment] = []
     for ll in lines:
         try:
-            out += _phones.normalize_segments([ll.segment], phone_set, fallback)
+            out += _phones.normalize_segments([ll.segment], phone_set, approximate)
         except UnknownPhone:
             errs.append(FieldError(fname, f"unknown {phone_set} phone {ll.segment.phone!r}", ll.line))
     if errs:
@@ -307,10 +307,11 @@ def _check_markers(path: Path, meta: _Meta, n_frames: int | None, errors: list[F
         errors.append(FieldError(path.name, f"{arr.shape[0]} frames but the .csv has {n_frames}"))
 
 
-def load_corpus(directory: str | os.PathLike[str], *, fallback: bool = False) -> Corpus:
+def load_corpus(directory: str | os.PathLike[str], *, approximate: bool = False) -> Corpus:
     """Read and check a ``lipsync-corpus/1`` directory. Phones are normalised from the corpus's
-    ``phone_set`` (``fallback`` as in :func:`lipsync.phones.normalize`). Raises :class:`CorpusError`
-    listing every fault found, each naming its file and line."""
+    ``phone_set`` (``approximate`` as in
+    :func:`lipsync.phones.map_segments`; off by default: training labels should be exact). Raises
+    :class:`CorpusError` listing every fault found, each naming its file and line."""
     root = Path(directory)
     errors: list[FieldError] = []
     if not root.is_dir():
@@ -330,7 +331,7 @@ def load_corpus(directory: str | os.PathLike[str], *, fallback: bool = False) ->
         if not lab.is_file():
             errors.append(FieldError(lab.name, "missing file"))
         else:
-            segs = _read_labels(lab, meta.phone_set, fallback, errors)
+            segs = _read_labels(lab, meta.phone_set, approximate, errors)
         if not csv.is_file():
             errors.append(FieldError(csv.name, "missing file"))
         else:
@@ -348,7 +349,7 @@ def load_corpus(directory: str | os.PathLike[str], *, fallback: bool = False) ->
         gestures: list[Segment] | None = None
         glab = root / f"{uid}.gestures.lab"
         if glab.is_file():
-            gestures = _read_labels(glab, meta.phone_set, fallback, errors)
+            gestures = _read_labels(glab, meta.phone_set, approximate, errors)
             if gestures is not None and segs is not None:
                 if [s.phone for s in gestures] != [s.phone for s in segs]:
                     errors.append(FieldError(glab.name, f"phones differ from {lab.name}"))

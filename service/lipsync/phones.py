@@ -6,6 +6,10 @@ inventory: lower-case ARPAbet without stress plus ``pau``. The mapping and each 
 features (class, place, manner, voicing, rounding, Oculus viseme, Azure/SAPI viseme id, VocalTractLab
 German-SAMPA symbol) live in one table, ``lipsync/data/phones.tsv``; this module only reads it.
 
+Symbols outside the table (any IPA segment, X-SAMPA, espeak-ng mnemonics of every language) are read
+as IPA and mapped by articulatory features (:mod:`lipsync.phonology`); :func:`map_segments` reports
+each such approximation. Pauses, non-segmental marks and TIMIT closures are handled here too.
+
 A few input symbols stand for two internal phones (syllabic consonants ``el`` → ``ah l``, r-coloured
 diphthongs ``A@`` → ``aa r``...). :func:`normalize` expands them in place; :func:`normalize_segments`
 splits such a segment's time equally among its phones.
@@ -13,6 +17,7 @@ splits such a segment's time equally among its phones.
 
 from __future__ import annotations
 
+import re
 import unicodedata
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
@@ -20,11 +25,14 @@ from functools import lru_cache
 from importlib import resources
 from typing import Literal
 
-from .errors import FieldError, UnknownPhone
+from . import phonology
+from .errors import FieldError, InvalidInput, UnknownPhone
 from .segments import Segment
 
-#: Names accepted as ``phone_set``.
+#: Names of the phone sets of the table (``phone_set`` also accepts :data:`AUTO`).
 PHONE_SETS: tuple[str, ...] = ("internal", "arpabet", "festival", "xsampa", "espeak", "ipa")
+#: ``phone_set`` value asking for detection (:func:`detect_phone_set`).
+AUTO = "auto"
 
 #: The internal inventory, in table order (``pau`` first).
 PAUSE = "pau"
@@ -167,128 +175,262 @@ def _lookup(symbol: str, phone_set: str) -> tuple[str, ...] | None:
     return None
 
 
-# Fallback classes for symbols outside the table (documented in docs/formats.md): a vowel-looking first
-# character gives ``ah``; a first letter that starts an internal consonant gives that consonant;
-# anything else, ``hh`` (it takes the lip shape of its neighbours, the least harmful guess).
-_VOWEL_CHARS = set("aeiouAEIOUVQ@{}369æɑɒɐəɛɜɝɚɪɨʉɔʊʌᵻøœɶɯɤɵɘ")
-_CONSONANT_LETTERS = {
-    "b": "b",
-    "c": "k",
-    "d": "d",
-    "f": "f",
-    "g": "g",
-    "h": "hh",
-    "j": "jh",
-    "k": "k",
-    "l": "l",
-    "m": "m",
-    "n": "n",
-    "p": "p",
-    "q": "k",
-    "r": "r",
-    "s": "s",
-    "t": "t",
-    "v": "v",
-    "w": "w",
-    "x": "k",
-    "z": "z",
-    "ɡ": "g",
-    "ɹ": "r",
-    "ʃ": "sh",
-    "ʒ": "zh",
-    "θ": "th",
-    "ð": "dh",
-    "ŋ": "ng",
-    "ɲ": "n",
-    "ɾ": "d",
-    "ʔ": "t",
-    "β": "b",
-    "ɸ": "f",
-    "χ": "k",
-    "ʁ": "r",
-    "ɬ": "l",
-    "ʎ": "l",
-    "ç": "hh",
-    "ɣ": "g",
-}
+# --- reading one symbol ------------------------------------------------------------------------------
+
+#: TIMIT stop closures: the closure of a stop is that stop (merged with its release when one follows).
+CLOSURES: dict[str, str] = {"bcl": "b", "dcl": "d", "gcl": "g", "pcl": "p", "tcl": "t", "kcl": "k"}
+#: Symbols that are no phone of their own and give their time to the previous segment: TIMIT's
+#: epenthetic silence (a few ms between a fricative and a stop, no mouth gesture).
+_ATTACH_WORDS = frozenset({"epi"})
+def _is_pause_symbol(key: str, phone_set: str) -> bool:
+    low = key.lower()
+    if low in PAUSE_SYMBOLS or low in ("ssil", "spn", "brth", "br", "ns", "#", "##"):
+        return True
+    # espeak-ng's pauses all start with "_" (``_: _:: _! _| _^_``), MBROLA's are ``_`` and ``#``
+    return low.startswith("_") or (phone_set == "espeak" and low == "||")
 
 
-def fallback_phone(symbol: str) -> str:
-    """The broad-class guess for a symbol outside the table: ``pau`` for punctuation only, ``ah`` for
-    a vowel-looking first character, the consonant its first letter starts, else ``hh``."""
-    s = "".join(
-        c for c in _nfc(symbol.strip()) if c.isalnum() or c in _VOWEL_CHARS or c in _CONSONANT_LETTERS
-    )
-    if not s:
-        return PAUSE
-    first = s[0]
-    if first in _VOWEL_CHARS:
-        return "ah"
-    return _CONSONANT_LETTERS.get(first.lower(), _CONSONANT_LETTERS.get(first, "hh"))
+#: Marks that are no segment (stress, length, espeak-ng's palatalisation ``;``) need no list: they read
+#: as IPA without a segment (:func:`lipsync.phonology.map_ipa`) and become marks.
+_LANGUAGE_SWITCH = re.compile(r"^\([a-z]{2,3}(-[a-z0-9]+)*\)$")
 
 
-def _check_set(phone_set: str, field: str) -> None:
-    if phone_set not in PHONE_SETS:
+@dataclass(frozen=True)
+class Reading:
+    """What one input symbol is: ``kind`` ``phone`` (``phones`` holds one or two internal phones),
+    ``pause`` or ``mark`` (no phone: its time joins the previous segment); ``approx`` says how a symbol
+    outside the reviewed table was mapped (None for a table symbol)."""
+
+    kind: Literal["phone", "pause", "mark"]
+    phones: tuple[str, ...]
+    approx: phonology.Mapping | None = None
+    #: a mark that belongs to the next segment (a stress mark precedes its syllable)
+    forward: bool = False
+
+
+_PAUSE_READING = Reading("pause", (PAUSE,))
+_MARK_READING = Reading("mark", ())
+_STRESS_READING = Reading("mark", (), forward=True)
+_STRESS_CHARS = set("ˈˌ'\",%")
+
+
+def _features(ipa: str) -> Reading:
+    m = phonology.map_ipa(ipa)
+    if not m.phones:
+        return _STRESS_READING if ipa and set(ipa) <= _STRESS_CHARS else _MARK_READING
+    return Reading("phone", m.phones, None if m.exact else m)
+
+
+@lru_cache(maxsize=16384)
+def read_symbol(symbol: str, phone_set: str, language: str | None = None) -> Reading:
+    """One symbol of ``phone_set`` (not ``auto``) in ``language`` (BCP-47; ``None``: English). English
+    readings come from the reviewed table; IPA, X-SAMPA and espeak-ng symbols outside it, and every
+    such symbol of another language, are read as IPA and mapped by articulatory features
+    (:mod:`lipsync.phonology`). Raises :class:`lipsync.phonology.UnreadableSymbol` when no reading
+    exists."""
+    key = _fold(symbol, phone_set)
+    if _is_pause_symbol(key, phone_set):
+        return _PAUSE_READING
+    english = phonology.is_english(language)
+    if phone_set in ("internal", "arpabet", "festival"):
+        low = key.lower()
+        if low in CLOSURES:
+            return Reading("phone", (CLOSURES[low],))
+        if low in _ATTACH_WORDS:
+            return _MARK_READING
+        for s in (phone_set, "arpabet", "festival") if phone_set == "internal" else (phone_set,):
+            hit = _lookup(symbol, s)
+            if hit is not None:
+                return Reading("phone", hit)
+        if low == "ax-h":  # TIMIT's devoiced schwa
+            return Reading("phone", ("ah",))
+        raise phonology.UnreadableSymbol(f"unknown {phone_set} phone {symbol!r}")
+    if _LANGUAGE_SWITCH.match(key):  # espeak-ng's "(en)" ... "(ja)": a switch of phoneme table
+        return _MARK_READING
+    if english:
+        hit = _lookup(symbol, phone_set)
+        if hit is not None:
+            return Reading("phone", hit)
+    if phone_set in ("xsampa", "espeak") and not key.isascii():
+        raise phonology.UnreadableSymbol(f"{symbol!r} is not ASCII, so no {phone_set} symbol")
+    if phone_set in ("xsampa", "espeak") and key and set(key) <= _STRESS_CHARS:
+        return _STRESS_READING
+    if phone_set == "xsampa":
+        return _features(phonology.xsampa_to_ipa(key))
+    if phone_set == "espeak":
+        return _features(phonology.espeak_to_ipa(key, language))
+    return _features(key)
+
+
+def _check_set(phone_set: str, field: str, allow_auto: bool = False) -> None:
+    if phone_set not in PHONE_SETS and not (allow_auto and phone_set == AUTO):
         raise UnknownPhone(
             f"unknown phone set {phone_set!r}",
-            [FieldError(field, f"phone_set must be one of {', '.join(PHONE_SETS)}")],
+            [FieldError(field, f"phone_set must be one of {', '.join((*PHONE_SETS, AUTO))}")],
         )
 
 
-def expand(symbol: str, phone_set: str) -> tuple[str, ...] | None:
-    """The internal phones one symbol stands for (one or two), or None if it is not in the set."""
-    _check_set(phone_set, "phone_set")
-    return _lookup(symbol, phone_set)
+def check_language(language: str | None, field: str = "language") -> None:
+    """:class:`InvalidInput` unless ``language`` is None or a well-formed BCP-47 tag."""
+    if language is not None and not phonology.valid_language(language):
+        raise InvalidInput(f"{language!r} is not a BCP-47 language tag",
+                           [FieldError(field, "must be a BCP-47 language tag such as 'fr' or 'pt-BR'")])
 
 
-def normalize(
-    symbols: Sequence[str], phone_set: str, *, fallback: bool = False, field: str = "phones"
-) -> list[str]:
-    """Map ``symbols`` of ``phone_set`` onto internal phones; a symbol standing for two internal phones
-    adds both, so the result can be longer than the input. Raises :class:`UnknownPhone` naming every
-    unknown symbol as ``{field}/{index}`` unless ``fallback``, which substitutes :func:`fallback_phone`."""
-    _check_set(phone_set, "phone_set")
-    out: list[str] = []
+def expand(symbol: str, phone_set: str, language: str | None = None) -> tuple[str, ...] | None:
+    """The internal phones one symbol stands for (one or two) when the reviewed table reads it
+    exactly, else None (features, marks and unknown symbols go through :func:`map_segments`)."""
+    _check_set(phone_set, "phone_set", allow_auto=True)
+    if phone_set == AUTO:
+        return None
+    try:
+        r = read_symbol(symbol, phone_set, language)
+    except phonology.UnreadableSymbol:
+        return None
+    return r.phones if r.kind != "mark" and r.approx is None else None
+
+
+@dataclass(frozen=True)
+class Approximation:
+    """An input symbol outside the reviewed table, mapped by features: ``field`` addresses it
+    (``phones/3``), ``phones`` what it became, ``ipa`` how it was read, ``distance`` the weighted
+    feature distance (:data:`lipsync.phonology.WEIGHTS`), ``reason`` the features that differ."""
+
+    field: str
+    symbol: str
+    phones: tuple[str, ...]
+    ipa: str
+    distance: float
+    reason: str
+
+    def message(self) -> str:
+        return (f"{self.symbol!r} (IPA {self.ipa}) approximated as {' '.join(self.phones)}: "
+                f"{self.reason}")
+
+
+@dataclass
+class Mapped:
+    """Result of :func:`map_segments`: the internal segments, the phone set used (``auto`` resolved)
+    and the approximations made."""
+
+    segments: list[Segment]
+    phone_set: str
+    approximations: list[Approximation]
+
+
+def _read_all(symbols: Sequence[str], phone_set: str, language: str | None, field: str
+              ) -> tuple[list[Reading | None], list[FieldError]]:
+    out: list[Reading | None] = []
     errors: list[FieldError] = []
     for i, sym in enumerate(symbols):
-        hit = _lookup(sym, phone_set)
-        if hit is None:
-            if fallback:
-                out.append(fallback_phone(sym))
-            else:
-                errors.append(FieldError(f"{field}/{i}", f"unknown {phone_set} phone {sym!r}"))
+        try:
+            out.append(read_symbol(sym, phone_set, language))
+        except phonology.UnreadableSymbol as e:
+            out.append(None)
+            msg = str(e) if phone_set in ("xsampa", "espeak", "ipa") else f"unknown {phone_set} phone {sym!r}"
+            errors.append(FieldError(f"{field}/{i}", msg))
+    return out, errors
+
+
+#: Sets tried by ``auto``, in order of preference when several read the input identically.
+AUTO_ORDER: tuple[str, ...] = ("arpabet", "festival", "espeak", "xsampa", "ipa")
+
+
+def detect_phone_set(symbols: Sequence[str], language: str | None = None, *,
+                     candidates: Sequence[str] = AUTO_ORDER, field: str = "phone_set") -> str:
+    """The phone set of ``symbols`` where that is unambiguous: the sets that read every symbol from
+    the reviewed table (no approximation) and agree on the phones, else the sets that read every
+    symbol with the fewest approximations, if they agree. :class:`UnknownPhone` names the sets when
+    they disagree (``ambiguous``) or when none reads every symbol."""
+    scored: list[tuple[int, str, tuple[tuple[str, ...], ...]]] = []
+    for name in candidates:
+        readings, errors = _read_all(symbols, name, language, "phones")
+        if errors:
             continue
-        out.extend(hit)
+        approx = sum(1 for r in readings if r is not None and r.approx is not None)
+        scored.append((approx, name, tuple(r.phones for r in readings if r is not None)))
+    if not scored:
+        raise UnknownPhone("no phone set reads every symbol",
+                           [FieldError(field, f"none of {', '.join(candidates)} reads every symbol; "
+                                              "name the phone set")])
+    best = min(a for a, _, _ in scored)
+    top = [(n, p) for a, n, p in scored if a == best]
+    if len({p for _, p in top}) > 1:
+        names = [n for n, _ in top]
+        raise UnknownPhone("the phone set is ambiguous",
+                           [FieldError(field, f"{' and '.join(names)} read these symbols differently; "
+                                              "name the phone set")])
+    return top[0][0]
+
+
+def map_segments(segments: Sequence[Segment], phone_set: str, *, language: str | None = None,
+                 approximate: bool = True, field: str = "phones",
+                 candidates: Sequence[str] = AUTO_ORDER) -> Mapped:
+    """Segments with internal phones, the phone set read (``auto`` detected among ``candidates``) and
+    the approximations. A symbol standing for ``k`` phones becomes ``k`` contiguous segments of equal
+    duration; a pause symbol becomes ``pau``; a mark (stress, length, espeak-ng ``;``, TIMIT ``epi``)
+    gives its time to the previous segment (the next one when it comes first); a TIMIT closure and
+    the release of the same stop become one segment. Unreadable symbols, and approximations when not
+    ``approximate``, raise :class:`UnknownPhone` naming every one as ``{field}/{index}``."""
+    _check_set(phone_set, "phone_set", allow_auto=True)
+    check_language(language)
+    if phone_set == AUTO:
+        phone_set = detect_phone_set([s.phone for s in segments], language, candidates=candidates)
+    readings, errors = _read_all([s.phone for s in segments], phone_set, language, field)
+    approximations: list[Approximation] = []
+    for i, (seg, r) in enumerate(zip(segments, readings, strict=True)):
+        if r is not None and r.approx is not None:
+            a = r.approx
+            approximations.append(Approximation(f"{field}/{i}", seg.phone, a.phones, a.ipa, a.distance,
+                                                a.reason))
+            if not approximate:
+                errors.append(FieldError(f"{field}/{i}", f"{seg.phone!r} is outside the {phone_set} "
+                                                         "table (approximate is off)"))
     if errors:
         raise UnknownPhone(f"{len(errors)} unknown {phone_set} phone symbol(s)", errors)
-    return out
-
-
-def normalize_segments(
-    segments: Sequence[Segment], phone_set: str, fallback: bool = False, *, field: str = "phones"
-) -> list[Segment]:
-    """Segments with internal phones. A symbol that stands for ``k`` internal phones becomes ``k``
-    contiguous segments of equal duration covering the original one. Unknown symbols are reported
-    as :func:`normalize` does, indexed by input segment."""
-    _check_set(phone_set, "phone_set")
     out: list[Segment] = []
-    errors: list[FieldError] = []
-    for i, seg in enumerate(segments):
-        hit = _lookup(seg.phone, phone_set)
-        if hit is None:
-            if not fallback:
-                errors.append(FieldError(f"{field}/{i}", f"unknown {phone_set} phone {seg.phone!r}"))
-                continue
-            hit = (fallback_phone(seg.phone),)
-        k = len(hit)
-        step = (seg.end - seg.start) / k
-        for j, p in enumerate(hit):
-            start = seg.start + j * step
-            end = seg.end if j == k - 1 else seg.start + (j + 1) * step
-            out.append(Segment(p, start, end))
-    if errors:
-        raise UnknownPhone(f"{len(errors)} unknown {phone_set} phone symbol(s)", errors)
-    return out
+    closure: list[bool] = []
+    pending = 0.0  # start of marks waiting for the next segment (leading marks, stress marks)
+    have_pending = False
+    for seg, r in zip(segments, readings, strict=True):
+        assert r is not None
+        if r.kind == "mark":
+            if out and not r.forward:
+                out[-1] = Segment(out[-1].phone, out[-1].start, max(out[-1].end, seg.end))
+            elif not have_pending:
+                pending, have_pending = seg.start, True
+            continue
+        start = pending if have_pending else seg.start
+        have_pending = False
+        is_closure = seg.phone.lower() in CLOSURES and phone_set in ("internal", "arpabet", "festival")
+        if out and closure[-1] and r.phones == (out[-1].phone,):
+            out[-1] = Segment(out[-1].phone, out[-1].start, seg.end)  # closure + release: one stop
+            closure[-1] = False
+            continue
+        k = len(r.phones)
+        step = (seg.end - start) / k
+        for j, p in enumerate(r.phones):
+            t0 = start + j * step
+            t1 = seg.end if j == k - 1 else start + (j + 1) * step
+            out.append(Segment(p, t0, t1))
+            closure.append(is_closure)
+    return Mapped(out, phone_set, approximations)
+
+
+def normalize(symbols: Sequence[str], phone_set: str, *, approximate: bool = True,
+              language: str | None = None, field: str = "phones") -> list[str]:
+    """Map ``symbols`` of ``phone_set`` onto internal phones (:func:`map_segments` without times:
+    marks vanish, a symbol standing for two phones adds both)."""
+    segs = [Segment(s, float(i), float(i + 1)) for i, s in enumerate(symbols)]
+    return [g.phone for g in map_segments(segs, phone_set, language=language, approximate=approximate,
+                                          field=field).segments]
+
+
+def normalize_segments(segments: Sequence[Segment], phone_set: str, approximate: bool = True, *,
+                       language: str | None = None, field: str = "phones") -> list[Segment]:
+    """The segments of :func:`map_segments` (approximations dropped from the result)."""
+    return map_segments(segments, phone_set, language=language, approximate=approximate,
+                        field=field).segments
 
 
 def to_set(phones: Iterable[str], phone_set: str) -> list[str]:

@@ -156,6 +156,7 @@ def festival(text: str, wav_path: str | os.PathLike[str] | None = None, *,
 
 _AUDIO_OUTPUT_SYNCHRONOUS = 2
 _INITIALIZE_PHONEME_EVENTS = 0x0001
+_INITIALIZE_PHONEME_IPA = 0x0002
 _POS_CHARACTER = 1
 _CHARS_UTF8 = 1
 _EVENT_LIST_TERMINATED = 0
@@ -225,12 +226,15 @@ def _espeak() -> tuple[ctypes.CDLL, int]:
     return lib, rate
 
 
-def espeak(text: str, wav_path: str | os.PathLike[str] | None = None, *, voice: str = "en-us") -> Speech:
+def espeak(text: str, wav_path: str | os.PathLike[str] | None = None, *, voice: str = "en-us",
+           ipa: bool = False) -> Speech:
     """Synthesize one text with espeak-ng; phone times come from its phoneme events. The WAV (16-bit
-    mono at espeak's rate, 22.05 kHz) goes to ``wav_path`` when given. Phonemes are espeak's English
-    mnemonics, normalised with the ``espeak`` column of the phone table; the time before the first
-    phoneme and after the last one are pauses."""
+    mono at espeak's rate, 22.05 kHz) goes to ``wav_path`` when given. Phonemes are the voice's
+    mnemonics (``ipa``: espeak-ng's IPA for them), normalised in the voice's language (phone set
+    ``espeak`` or ``ipa``, :func:`lipsync.phones.map_segments`); the time before the first phoneme and
+    after the last one are pauses."""
     from .phones import normalize_segments
+    from .phonology import valid_language
 
     clean = _check_text(text)
     lib, rate = _espeak()
@@ -256,6 +260,10 @@ def espeak(text: str, wav_path: str | os.PathLike[str] | None = None, *, voice: 
     callback = _CALLBACK(on_synth)
     data = clean.encode("utf-8") + b"\0"
     with _ESPEAK_LOCK:
+        if bool(_espeak_state.get("ipa")) != ipa:  # IPA events are an option of espeak_Initialize
+            lib.espeak_Initialize(_AUDIO_OUTPUT_SYNCHRONOUS, 0, None,
+                                  _INITIALIZE_PHONEME_EVENTS | (_INITIALIZE_PHONEME_IPA if ipa else 0))
+            _espeak_state["ipa"] = ipa
         lib.espeak_SetSynthCallback(callback)
         if lib.espeak_SetVoiceByName(voice.encode()) != 0:
             raise InvalidInput(f"espeak-ng has no voice {voice!r}", [FieldError("voice", "unknown voice")])
@@ -272,7 +280,9 @@ def espeak(text: str, wav_path: str | os.PathLike[str] | None = None, *, voice: 
             w.setsampwidth(2)
             w.setframerate(rate)
             w.writeframes(audio)
-    return Speech(clean, merge_pauses(normalize_segments(raw, "espeak", fallback=True)), raw,
+    language = voice if valid_language(voice) else None
+    segs = normalize_segments(raw, "ipa" if ipa else "espeak", language=language)
+    return Speech(clean, merge_pauses(segs), raw,
                   Path(wav_path) if wav_path is not None else None, rate, "espeak")
 
 

@@ -106,8 +106,9 @@ def synthesize_cmd(
         ".gestures.lab, or <labels stem>.<system>.gestures.lab in the current directory).")] = None,
     phone_set: Annotated[str, typer.Option(
         "--phone-set", help="Phone set of the labels (default: the clone's).")] = "",
-    fallback: Annotated[bool, typer.Option(
-        "--fallback", help="Map unknown symbols to a broad class.")] = False,
+    approximate: Annotated[bool, typer.Option(
+        "--approximate/--no-approximate", help="Map symbols outside the phone table by articulatory "
+        "features (docs/formats.md).")] = True,
     max_duration: Annotated[float | None, typer.Option(
         "--max-duration", help="Longest utterance in seconds (default: the service's max_duration, 120).")
     ] = None,
@@ -131,7 +132,7 @@ def synthesize_cmd(
     segs = read_htk(labels, limit)
     clone = load_clone(model)
     segs = _phones.normalize_segments(segs, phone_set or str(clone.meta.get("phone_set", "internal")),
-                                      fallback)
+                                      approximate)
     syn = clone.control.synthesize(segs, system)
     params = list(clone.control.parameters)
     if as_json:

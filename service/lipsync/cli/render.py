@@ -60,7 +60,7 @@ def _check_clone(clone: Any) -> None:
 
 
 def _render(model: Path | None, segments: Any, out: Path, *, audio: Path | None, size: int, fps: int,
-            system: str, framing: str, background: str, phone_set: str, fallback: bool,
+            system: str, framing: str, background: str, phone_set: str, approximate: bool,
             preset: str) -> None:
     from .. import phones as _phones
     from ..clone import load_clone
@@ -73,7 +73,7 @@ def _render(model: Path | None, segments: Any, out: Path, *, audio: Path | None,
     _check_clone(clone)
     if phone_set != "internal":
         phone_set = phone_set or str(clone.meta.get("phone_set", "internal"))
-        segments = _phones.normalize_segments(segments, phone_set, fallback)
+        segments = _phones.normalize_segments(segments, phone_set, approximate)
     t0 = time.perf_counter()
     syn = clone.control.synthesize(segments, system)
     t1 = time.perf_counter()
@@ -113,7 +113,9 @@ def render_cmd(
     background: Background = "40,44,52",
     phone_set: Annotated[str, typer.Option("--phone-set", help="Phone set of the labels (default: the "
                                            "clone's).")] = "",
-    fallback: Annotated[bool, typer.Option("--fallback", help="Map unknown phones to a class.")] = False,
+    approximate: Annotated[bool, typer.Option(
+        "--approximate/--no-approximate",
+        help="Map symbols outside the phone table by articulatory features (docs/formats.md).")] = True,
     preset: Preset = "ultrafast",
     max_duration: MaxDuration = None,
 ) -> None:
@@ -133,7 +135,7 @@ def render_cmd(
     by_line = lines and fmt in ("htk", "hts", "mbrola", "festival")
     check_duration(labels.name, segs, limit, lines[-1].line if by_line else None)
     _render(model, segs, out, audio=audio, size=size, fps=fps, system=system, framing=framing,
-            background=background, phone_set=phone_set, fallback=fallback, preset=preset)
+            background=background, phone_set=phone_set, approximate=approximate, preset=preset)
 
 
 def say_cmd(
@@ -162,7 +164,7 @@ def say_cmd(
         typer.echo(f"festival: {len(speech.segments)} phones, {speech.duration:.2f} s", err=True)
         check_duration("TEXT", speech.segments, limit, None)
         _render(model, speech.segments, out, audio=speech.wav, size=size, fps=fps, system=system,
-                framing=framing, background=background, phone_set="internal", fallback=False,
+                framing=framing, background=background, phone_set="internal", approximate=False,
                 preset=preset)
 
 

@@ -309,7 +309,7 @@ def festival_phones(
             segs = parse_festival_segs(f.read_text(), str(f))
             from ..segments import Segment
 
-            names = normalize([s.phone for s in segs], "festival", fallback=True)
+            names = normalize([s.phone for s in segs], "festival")
             out.append([s.phone for s in merge_pauses([Segment(p, 0, 1) for p in names])])
             os.unlink(f)
         os.unlink(script)
