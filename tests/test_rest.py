@@ -506,7 +506,7 @@ def test_unknown_phones_in_labels_are_named_by_line(client: TestClient) -> None:
                                       headers={"content-type": "text/x-htk-label"}), 422, "labels")
     assert [(e["field"], e.get("line")) for e in body["errors"]] == [("labels", 4)]
     events = json.dumps([{"phone": "_", "start": 0.0, "end": 0.0}, {"phone": "@", "start": 0.0, "end": 0.2},
-                         {"phone": "qq", "start": 0.2, "end": 0.4}])
+                         {"phone": "{{", "start": 0.2, "end": 0.4}])  # no IPA reading
     r = client.post("/v1/trajectories", json={"labels": {"format": "espeak", "text": events}})
     body = assert_problem(r, 422, "labels")
     assert [e["field"] for e in body["errors"]] == ["labels/2"]
