@@ -104,13 +104,27 @@ paths:
         required: false
         schema:
           type: string
-        description: phone set of the symbols (raw label bodies; fills an unset JSON field)
+        description: phone set of the symbols, or auto (raw label bodies; fills an unset JSON field)
       - name: frame_rate
         in: query
         required: false
         schema:
           type: number
         description: output frame rate (Hz) (raw label bodies; fills an unset JSON field)
+      - name: language
+        in: query
+        required: false
+        schema:
+          type: string
+        description: BCP-47 tag the symbols are read in (default English) (raw label bodies; fills an unset JSON
+          field)
+      - name: approximate
+        in: query
+        required: false
+        schema:
+          type: boolean
+        description: map symbols outside the phone table by articulatory features (default true); false refuses
+          them (raw label bodies; fills an unset JSON field)
       - name: target
         in: query
         required: false
@@ -271,13 +285,27 @@ paths:
         required: false
         schema:
           type: string
-        description: phone set of the symbols (raw label bodies; fills an unset JSON field)
+        description: phone set of the symbols, or auto (raw label bodies; fills an unset JSON field)
       - name: frame_rate
         in: query
         required: false
         schema:
           type: number
         description: output frame rate (Hz) (raw label bodies; fills an unset JSON field)
+      - name: language
+        in: query
+        required: false
+        schema:
+          type: string
+        description: BCP-47 tag the symbols are read in (default English) (raw label bodies; fills an unset JSON
+          field)
+      - name: approximate
+        in: query
+        required: false
+        schema:
+          type: boolean
+        description: map symbols outside the phone table by articulatory features (default true); false refuses
+          them (raw label bodies; fills an unset JSON field)
       requestBody:
         required: true
         content:
@@ -433,13 +461,27 @@ paths:
         required: false
         schema:
           type: string
-        description: phone set of the symbols (raw label bodies; fills an unset JSON field)
+        description: phone set of the symbols, or auto (raw label bodies; fills an unset JSON field)
       - name: frame_rate
         in: query
         required: false
         schema:
           type: number
         description: output frame rate (Hz) (raw label bodies; fills an unset JSON field)
+      - name: language
+        in: query
+        required: false
+        schema:
+          type: string
+        description: BCP-47 tag the symbols are read in (default English) (raw label bodies; fills an unset JSON
+          field)
+      - name: approximate
+        in: query
+        required: false
+        schema:
+          type: boolean
+        description: map symbols outside the phone table by articulatory features (default true); false refuses
+          them (raw label bodies; fills an unset JSON field)
       - name: size
         in: query
         required: false
@@ -715,6 +757,10 @@ paths:
                   - azure
                 lookahead_s:
                   type: number
+                language:
+                  type: string
+                approximate:
+                  type: boolean
                 phones:
                   items:
                     properties:
@@ -899,13 +945,27 @@ paths:
         required: false
         schema:
           type: string
-        description: phone set of the symbols (raw label bodies; fills an unset JSON field)
+        description: phone set of the symbols, or auto (raw label bodies; fills an unset JSON field)
       - name: frame_rate
         in: query
         required: false
         schema:
           type: number
         description: output frame rate (Hz) (raw label bodies; fills an unset JSON field)
+      - name: language
+        in: query
+        required: false
+        schema:
+          type: string
+        description: BCP-47 tag the symbols are read in (default English) (raw label bodies; fills an unset JSON
+          field)
+      - name: approximate
+        in: query
+        required: false
+        schema:
+          type: boolean
+        description: map symbols outside the phone table by articulatory features (default true); false refuses
+          them (raw label bodies; fills an unset JSON field)
       - name: format
         in: query
         required: false
@@ -994,6 +1054,12 @@ components:
             $ref: '#/components/schemas/PhoneBoundaryOut'
           type: array
           title: Phones
+        warnings:
+          items:
+            $ref: '#/components/schemas/PhoneWarningOut'
+          type: array
+          title: Warnings
+          description: input symbols approximated by articulatory features
       type: object
       required:
       - speaker
@@ -1073,6 +1139,49 @@ components:
       - gesture_end
       - lag
       title: PhoneBoundaryOut
+    PhoneWarningOut:
+      properties:
+        field:
+          type: string
+          title: Field
+          description: 'where the symbol is: phones/<i>, labels (with line) or labels/<item>'
+        line:
+          anyOf:
+          - type: integer
+          - type: 'null'
+          title: Line
+          description: 1-based line of a label text
+        symbol:
+          type: string
+          title: Symbol
+          description: the input symbol
+        phones:
+          items:
+            type: string
+          type: array
+          title: Phones
+          description: the internal phones it became
+        ipa:
+          type: string
+          title: Ipa
+          description: the symbol as IPA
+        distance:
+          type: number
+          title: Distance
+          description: weighted articulatory-feature distance (docs/formats.md)
+        reason:
+          type: string
+          title: Reason
+          description: 'per segment: the phone chosen and the features that differ'
+      type: object
+      required:
+      - field
+      - symbol
+      - phones
+      - ipa
+      - distance
+      - reason
+      title: PhoneWarningOut
     Problem:
       properties:
         type:
@@ -1280,6 +1389,12 @@ components:
           type: array
           title: Events
           description: Azure viseme events (target azure)
+        warnings:
+          items:
+            $ref: '#/components/schemas/PhoneWarningOut'
+          type: array
+          title: Warnings
+          description: input symbols approximated by articulatory features
       type: object
       required:
       - speaker
@@ -1449,9 +1564,25 @@ components:
             type: string
           - type: 'null'
           default: null
-          description: phone set of the symbols (internal, arpabet, festival, xsampa, espeak, ipa); default depends
-            on the input
+          description: 'phone set of the symbols (internal, arpabet, festival, xsampa, espeak, ipa, or auto: detected
+            where unambiguous); default depends on the input'
           title: Phone Set
+        language:
+          anyOf:
+          - maxLength: 64
+            minLength: 1
+            type: string
+          - type: 'null'
+          default: null
+          description: BCP-47 tag of the language the symbols are read in (espeak-ng mnemonics per voice; English
+            readings of IPA and X-SAMPA only for en); default English
+          title: Language
+        approximate:
+          default: true
+          description: map IPA, X-SAMPA and espeak-ng symbols outside the phone table to the nearest phone by articulatory
+            features, each listed in the response's warnings; false refuses them
+          title: Approximate
+          type: boolean
         frame_rate:
           anyOf:
           - type: number
@@ -1526,9 +1657,25 @@ components:
             type: string
           - type: 'null'
           default: null
-          description: phone set of the symbols (internal, arpabet, festival, xsampa, espeak, ipa); default depends
-            on the input
+          description: 'phone set of the symbols (internal, arpabet, festival, xsampa, espeak, ipa, or auto: detected
+            where unambiguous); default depends on the input'
           title: Phone Set
+        language:
+          anyOf:
+          - maxLength: 64
+            minLength: 1
+            type: string
+          - type: 'null'
+          default: null
+          description: BCP-47 tag of the language the symbols are read in (espeak-ng mnemonics per voice; English
+            readings of IPA and X-SAMPA only for en); default English
+          title: Language
+        approximate:
+          default: true
+          description: map IPA, X-SAMPA and espeak-ng symbols outside the phone table to the nearest phone by articulatory
+            features, each listed in the response's warnings; false refuses them
+          title: Approximate
+          type: boolean
         frame_rate:
           anyOf:
           - type: number
@@ -1594,9 +1741,25 @@ components:
             type: string
           - type: 'null'
           default: null
-          description: phone set of the symbols (internal, arpabet, festival, xsampa, espeak, ipa); default depends
-            on the input
+          description: 'phone set of the symbols (internal, arpabet, festival, xsampa, espeak, ipa, or auto: detected
+            where unambiguous); default depends on the input'
           title: Phone Set
+        language:
+          anyOf:
+          - maxLength: 64
+            minLength: 1
+            type: string
+          - type: 'null'
+          default: null
+          description: BCP-47 tag of the language the symbols are read in (espeak-ng mnemonics per voice; English
+            readings of IPA and X-SAMPA only for en); default English
+          title: Language
+        approximate:
+          default: true
+          description: map IPA, X-SAMPA and espeak-ng symbols outside the phone table to the nearest phone by articulatory
+            features, each listed in the response's warnings; false refuses them
+          title: Approximate
+          type: boolean
         frame_rate:
           anyOf:
           - type: number

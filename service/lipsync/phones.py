@@ -302,6 +302,8 @@ class Approximation:
     ipa: str
     distance: float
     reason: str
+    #: the 1-based source line of a label text (``field`` is then ``labels``)
+    line: int | None = None
 
     def message(self) -> str:
         return (f"{self.symbol!r} (IPA {self.ipa}) approximated as {' '.join(self.phones)}: "

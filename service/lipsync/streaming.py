@@ -36,6 +36,7 @@ the control model's.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
@@ -417,6 +418,8 @@ class StreamChunk:
     first_frame: int
     output: Any  # lipsync.rigs.TargetOutput
     final: bool
+    #: input symbols of the phones just fed that were approximated (lipsync.phones.Approximation)
+    warnings: tuple[Any, ...] = ()
 
     def __len__(self) -> int:
         return int(self.output.frames.shape[0])
@@ -518,7 +521,8 @@ class LiveStream:
         chunk = self.session.feed(segs)
         self._n_raw += len(phones)
         self._end = end
-        return chunk
+        warnings = tuple(getattr(self.normalise, "last_warnings", ()))
+        return dataclasses.replace(chunk, warnings=warnings) if warnings else chunk
 
     def finish(self) -> StreamChunk:
         return self.session.finish()
@@ -535,10 +539,14 @@ class StreamOptions:
     frame_rate: float | None = None
     target: str = "parameters"
     lookahead_s: float | None = None
+    #: BCP-47 tag for reading the symbols (as an offline request's ``language``)
+    language: str | None = None
+    #: map symbols outside the phone table by features (each chunk lists them in ``warnings``)
+    approximate: bool = True
 
 
 def open_live_stream(clone: Any, opts: StreamOptions, *, speaker: str, frame_rate: float,
-                     phones: Callable[[str | None], Any]) -> LiveStream:
+                     phones: Callable[..., Any]) -> LiveStream:
     """A :class:`LiveStream` on ``clone`` (a :class:`lipsync.clone.Clone`) for validated
     ``speaker`` and output ``frame_rate``; checks the system (an HMM system: ``hmm``, ``phmm``,
     ``phmm_iterK``), the target and the look-ahead, raising :class:`lipsync.errors.InvalidInput`
@@ -554,7 +562,7 @@ def open_live_stream(clone: Any, opts: StreamOptions, *, speaker: str, frame_rat
     lookahead = 0.2 if opts.lookahead_s is None else float(opts.lookahead_s)
     if not (math.isfinite(lookahead) and 0.0 <= lookahead <= 2.0):
         raise InvalidInput("bad look-ahead", [FieldError("lookahead_s", "must lie in [0, 2] seconds")])
-    normalise = phones(opts.phone_set)
+    normalise = phones(opts.phone_set, opts.language, opts.approximate)
     rigs = rigs_for(clone) if target in ("arkit", "oculus") else None
     if target == "arkit" and rigs is None:
         raise InvalidInput("this speaker's clone has no rig maps (and no shape model to fit them from)",

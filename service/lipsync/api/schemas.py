@@ -6,7 +6,7 @@ from __future__ import annotations
 from typing import Annotated, Any, Literal
 
 import msgspec
-from pydantic import BaseModel, ConfigDict, Field, Strict, with_config
+from pydantic import BaseModel, ConfigDict, Field, Strict, StrictBool, with_config
 from typing_extensions import NotRequired, TypedDict
 
 from .. import core
@@ -89,7 +89,19 @@ class UtteranceIn(BaseModel):
         None,
         min_length=1,
         description="phone set of the symbols (internal, arpabet, festival, "
-        "xsampa, espeak, ipa); default depends on the input",
+        "xsampa, espeak, ipa, or auto: detected where unambiguous); default depends on the input",
+    )
+    language: str | None = Field(
+        None,
+        min_length=1,
+        max_length=64,
+        description="BCP-47 tag of the language the symbols are read in (espeak-ng mnemonics per "
+        "voice; English readings of IPA and X-SAMPA only for en); default English",
+    )
+    approximate: StrictBool = Field(
+        True,
+        description="map IPA, X-SAMPA and espeak-ng symbols outside the phone table to the nearest "
+        "phone by articulatory features, each listed in the response's warnings; false refuses them",
     )
     # strict numbers here and below: JSON true or "512" is a fault, not 1 Hz or 512 px
     frame_rate: Annotated[float | None, Strict()] = Field(
@@ -108,6 +120,8 @@ class UtteranceIn(BaseModel):
             "system": self.system,
             "phone_set": self.phone_set,
             "frame_rate": self.frame_rate,
+            "language": self.language,
+            "approximate": self.approximate,
         }
 
 
@@ -171,6 +185,16 @@ class VisemeEventOut(BaseModel):
     audio_offset_ticks: int = Field(description="audio offset in 100-ns ticks (Azure's unit)")
 
 
+class PhoneWarningOut(BaseModel):
+    field: str = Field(description="where the symbol is: phones/<i>, labels (with line) or labels/<item>")
+    line: int | None = Field(None, description="1-based line of a label text")
+    symbol: str = Field(description="the input symbol")
+    phones: list[str] = Field(description="the internal phones it became")
+    ipa: str = Field(description="the symbol as IPA")
+    distance: float = Field(description="weighted articulatory-feature distance (docs/formats.md)")
+    reason: str = Field(description="per segment: the phone chosen and the features that differ")
+
+
 class TrajectoryOut(BaseModel):
     model_config = ConfigDict(
         json_schema_extra=_examples(
@@ -195,6 +219,9 @@ class TrajectoryOut(BaseModel):
     target: str = Field("parameters", description="the request's target; `parameters` names the columns")
     events: list[VisemeEventOut] = Field(
         default_factory=list, description="Azure viseme events (target azure)"
+    )
+    warnings: list[PhoneWarningOut] = Field(
+        default_factory=list, description="input symbols approximated by articulatory features"
     )
 
 
@@ -231,6 +258,9 @@ class BoundariesOut(BaseModel):
     speaker: str
     system: str
     phones: list[PhoneBoundaryOut]
+    warnings: list[PhoneWarningOut] = Field(
+        default_factory=list, description="input symbols approximated by articulatory features"
+    )
 
 
 _SPEAKER_EXAMPLE = {
@@ -367,6 +397,8 @@ class _Fast(msgspec.Struct, forbid_unknown_fields=True, gc=False):
     system: System = "phmm"
     phone_set: _Name | None = None
     frame_rate: float | None = None
+    language: Annotated[str, msgspec.Meta(min_length=1, max_length=64)] | None = None
+    approximate: bool = True
 
 
 class _FastTrajectory(_Fast, forbid_unknown_fields=True, gc=False):
@@ -393,6 +425,7 @@ def fast_request(model: type[BaseModel], body: bytes) -> core.TrajectoryRequest 
     phones = core.TimedPhones([p.phone for p in ph], [p.start for p in ph], [p.end for p in ph])
     if isinstance(r, _FastTrajectory):
         return core.TrajectoryRequest(phones=phones, speaker=r.speaker, system=r.system,
-                                      phone_set=r.phone_set, frame_rate=r.frame_rate, target=r.target)
+                                      phone_set=r.phone_set, frame_rate=r.frame_rate, target=r.target,
+                                      language=r.language, approximate=r.approximate)
     return core.BoundaryRequest(phones=phones, speaker=r.speaker, system=r.system, phone_set=r.phone_set,
-                                frame_rate=r.frame_rate)
+                                frame_rate=r.frame_rate, language=r.language, approximate=r.approximate)

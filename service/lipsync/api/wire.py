@@ -202,6 +202,18 @@ def events_json(events: Iterable[Any]) -> list[dict[str, Any]]:
     ]
 
 
+def warnings_json(warnings: Iterable[Any]) -> list[dict[str, Any]]:
+    """Approximated input symbols (:class:`lipsync.phones.Approximation`) as JSON objects."""
+    out = []
+    for w in warnings:
+        d: dict[str, Any] = {"field": w.field, "symbol": w.symbol, "phones": list(w.phones), "ipa": w.ipa,
+                             "distance": w.distance, "reason": w.reason}
+        if w.line is not None:
+            d["line"] = w.line
+        out.append(d)
+    return out
+
+
 @functools.lru_cache(maxsize=256)
 def _trajectory_head(speaker: str, system: str, frame_rate: float, parameters: tuple[str, ...], start: float,
                      target: str) -> bytes:
@@ -220,7 +232,10 @@ def trajectory_json(t: Trajectory) -> bytes:
     frames = t.memo.get("frames_json")
     if frames is None:
         frames = t.memo["frames_json"] = frames_json(t.frames)
-    return b"".join((head, b',"events":', events, b',"frames":', frames, b"}"))  # one copy of the frames
+    warnings = (b',"warnings":' + json.dumps(warnings_json(t.warnings), separators=(",", ":"),
+                                             ensure_ascii=False).encode()) if t.warnings else b""
+    # one copy of the frames
+    return b"".join((head, b',"events":', events, warnings, b',"frames":', frames, b"}"))
 
 
 def trajectory_csv(t: Trajectory) -> bytes:

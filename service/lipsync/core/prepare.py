@@ -11,7 +11,7 @@ from __future__ import annotations
 import functools
 import math
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -25,11 +25,29 @@ from .types import LABEL_FORMATS, SYSTEMS, LabelText, PhoneLike, Prepared, Timed
 
 
 @functools.lru_cache(maxsize=8192)
-def _expansion(symbol: str, phone_set: str) -> tuple[str, ...] | None:
-    """Internal phones of one symbol (cached: the same few dozen symbols arrive in every request)."""
+def _expansion(symbol: str, phone_set: str, language: str | None = None) -> tuple[str, ...] | None:
+    """Internal phones of one symbol the phone table reads exactly (cached: the same few dozen
+    symbols arrive in every request); None for anything else (approximations, marks, unknowns)."""
     from ..phones import expand
 
-    return expand(symbol, phone_set)
+    return expand(symbol, phone_set, language)
+
+
+def _check_phone_set(phone_set: str) -> None:
+    from ..phones import AUTO, PHONE_SETS
+
+    if phone_set not in PHONE_SETS and phone_set != AUTO:
+        raise InvalidInput(f"unknown phone set {phone_set!r}",
+                           [FieldError("phone_set", f"must be one of {', '.join((*PHONE_SETS, AUTO))}")])
+
+
+def _locate_warnings(warnings: Sequence[Any], lines: Sequence[Any], fmt: str) -> list[Any]:
+    """Approximations addressed by segment index re-addressed to their label line (or JSON item), as
+    :func:`lipsync.labels.locate` does for faults."""
+    from ..labels import locate
+
+    placed = locate([FieldError(w.field, "") for w in warnings], lines, fmt)
+    return [replace(w, field=f.field, line=f.line) for w, f in zip(warnings, placed, strict=True)]
 
 
 #: the fewest frames of the control model an utterance must cover: every system synthesizes one
@@ -110,13 +128,19 @@ class Normaliser:
                 [FieldError("system", f"must be one of {', '.join(systems)}")],
             )
         rate = self.frame_rate(clone, req.frame_rate)
+        from ..phones import check_language
+
+        check_language(req.language)
+        language = req.language or None
+        if req.phone_set:
+            _check_phone_set(req.phone_set)
         if (req.phones is None) == (req.labels is None):
             raise InvalidInput(
                 "give exactly one of 'phones' and 'labels'",
                 [FieldError("phones", "exactly one of phones and labels is required")],
             )
         if isinstance(req.phones, TimedPhones):
-            fast = self._prepare_timed(req.phones, req.phone_set or "arpabet")
+            fast = self._prepare_timed(req.phones, req.phone_set or "arpabet", language)
             if fast is not None:
                 _check_length(float(fast[2][-1]), clone.frame_rate, rate)
                 return Prepared(speaker, clone, req.system, fast[0], fast[1], fast[2], rate, req)
@@ -131,7 +155,7 @@ class Normaliser:
             phone_set = req.phone_set or LABEL_FORMATS[req.labels.format]
             where = "labels"
         try:
-            segments = self._normalize(raw, phone_set, where)
+            segments, warnings = self._normalize(raw, phone_set, where, language, req.approximate)
         except UnknownPhone as exc:
             errors = list(exc.errors)
             if req.labels is not None:
@@ -148,11 +172,15 @@ class Normaliser:
         if req.labels is not None:
             # Front ends end with a zero-length pause event (espeak); it carries no time.
             segments = [g for g in segments if not (g.phone == "pau" and g.end == g.start)]
+            if warnings:
+                warnings = _locate_warnings(warnings, lines, req.labels.format)
+        if not segments:  # every symbol was a mark (a lone stress or length sign)
+            raise InvalidInput("no phone in the utterance", [FieldError(where, "only marks, no phone")])
         validate_segments(segments, field=where, max_duration=s.max_duration, max_phones=s.max_phones)
         _check_length(segments[-1].end, clone.frame_rate, rate, where)
-        return Prepared.of_segments(speaker, clone, req.system, segments, rate, req)
+        return Prepared.of_segments(speaker, clone, req.system, segments, rate, req, warnings)
 
-    def _prepare_timed(self, tp: TimedPhones, phone_set: str
+    def _prepare_timed(self, tp: TimedPhones, phone_set: str, language: str | None = None
                        ) -> tuple[tuple[str, ...], np.ndarray, np.ndarray] | None:
         """Internal phones, starts and ends of timed phones whose symbols each stand for one internal
         phone and whose times pass every check, by whole-array operations; ``None`` sends the
@@ -161,18 +189,21 @@ class Normaliser:
         n = len(tp.phones)
         if n > s.max_phones:
             return None
-        table = self.symbols.get(phone_set)
+        key = phone_set if language is None else f"{phone_set}/{language}"
+        table = self.symbols.get(key)
         if table is None:
             from ..phones import PHONE_SETS
 
             if phone_set not in PHONE_SETS:  # the per-segment path names the fault; no table per typo
                 return None
-            table = self.symbols.setdefault(phone_set, {})
+            if len(self.symbols) > 256:  # one table per (set, language): bounded against odd tags
+                self.symbols.clear()
+            table = self.symbols.setdefault(key, {})
         try:
             internal = tuple([table[q] for q in tp.phones])
         except (KeyError, TypeError):
             for q in tp.phones:  # learn the one-to-one symbols of this request, then try once more
-                hit = _expansion(q, phone_set) if isinstance(q, str) else None
+                hit = _expansion(q, phone_set, language) if isinstance(q, str) else None
                 if hit is None or len(hit) != 1:
                     return None
                 table[q] = hit[0]
@@ -254,45 +285,53 @@ class Normaliser:
             ) from exc
 
     @staticmethod
-    def _normalize(raw: list[Segment], phone_set: str, where: str) -> list[Segment]:
-        """Internal phones; a symbol standing for two phones splits its segment (lipsync.phones).
-        Known one-to-one symbols are looked up in a cache; anything else goes through
-        :func:`lipsync.phones.normalize_segments`, which splits segments and reports unknowns."""
-        from ..phones import normalize_segments
+    def _normalize(raw: list[Segment], phone_set: str, where: str, language: str | None = None,
+                   approximate: bool = True) -> tuple[list[Segment], list[Any]]:
+        """Internal phones and the approximations made; a symbol standing for two phones splits its
+        segment (lipsync.phones). Known one-to-one symbols are looked up in a cache; anything else
+        goes through :func:`lipsync.phones.map_segments`, which reads IPA, X-SAMPA and espeak-ng
+        symbols by articulatory features, merges marks, detects ``auto`` and reports unknowns."""
+        from ..phones import map_segments
 
         out: list[Segment] = []
         for seg in raw:
-            hit = _expansion(seg.phone, phone_set)
+            hit = _expansion(seg.phone, phone_set, language)
             if hit is None or len(hit) != 1:
-                return normalize_segments(raw, phone_set, field=where)
+                m = map_segments(raw, phone_set, language=language, approximate=approximate, field=where)
+                return m.segments, list(m.approximations)
             out.append(seg if hit[0] == seg.phone else Segment(hit[0], seg.start, seg.end))
-        return out
+        return out, []
 
     # -- live streams ------------------------------------------------------------------------------
 
-    def stream_phones(self, phone_set: str | None) -> StreamPhones:
+    def stream_phones(self, phone_set: str | None, language: str | None = None,
+                      approximate: bool = True) -> StreamPhones:
         """The normaliser of one live stream's phones, symbols of ``phone_set`` (as an offline
-        request: ARPAbet, a superset of the internal symbols, when ``None``)."""
-        from ..phones import PHONE_SETS
+        request: ARPAbet, a superset of the internal symbols, when ``None``; ``auto`` is detected on
+        the first batch and kept) read in ``language``."""
+        from ..phones import check_language
 
         phone_set = phone_set or "arpabet"
-        if phone_set not in PHONE_SETS:
-            raise InvalidInput(f"unknown phone set {phone_set!r}",
-                               [FieldError("phone_set", f"must be one of {', '.join(PHONE_SETS)}")])
+        _check_phone_set(phone_set)
+        check_language(language)
         s = self.settings
-        return StreamPhones(phone_set, s.max_phones, s.max_duration)
+        return StreamPhones(phone_set, s.max_phones, s.max_duration, language or None, approximate)
 
 
-@dataclass(frozen=True)
+@dataclass
 class StreamPhones:
     """The checks of a live stream's phones, batch by batch: each phone timed (``start``/``end``,
     audio-clock seconds) or given by a positive ``duration`` (following the previous phone), the
-    whole stream within ``max_phones`` and ``max_duration``, the symbols those of ``phone_set``.
-    Faults name the phone by its index in the stream (``phones/12/end``)."""
+    whole stream within ``max_phones`` and ``max_duration``, the symbols those of ``phone_set`` in
+    ``language``. Faults name the phone by its index in the stream (``phones/12/end``); the
+    approximations of the last batch are in :attr:`last_warnings`, addressed the same way."""
 
     phone_set: str
     max_phones: int | None = None
     max_duration: float | None = None
+    language: str | None = None
+    approximate: bool = True
+    last_warnings: list[Any] = field(default_factory=list)
 
     def __call__(self, phones: Sequence[Any], n_before: int, t_end: float) -> tuple[list[Segment], float]:
         """Internal segments of ``phones``, which follow ``n_before`` phones ending at ``t_end`` (s),
@@ -324,9 +363,19 @@ class StreamPhones:
         if errors:
             raise InvalidInput(f"{len(errors)} fault(s) in the streamed phones", errors)
         try:
-            segments = Normaliser._normalize(raw, self.phone_set, "phones")
+            if self.phone_set == "auto":  # detected on the first batch, then fixed for the stream
+                from ..phones import map_segments
+
+                m = map_segments(raw, "auto", language=self.language, approximate=self.approximate)
+                self.phone_set = m.phone_set
+                segments, warnings = m.segments, list(m.approximations)
+            else:
+                segments, warnings = Normaliser._normalize(raw, self.phone_set, "phones", self.language,
+                                                           self.approximate)
         except InvalidInput as exc:
             raise type(exc)(exc.detail, [_shift_index(e, n_before) for e in exc.errors]) from None
+        self.last_warnings = [replace(w, field=_shift_index(FieldError(w.field, ""), n_before).field)
+                              for w in warnings]
         return segments, (raw[-1].end if raw else t_end)
 
 

@@ -244,11 +244,13 @@ class LipsyncService:
                 out.frames,
                 target=out.target,
                 events=out.events,
+                warnings=p.warnings,
             )
         frames = syn.frames
         if frames.dtype != _F64:  # not asarray(dtype=): it makes a new view of numba's arrays
             frames = frames.astype(np.float64)
-        return Trajectory(p.speaker, p.system, p.frame_rate, p.clone.parameters, 0.0, frames, memo)
+        return Trajectory(p.speaker, p.system, p.frame_rate, p.clone.parameters, 0.0, frames, memo,
+                          warnings=p.warnings)
 
     def open_stream(self, opts: Any) -> Any:
         """A live stream (:class:`lipsync.streaming.LiveStream`) for ``opts``
@@ -293,7 +295,7 @@ class LipsyncService:
         n = chunk_frames if chunk_frames > 0 else 50
         total = traj.frames.shape[0]
         header = TrajectoryHeader(traj.speaker, traj.system, traj.frame_rate, traj.parameters, traj.start,
-                                  traj.target)
+                                  traj.target, traj.warnings)
         for i in range(0, max(total, 1), n):
             yield TrajectoryChunk(header, i, traj.frames[i : i + n], last=i + n >= total,
                                   events=traj.events if i == 0 else [])
@@ -306,7 +308,7 @@ class LipsyncService:
             PhoneBoundary(a.phone, a.start, a.end, g.start, g.end)
             for a, g in zip(p.segments, gestures, strict=True)
         ]
-        return Boundaries(p.speaker, p.system, phones)
+        return Boundaries(p.speaker, p.system, phones, p.warnings)
 
     def _render_args(self, req: RenderRequest) -> tuple[Prepared, int, int]:
         from ..render import validate_options  # no GL is loaded by this import

@@ -105,6 +105,11 @@ class Utterance:
     system: str = "phmm"
     phone_set: str | None = None
     frame_rate: float | None = None
+    #: BCP-47 tag deciding how symbols are read (espeak-ng mnemonics, IPA): None is English
+    language: str | None = None
+    #: map symbols outside the phone table by articulatory features (each reported in ``warnings``);
+    #: False refuses them
+    approximate: bool = True
 
 
 @dataclass
@@ -142,14 +147,18 @@ class Prepared:
     frame_rate: float
     #: the request it came from (output options such as a future ``target`` are read from it)
     request: Utterance | None = None
+    #: input symbols mapped by articulatory features (:class:`lipsync.phones.Approximation`)
+    warnings: tuple[Any, ...] = ()
 
     @classmethod
     def of_segments(cls, speaker: str, clone: Clone, system: str, segments: Sequence[Segment],
-                    frame_rate: float, request: Utterance | None = None) -> Prepared:
+                    frame_rate: float, request: Utterance | None = None,
+                    warnings: Sequence[Any] = ()) -> Prepared:
         n = len(segments)
         return cls(speaker, clone, system, tuple(g.phone for g in segments),
                    np.fromiter((g.start for g in segments), np.float64, n),
-                   np.fromiter((g.end for g in segments), np.float64, n), frame_rate, request)
+                   np.fromiter((g.end for g in segments), np.float64, n), frame_rate, request,
+                   tuple(warnings))
 
     @functools.cached_property
     def segments(self) -> tuple[Segment, ...]:
@@ -179,6 +188,8 @@ class Trajectory:
     target: str = "parameters"
     #: Azure viseme events (``lipsync.rigs.VisemeEvent``) of the ``azure`` target
     events: list[Any] = field(default_factory=list)
+    #: input symbols approximated by articulatory features (:class:`lipsync.phones.Approximation`)
+    warnings: tuple[Any, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -189,6 +200,7 @@ class TrajectoryHeader:
     parameters: list[str]
     start: float
     target: str = "parameters"
+    warnings: tuple[Any, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -223,6 +235,7 @@ class Boundaries:
     speaker: str
     system: str
     phones: list[PhoneBoundary]
+    warnings: tuple[Any, ...] = ()
 
 
 @dataclass(frozen=True)

@@ -44,7 +44,15 @@ def utterance_fields(u: pb.Utterance) -> dict[str, Any]:
         "phone_set": u.phone_set or None,
         # unset: the clone's rate; a value (0 included) is checked by the core, as over REST
         "frame_rate": u.frame_rate if u.HasField("frame_rate") else None,
+        "language": u.language or None,
+        "approximate": u.approximate if u.HasField("approximate") else True,
     }
+
+
+def warnings_pb(warnings: Iterable[Any]) -> list[Any]:
+    """Approximated symbols (:class:`lipsync.phones.Approximation`) as ``lipsync.v1.PhoneWarning``."""
+    return [pb.PhoneWarning(field=w.field, line=w.line or 0, symbol=w.symbol, phones=list(w.phones),
+                            ipa=w.ipa, distance=w.distance, reason=w.reason) for w in warnings]
 
 
 def events_pb(events: Iterable[Any]) -> list[Any]:

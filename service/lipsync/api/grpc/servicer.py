@@ -16,7 +16,7 @@ from ...errors import DeadlineExceeded, FieldError, NotFound, Overloaded
 from ..proto.lipsync.v1 import lipsync_pb2 as pb
 from ..proto.lipsync.v1 import lipsync_pb2_grpc as pb_grpc
 from ..wire import too_large
-from .convert import events_pb, speaker_pb, utterance_fields
+from .convert import events_pb, speaker_pb, utterance_fields, warnings_pb
 from .status import decoded, handled
 from .stream import stream_utterance
 
@@ -87,6 +87,7 @@ class LipsyncServicer(pb_grpc.LipsyncServicer):
             start=t.start,
             num_frames=t.frames.shape[0],
             values=t.frames.ravel().tolist(),
+            warnings=warnings_pb(t.warnings),
         )
 
     @handled("StreamTrajectories", streaming=True)
@@ -119,6 +120,7 @@ class LipsyncServicer(pb_grpc.LipsyncServicer):
                     h.target,
                 )
                 msg.parameters.extend(h.parameters)
+                msg.warnings.extend(warnings_pb(h.warnings))
                 first = False
             yield msg
 
@@ -163,6 +165,7 @@ class LipsyncServicer(pb_grpc.LipsyncServicer):
                 )
                 for p in b.phones
             ],
+            warnings=warnings_pb(b.warnings),
         )
 
     def _render_request(self, request: pb.RenderRequest) -> RenderRequest:

@@ -13,7 +13,7 @@ from ...errors import FieldError, InvalidInput
 from ...streaming import StreamOptions
 from ..proto.lipsync.v1 import lipsync_pb2 as pb
 from ..wire import stream_header
-from .convert import events_pb
+from .convert import events_pb, warnings_pb
 
 
 def stream_options(o: pb.StreamOptions) -> StreamOptions:
@@ -25,6 +25,8 @@ def stream_options(o: pb.StreamOptions) -> StreamOptions:
         frame_rate=o.frame_rate if o.HasField("frame_rate") else None,
         target=o.target or "parameters",
         lookahead_s=o.lookahead_s if o.HasField("lookahead_s") else None,
+        language=o.language or None,
+        approximate=o.approximate if o.HasField("approximate") else True,
     )
 
 
@@ -61,6 +63,7 @@ def stream_utterance(service: LipsyncService, requests: Iterable[Any]) -> Iterat
             times=out.times.tolist(),
             target=out.target,
             visemes=events_pb(out.events),
+            warnings=warnings_pb(chunk.warnings),
         )
         if not sent_header:
             h = stream_header(live)
@@ -74,7 +77,7 @@ def stream_utterance(service: LipsyncService, requests: Iterable[Any]) -> Iterat
     while True:
         if len(req.phones):
             chunk = live.feed(phone_specs(req.phones))
-            if len(chunk) or chunk.output.events or not sent_header:
+            if len(chunk) or chunk.output.events or chunk.warnings or not sent_header:
                 yield message(chunk)
         if req.end:
             break

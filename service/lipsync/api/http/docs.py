@@ -52,8 +52,11 @@ _RAW_LABEL_EXAMPLES = {
 _QUERY_DOC: dict[str, tuple[dict[str, Any], str]] = {
     "speaker": ({"type": "string"}, "speaker id"),
     "system": ({"type": "string", "enum": ["phmm", "hmm", "conc", "tda"]}, "trajectory formation system"),
-    "phone_set": ({"type": "string"}, "phone set of the symbols"),
+    "phone_set": ({"type": "string"}, "phone set of the symbols, or auto"),
     "frame_rate": ({"type": "number"}, "output frame rate (Hz)"),
+    "language": ({"type": "string"}, "BCP-47 tag the symbols are read in (default English)"),
+    "approximate": ({"type": "boolean"}, "map symbols outside the phone table by articulatory features "
+                    "(default true); false refuses them"),
     "target": ({"type": "string", "enum": list(get_args(schemas.Target))}, "output: parameters (default),"
                " arkit, oculus or azure"),
     "size": ({"type": "integer"}, "frame side in pixels, 256-1080"),
@@ -124,6 +127,8 @@ STREAM_BODY_SCHEMA = {
         "frame_rate": {"type": "number"},
         "target": {"type": "string", "enum": ["parameters", "arkit", "oculus", "azure"]},
         "lookahead_s": {"type": "number"},
+        "language": {"type": "string"},
+        "approximate": {"type": "boolean"},
         "phones": {"type": "array", "items": _PHONE_SCHEMA},
         "end": {"type": "boolean"},
     },

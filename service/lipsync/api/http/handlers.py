@@ -10,7 +10,7 @@ from fastapi.responses import Response
 
 from ...errors import FieldError, InvalidInput, NotAcceptable
 from .. import schemas
-from ..wire import trajectory_csv, trajectory_json
+from ..wire import trajectory_csv, trajectory_json, warnings_json
 from .context import context, json_response
 from .requests import read_request, read_utterance, wants_csv
 
@@ -53,6 +53,7 @@ async def boundaries(request: Request) -> Response:
                 }
                 for p in b.phones
             ],
+            **({"warnings": warnings_json(b.warnings)} if b.warnings else {}),
         }
     )
 

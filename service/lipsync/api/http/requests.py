@@ -79,7 +79,7 @@ def _raw_labels_model(model: type[M], fmt: str, body: bytes, query: dict[str, An
 
 
 #: query parameters of the POST endpoints (for raw label bodies; they fill unset JSON fields)
-QUERY_FIELDS = ("speaker", "system", "phone_set", "frame_rate")
+QUERY_FIELDS = ("speaker", "system", "phone_set", "frame_rate", "language", "approximate")
 TRAJECTORY_QUERY_FIELDS = (*QUERY_FIELDS, "target")
 RENDER_QUERY_FIELDS = (*QUERY_FIELDS, "size", "fps")
 
@@ -109,13 +109,22 @@ def _query(request: Request, model: type[BaseModel], own: tuple[str, ...] = ()) 
             try:  # the body's numbers are strict JSON numbers: a query's text is converted here
                 out[k] = _QUERY_NUMBERS[k](q[k]) if k in _QUERY_NUMBERS else q[k]
             except ValueError:
-                errors.append(FieldError(k, f"must be a number, got {q[k]!r}"))
+                what = "true or false" if k == "approximate" else "a number"
+                errors.append(FieldError(k, f"must be {what}, got {q[k]!r}"))
     if errors:
         raise InvalidInput(f"{len(errors)} fault(s) in the query parameters", errors)
     return out
 
 
-_QUERY_NUMBERS: dict[str, Callable[[str], Any]] = {"frame_rate": float, "fps": float, "size": int}
+def _query_bool(text: str) -> bool:
+    low = text.lower()
+    if low not in ("true", "false"):
+        raise ValueError(text)
+    return low == "true"
+
+
+_QUERY_NUMBERS: dict[str, Callable[[str], Any]] = {"frame_rate": float, "fps": float, "size": int,
+                                                   "approximate": _query_bool}
 
 
 def _merge_query(obj: M, query: dict[str, Any]) -> M:

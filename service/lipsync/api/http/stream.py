@@ -82,7 +82,8 @@ def phone_specs(items: Any, offset: int = 0) -> list[Any]:
     return out
 
 
-_OPTION_KEYS = ("speaker", "system", "phone_set", "frame_rate", "target", "lookahead_s")
+_OPTION_KEYS = ("speaker", "system", "phone_set", "frame_rate", "target", "lookahead_s", "language",
+                "approximate")
 
 
 def stream_options(obj: Any) -> Any:
@@ -94,11 +95,14 @@ def stream_options(obj: Any) -> Any:
     extra = set(obj) - set(_OPTION_KEYS) - {"phones", "end"}
     if extra:
         raise InvalidInput("unknown option(s)", [FieldError(k, "unknown field") for k in sorted(extra)])
-    for k in ("speaker", "system", "phone_set", "target"):
+    for k in ("speaker", "system", "phone_set", "target", "language"):
         if obj.get(k) is not None and not isinstance(obj[k], str):
             raise InvalidInput(f"{k} must be a string", [FieldError(k, "must be a string")])
-        if obj.get(k) == "" and k in ("speaker", "phone_set"):  # as offline: "" is no default
+        if obj.get(k) == "" and k in ("speaker", "phone_set", "language"):  # as offline: "" is no default
             raise InvalidInput(f"{k} is empty", [FieldError(k, "a non-empty string, or leave it out")])
+    if "approximate" in obj and not isinstance(obj["approximate"], bool):
+        raise InvalidInput("approximate must be true or false",
+                           [FieldError("approximate", "must be a boolean")])
     for k in ("frame_rate", "lookahead_s"):
         v = obj.get(k)
         if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))):
@@ -110,6 +114,8 @@ def stream_options(obj: Any) -> Any:
         frame_rate=obj.get("frame_rate"),
         target=obj.get("target") or "parameters",
         lookahead_s=obj.get("lookahead_s"),
+        language=obj.get("language"),
+        approximate=obj.get("approximate", True),
     )
 
 

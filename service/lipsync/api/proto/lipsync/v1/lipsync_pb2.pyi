@@ -33,20 +33,42 @@ class PhoneList(_message.Message):
     def __init__(self, phones: _Optional[_Iterable[_Union[Phone, _Mapping]]] = ...) -> None: ...
 
 class Utterance(_message.Message):
-    __slots__ = ("speaker", "system", "phone_set", "frame_rate", "phones", "labels")
+    __slots__ = ("speaker", "system", "phone_set", "frame_rate", "phones", "labels", "language", "approximate")
     SPEAKER_FIELD_NUMBER: _ClassVar[int]
     SYSTEM_FIELD_NUMBER: _ClassVar[int]
     PHONE_SET_FIELD_NUMBER: _ClassVar[int]
     FRAME_RATE_FIELD_NUMBER: _ClassVar[int]
     PHONES_FIELD_NUMBER: _ClassVar[int]
     LABELS_FIELD_NUMBER: _ClassVar[int]
+    LANGUAGE_FIELD_NUMBER: _ClassVar[int]
+    APPROXIMATE_FIELD_NUMBER: _ClassVar[int]
     speaker: str
     system: str
     phone_set: str
     frame_rate: float
     phones: PhoneList
     labels: Labels
-    def __init__(self, speaker: _Optional[str] = ..., system: _Optional[str] = ..., phone_set: _Optional[str] = ..., frame_rate: _Optional[float] = ..., phones: _Optional[_Union[PhoneList, _Mapping]] = ..., labels: _Optional[_Union[Labels, _Mapping]] = ...) -> None: ...
+    language: str
+    approximate: bool
+    def __init__(self, speaker: _Optional[str] = ..., system: _Optional[str] = ..., phone_set: _Optional[str] = ..., frame_rate: _Optional[float] = ..., phones: _Optional[_Union[PhoneList, _Mapping]] = ..., labels: _Optional[_Union[Labels, _Mapping]] = ..., language: _Optional[str] = ..., approximate: _Optional[bool] = ...) -> None: ...
+
+class PhoneWarning(_message.Message):
+    __slots__ = ("field", "line", "symbol", "phones", "ipa", "distance", "reason")
+    FIELD_FIELD_NUMBER: _ClassVar[int]
+    LINE_FIELD_NUMBER: _ClassVar[int]
+    SYMBOL_FIELD_NUMBER: _ClassVar[int]
+    PHONES_FIELD_NUMBER: _ClassVar[int]
+    IPA_FIELD_NUMBER: _ClassVar[int]
+    DISTANCE_FIELD_NUMBER: _ClassVar[int]
+    REASON_FIELD_NUMBER: _ClassVar[int]
+    field: str
+    line: int
+    symbol: str
+    phones: _containers.RepeatedScalarFieldContainer[str]
+    ipa: str
+    distance: float
+    reason: str
+    def __init__(self, field: _Optional[str] = ..., line: _Optional[int] = ..., symbol: _Optional[str] = ..., phones: _Optional[_Iterable[str]] = ..., ipa: _Optional[str] = ..., distance: _Optional[float] = ..., reason: _Optional[str] = ...) -> None: ...
 
 class TrajectoryRequest(_message.Message):
     __slots__ = ("utterance", "chunk_frames", "target")
@@ -59,7 +81,7 @@ class TrajectoryRequest(_message.Message):
     def __init__(self, utterance: _Optional[_Union[Utterance, _Mapping]] = ..., chunk_frames: _Optional[int] = ..., target: _Optional[str] = ...) -> None: ...
 
 class Trajectory(_message.Message):
-    __slots__ = ("speaker", "system", "frame_rate", "parameters", "start", "num_frames", "values", "target", "visemes")
+    __slots__ = ("speaker", "system", "frame_rate", "parameters", "start", "num_frames", "values", "target", "visemes", "warnings")
     SPEAKER_FIELD_NUMBER: _ClassVar[int]
     SYSTEM_FIELD_NUMBER: _ClassVar[int]
     FRAME_RATE_FIELD_NUMBER: _ClassVar[int]
@@ -69,6 +91,7 @@ class Trajectory(_message.Message):
     VALUES_FIELD_NUMBER: _ClassVar[int]
     TARGET_FIELD_NUMBER: _ClassVar[int]
     VISEMES_FIELD_NUMBER: _ClassVar[int]
+    WARNINGS_FIELD_NUMBER: _ClassVar[int]
     speaker: str
     system: str
     frame_rate: float
@@ -78,10 +101,11 @@ class Trajectory(_message.Message):
     values: _containers.RepeatedScalarFieldContainer[float]
     target: str
     visemes: _containers.RepeatedCompositeFieldContainer[VisemeEvent]
-    def __init__(self, speaker: _Optional[str] = ..., system: _Optional[str] = ..., frame_rate: _Optional[float] = ..., parameters: _Optional[_Iterable[str]] = ..., start: _Optional[float] = ..., num_frames: _Optional[int] = ..., values: _Optional[_Iterable[float]] = ..., target: _Optional[str] = ..., visemes: _Optional[_Iterable[_Union[VisemeEvent, _Mapping]]] = ...) -> None: ...
+    warnings: _containers.RepeatedCompositeFieldContainer[PhoneWarning]
+    def __init__(self, speaker: _Optional[str] = ..., system: _Optional[str] = ..., frame_rate: _Optional[float] = ..., parameters: _Optional[_Iterable[str]] = ..., start: _Optional[float] = ..., num_frames: _Optional[int] = ..., values: _Optional[_Iterable[float]] = ..., target: _Optional[str] = ..., visemes: _Optional[_Iterable[_Union[VisemeEvent, _Mapping]]] = ..., warnings: _Optional[_Iterable[_Union[PhoneWarning, _Mapping]]] = ...) -> None: ...
 
 class TrajectoryChunk(_message.Message):
-    __slots__ = ("speaker", "system", "frame_rate", "parameters", "start", "first_frame", "num_frames", "values", "last", "target", "visemes", "times")
+    __slots__ = ("speaker", "system", "frame_rate", "parameters", "start", "first_frame", "num_frames", "values", "last", "target", "visemes", "times", "warnings")
     SPEAKER_FIELD_NUMBER: _ClassVar[int]
     SYSTEM_FIELD_NUMBER: _ClassVar[int]
     FRAME_RATE_FIELD_NUMBER: _ClassVar[int]
@@ -94,6 +118,7 @@ class TrajectoryChunk(_message.Message):
     TARGET_FIELD_NUMBER: _ClassVar[int]
     VISEMES_FIELD_NUMBER: _ClassVar[int]
     TIMES_FIELD_NUMBER: _ClassVar[int]
+    WARNINGS_FIELD_NUMBER: _ClassVar[int]
     speaker: str
     system: str
     frame_rate: float
@@ -106,7 +131,8 @@ class TrajectoryChunk(_message.Message):
     target: str
     visemes: _containers.RepeatedCompositeFieldContainer[VisemeEvent]
     times: _containers.RepeatedScalarFieldContainer[float]
-    def __init__(self, speaker: _Optional[str] = ..., system: _Optional[str] = ..., frame_rate: _Optional[float] = ..., parameters: _Optional[_Iterable[str]] = ..., start: _Optional[float] = ..., first_frame: _Optional[int] = ..., num_frames: _Optional[int] = ..., values: _Optional[_Iterable[float]] = ..., last: _Optional[bool] = ..., target: _Optional[str] = ..., visemes: _Optional[_Iterable[_Union[VisemeEvent, _Mapping]]] = ..., times: _Optional[_Iterable[float]] = ...) -> None: ...
+    warnings: _containers.RepeatedCompositeFieldContainer[PhoneWarning]
+    def __init__(self, speaker: _Optional[str] = ..., system: _Optional[str] = ..., frame_rate: _Optional[float] = ..., parameters: _Optional[_Iterable[str]] = ..., start: _Optional[float] = ..., first_frame: _Optional[int] = ..., num_frames: _Optional[int] = ..., values: _Optional[_Iterable[float]] = ..., last: _Optional[bool] = ..., target: _Optional[str] = ..., visemes: _Optional[_Iterable[_Union[VisemeEvent, _Mapping]]] = ..., times: _Optional[_Iterable[float]] = ..., warnings: _Optional[_Iterable[_Union[PhoneWarning, _Mapping]]] = ...) -> None: ...
 
 class VisemeEvent(_message.Message):
     __slots__ = ("viseme_id", "offset", "audio_offset_ticks")
@@ -119,20 +145,24 @@ class VisemeEvent(_message.Message):
     def __init__(self, viseme_id: _Optional[int] = ..., offset: _Optional[float] = ..., audio_offset_ticks: _Optional[int] = ...) -> None: ...
 
 class StreamOptions(_message.Message):
-    __slots__ = ("speaker", "system", "phone_set", "frame_rate", "target", "lookahead_s")
+    __slots__ = ("speaker", "system", "phone_set", "frame_rate", "target", "lookahead_s", "language", "approximate")
     SPEAKER_FIELD_NUMBER: _ClassVar[int]
     SYSTEM_FIELD_NUMBER: _ClassVar[int]
     PHONE_SET_FIELD_NUMBER: _ClassVar[int]
     FRAME_RATE_FIELD_NUMBER: _ClassVar[int]
     TARGET_FIELD_NUMBER: _ClassVar[int]
     LOOKAHEAD_S_FIELD_NUMBER: _ClassVar[int]
+    LANGUAGE_FIELD_NUMBER: _ClassVar[int]
+    APPROXIMATE_FIELD_NUMBER: _ClassVar[int]
     speaker: str
     system: str
     phone_set: str
     frame_rate: float
     target: str
     lookahead_s: float
-    def __init__(self, speaker: _Optional[str] = ..., system: _Optional[str] = ..., phone_set: _Optional[str] = ..., frame_rate: _Optional[float] = ..., target: _Optional[str] = ..., lookahead_s: _Optional[float] = ...) -> None: ...
+    language: str
+    approximate: bool
+    def __init__(self, speaker: _Optional[str] = ..., system: _Optional[str] = ..., phone_set: _Optional[str] = ..., frame_rate: _Optional[float] = ..., target: _Optional[str] = ..., lookahead_s: _Optional[float] = ..., language: _Optional[str] = ..., approximate: _Optional[bool] = ...) -> None: ...
 
 class StreamUtteranceRequest(_message.Message):
     __slots__ = ("options", "phones", "end")
@@ -167,14 +197,16 @@ class PhoneBoundary(_message.Message):
     def __init__(self, phone: _Optional[str] = ..., start: _Optional[float] = ..., end: _Optional[float] = ..., gesture_start: _Optional[float] = ..., gesture_end: _Optional[float] = ..., lag: _Optional[float] = ...) -> None: ...
 
 class BoundaryResponse(_message.Message):
-    __slots__ = ("speaker", "system", "phones")
+    __slots__ = ("speaker", "system", "phones", "warnings")
     SPEAKER_FIELD_NUMBER: _ClassVar[int]
     SYSTEM_FIELD_NUMBER: _ClassVar[int]
     PHONES_FIELD_NUMBER: _ClassVar[int]
+    WARNINGS_FIELD_NUMBER: _ClassVar[int]
     speaker: str
     system: str
     phones: _containers.RepeatedCompositeFieldContainer[PhoneBoundary]
-    def __init__(self, speaker: _Optional[str] = ..., system: _Optional[str] = ..., phones: _Optional[_Iterable[_Union[PhoneBoundary, _Mapping]]] = ...) -> None: ...
+    warnings: _containers.RepeatedCompositeFieldContainer[PhoneWarning]
+    def __init__(self, speaker: _Optional[str] = ..., system: _Optional[str] = ..., phones: _Optional[_Iterable[_Union[PhoneBoundary, _Mapping]]] = ..., warnings: _Optional[_Iterable[_Union[PhoneWarning, _Mapping]]] = ...) -> None: ...
 
 class RenderRequest(_message.Message):
     __slots__ = ("utterance", "size", "fps", "audio_wav", "chunk_bytes")
