@@ -28,7 +28,7 @@ from starlette.requests import ClientDisconnect
 from ...core import PhoneSpec
 from ...errors import DeadlineExceeded, FieldError, InvalidInput, LipsyncError, UnsupportedMediaType
 from ...streaming import StreamOptions
-from ..wire import events_json, json_lines, parse_line, stream_header
+from ..wire import events_json, json_lines, parse_line, stream_header, warnings_json
 from .context import context
 from .requests import read_body
 
@@ -42,7 +42,7 @@ def header_json(live: Any) -> dict[str, Any]:
 
 def chunk_json(chunk: Any) -> dict[str, Any]:
     out = chunk.output
-    return {
+    doc = {
         "type": "frames",
         "first_frame": chunk.first_frame,
         "times": out.times.round(6).tolist(),
@@ -50,6 +50,9 @@ def chunk_json(chunk: Any) -> dict[str, Any]:
         "events": events_json(out.events),
         "final": chunk.final,
     }
+    if chunk.warnings:  # the approximated symbols of the phones just sent
+        doc["warnings"] = warnings_json(chunk.warnings)
+    return doc
 
 
 def phone_specs(items: Any, offset: int = 0) -> list[Any]:
@@ -227,7 +230,7 @@ async def trajectories_stream(request: Request) -> Response:
     async def body() -> AsyncIterator[bytes]:
         yield encode(header_json(live))
         try:
-            if pending is not None and (len(pending) or pending.output.events):
+            if pending is not None and (len(pending) or pending.output.events or pending.warnings):
                 yield encode(chunk_json(pending))
             n = len(first_phones)
             while not ended:
@@ -239,7 +242,7 @@ async def trajectories_stream(request: Request) -> Response:
                     specs = phone_specs(obj.get("phones", obj if "phone" in obj else []), n)
                     n += len(specs)
                     chunk = await loop.run_in_executor(executor, live.feed, specs)
-                    if len(chunk) or chunk.output.events:
+                    if len(chunk) or chunk.output.events or chunk.warnings:
                         yield encode(chunk_json(chunk))
                 # {"end": true} closes; a phone's own "end" is its time
                 if obj.get("end") is True and "phone" not in obj:
