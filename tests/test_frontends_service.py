@@ -182,3 +182,14 @@ def test_french_y_is_rounded_and_protruded_like_uw(jd3_client: TestClient) -> No
     assert y - i > 0.5 * (u - i) and u > i
     for nasal, oral in (("ɔ̃", "ɔ"), ("ɛ̃", "ɛ"), ("ɑ̃", "ɑ")):
         assert lips1(nasal) == pytest.approx(lips1(oral), abs=1e-4)
+
+
+def test_client_models_send_the_options_and_read_the_warnings(client: TestClient) -> None:
+    from lipsync_client.models import Trajectories, utterance_body
+
+    body = utterance_body([("b", 0.0, 0.2), ("y", 0.2, 0.4)], phone_set="ipa", language="fr",
+                          approximate=True)
+    assert body["language"] == "fr" and body["approximate"] is True
+    t = Trajectories.from_json(client.post("/v1/trajectories", json=body).json())
+    assert [(w.field, w.phones, w.ipa) for w in t.warnings] == [("phones/1", ["uw"], "y")]
+    assert "language" not in utterance_body([("b", 0.0, 0.2)])  # unset: the server's default

@@ -26,6 +26,7 @@ from .models import (  # noqa: E402
     Phone,
     PhoneBoundary,
     PhoneDuration,
+    PhoneWarning,
     ProblemError,
     Speaker,
     Speakers,
@@ -54,7 +55,7 @@ def __getattr__(name: str) -> Any:
 __all__ = [
     "LABEL_FORMATS", "NO_RETRY", "SYSTEMS", "TARGETS", "AsyncGrpcClient", "AsyncLipsyncClient", "Boundaries",
     "FieldProblem", "GrpcClient", "Labels", "LipsyncClient", "LipsyncClientError", "Phone", "PhoneBoundary",
-    "PhoneDuration",
+    "PhoneDuration", "PhoneWarning",
     "ProblemError", "RetryPolicy", "Speaker", "Speakers", "Trajectories", "TrajectoryChunk", "TransportError",
     "Video", "VisemeEvent",
     "guess_format", "parse_retry_after", "read_labels",

@@ -107,7 +107,11 @@ def build_parser() -> argparse.ArgumentParser:
             sp.add_argument(
                 "--phones", help='instead of a file: "phone:duration ..." e.g. "pau:0.2 m:0.08 aa:0.15"'
             )
-            sp.add_argument("--phone-set", help="phone set of the symbols (default: by input)")
+            sp.add_argument("--phone-set", help="phone set of the symbols, or auto (default: by input)")
+            sp.add_argument("--language", help="BCP-47 tag the symbols are read in (default: English)")
+            sp.add_argument("--approximate", action=argparse.BooleanOptionalAction, default=None,
+                            help="map symbols outside the phone table by articulatory features "
+                                 "(the server's default: yes; warnings go to stderr)")
 
     s = sub.add_parser("speakers", help="list the speakers, or show one")
     s.add_argument("id", nargs="?")
@@ -228,6 +232,14 @@ def _save(option: str, path: str, write: Any) -> None:
         raise UsageError(f"{option} {path}: {exc.strerror or exc}") from None
 
 
+def _warn(warnings: Any) -> None:
+    """Each approximated input symbol on stderr (the answer itself goes to stdout or the file)."""
+    for w in warnings:
+        where = f"{w.field} line {w.line}" if w.line else w.field
+        print(f"warning: {where}: {w.symbol!r} (IPA {w.ipa}) approximated as {' '.join(w.phones)}: "
+              f"{w.reason}", file=sys.stderr)
+
+
 def _emit(text: str, output: str | None) -> None:
     text = text if text.endswith("\n") else text + "\n"
     if output:
@@ -252,7 +264,7 @@ def speak(
             )
     if engine == "festival":
         return tts.festival(text, wav, **({"voice": voice} if voice else {}))
-    return tts.espeak(text, wav, **({"voice": voice} if voice else {}))
+    return tts.espeak(text, wav, voice=voice) if voice else tts.espeak(text, wav)
 
 
 def _say_kind(args: argparse.Namespace) -> str:
@@ -347,10 +359,13 @@ def run(args: argparse.Namespace) -> None:
                 speaker=args.speaker,
                 system=args.system,
                 phone_set=args.phone_set,
+                language=args.language,
+                approximate=args.approximate,
                 frame_rate=args.frame_rate,
                 target=args.target,
                 **ready["input"],
             )
+            _warn(traj.warnings)
             if args.output:
                 _save("-o", args.output, traj.save)
                 print(f"wrote {args.output}", file=sys.stderr)
@@ -358,14 +373,18 @@ def run(args: argparse.Namespace) -> None:
                 _emit(traj.to_json(), None)
         elif args.command == "boundaries":
             b = client.boundaries(
-                speaker=args.speaker, system=args.system, phone_set=args.phone_set, **ready["input"]
+                speaker=args.speaker, system=args.system, phone_set=args.phone_set, language=args.language,
+                approximate=args.approximate, **ready["input"]
             )
+            _warn(b.warnings)
             _emit(b.to_json(), args.output)
         elif args.command == "render":
             video = client.render(
                 speaker=args.speaker,
                 system=args.system,
                 phone_set=args.phone_set,
+                language=args.language,
+                approximate=args.approximate,
                 audio=ready.get("audio"),
                 size=args.size,
                 fps=args.fps,

@@ -41,6 +41,7 @@ from .models import (
     PhoneBoundary,
     PhoneDuration,
     PhoneLike,
+    PhoneWarning,
     ProblemError,
     Speaker,
     Speakers,
@@ -100,10 +101,14 @@ def _utterance(
     system: str,
     phone_set: str | None,
     frame_rate: float | None,
+    language: str | None = None,
+    approximate: bool | None = None,
 ) -> pb.Utterance:
     if (phones is None) == (labels is None):
         raise ValueError("give exactly one of phones and labels")
-    u = pb.Utterance(speaker=speaker or "", system=system, phone_set=phone_set or "")
+    u = pb.Utterance(speaker=speaker or "", system=system, phone_set=phone_set or "", language=language or "")
+    if approximate is not None:  # unset: the server's default (true)
+        u.approximate = bool(approximate)
     if frame_rate is not None:  # None: the clone's rate; an explicit 0 goes to the server to be refused
         u.frame_rate = float(frame_rate)
     if phones is not None:
@@ -121,6 +126,11 @@ def _pb_phone(phone: PhoneLike) -> pb.Phone:
     return pb.Phone(phone=p.phone, start=p.start, end=p.end)
 
 
+def _warnings(ws: Iterable[Any]) -> list[PhoneWarning]:
+    return [PhoneWarning(w.field, w.symbol, list(w.phones), w.ipa, w.distance, w.reason, w.line or None)
+            for w in ws]
+
+
 def _events(visemes: Iterable[pb.VisemeEvent]) -> list[VisemeEvent]:
     return [VisemeEvent(v.viseme_id, v.offset, v.audio_offset_ticks) for v in visemes]
 
@@ -136,6 +146,7 @@ def _trajectories(t: pb.Trajectory) -> Trajectories:
         _rows(t.values, t.num_frames, d),
         t.target or "parameters",  # what a server without targets answers, whatever was asked
         _events(t.visemes),
+        _warnings(t.warnings),
     )
 
 
@@ -146,8 +157,13 @@ def _stream_options(
     frame_rate: float | None,
     target: str,
     lookahead_s: float | None,
+    language: str | None = None,
+    approximate: bool | None = None,
 ) -> pb.StreamUtteranceRequest:
-    opts = pb.StreamOptions(speaker=speaker or "", system=system, phone_set=phone_set or "", target=target)
+    opts = pb.StreamOptions(speaker=speaker or "", system=system, phone_set=phone_set or "", target=target,
+                            language=language or "")
+    if approximate is not None:
+        opts.approximate = bool(approximate)
     if frame_rate is not None:
         opts.frame_rate = float(frame_rate)
     if lookahead_s is not None:
@@ -275,6 +291,7 @@ class _ChunkReader:
             start,
             m.target or target,
             _events(m.visemes),
+            _warnings(m.warnings),
         )
 
 
@@ -283,6 +300,7 @@ def _boundaries(b: pb.BoundaryResponse) -> Boundaries:
         b.speaker,
         b.system,
         [PhoneBoundary(p.phone, p.start, p.end, p.gesture_start, p.gesture_end) for p in b.phones],
+        _warnings(b.warnings),
     )
 
 
@@ -391,9 +409,11 @@ class _Base:
         speaker: str | None,
         system: str,
         phone_set: str | None,
+        language: str | None = None,
+        approximate: bool | None = None,
     ) -> pb.RenderRequest:
         return pb.RenderRequest(
-            utterance=_utterance(phones, labels, speaker, system, phone_set, None),
+            utterance=_utterance(phones, labels, speaker, system, phone_set, None, language, approximate),
             size=int(size or 0),
             fps=float(fps or 0.0),
             audio_wav=_audio(audio),
@@ -486,6 +506,8 @@ class GrpcClient(_Base):
         speaker: str | None = None,
         system: str = "phmm",
         phone_set: str | None = None,
+        language: str | None = None,
+        approximate: bool | None = None,
         frame_rate: float | None = None,
         chunk_frames: int = 0,
         target: str = "parameters",
@@ -494,7 +516,8 @@ class GrpcClient(_Base):
         ``target`` as in :meth:`trajectories`; for ``azure`` the first chunk carries every viseme
         ``events`` (an older server sends none)."""
         req = pb.TrajectoryRequest(
-            utterance=_utterance(phones, labels, speaker, system, phone_set, frame_rate),
+            utterance=_utterance(phones, labels, speaker, system, phone_set, frame_rate, language,
+                                 approximate),
             chunk_frames=chunk_frames,
             target=target,
         )
@@ -509,6 +532,8 @@ class GrpcClient(_Base):
         speaker: str | None = None,
         system: str = "phmm",
         phone_set: str | None = None,
+        language: str | None = None,
+        approximate: bool | None = None,
         frame_rate: float | None = None,
         target: str = "parameters",
         lookahead_s: float | None = None,
@@ -520,7 +545,8 @@ class GrpcClient(_Base):
         ``lookahead_s`` trades latency for agreement with :meth:`trajectories` (server default
         0.2 s). Not retried (the phones are consumed as sent); ``timeout`` (default the client's)
         is the deadline of the whole stream."""
-        first = _stream_options(speaker, system, phone_set, frame_rate, target, lookahead_s)
+        first = _stream_options(speaker, system, phone_set, frame_rate, target, lookahead_s, language,
+                                approximate)
         deadline = self.timeout if timeout is None else check_timeout("timeout", timeout)
         feed = _Feed(_utterance_requests(first, phones))
         responses = None
@@ -553,10 +579,13 @@ class GrpcClient(_Base):
         speaker: str | None = None,
         system: str = "phmm",
         phone_set: str | None = None,
+        language: str | None = None,
+        approximate: bool | None = None,
         chunk_bytes: int = 0,
     ) -> Iterator[bytes]:
         """The MP4 in pieces (concatenate them in order); no message-size limit applies."""
-        req = self._render_request(phones, labels, audio, size, fps, speaker, system, phone_set)
+        req = self._render_request(phones, labels, audio, size, fps, speaker, system, phone_set,
+                                  language, approximate)
         req.chunk_bytes = chunk_bytes
         for m in self.stream("StreamRender", req, timeout=self.render_timeout):
             yield m.data
@@ -586,11 +615,14 @@ class GrpcClient(_Base):
         speaker: str | None = None,
         system: str = "phmm",
         phone_set: str | None = None,
+        language: str | None = None,
+        approximate: bool | None = None,
         frame_rate: float | None = None,
         target: str = "parameters",
     ) -> Trajectories:
         req = pb.TrajectoryRequest(
-            utterance=_utterance(phones, labels, speaker, system, phone_set, frame_rate), target=target
+            utterance=_utterance(phones, labels, speaker, system, phone_set, frame_rate, language,
+                                 approximate), target=target
         )
         return _trajectories(self.call("Trajectories", req))
 
@@ -602,8 +634,11 @@ class GrpcClient(_Base):
         speaker: str | None = None,
         system: str = "phmm",
         phone_set: str | None = None,
+        language: str | None = None,
+        approximate: bool | None = None,
     ) -> Boundaries:
-        req = pb.BoundaryRequest(utterance=_utterance(phones, labels, speaker, system, phone_set, None))
+        u = _utterance(phones, labels, speaker, system, phone_set, None, language, approximate)
+        req = pb.BoundaryRequest(utterance=u)
         return _boundaries(self.call("Boundaries", req))
 
     def render(
@@ -617,8 +652,11 @@ class GrpcClient(_Base):
         speaker: str | None = None,
         system: str = "phmm",
         phone_set: str | None = None,
+        language: str | None = None,
+        approximate: bool | None = None,
     ) -> Video:
-        req = self._render_request(phones, labels, audio, size, fps, speaker, system, phone_set)
+        req = self._render_request(phones, labels, audio, size, fps, speaker, system, phone_set,
+                                  language, approximate)
         return Video(self.call("Render", req, timeout=self.render_timeout).mp4)
 
 
@@ -708,13 +746,16 @@ class AsyncGrpcClient(_Base):
         speaker: str | None = None,
         system: str = "phmm",
         phone_set: str | None = None,
+        language: str | None = None,
+        approximate: bool | None = None,
         frame_rate: float | None = None,
         chunk_frames: int = 0,
         target: str = "parameters",
     ) -> AsyncIterator[TrajectoryChunk]:
         """:meth:`GrpcClient.stream_trajectories`."""
         req = pb.TrajectoryRequest(
-            utterance=_utterance(phones, labels, speaker, system, phone_set, frame_rate),
+            utterance=_utterance(phones, labels, speaker, system, phone_set, frame_rate, language,
+                                 approximate),
             chunk_frames=chunk_frames,
             target=target,
         )
@@ -729,13 +770,16 @@ class AsyncGrpcClient(_Base):
         speaker: str | None = None,
         system: str = "phmm",
         phone_set: str | None = None,
+        language: str | None = None,
+        approximate: bool | None = None,
         frame_rate: float | None = None,
         target: str = "parameters",
         lookahead_s: float | None = None,
         timeout: float | None = None,
     ) -> AsyncIterator[TrajectoryChunk]:
         """:meth:`GrpcClient.stream_utterance`; ``phones`` may be an async iterable."""
-        first = _stream_options(speaker, system, phone_set, frame_rate, target, lookahead_s)
+        first = _stream_options(speaker, system, phone_set, frame_rate, target, lookahead_s, language,
+                                approximate)
         deadline = self.timeout if timeout is None else check_timeout("timeout", timeout)
         answered, ended, failed = asyncio.Event(), list[bool](), list[Exception]()
         call = self._stub.StreamUtterance(
@@ -774,9 +818,12 @@ class AsyncGrpcClient(_Base):
         speaker: str | None = None,
         system: str = "phmm",
         phone_set: str | None = None,
+        language: str | None = None,
+        approximate: bool | None = None,
         chunk_bytes: int = 0,
     ) -> AsyncIterator[bytes]:
-        req = self._render_request(phones, labels, audio, size, fps, speaker, system, phone_set)
+        req = self._render_request(phones, labels, audio, size, fps, speaker, system, phone_set,
+                                  language, approximate)
         req.chunk_bytes = chunk_bytes
         async for m in self.stream("StreamRender", req, timeout=self.render_timeout):
             yield m.data
@@ -805,11 +852,14 @@ class AsyncGrpcClient(_Base):
         speaker: str | None = None,
         system: str = "phmm",
         phone_set: str | None = None,
+        language: str | None = None,
+        approximate: bool | None = None,
         frame_rate: float | None = None,
         target: str = "parameters",
     ) -> Trajectories:
         req = pb.TrajectoryRequest(
-            utterance=_utterance(phones, labels, speaker, system, phone_set, frame_rate), target=target
+            utterance=_utterance(phones, labels, speaker, system, phone_set, frame_rate, language,
+                                 approximate), target=target
         )
         return _trajectories(await self.call("Trajectories", req))
 
@@ -821,8 +871,11 @@ class AsyncGrpcClient(_Base):
         speaker: str | None = None,
         system: str = "phmm",
         phone_set: str | None = None,
+        language: str | None = None,
+        approximate: bool | None = None,
     ) -> Boundaries:
-        req = pb.BoundaryRequest(utterance=_utterance(phones, labels, speaker, system, phone_set, None))
+        u = _utterance(phones, labels, speaker, system, phone_set, None, language, approximate)
+        req = pb.BoundaryRequest(utterance=u)
         return _boundaries(await self.call("Boundaries", req))
 
     async def render(
@@ -836,6 +889,9 @@ class AsyncGrpcClient(_Base):
         speaker: str | None = None,
         system: str = "phmm",
         phone_set: str | None = None,
+        language: str | None = None,
+        approximate: bool | None = None,
     ) -> Video:
-        req = self._render_request(phones, labels, audio, size, fps, speaker, system, phone_set)
+        req = self._render_request(phones, labels, audio, size, fps, speaker, system, phone_set,
+                                  language, approximate)
         return Video((await self.call("Render", req, timeout=self.render_timeout)).mp4)

@@ -175,6 +175,8 @@ def utterance_body(
     phone_set: str | None = None,
     frame_rate: float | None = None,
     target: str = "parameters",
+    language: str | None = None,
+    approximate: bool | None = None,
 ) -> dict[str, Any]:
     """The request body every operation shares (``UtteranceIn`` in openapi.yaml); ``None`` fields are
     left out so that the server's defaults apply, and so is the default ``target`` (a server without
@@ -186,7 +188,8 @@ def utterance_body(
         body["phones"] = [to_phone(p).wire() for p in phones]
     if labels is not None:
         body["labels"] = labels.wire()
-    for key, value in (("speaker", speaker), ("phone_set", phone_set), ("frame_rate", frame_rate)):
+    for key, value in (("speaker", speaker), ("phone_set", phone_set), ("frame_rate", frame_rate),
+                       ("language", language), ("approximate", approximate)):
         if value is not None:
             body[key] = value
     if target != "parameters":
@@ -230,6 +233,31 @@ class VisemeEvent:
 
 
 @dataclass(frozen=True)
+class PhoneWarning:
+    """An input symbol the server mapped to the nearest phone by articulatory features: where it is
+    (``field``: ``phones/3``, ``labels`` with ``line``, ``labels/<item>``), what it became and why."""
+
+    field: str
+    symbol: str
+    phones: list[str]
+    ipa: str
+    distance: float
+    reason: str
+    line: int | None = None
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> PhoneWarning:
+        line = data.get("line")
+        return cls(str(data["field"]), str(data["symbol"]), [str(p) for p in data.get("phones") or []],
+                   str(data.get("ipa", "")), float(data.get("distance", 0.0)), str(data.get("reason", "")),
+                   int(line) if line else None)
+
+
+def warnings_of(data: Mapping[str, Any]) -> list[PhoneWarning]:
+    return [PhoneWarning.from_json(w) for w in data.get("warnings") or []]
+
+
+@dataclass(frozen=True)
 class Trajectories:
     """Trajectories of one ``target``: ``frames`` (T, D), row t at ``start + t / frame_rate`` s, one
     column per name in ``parameters`` (the clone's parameters, the 52 ARKit blendshape names or the
@@ -244,6 +272,8 @@ class Trajectories:
     frames: list[list[float]]
     target: str = "parameters"
     events: list[VisemeEvent] = field(default_factory=list)
+    #: input symbols approximated by articulatory features
+    warnings: list[PhoneWarning] = field(default_factory=list)
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> Trajectories:
@@ -251,7 +281,7 @@ class Trajectories:
                    [str(p) for p in data["parameters"]], float(data.get("start", 0.0)),
                    [[float(v) for v in row] for row in data["frames"]],
                    str(data.get("target") or "parameters"),
-                   [VisemeEvent.from_json(e) for e in data.get("events") or []])
+                   [VisemeEvent.from_json(e) for e in data.get("events") or []], warnings_of(data))
 
     @property
     def names(self) -> list[str]:
@@ -315,6 +345,8 @@ class TrajectoryChunk:
     start: float
     target: str = "parameters"
     events: list[VisemeEvent] = field(default_factory=list)
+    #: input symbols approximated by articulatory features (those of the phones just streamed)
+    warnings: list[PhoneWarning] = field(default_factory=list)
 
     @property
     def times(self) -> list[float]:
@@ -343,12 +375,14 @@ class Boundaries:
     speaker: str
     system: str
     phones: list[PhoneBoundary]
+    #: input symbols approximated by articulatory features
+    warnings: list[PhoneWarning] = field(default_factory=list)
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> Boundaries:
         return cls(str(data["speaker"]), str(data.get("system", "")), [
             PhoneBoundary(str(p["phone"]), float(p["start"]), float(p["end"]), float(p["gesture_start"]),
-                          float(p["gesture_end"])) for p in data["phones"]])
+                          float(p["gesture_end"])) for p in data["phones"]], warnings_of(data))
 
     def to_json(self) -> str:
         return json.dumps(asdict(self))

@@ -251,6 +251,8 @@ class LipsyncClient(_Base):
         speaker: str | None = None,
         system: str = "phmm",
         phone_set: str | None = None,
+        language: str | None = None,
+        approximate: bool | None = None,
         frame_rate: float | None = None,
         target: str = "parameters",
     ) -> Trajectories:
@@ -262,7 +264,7 @@ class LipsyncClient(_Base):
             labels,
             speaker=speaker,
             system=system,
-            phone_set=phone_set,
+            phone_set=phone_set, language=language, approximate=approximate,
             frame_rate=frame_rate,
             target=target,
         )
@@ -276,6 +278,8 @@ class LipsyncClient(_Base):
         speaker: str | None = None,
         system: str = "phmm",
         phone_set: str | None = None,
+        language: str | None = None,
+        approximate: bool | None = None,
         frame_rate: float | None = None,
         target: str = "parameters",
     ) -> str:
@@ -287,7 +291,7 @@ class LipsyncClient(_Base):
             labels,
             speaker=speaker,
             system=system,
-            phone_set=phone_set,
+            phone_set=phone_set, language=language, approximate=approximate,
             frame_rate=frame_rate,
             target=target,
         )
@@ -301,8 +305,11 @@ class LipsyncClient(_Base):
         speaker: str | None = None,
         system: str = "phmm",
         phone_set: str | None = None,
+        language: str | None = None,
+        approximate: bool | None = None,
     ) -> Boundaries:
-        body = utterance_body(phones, labels, speaker=speaker, system=system, phone_set=phone_set)
+        body = utterance_body(phones, labels, speaker=speaker, system=system, phone_set=phone_set,
+                              language=language, approximate=approximate)
         return Boundaries.from_json(self.request("POST", "/v1/boundaries", json=body).json())
 
     def render(
@@ -316,6 +323,8 @@ class LipsyncClient(_Base):
         speaker: str | None = None,
         system: str = "phmm",
         phone_set: str | None = None,
+        language: str | None = None,
+        approximate: bool | None = None,
         multipart: bool = True,
     ) -> Video:
         """An MP4 of the speaker articulating the phones; ``audio`` (WAV bytes or a path) is muxed in,
@@ -329,7 +338,7 @@ class LipsyncClient(_Base):
             multipart,
             speaker=speaker,
             system=system,
-            phone_set=phone_set,
+            phone_set=phone_set, language=language, approximate=approximate,
         )
         r = self.request("POST", "/v1/render", timeout=self.render_timeout, **kw)
         return Video(r.content, r.headers.get("content-type", "video/mp4"))
@@ -413,6 +422,8 @@ class AsyncLipsyncClient(_Base):
         speaker: str | None = None,
         system: str = "phmm",
         phone_set: str | None = None,
+        language: str | None = None,
+        approximate: bool | None = None,
         frame_rate: float | None = None,
         target: str = "parameters",
     ) -> Trajectories:
@@ -421,7 +432,7 @@ class AsyncLipsyncClient(_Base):
             labels,
             speaker=speaker,
             system=system,
-            phone_set=phone_set,
+            phone_set=phone_set, language=language, approximate=approximate,
             frame_rate=frame_rate,
             target=target,
         )
@@ -435,6 +446,8 @@ class AsyncLipsyncClient(_Base):
         speaker: str | None = None,
         system: str = "phmm",
         phone_set: str | None = None,
+        language: str | None = None,
+        approximate: bool | None = None,
         frame_rate: float | None = None,
         target: str = "parameters",
     ) -> str:
@@ -443,7 +456,7 @@ class AsyncLipsyncClient(_Base):
             labels,
             speaker=speaker,
             system=system,
-            phone_set=phone_set,
+            phone_set=phone_set, language=language, approximate=approximate,
             frame_rate=frame_rate,
             target=target,
         )
@@ -458,8 +471,11 @@ class AsyncLipsyncClient(_Base):
         speaker: str | None = None,
         system: str = "phmm",
         phone_set: str | None = None,
+        language: str | None = None,
+        approximate: bool | None = None,
     ) -> Boundaries:
-        body = utterance_body(phones, labels, speaker=speaker, system=system, phone_set=phone_set)
+        body = utterance_body(phones, labels, speaker=speaker, system=system, phone_set=phone_set,
+                              language=language, approximate=approximate)
         return Boundaries.from_json((await self.request("POST", "/v1/boundaries", json=body)).json())
 
     async def render(
@@ -473,6 +489,8 @@ class AsyncLipsyncClient(_Base):
         speaker: str | None = None,
         system: str = "phmm",
         phone_set: str | None = None,
+        language: str | None = None,
+        approximate: bool | None = None,
         multipart: bool = True,
     ) -> Video:
         kw = self._render_kwargs(
@@ -484,7 +502,7 @@ class AsyncLipsyncClient(_Base):
             multipart,
             speaker=speaker,
             system=system,
-            phone_set=phone_set,
+            phone_set=phone_set, language=language, approximate=approximate,
         )
         r = await self.request("POST", "/v1/render", timeout=self.render_timeout, **kw)
         return Video(r.content, r.headers.get("content-type", "video/mp4"))

@@ -14,7 +14,7 @@ import math
 import os
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 import typer
 from typer.core import TyperGroup
@@ -204,3 +204,15 @@ def honour_umask(path: Path) -> None:
     from ..bundle import new_file_mode
 
     os.chmod(path, new_file_mode())
+
+
+#: ``--language`` of every command that reads labels (lipsync.phones.map_segments)
+Language = Annotated[str | None, typer.Option(
+    "--language", help="BCP-47 tag the label symbols are read in (espeak-ng mnemonics, IPA); "
+    "default English.")]
+
+
+def echo_warnings(approximations: Sequence[Any]) -> None:
+    """Each symbol mapped by articulatory features, on stderr (``lipsync.phones.Approximation``)."""
+    for a in approximations:
+        typer.echo(f"warning: {a.field}: {a.message()}", err=True)

@@ -10,6 +10,8 @@ from typing import Annotated, Any
 
 import typer
 
+from ._common import Language, echo_warnings
+
 
 def _dir_size(path: Path) -> int:
     return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
@@ -109,6 +111,7 @@ def synthesize_cmd(
     approximate: Annotated[bool, typer.Option(
         "--approximate/--no-approximate", help="Map symbols outside the phone table by articulatory "
         "features (docs/formats.md).")] = True,
+    language: Language = None,
     max_duration: Annotated[float | None, typer.Option(
         "--max-duration", help="Longest utterance in seconds (default: the service's max_duration, 120).")
     ] = None,
@@ -131,8 +134,10 @@ def synthesize_cmd(
     check_positive("--max-duration", limit)
     segs = read_htk(labels, limit)
     clone = load_clone(model)
-    segs = _phones.normalize_segments(segs, phone_set or str(clone.meta.get("phone_set", "internal")),
-                                      approximate)
+    mapped = _phones.map_segments(segs, phone_set or str(clone.meta.get("phone_set", "internal")),
+                                  language=language, approximate=approximate)
+    echo_warnings(mapped.approximations)
+    segs = mapped.segments
     syn = clone.control.synthesize(segs, system)
     params = list(clone.control.parameters)
     if as_json:

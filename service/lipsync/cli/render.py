@@ -9,6 +9,8 @@ from typing import Annotated, Any
 
 import typer
 
+from ._common import Language, echo_warnings
+
 
 def default_model() -> Path:
     """The default clone: ``$LIPSYNC_MODELS`` (a clone, or a directory holding ``jd3``), else
@@ -61,7 +63,7 @@ def _check_clone(clone: Any) -> None:
 
 def _render(model: Path | None, segments: Any, out: Path, *, audio: Path | None, size: int, fps: int,
             system: str, framing: str, background: str, phone_set: str, approximate: bool,
-            preset: str) -> None:
+            preset: str, language: str | None = None) -> None:
     from .. import phones as _phones
     from ..clone import load_clone
     from ..render import render_mp4, validate_options
@@ -73,7 +75,9 @@ def _render(model: Path | None, segments: Any, out: Path, *, audio: Path | None,
     _check_clone(clone)
     if phone_set != "internal":
         phone_set = phone_set or str(clone.meta.get("phone_set", "internal"))
-        segments = _phones.normalize_segments(segments, phone_set, approximate)
+        mapped = _phones.map_segments(segments, phone_set, language=language, approximate=approximate)
+        echo_warnings(mapped.approximations)
+        segments = mapped.segments
     t0 = time.perf_counter()
     syn = clone.control.synthesize(segments, system)
     t1 = time.perf_counter()
@@ -116,6 +120,7 @@ def render_cmd(
     approximate: Annotated[bool, typer.Option(
         "--approximate/--no-approximate",
         help="Map symbols outside the phone table by articulatory features (docs/formats.md).")] = True,
+    language: Language = None,
     preset: Preset = "ultrafast",
     max_duration: MaxDuration = None,
 ) -> None:
@@ -135,7 +140,8 @@ def render_cmd(
     by_line = lines and fmt in ("htk", "hts", "mbrola", "festival")
     check_duration(labels.name, segs, limit, lines[-1].line if by_line else None)
     _render(model, segs, out, audio=audio, size=size, fps=fps, system=system, framing=framing,
-            background=background, phone_set=phone_set, approximate=approximate, preset=preset)
+            background=background, phone_set=phone_set, approximate=approximate, preset=preset,
+            language=language)
 
 
 def say_cmd(
