@@ -98,6 +98,8 @@ paths:
           - hmm
           - conc
           - tda
+          - baseline
+          - baseline_cd
         description: trajectory formation system (raw label bodies; fills an unset JSON field)
       - name: phone_set
         in: query
@@ -279,6 +281,8 @@ paths:
           - hmm
           - conc
           - tda
+          - baseline
+          - baseline_cd
         description: trajectory formation system (raw label bodies; fills an unset JSON field)
       - name: phone_set
         in: query
@@ -455,6 +459,8 @@ paths:
           - hmm
           - conc
           - tda
+          - baseline
+          - baseline_cd
         description: trajectory formation system (raw label bodies; fills an unset JSON field)
       - name: phone_set
         in: query
@@ -939,6 +945,8 @@ paths:
           - hmm
           - conc
           - tda
+          - baseline
+          - baseline_cd
         description: trajectory formation system (raw label bodies; fills an unset JSON field)
       - name: phone_set
         in: query

@@ -3,7 +3,7 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any
 
 import msgspec
 from pydantic import BaseModel, ConfigDict, Field, Strict, StrictBool, with_config
@@ -11,6 +11,8 @@ from typing_extensions import NotRequired, TypedDict
 
 from .. import core
 from ..errors import FieldError, InvalidInput
+from ..labels import registry as label_formats
+from ..rigs import registry as targets
 
 
 def _examples(examples: list[Any]) -> dict[str, Any]:
@@ -20,8 +22,22 @@ def _examples(examples: list[Any]) -> dict[str, Any]:
 #: phmm | hmm | conc | tda (the paper's systems), or another system the speaker lists
 #: (``GET /v1/speakers/{id}``: ``systems``, e.g. ``phmm_iter1``); the core checks it against the clone.
 System = str
-LabelFormat = Literal["htk", "hts", "mbrola", "textgrid", "festival", "espeak"]
-Target = Literal["parameters", "arkit", "oculus", "azure"]  # lipsync.rigs.TARGETS
+#: A label format and an output target: strings that the core checks against their registries
+#: (lipsync.labels.registry, lipsync.rigs.registry) at request time, so that a format or target
+#: registered at run time is accepted; the schema's enum lists the ones registered when the schema is
+#: made (not at import: a test's toy format registered before the first import must not stay).
+LabelFormat = str
+Target = str
+
+
+def _label_format_schema(s: dict[str, Any]) -> None:
+    s["enum"] = list(label_formats.names())
+    s["description"] = ", ".join(f.description for f in label_formats.formats())
+
+
+def _target_schema(s: dict[str, Any]) -> None:
+    s["enum"] = list(targets.names())
+    s["description"] = " | ".join(targets.get(n).description for n in targets.names()) + "; docs/avatars.md"
 
 _PHONES_EXAMPLE = [
     {"phone": "pau", "start": 0.0, "end": 0.22},
@@ -67,10 +83,7 @@ class Labels(BaseModel):
     model_config = ConfigDict(
         extra="forbid", json_schema_extra=_examples([{"format": "htk", "text": _HTK_EXAMPLE}])
     )
-    format: LabelFormat = Field(
-        description="htk (100 ns units), hts (full-context), mbrola (.pho), textgrid "
-        "(MFA phones tier), festival (utt.save.segs), espeak (JSON events)"
-    )
+    format: LabelFormat = Field(json_schema_extra=_label_format_schema)
     text: str
 
 
@@ -136,11 +149,7 @@ class TrajectoryIn(UtteranceIn):
         ),
     )
 
-    target: Target = Field(
-        "parameters",
-        description="parameters (the clone's own) | arkit (52 blendshape weights) | oculus (15 viseme "
-        "weights) | azure (viseme id events); docs/avatars.md",
-    )
+    target: Target = Field(targets.DEFAULT, json_schema_extra=_target_schema)
 
     def to_domain(self) -> core.TrajectoryRequest:
         return core.TrajectoryRequest(**self.utterance_fields(), target=self.target)

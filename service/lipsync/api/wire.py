@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 from ..core.types import Trajectory
 from ..errors import FieldError, InvalidInput, PayloadTooLarge
 from ..jit import jit
+from ..rigs import registry as targets
 
 FloatArray = NDArray[np.float64]
 
@@ -243,7 +244,7 @@ def trajectory_csv(t: Trajectory) -> bytes:
     JSON (the same compiled formatter); for ``azure`` (no columns) the viseme events instead:
     header ``viseme_id,offset,audio_offset_ticks``, one row per event (as the Python client's
     ``Trajectories.to_csv``)."""
-    if t.target == "azure":
+    if targets.get(t.target).events:
         rows = [f"{e.viseme_id},{e.offset:.6f},{e.audio_offset_ticks}\n" for e in t.events]
         return ("viseme_id,offset,audio_offset_ticks\n" + "".join(rows)).encode()
     head = ("time," + ",".join(t.parameters) + "\n").encode()

@@ -17,11 +17,13 @@ from typing import Any
 import numpy as np
 
 from ..clone import Clone
+from ..control import systems as control_systems
 from ..control.model import load_kernels
 from ..errors import FieldError, InvalidInput, LabelParseError, LipsyncError, NotFound, UnknownPhone
+from ..labels import registry as label_formats
 from ..segments import Segment, from_durations, validate_segments
 from ..settings import Settings
-from .types import LABEL_FORMATS, SYSTEMS, LabelText, PhoneLike, Prepared, TimedPhones, Utterance
+from .types import LabelText, PhoneLike, Prepared, TimedPhones, Utterance
 
 
 @functools.lru_cache(maxsize=8192)
@@ -100,7 +102,8 @@ class Normaliser:
         """The systems a clone offers (fixed once loaded: computed once per clone)."""
         systems = self._systems_of.get(id(clone))
         if systems is None:
-            systems = self._systems_of[id(clone)] = list(getattr(clone.control, "systems", SYSTEMS))
+            offered = getattr(clone.control, "systems", control_systems.names())
+            systems = self._systems_of[id(clone)] = list(offered)
         return systems
 
     def frame_rate(self, clone: Clone, requested: float | None) -> float:
@@ -152,7 +155,7 @@ class Normaliser:
             assert req.labels is not None
             lines = self._from_labels(req.labels)
             raw = [ll.segment for ll in lines]
-            phone_set = req.phone_set or LABEL_FORMATS[req.labels.format]
+            phone_set = req.phone_set or label_formats.get(req.labels.format).default_phone_set
             where = "labels"
         try:
             segments, warnings = self._normalize(raw, phone_set, where, language, req.approximate)
@@ -267,11 +270,7 @@ class Normaliser:
 
     def _from_labels(self, labels: LabelText) -> list[Any]:
         """The label text's segments with their source lines (:class:`lipsync.labels.LabelLine`)."""
-        if labels.format not in LABEL_FORMATS:
-            raise InvalidInput(
-                f"unknown label format {labels.format!r}",
-                [FieldError("labels/format", f"must be one of {', '.join(LABEL_FORMATS)}")],
-            )
+        label_formats.get(labels.format, "labels/format")  # InvalidInput naming the valid ones
         from ..labels import parse_label_lines
 
         try:  # a byte-order mark copied with the text into a JSON string is no label

@@ -19,32 +19,8 @@ import numpy as np
 from ..clone import Clone
 from ..segments import Segment
 
-SYSTEMS = ("phmm", "hmm", "conc", "tda")
-_F64 = np.dtype(np.float64)
-
-#: Label formats and the phone set their symbols are read in when the request names none.
-LABEL_FORMATS: dict[str, str] = {
-    "htk": "arpabet",
-    "hts": "arpabet",
-    "mbrola": "xsampa",
-    "textgrid": "arpabet",
-    "festival": "festival",
-    "espeak": "espeak",
-}
-
-#: Raw label bodies: content type -> label format (documented in docs/service.md and openapi.yaml).
-LABEL_CONTENT_TYPES: dict[str, str] = {
-    "text/x-htk-label": "htk",
-    "text/x-hts-label": "hts",
-    "application/x-mbrola-pho": "mbrola",
-    "text/x-textgrid": "textgrid",
-    "text/x-festival-segs": "festival",
-    "application/x-espeak-events+json": "espeak",
-}
-
-
-
-
+# Label formats (names, media types, default phone sets): lipsync.labels.registry; systems:
+# lipsync.control.systems.
 
 
 @dataclass(frozen=True)

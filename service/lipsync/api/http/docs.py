@@ -4,11 +4,15 @@ is generated from it (``python -m lipsync.api.gen_openapi``)."""
 
 from __future__ import annotations
 
-from typing import Any, get_args
+from collections.abc import Sequence
+from typing import Any
 
 from fastapi import FastAPI
 from pydantic import BaseModel
 
+from ...control import systems as control_systems
+from ...labels import registry as label_formats
+from ...rigs import registry as targets
 from .. import schemas
 from ..wire import PROBLEM
 from .requests import QUERY_FIELDS, RENDER_QUERY_FIELDS, TRAJECTORY_QUERY_FIELDS
@@ -38,40 +42,42 @@ def error_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
     }
 
 
-_RAW_LABEL_EXAMPLES = {
-    "text/x-htk-label": "0 2200000 pau\n2200000 2570000 dh\n2570000 3300000 ah\n3300000 5000000 pau\n",
-    "text/x-hts-label": "0 2200000 x^x-pau+dh=ah@x_x/A:...\n2200000 2570000 x^pau-dh+ah=pau@x_x/A:...\n",
-    "application/x-mbrola-pho": "_ 220\nD 37\n@ 73\n_ 170\n",
-    "text/x-textgrid": 'File type = "ooTextFile"\nObject class = "TextGrid"\n...',
-    "text/x-festival-segs": "#\n0.2200 100 pau\n0.2570 100 dh\n0.3300 100 ah\n0.5000 100 pau\n",
-    "application/x-espeak-events+json": '[{"phone":"D","start":0.22,"end":0.257},'
-    '{"phone":"_:","start":0.5,"end":0.5}]',
-}
+def _raw_label_examples() -> dict[str, str]:
+    """Canonical media type -> sample body of every registered label format (lipsync.labels.registry)."""
+    return {f.media_types[0]: f.example for f in label_formats.formats()}
 
 
-_QUERY_DOC: dict[str, tuple[dict[str, Any], str]] = {
-    "speaker": ({"type": "string"}, "speaker id"),
-    "system": ({"type": "string", "enum": ["phmm", "hmm", "conc", "tda"]}, "trajectory formation system"),
-    "phone_set": ({"type": "string"}, "phone set of the symbols, or auto"),
-    "frame_rate": ({"type": "number"}, "output frame rate (Hz)"),
-    "language": ({"type": "string"}, "BCP-47 tag the symbols are read in (default English)"),
-    "approximate": ({"type": "boolean"}, "map symbols outside the phone table by articulatory features "
-                    "(default true); false refuses them"),
-    "target": ({"type": "string", "enum": list(get_args(schemas.Target))}, "output: parameters (default),"
-               " arkit, oculus or azure"),
-    "size": ({"type": "integer"}, "frame side in pixels, 256-1080"),
-    "fps": ({"type": "number"}, "video frame rate: 25, 30, 50 or 60"),
-}
+def _choices(names: Sequence[str]) -> str:
+    """``a, b, c or d``."""
+    return " or ".join([", ".join(names[:-1]), names[-1]]) if len(names) > 1 else "".join(names)
+
+
+def _query_docs() -> dict[str, tuple[dict[str, Any], str]]:
+    """Schema and description of each query parameter (the registries read when an app is made)."""
+    return {
+        "speaker": ({"type": "string"}, "speaker id"),
+        "system": ({"type": "string", "enum": list(control_systems.names())}, "trajectory formation system"),
+        "phone_set": ({"type": "string"}, "phone set of the symbols, or auto"),
+        "frame_rate": ({"type": "number"}, "output frame rate (Hz)"),
+        "language": ({"type": "string"}, "BCP-47 tag the symbols are read in (default English)"),
+        "approximate": ({"type": "boolean"}, "map symbols outside the phone table by articulatory features "
+                        "(default true); false refuses them"),
+        "target": ({"type": "string", "enum": list(targets.names())}, "output: " + _choices(
+            [f"{n} (default)" if n == targets.DEFAULT else n for n in targets.names()])),
+        "size": ({"type": "integer"}, "frame side in pixels, 256-1080"),
+        "fps": ({"type": "number"}, "video frame rate: 25, 30, 50 or 60"),
+    }
 
 
 def _query_doc(names: tuple[str, ...]) -> list[dict[str, Any]]:
+    docs = _query_docs()
     return [
         {
             "name": n,
             "in": "query",
             "required": False,
-            "schema": _QUERY_DOC[n][0],
-            "description": f"{_QUERY_DOC[n][1]} (raw label bodies; fills an unset JSON field)",
+            "schema": docs[n][0],
+            "description": f"{docs[n][1]} (raw label bodies; fills an unset JSON field)",
         }
         for n in names
     ]
@@ -81,7 +87,7 @@ def request_body(schema_name: str, multipart: bool = False, target: bool = False
     content: dict[str, Any] = {
         "application/json": {"schema": {"$ref": f"#/components/schemas/{schema_name}"}}
     }
-    for ct, ex in _RAW_LABEL_EXAMPLES.items():
+    for ct, ex in _raw_label_examples().items():
         content[ct] = {"schema": {"type": "string"}, "example": ex}
     if multipart:
         content["multipart/form-data"] = {
@@ -117,22 +123,24 @@ _PHONE_SCHEMA = {
     },
 }
 
-#: The options line (or the whole body as one JSON object).
-STREAM_BODY_SCHEMA = {
-    "type": "object",
-    "properties": {
-        "speaker": {"type": "string"},
-        "system": {"type": "string", "enum": ["phmm", "hmm"]},
-        "phone_set": {"type": "string"},
-        "frame_rate": {"type": "number"},
-        "target": {"type": "string", "enum": ["parameters", "arkit", "oculus", "azure"]},
-        "lookahead_s": {"type": "number"},
-        "language": {"type": "string"},
-        "approximate": {"type": "boolean"},
-        "phones": {"type": "array", "items": _PHONE_SCHEMA},
-        "end": {"type": "boolean"},
-    },
-}
+def stream_body_schema() -> dict[str, Any]:
+    """The options line (or the whole body as one JSON object), enums from the registries now."""
+    return {
+        "type": "object",
+        "properties": {
+            "speaker": {"type": "string"},
+            "system": {"type": "string", "enum": list(control_systems.streaming_names())},
+            "phone_set": {"type": "string"},
+            "frame_rate": {"type": "number"},
+            "target": {"type": "string", "enum": list(targets.streaming_names())},
+            "lookahead_s": {"type": "number"},
+            "language": {"type": "string"},
+            "approximate": {"type": "boolean"},
+            "phones": {"type": "array", "items": _PHONE_SCHEMA},
+            "end": {"type": "boolean"},
+        },
+    }
+
 
 STREAM_BODY_EXAMPLE = {
     "target": "oculus",

@@ -13,8 +13,9 @@ from typing import Any, TypeVar
 from fastapi import Request
 from pydantic import BaseModel, ValidationError
 
-from ...core import LABEL_CONTENT_TYPES, BoundaryRequest, TrajectoryRequest
+from ...core import BoundaryRequest, TrajectoryRequest
 from ...errors import FieldError, InvalidInput, LipsyncError, NotAcceptable, UnsupportedMediaType
+from ...labels import registry as label_formats
 from .. import schemas
 from ..wire import read_limited
 from .problems import validation_error
@@ -145,11 +146,12 @@ async def read_utterance(request: Request, model: type[M], limit: int, own_query
     FastAPI's parameter machinery, which cost about as much as a no-op request."""
     mtype = _media_type(request)
     query = _query(request, model, own_query)
-    if mtype in ("application/json", "") or mtype.endswith("+json") and mtype not in LABEL_CONTENT_TYPES:
+    label_types = label_formats.by_media_type()
+    if mtype in ("application/json", "") or mtype.endswith("+json") and mtype not in label_types:
         return _merge_query(parse_json_model(model, await read_body(request, limit)), query), None
-    if mtype in LABEL_CONTENT_TYPES:
+    if mtype in label_types:
         return _raw_labels_model(
-            model, LABEL_CONTENT_TYPES[mtype], await read_body(request, limit), query, _charset(request)
+            model, label_types[mtype].name, await read_body(request, limit), query, _charset(request)
         ), None
     if mtype == "multipart/form-data" and model is schemas.RenderIn:
         # two files at most: curl -F request=@req.json sends the request part as a file too
@@ -170,7 +172,7 @@ async def read_utterance(request: Request, model: type[M], limit: int, own_query
             return obj, data
         finally:
             await form.close()
-    accepted = ["application/json", *LABEL_CONTENT_TYPES]
+    accepted = ["application/json", *label_types]
     if model is schemas.RenderIn:
         accepted.append("multipart/form-data")
     raise UnsupportedMediaType(
