@@ -203,6 +203,48 @@ paths:
             schema:
               type: string
             example: '[{"phone":"D","start":0.22,"end":0.257},{"phone":"_:","start":0.5,"end":0.5}]'
+          text/x-ctm:
+            schema:
+              type: string
+            example: 'utt1 1 0.22 0.037 DH
+
+              utt1 1 0.257 0.073 AH0
+
+              '
+          application/x-gentle+json:
+            schema:
+              type: string
+            example: '{"words":[{"case":"success","start":0.22,"end":0.33,"word":"the","phones":[{"phone":"dh_B","duration":0.037},{"phone":"ah_E","duration":0.073}]}]}'
+          application/x-polly-speechmarks+jsonl:
+            schema:
+              type: string
+            example: '{"time":0,"type":"viseme","value":"sil"}
+
+              {"time":220,"type":"viseme","value":"T"}
+
+              {"time":257,"type":"viseme","value":"@"}
+
+              {"time":330,"type":"viseme","value":"sil"}
+
+              '
+          application/x-azure-visemes+json:
+            schema:
+              type: string
+            example: '[{"visemeId":0,"audioOffset":0},{"visemeId":17,"audioOffset":2200000},{"visemeId":1,"audioOffset":2570000},{"visemeId":0,"audioOffset":3300000}]'
+          text/x-marytts-durations:
+            schema:
+              type: string
+            example: '#
+
+              0.22 125 _
+
+              0.257 125 D
+
+              0.33 125 @
+
+              0.5 125 _
+
+              '
   /v1/boundaries:
     post:
       tags:
@@ -374,6 +416,48 @@ paths:
             schema:
               type: string
             example: '[{"phone":"D","start":0.22,"end":0.257},{"phone":"_:","start":0.5,"end":0.5}]'
+          text/x-ctm:
+            schema:
+              type: string
+            example: 'utt1 1 0.22 0.037 DH
+
+              utt1 1 0.257 0.073 AH0
+
+              '
+          application/x-gentle+json:
+            schema:
+              type: string
+            example: '{"words":[{"case":"success","start":0.22,"end":0.33,"word":"the","phones":[{"phone":"dh_B","duration":0.037},{"phone":"ah_E","duration":0.073}]}]}'
+          application/x-polly-speechmarks+jsonl:
+            schema:
+              type: string
+            example: '{"time":0,"type":"viseme","value":"sil"}
+
+              {"time":220,"type":"viseme","value":"T"}
+
+              {"time":257,"type":"viseme","value":"@"}
+
+              {"time":330,"type":"viseme","value":"sil"}
+
+              '
+          application/x-azure-visemes+json:
+            schema:
+              type: string
+            example: '[{"visemeId":0,"audioOffset":0},{"visemeId":17,"audioOffset":2200000},{"visemeId":1,"audioOffset":2570000},{"visemeId":0,"audioOffset":3300000}]'
+          text/x-marytts-durations:
+            schema:
+              type: string
+            example: '#
+
+              0.22 125 _
+
+              0.257 125 D
+
+              0.33 125 @
+
+              0.5 125 _
+
+              '
   /v1/render:
     post:
       tags:
@@ -564,6 +648,48 @@ paths:
             schema:
               type: string
             example: '[{"phone":"D","start":0.22,"end":0.257},{"phone":"_:","start":0.5,"end":0.5}]'
+          text/x-ctm:
+            schema:
+              type: string
+            example: 'utt1 1 0.22 0.037 DH
+
+              utt1 1 0.257 0.073 AH0
+
+              '
+          application/x-gentle+json:
+            schema:
+              type: string
+            example: '{"words":[{"case":"success","start":0.22,"end":0.33,"word":"the","phones":[{"phone":"dh_B","duration":0.037},{"phone":"ah_E","duration":0.073}]}]}'
+          application/x-polly-speechmarks+jsonl:
+            schema:
+              type: string
+            example: '{"time":0,"type":"viseme","value":"sil"}
+
+              {"time":220,"type":"viseme","value":"T"}
+
+              {"time":257,"type":"viseme","value":"@"}
+
+              {"time":330,"type":"viseme","value":"sil"}
+
+              '
+          application/x-azure-visemes+json:
+            schema:
+              type: string
+            example: '[{"visemeId":0,"audioOffset":0},{"visemeId":17,"audioOffset":2200000},{"visemeId":1,"audioOffset":2570000},{"visemeId":0,"audioOffset":3300000}]'
+          text/x-marytts-durations:
+            schema:
+              type: string
+            example: '#
+
+              0.22 125 _
+
+              0.257 125 D
+
+              0.33 125 @
+
+              0.5 125 _
+
+              '
           multipart/form-data:
             schema:
               type: object
@@ -1047,6 +1173,48 @@ paths:
             schema:
               type: string
             example: '[{"phone":"D","start":0.22,"end":0.257},{"phone":"_:","start":0.5,"end":0.5}]'
+          text/x-ctm:
+            schema:
+              type: string
+            example: 'utt1 1 0.22 0.037 DH
+
+              utt1 1 0.257 0.073 AH0
+
+              '
+          application/x-gentle+json:
+            schema:
+              type: string
+            example: '{"words":[{"case":"success","start":0.22,"end":0.33,"word":"the","phones":[{"phone":"dh_B","duration":0.037},{"phone":"ah_E","duration":0.073}]}]}'
+          application/x-polly-speechmarks+jsonl:
+            schema:
+              type: string
+            example: '{"time":0,"type":"viseme","value":"sil"}
+
+              {"time":220,"type":"viseme","value":"T"}
+
+              {"time":257,"type":"viseme","value":"@"}
+
+              {"time":330,"type":"viseme","value":"sil"}
+
+              '
+          application/x-azure-visemes+json:
+            schema:
+              type: string
+            example: '[{"visemeId":0,"audioOffset":0},{"visemeId":17,"audioOffset":2200000},{"visemeId":1,"audioOffset":2570000},{"visemeId":0,"audioOffset":3300000}]'
+          text/x-marytts-durations:
+            schema:
+              type: string
+            example: '#
+
+              0.22 125 _
+
+              0.257 125 D
+
+              0.33 125 @
+
+              0.5 125 _
+
+              '
 components:
   schemas:
     BoundariesOut:
@@ -1464,7 +1632,8 @@ components:
       properties:
         format:
           description: htk (100 ns units), hts (full-context), mbrola (.pho), textgrid (MFA phones tier), festival
-            (utt.save.segs), espeak (JSON events)
+            (utt.save.segs), espeak (JSON events), ctm (Kaldi / MFA phone CTM), gentle (Gentle alignment JSON),
+            polly (Amazon Polly speech marks), azure (Azure viseme events), marytts (MaryTTS REALISED_DURATIONS)
           enum:
           - htk
           - hts
@@ -1472,6 +1641,11 @@ components:
           - textgrid
           - festival
           - espeak
+          - ctm
+          - gentle
+          - polly
+          - azure
+          - marytts
           title: Format
           type: string
         text:

@@ -256,7 +256,8 @@ def test_unknown_format() -> None:
 
 
 def test_every_format_is_parsed() -> None:
-    assert set(FORMATS) == {"htk", "hts", "mbrola", "textgrid", "festival", "espeak"}
+    assert set(FORMATS) == {"htk", "hts", "mbrola", "textgrid", "festival", "espeak", "ctm", "gentle",
+                            "polly", "azure", "marytts"}
 
 
 def test_htk_writer_round_trip(tmp_path: Path) -> None:

@@ -71,7 +71,8 @@ def test_label_format_lists() -> None:
     from lipsync.api import schemas
 
     names = label_formats.names()
-    assert set(names) == {"htk", "hts", "mbrola", "textgrid", "festival", "espeak"}
+    assert set(names) == {"htk", "hts", "mbrola", "textgrid", "festival", "espeak", "ctm", "gentle", "polly",
+                          "azure", "marytts"}
     assert cm.LABEL_FORMATS == names
     assert cm.SUFFIX_FORMATS == {s: f.name for s, f in label_formats.by_suffix().items()}
     assert tuple(schemas.Labels.model_json_schema()["properties"]["format"]["enum"]) == names

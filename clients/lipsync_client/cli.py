@@ -101,7 +101,8 @@ def build_parser() -> argparse.ArgumentParser:
                 "labels",
                 nargs="?",
                 help="label file (htk .lab, hts, mbrola .pho, .TextGrid, "
-                "festival .segs, espeak .json); '-' reads stdin",
+                "festival .segs, espeak .json, Kaldi/MFA .ctm, .gentle, Polly .marks, Azure .visemes, "
+                "MaryTTS .durations); '-' reads stdin",
             )
             sp.add_argument("--format", choices=LABEL_FORMATS, help="label format (default: from the name)")
             sp.add_argument(

@@ -36,7 +36,8 @@ Target = Literal["parameters", "arkit", "oculus", "azure"]
 TARGETS: tuple[str, ...] = ("parameters", "arkit", "oculus", "azure")
 
 #: Label formats the service accepts (``lipsync.labels.FORMATS``).
-LABEL_FORMATS: tuple[str, ...] = ("htk", "hts", "mbrola", "textgrid", "festival", "espeak")
+LABEL_FORMATS: tuple[str, ...] = ("htk", "hts", "mbrola", "textgrid", "festival", "espeak", "ctm", "gentle",
+                                  "polly", "azure", "marytts")
 
 #: File suffix (lower case) -> label format. ``.lab`` is HTK unless its labels are full-context (HTS).
 SUFFIX_FORMATS: dict[str, str] = {
@@ -51,6 +52,12 @@ SUFFIX_FORMATS: dict[str, str] = {
     ".festival": "festival",
     ".json": "espeak",
     ".espeak": "espeak",
+    ".ctm": "ctm",
+    ".gentle": "gentle",
+    ".marks": "polly",
+    ".visemes": "azure",
+    ".realised_durations": "marytts",
+    ".durations": "marytts",
 }
 
 _HTS_CONTEXT = re.compile(r"\S+\^\S+-\S+\+\S+=|\S+-\S+\+\S+")

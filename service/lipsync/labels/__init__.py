@@ -23,6 +23,7 @@ from ..segments import Segment
 # isort: off
 # The built-in formats, registered in this order (the order of FORMATS and of the error messages).
 from . import htk, hts, mbrola, textgrid, festival, espeak  # noqa: F401
+from . import ctm, gentle, polly, azure, marytts  # noqa: F401  (front ends of issue 17)
 # isort: on
 from . import registry
 from .common import FIELD, HTK_PER_SECOND, LabelLine, check_timing
