@@ -13,6 +13,7 @@ from .. import core
 from ..errors import FieldError, InvalidInput
 from ..labels import registry as label_formats
 from ..rigs import registry as targets
+from .wire import speaker_fields
 
 
 def _examples(examples: list[Any]) -> dict[str, Any]:
@@ -315,17 +316,7 @@ class SpeakerOut(BaseModel):
 
     @classmethod
     def from_domain(cls, s: core.SpeakerInfo) -> SpeakerOut:
-        return cls(
-            id=s.id,
-            name=s.name,
-            frame_rate=s.frame_rate,
-            parameters=s.parameters,
-            units=s.units,
-            phone_set=s.phone_set,
-            systems=s.systems,
-            can_render=s.can_render,
-            report=s.report,
-        )
+        return cls(**speaker_fields(s))
 
 
 class SpeakersOut(BaseModel):

@@ -3,7 +3,7 @@
 ==============  =====================================================================
 module          owns
 ==============  =====================================================================
-``types``       request / result dataclasses, :class:`Prepared`, the names tables
+``types``       request / result dataclasses, :class:`Prepared`
 ``prepare``     the one normaliser (:class:`Normaliser`): every check of a request
 ``cache``       the synthesis cache (LRU with a doorkeeper)
 ``pool``        the render pool: spawned worker processes and their supervisor

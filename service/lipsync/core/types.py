@@ -1,7 +1,6 @@
 """The domain types every protocol speaks: request dataclasses (:class:`Utterance` and its
 subclasses), the validated :class:`Prepared` request, and the results (:class:`Trajectory`,
-:class:`Boundaries`, :class:`RenderResult`, :class:`SpeakerInfo`); plus the tables of names a request
-may use (control systems, label formats and their raw-body media types).
+:class:`Boundaries`, :class:`RenderResult`, :class:`SpeakerInfo`).
 
 Request dataclasses are plain dataclasses with defaults, so a new option is a new field with a
 default; wire adapters build them, :mod:`lipsync.core.prepare` checks them.
@@ -19,8 +18,8 @@ import numpy as np
 from ..clone import Clone
 from ..segments import Segment
 
-# Label formats (names, media types, default phone sets): lipsync.labels.registry; systems:
-# lipsync.control.systems.
+# The names a request may use come from their registries: label formats (lipsync.labels.registry),
+# rig targets (lipsync.rigs.registry), control systems (lipsync.control.systems).
 
 
 @dataclass(frozen=True)
