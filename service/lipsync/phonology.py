@@ -204,6 +204,14 @@ def _exact() -> dict[str, str]:
     return {unicodedata.normalize("NFC", clean_ipa(ipa)): p for p, ipa in REFERENCE.items()}
 
 
+def warm_up() -> None:
+    """Load PanPhon's tables and the espeak-ng readings now (a server calls it before it listens)."""
+    _references()
+    _exact()
+    _espeak_readings()
+    _xsampa_table()
+
+
 def nearest(vec: np.ndarray) -> tuple[str, float, list[str]]:
     """The internal phone whose reference is nearest to a feature vector (24,): (phone, distance,
     the features that differ from it)."""

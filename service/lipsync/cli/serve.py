@@ -95,6 +95,9 @@ def run(settings: Any, log_level: str = "info", options: Collection[str] = ()) -
     # Render workers are spawned processes and keep their own setting.
     threadpool_limits(limits=1, user_api="blas")
     service = LipsyncService(settings)
+    from ..phonology import warm_up
+
+    warm_up()  # PanPhon's tables (about a second) load now, not on the first non-English request
     grpc_server = None
     if settings.grpc_port >= 0:
         address = f"{settings.host}:{settings.grpc_port}"
