@@ -112,3 +112,30 @@ def test_espeak_table_reads_what_espeak_wrote() -> None:
     assert phonology.kirshenbaum_ipa("O~") == "ɔ̃" and phonology.kirshenbaum_ipa("a#") == "a"
     assert phonology.kirshenbaum_ipa("t#") == "tʰ" and phonology.kirshenbaum_ipa("l/2") == "l"
     assert len(phonology.espeak_languages()) >= 100
+
+
+def test_every_mnemonic_of_every_espeak_voice_reads() -> None:
+    """All but a handful of the (voice, mnemonic) pairs of the installed espeak-ng's phoneme tables
+    have a reading (the rest are named as unreadable, never a crash)."""
+    from pathlib import Path
+
+    pytest.importorskip("lipsync.gen_espeak_ipa")
+    from lipsync import gen_espeak_ipa as gen
+
+    data = next((p for p in (Path("/usr/lib/x86_64-linux-gnu/espeak-ng-data"),
+                             Path("/usr/share/espeak-ng-data")) if (p / "phontab").is_file()), None)
+    if data is None:
+        pytest.skip("espeak-ng data not installed")
+    tables = gen._tables(data)
+    total, unreadable = 0, set()
+    for lang, table, _voice in gen._voices(data):
+        table = table if table in tables else lang.split("-")[0]
+        for m in gen._chain(tables, table) if table in tables else []:
+            if not m.isprintable():
+                continue
+            total += 1
+            try:
+                phones.read_symbol(m, "espeak", lang)
+            except phonology.UnreadableSymbol:
+                unreadable.add((lang, m))
+    assert total > 10000 and len(unreadable) < 0.001 * total, sorted(unreadable)

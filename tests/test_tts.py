@@ -72,3 +72,8 @@ def test_espeak_sentence(tmp_path: Path) -> None:
     # a second call works (the library stays initialised) and is deterministic
     again = tts.espeak("The lack of employment.")
     assert [s.phone for s in again.segments] == phones
+
+
+def test_espeak_ipa_events_name_pauses_with_nothing() -> None:
+    segs = tts.espeak_events_to_segments([(10, "h"), (60, ""), (160, "l")], total=0.2, empty="_")
+    assert [s.phone for s in segs] == ["_", "h", "_", "l"]

@@ -214,6 +214,14 @@ _STRESS_READING = Reading("mark", (), forward=True)
 _STRESS_CHARS = set("ˈˌ'\",%")
 
 
+def _ascii_symbol(key: str, phone_set: str) -> bool:
+    """X-SAMPA is ASCII; espeak-ng mnemonics are too, but for tone letters and modifier letters
+    (``˥``, ``ʲ``) some voices use."""
+    if phone_set == "espeak":
+        return all(c.isascii() or unicodedata.category(c) in ("Sk", "Lm") for c in key)
+    return key.isascii()
+
+
 def _features(ipa: str) -> Reading:
     m = phonology.map_ipa(ipa)
     if not m.phones:
@@ -251,7 +259,7 @@ def read_symbol(symbol: str, phone_set: str, language: str | None = None) -> Rea
         hit = _lookup(symbol, phone_set)
         if hit is not None:
             return Reading("phone", hit)
-    if phone_set in ("xsampa", "espeak") and not key.isascii():
+    if phone_set in ("xsampa", "espeak") and not _ascii_symbol(key, phone_set):
         raise phonology.UnreadableSymbol(f"{symbol!r} is not ASCII, so no {phone_set} symbol")
     if phone_set in ("xsampa", "espeak") and key and set(key) <= _STRESS_CHARS:
         return _STRESS_READING

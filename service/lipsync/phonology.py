@@ -87,9 +87,11 @@ for _a in ("ow", "ah"):
 #: not change the lip target), the extra-short and non-syllabic marks are kept (PanPhon reads them).
 _DROP = set("-ˈˌ'ːˑ˥˦˧˨˩꜒꜓꜔꜕꜖.‿|‖↗↘0123456789" "\u0300\u0301\u0302\u0304\u0306\u030b\u030c\u030f")
 #: Spellings PanPhon lacks, rewritten to ones it has.
-#: PanPhon gives ɐ the features of e; it is the near-open central vowel, read as ə.
-_RESPELL = {"ɐ": "ə", "ɝ": "ɜ˞", "ɚ": "ə˞", "ᵻ": "ɨ", "g": "ɡ", "ʦ": "t͡s", "ʣ": "d͡z", "ʧ": "t͡ʃ", "ʤ": "d͡ʒ",
-            "ʨ": "t͡ɕ", "ʥ": "d͡ʑ", "ɫ": "lˠ", "ɩ": "ɪ", "ɷ": "ʊ", "ʚ": "ɞ", "ɼ": "r"}
+#: PanPhon gives ɐ the features of e; it is the near-open central vowel, read as ə. Greek ε and Φ
+#: are what some espeak-ng voices write for ɛ and ɸ.
+_RESPELL = {"ɐ": "ə", "ε": "ɛ", "Φ": "ɸ", "ɝ": "ɜ˞", "ɚ": "ə˞", "ᵻ": "ɨ", "g": "ɡ", "ʦ": "t͡s",
+            "ʣ": "d͡z", "ʧ": "t͡ʃ", "ʤ": "d͡ʒ", "ʨ": "t͡ɕ", "ʥ": "d͡ʑ", "ɫ": "lˠ", "ɩ": "ɪ", "ɷ": "ʊ",
+            "ʚ": "ɞ", "ɼ": "r"}
 _TIE = "\u0361"
 
 #: espeak-ng's Kirshenbaum ASCII -> IPA table (``ipa1`` of espeak-ng's dictionary.c), code points for
@@ -291,15 +293,27 @@ def kirshenbaum_ipa(mnemonic: str) -> str:
     a consonant: aspiration), other characters go through :data:`KIRSHENBAUM`."""
     out: list[str] = []
     vowel = mnemonic[:1] in _ESPEAK_VOWEL_START
-    for k, c in enumerate(mnemonic):
+    for k, c in enumerate(mnemonic.replace("_h", "#")):
         if c == "/":
             break
         if c == "#" and vowel:
             break
-        if k and c.isdigit():
+        if (k and c.isdigit()) or c in _ESPEAK_VARIANT_MARKS:
             continue
         out.append(KIRSHENBAUM.get(c, c))
     return "".join(out)
+
+
+#: Characters of espeak-ng mnemonics that mark a variant of a phoneme, not a sound (``O+``, ``'!``,
+#: ``u"``, ``<h>``): no feature of the segment.
+_ESPEAK_VARIANT_MARKS = set('+!"<>')
+
+
+def _espeak_written(reading: str) -> str:
+    """An IPA reading espeak-ng wrote with Kirshenbaum characters left in it (``dZ``, ``t[``, ``ɑ:``
+    in some voices' tables) as IPA."""
+    return "".join(KIRSHENBAUM.get(c, c) if c.isascii() else c for c in reading
+                   if c not in _ESPEAK_VARIANT_MARKS)
 
 
 @lru_cache(maxsize=1)
@@ -345,7 +359,7 @@ def espeak_to_ipa(mnemonic: str, language: str | None) -> str:
     for lang in _language_chain(language):
         hit = readings.get((lang, m))
         if hit is not None:
-            return hit
+            return _espeak_written(hit)
     return kirshenbaum_ipa(m)
 
 

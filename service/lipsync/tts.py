@@ -273,7 +273,7 @@ def espeak(text: str, wav_path: str | os.PathLike[str] | None = None, *, voice: 
         raise Unavailable(f"espeak-ng synthesis failed ({err})")
     audio = b"".join(samples)
     total = len(audio) / 2 / rate
-    raw = espeak_events_to_segments(events, max(total, end_ms[0] / 1000.0))
+    raw = espeak_events_to_segments(events, max(total, end_ms[0] / 1000.0), "_" if ipa else None)
     if wav_path is not None:
         with wave.open(str(wav_path), "wb") as w:
             w.setnchannels(1)
@@ -297,11 +297,14 @@ def merge_pauses(segments: Sequence[Segment], pause: str = "pau") -> list[Segmen
     return out
 
 
-def espeak_events_to_segments(events: Sequence[tuple[int, str]], total: float) -> list[Segment]:
+def espeak_events_to_segments(events: Sequence[tuple[int, str]], total: float,
+                              empty: str | None = None) -> list[Segment]:
     """Segments from espeak phoneme events ``(audio_position_ms, mnemonic)``: each phoneme lasts until
     the next event; the last one until ``total`` (s). Empty mnemonics (word/clause markers) are
-    dropped, repeated times merged, and a leading gap becomes a pause."""
-    evs = [(ms / 1000.0, name.strip()) for ms, name in events if name.strip()]
+    dropped, or become ``empty`` when given (in IPA mode espeak-ng names its pauses ``_: _ _!``
+    with nothing), repeated times merged, and a leading gap becomes a pause."""
+    evs = [(ms / 1000.0, name.strip() or (empty or "")) for ms, name in events]
+    evs = [e for e in evs if e[1]]
     evs.sort(key=lambda e: e[0])
     out: list[Segment] = []
     if evs and evs[0][0] > 0.0:
