@@ -193,3 +193,25 @@ def test_client_models_send_the_options_and_read_the_warnings(client: TestClient
     t = Trajectories.from_json(client.post("/v1/trajectories", json=body).json())
     assert [(w.field, w.phones, w.ipa) for w in t.warnings] == [("phones/1", ["uw"], "y")]
     assert "language" not in utterance_body([("b", 0.0, 0.2)])  # unset: the server's default
+
+
+def test_cli_synthesize_reads_the_language(tmp_path: Path) -> None:
+    import lipsync
+    from lipsync.cli import app
+    from typer.testing import CliRunner
+
+    model = Path(lipsync.__file__).resolve().parents[2] / "models" / "jd3"
+    if not (model / "manifest.json").is_file():
+        pytest.skip("models/jd3 is not in this checkout")
+    lab = tmp_path / "bu.lab"
+    lab.write_text("0 2000000 _\n2000000 3000000 b\n3000000 5000000 y\n5000000 7000000 _\n", encoding="utf-8")
+    out = tmp_path / "bu.csv"
+    runner = CliRunner()
+    args = ["synthesize", "--model", str(model), str(lab), "--phone-set", "ipa", "--language", "fr",
+            "-o", str(out), "--gestures", str(tmp_path / "g.lab")]
+    r = runner.invoke(app, args)
+    assert r.exit_code == 0, r.output
+    assert "approximated as uw" in r.output
+    assert len(out.read_text().splitlines()) == 1 + 35  # header + 0.7 s at 50 Hz
+    r = runner.invoke(app, [*args, "--no-approximate"])
+    assert r.exit_code == 2 and "'y'" in r.output  # bad input (lipsync.cli._common)
