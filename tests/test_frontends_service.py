@@ -215,3 +215,14 @@ def test_cli_synthesize_reads_the_language(tmp_path: Path) -> None:
     assert len(out.read_text().splitlines()) == 1 + 35  # header + 0.7 s at 50 Hz
     r = runner.invoke(app, [*args, "--no-approximate"])
     assert r.exit_code == 2 and "'y'" in r.output  # bad input (lipsync.cli._common)
+
+
+def test_auto_reads_english_espeak_mnemonics(client: TestClient) -> None:
+    # "h @ l oU" reads alike as espeak-ng mnemonics and X-SAMPA (espeak, the format's own set, is
+    # preferred); ARPAbet cannot read "@"
+    events = json.dumps([{"phone": p, "start": 0.1 * i, "end": 0.1 * (i + 1)}
+                         for i, p in enumerate(["_", "h", "@", "l", "oU", "_"])])
+    body = {"labels": {"format": "espeak", "text": events}, "phone_set": "auto"}
+    r = client.post("/v1/boundaries", json=body)
+    assert r.status_code == 200, r.text
+    assert [p["phone"] for p in r.json()["phones"]] == ["pau", "hh", "ah", "l", "ow", "pau"]

@@ -158,7 +158,8 @@ class Normaliser:
             phone_set = req.phone_set or label_formats.get(req.labels.format).default_phone_set
             where = "labels"
         try:
-            segments, warnings = self._normalize(raw, phone_set, where, language, req.approximate)
+            prefer = None if req.labels is None else label_formats.get(req.labels.format).default_phone_set
+            segments, warnings = self._normalize(raw, phone_set, where, language, req.approximate, prefer)
         except UnknownPhone as exc:
             errors = list(exc.errors)
             if req.labels is not None:
@@ -285,18 +286,21 @@ class Normaliser:
 
     @staticmethod
     def _normalize(raw: list[Segment], phone_set: str, where: str, language: str | None = None,
-                   approximate: bool = True) -> tuple[list[Segment], list[Any]]:
+                   approximate: bool = True, prefer: str | None = None) -> tuple[list[Segment], list[Any]]:
         """Internal phones and the approximations made; a symbol standing for two phones splits its
         segment (lipsync.phones). Known one-to-one symbols are looked up in a cache; anything else
         goes through :func:`lipsync.phones.map_segments`, which reads IPA, X-SAMPA and espeak-ng
-        symbols by articulatory features, merges marks, detects ``auto`` and reports unknowns."""
-        from ..phones import map_segments
+        symbols by articulatory features, merges marks, detects ``auto`` (``prefer``, a label
+        format's own set, first among sets that read the symbols alike) and reports unknowns."""
+        from ..phones import AUTO_ORDER, map_segments
 
         out: list[Segment] = []
         for seg in raw:
             hit = _expansion(seg.phone, phone_set, language)
             if hit is None or len(hit) != 1:
-                m = map_segments(raw, phone_set, language=language, approximate=approximate, field=where)
+                order = tuple(dict.fromkeys([prefer, *AUTO_ORDER])) if prefer in AUTO_ORDER else AUTO_ORDER
+                m = map_segments(raw, phone_set, language=language, approximate=approximate, field=where,
+                                 candidates=order)
                 return m.segments, list(m.approximations)
             out.append(seg if hit[0] == seg.phone else Segment(hit[0], seg.start, seg.end))
         return out, []
