@@ -182,6 +182,8 @@ CLOSURES: dict[str, str] = {"bcl": "b", "dcl": "d", "gcl": "g", "pcl": "p", "tcl
 #: Symbols that are no phone of their own and give their time to the previous segment: TIMIT's
 #: epenthetic silence (a few ms between a fricative and a stop, no mouth gesture).
 _ATTACH_WORDS = frozenset({"epi"})
+
+
 def _is_pause_symbol(key: str, phone_set: str) -> bool:
     low = key.lower()
     if low in PAUSE_SYMBOLS or low in ("ssil", "spn", "brth", "br", "ns", "#", "##"):
