@@ -188,15 +188,18 @@ class _GrpcBase(ClientBase):
 
     @staticmethod
     def _trajectory_request(phones: Sequence[PhoneLike] | None, labels: Labels | None, speaker: str | None,
-                            system: str, phone_set: str | None, frame_rate: float | None, target: str,
+                            system: str, phone_set: str | None, language: str | None,
+                            approximate: bool | None, frame_rate: float | None, target: str,
                             chunk_frames: int = 0) -> pb.TrajectoryRequest:
-        utterance = _utterance(phones, labels, speaker, system, phone_set, frame_rate)
+        utterance = _utterance(phones, labels, speaker, system, phone_set, frame_rate, language, approximate)
         return pb.TrajectoryRequest(utterance=utterance, target=target, chunk_frames=chunk_frames)
 
     @staticmethod
     def _boundary_request(phones: Sequence[PhoneLike] | None, labels: Labels | None, speaker: str | None,
-                          system: str, phone_set: str | None) -> pb.BoundaryRequest:
-        return pb.BoundaryRequest(utterance=_utterance(phones, labels, speaker, system, phone_set, None))
+                          system: str, phone_set: str | None, language: str | None,
+                          approximate: bool | None) -> pb.BoundaryRequest:
+        utterance = _utterance(phones, labels, speaker, system, phone_set, None, language, approximate)
+        return pb.BoundaryRequest(utterance=utterance)
 
     @staticmethod
     def _render_request(
@@ -208,10 +211,12 @@ class _GrpcBase(ClientBase):
         speaker: str | None,
         system: str,
         phone_set: str | None,
+        language: str | None,
+        approximate: bool | None,
         chunk_bytes: int = 0,
     ) -> pb.RenderRequest:
         return pb.RenderRequest(
-            utterance=_utterance(phones, labels, speaker, system, phone_set, None),
+            utterance=_utterance(phones, labels, speaker, system, phone_set, None, language, approximate),
             size=int(size or 0),
             fps=float(fps or 0.0),
             audio_wav=_audio(audio),
@@ -277,6 +282,8 @@ class GrpcClient(_GrpcBase, Blocking):
         speaker: str | None = None,
         system: str = "phmm",
         phone_set: str | None = None,
+        language: str | None = None,
+        approximate: bool | None = None,
         frame_rate: float | None = None,
         chunk_frames: int = 0,
         target: str = "parameters",
@@ -284,8 +291,8 @@ class GrpcClient(_GrpcBase, Blocking):
         """The trajectory in chunks of ``chunk_frames`` frames (0: the server's 50) as they are made;
         ``target`` as in :meth:`trajectories`; for ``azure`` the first chunk carries every viseme
         ``events`` (an older server sends none)."""
-        req = self._trajectory_request(phones, labels, speaker, system, phone_set, frame_rate, target,
-                                       chunk_frames)
+        req = self._trajectory_request(phones, labels, speaker, system, phone_set, language, approximate,
+                                       frame_rate, target, chunk_frames)
         read = _ChunkReader()
         for m in self.stream("StreamTrajectories", req):
             yield read(m)
@@ -297,6 +304,8 @@ class GrpcClient(_GrpcBase, Blocking):
         speaker: str | None = None,
         system: str = "phmm",
         phone_set: str | None = None,
+        language: str | None = None,
+        approximate: bool | None = None,
         frame_rate: float | None = None,
         target: str = "parameters",
         lookahead_s: float | None = None,
@@ -308,7 +317,8 @@ class GrpcClient(_GrpcBase, Blocking):
         ``lookahead_s`` trades latency for agreement with :meth:`trajectories` (server default
         0.2 s). Not retried (the phones are consumed as sent); ``timeout`` (default the client's)
         is the deadline of the whole stream."""
-        first = _stream_options(speaker, system, phone_set, frame_rate, target, lookahead_s)
+        first = _stream_options(speaker, system, phone_set, frame_rate, target, lookahead_s, language,
+                                approximate)
         deadline = self.timeout if timeout is None else check_timeout("timeout", timeout)
         feed = _Feed(_utterance_requests(first, phones))
         responses = None
@@ -341,10 +351,13 @@ class GrpcClient(_GrpcBase, Blocking):
         speaker: str | None = None,
         system: str = "phmm",
         phone_set: str | None = None,
+        language: str | None = None,
+        approximate: bool | None = None,
         chunk_bytes: int = 0,
     ) -> Iterator[bytes]:
         """The MP4 in pieces (concatenate them in order); no message-size limit applies."""
-        req = self._render_request(phones, labels, audio, size, fps, speaker, system, phone_set, chunk_bytes)
+        req = self._render_request(phones, labels, audio, size, fps, speaker, system, phone_set, language,
+                                   approximate, chunk_bytes)
         for m in self.stream("StreamRender", req, timeout=self.render_timeout):
             yield m.data
 
@@ -370,10 +383,13 @@ class GrpcClient(_GrpcBase, Blocking):
         speaker: str | None = None,
         system: str = "phmm",
         phone_set: str | None = None,
+        language: str | None = None,
+        approximate: bool | None = None,
         frame_rate: float | None = None,
         target: str = "parameters",
     ) -> Trajectories:
-        req = self._trajectory_request(phones, labels, speaker, system, phone_set, frame_rate, target)
+        req = self._trajectory_request(phones, labels, speaker, system, phone_set, language, approximate,
+                                       frame_rate, target)
         return self._run(self._call("Trajectories", req, _trajectories))
 
     def boundaries(
@@ -384,8 +400,10 @@ class GrpcClient(_GrpcBase, Blocking):
         speaker: str | None = None,
         system: str = "phmm",
         phone_set: str | None = None,
+        language: str | None = None,
+        approximate: bool | None = None,
     ) -> Boundaries:
-        req = self._boundary_request(phones, labels, speaker, system, phone_set)
+        req = self._boundary_request(phones, labels, speaker, system, phone_set, language, approximate)
         return self._run(self._call("Boundaries", req, _boundaries))
 
     def render(
@@ -399,8 +417,11 @@ class GrpcClient(_GrpcBase, Blocking):
         speaker: str | None = None,
         system: str = "phmm",
         phone_set: str | None = None,
+        language: str | None = None,
+        approximate: bool | None = None,
     ) -> Video:
-        req = self._render_request(phones, labels, audio, size, fps, speaker, system, phone_set)
+        req = self._render_request(phones, labels, audio, size, fps, speaker, system, phone_set, language,
+                                   approximate)
         return self._run(self._call("Render", req, _video, self.render_timeout))
 
 
@@ -459,13 +480,15 @@ class AsyncGrpcClient(_GrpcBase, Awaiting):
         speaker: str | None = None,
         system: str = "phmm",
         phone_set: str | None = None,
+        language: str | None = None,
+        approximate: bool | None = None,
         frame_rate: float | None = None,
         chunk_frames: int = 0,
         target: str = "parameters",
     ) -> AsyncIterator[TrajectoryChunk]:
         """:meth:`GrpcClient.stream_trajectories`."""
-        req = self._trajectory_request(phones, labels, speaker, system, phone_set, frame_rate, target,
-                                       chunk_frames)
+        req = self._trajectory_request(phones, labels, speaker, system, phone_set, language, approximate,
+                                       frame_rate, target, chunk_frames)
         read = _ChunkReader()
         async for m in self.stream("StreamTrajectories", req):
             yield read(m)
@@ -477,13 +500,16 @@ class AsyncGrpcClient(_GrpcBase, Awaiting):
         speaker: str | None = None,
         system: str = "phmm",
         phone_set: str | None = None,
+        language: str | None = None,
+        approximate: bool | None = None,
         frame_rate: float | None = None,
         target: str = "parameters",
         lookahead_s: float | None = None,
         timeout: float | None = None,
     ) -> AsyncIterator[TrajectoryChunk]:
         """:meth:`GrpcClient.stream_utterance`; ``phones`` may be an async iterable."""
-        first = _stream_options(speaker, system, phone_set, frame_rate, target, lookahead_s)
+        first = _stream_options(speaker, system, phone_set, frame_rate, target, lookahead_s, language,
+                                approximate)
         deadline = self.timeout if timeout is None else check_timeout("timeout", timeout)
         answered, ended, failed = asyncio.Event(), list[bool](), list[Exception]()
         call = self._stub.StreamUtterance(
@@ -522,9 +548,12 @@ class AsyncGrpcClient(_GrpcBase, Awaiting):
         speaker: str | None = None,
         system: str = "phmm",
         phone_set: str | None = None,
+        language: str | None = None,
+        approximate: bool | None = None,
         chunk_bytes: int = 0,
     ) -> AsyncIterator[bytes]:
-        req = self._render_request(phones, labels, audio, size, fps, speaker, system, phone_set, chunk_bytes)
+        req = self._render_request(phones, labels, audio, size, fps, speaker, system, phone_set, language,
+                                   approximate, chunk_bytes)
         async for m in self.stream("StreamRender", req, timeout=self.render_timeout):
             yield m.data
 
@@ -548,10 +577,13 @@ class AsyncGrpcClient(_GrpcBase, Awaiting):
         speaker: str | None = None,
         system: str = "phmm",
         phone_set: str | None = None,
+        language: str | None = None,
+        approximate: bool | None = None,
         frame_rate: float | None = None,
         target: str = "parameters",
     ) -> Trajectories:
-        req = self._trajectory_request(phones, labels, speaker, system, phone_set, frame_rate, target)
+        req = self._trajectory_request(phones, labels, speaker, system, phone_set, language, approximate,
+                                       frame_rate, target)
         return await self._run(self._call("Trajectories", req, _trajectories))
 
     async def boundaries(
@@ -562,8 +594,10 @@ class AsyncGrpcClient(_GrpcBase, Awaiting):
         speaker: str | None = None,
         system: str = "phmm",
         phone_set: str | None = None,
+        language: str | None = None,
+        approximate: bool | None = None,
     ) -> Boundaries:
-        req = self._boundary_request(phones, labels, speaker, system, phone_set)
+        req = self._boundary_request(phones, labels, speaker, system, phone_set, language, approximate)
         return await self._run(self._call("Boundaries", req, _boundaries))
 
     async def render(
@@ -577,6 +611,9 @@ class AsyncGrpcClient(_GrpcBase, Awaiting):
         speaker: str | None = None,
         system: str = "phmm",
         phone_set: str | None = None,
+        language: str | None = None,
+        approximate: bool | None = None,
     ) -> Video:
-        req = self._render_request(phones, labels, audio, size, fps, speaker, system, phone_set)
+        req = self._render_request(phones, labels, audio, size, fps, speaker, system, phone_set, language,
+                                   approximate)
         return await self._run(self._call("Render", req, _video, self.render_timeout))

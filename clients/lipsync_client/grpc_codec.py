@@ -21,6 +21,7 @@ from .models import (
     PhoneBoundary,
     PhoneDuration,
     PhoneLike,
+    PhoneWarning,
     ProblemError,
     Speaker,
     Trajectories,
@@ -59,10 +60,16 @@ def _utterance(
     system: str,
     phone_set: str | None,
     frame_rate: float | None,
+    language: str | None = None,
+    approximate: bool | None = None,
 ) -> pb.Utterance:
+    """The ``Utterance`` message; ``phone_set`` may be ``auto`` (the server guesses it), an unset
+    ``language`` or ``approximate`` leaves the server's default (English; approximate)."""
     if (phones is None) == (labels is None):
         raise ValueError("give exactly one of phones and labels")
-    u = pb.Utterance(speaker=speaker or "", system=system, phone_set=phone_set or "")
+    u = pb.Utterance(speaker=speaker or "", system=system, phone_set=phone_set or "", language=language or "")
+    if approximate is not None:  # unset: the server's default (true)
+        u.approximate = bool(approximate)
     if frame_rate is not None:  # None: the clone's rate; an explicit 0 goes to the server to be refused
         u.frame_rate = float(frame_rate)
     if phones is not None:
@@ -80,6 +87,12 @@ def _pb_phone(phone: PhoneLike) -> pb.Phone:
     return pb.Phone(phone=p.phone, start=p.start, end=p.end)
 
 
+def _warnings(ws: Iterable[pb.PhoneWarning]) -> list[PhoneWarning]:
+    """The approximated input symbols of an answer (``line`` 0 on the wire: none)."""
+    return [PhoneWarning(w.field, w.symbol, list(w.phones), w.ipa, w.distance, w.reason, w.line or None)
+            for w in ws]
+
+
 def _events(visemes: Iterable[pb.VisemeEvent]) -> list[VisemeEvent]:
     return [VisemeEvent(v.viseme_id, v.offset, v.audio_offset_ticks) for v in visemes]
 
@@ -95,6 +108,7 @@ def _trajectories(t: pb.Trajectory) -> Trajectories:
         _rows(t.values, t.num_frames, d),
         t.target or "parameters",  # what a server without targets answers, whatever was asked
         _events(t.visemes),
+        _warnings(t.warnings),
     )
 
 
@@ -105,8 +119,13 @@ def _stream_options(
     frame_rate: float | None,
     target: str,
     lookahead_s: float | None,
+    language: str | None = None,
+    approximate: bool | None = None,
 ) -> pb.StreamUtteranceRequest:
-    opts = pb.StreamOptions(speaker=speaker or "", system=system, phone_set=phone_set or "", target=target)
+    opts = pb.StreamOptions(speaker=speaker or "", system=system, phone_set=phone_set or "", target=target,
+                            language=language or "")
+    if approximate is not None:  # unset: the server's default (true)
+        opts.approximate = bool(approximate)
     if frame_rate is not None:
         opts.frame_rate = float(frame_rate)
     if lookahead_s is not None:
@@ -142,6 +161,7 @@ class _ChunkReader:
             start,
             m.target or target,
             _events(m.visemes),
+            _warnings(m.warnings),
         )
 
 
@@ -150,6 +170,7 @@ def _boundaries(b: pb.BoundaryResponse) -> Boundaries:
         b.speaker,
         b.system,
         [PhoneBoundary(p.phone, p.start, p.end, p.gesture_start, p.gesture_end) for p in b.phones],
+        _warnings(b.warnings),
     )
 
 

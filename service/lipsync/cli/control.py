@@ -10,6 +10,8 @@ from typing import Annotated, Any
 
 import typer
 
+from ._common import Language, echo_warnings
+
 
 def _dir_size(path: Path) -> int:
     return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
@@ -135,8 +137,10 @@ def synthesize_cmd(
         ".gestures.lab, or <labels stem>.<system>.gestures.lab in the current directory).")] = None,
     phone_set: Annotated[str, typer.Option(
         "--phone-set", help="Phone set of the labels (default: the clone's).")] = "",
-    fallback: Annotated[bool, typer.Option(
-        "--fallback", help="Map unknown symbols to a broad class.")] = False,
+    approximate: Annotated[bool, typer.Option(
+        "--approximate/--no-approximate", help="Map symbols outside the phone table by articulatory "
+        "features (docs/formats.md).")] = True,
+    language: Language = None,
     max_duration: Annotated[float | None, typer.Option(
         "--max-duration", help="Longest utterance in seconds (default: the service's max_duration, 120).")
     ] = None,
@@ -159,8 +163,10 @@ def synthesize_cmd(
     check_positive("--max-duration", limit)
     segs = read_htk(labels, limit)
     clone = load_clone(model)
-    segs = _phones.normalize_segments(segs, phone_set or str(clone.meta.get("phone_set", "internal")),
-                                      fallback)
+    mapped = _phones.map_segments(segs, phone_set or str(clone.meta.get("phone_set", "internal")),
+                                  language=language, approximate=approximate)
+    echo_warnings(mapped.approximations)
+    segs = mapped.segments
     syn = clone.control.synthesize(segs, system)
     params = list(clone.control.parameters)
     if as_json:

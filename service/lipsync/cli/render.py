@@ -10,6 +10,7 @@ from typing import Annotated, Any
 import typer
 
 from ..labels import registry as label_formats
+from ._common import Language, echo_warnings
 
 
 def default_model() -> Path:
@@ -67,8 +68,9 @@ def _check_clone(clone: Any) -> None:
 
 
 def _render(model: Path | None, segments: Any, out: Path, *, audio: Path | None, size: int, fps: int,
-            system: str, framing: str, background: str, phone_set: str, fallback: bool,
-            preset: str, avatar: Path | None = None, idle: bool = True, seed: int = 0) -> None:
+            system: str, framing: str, background: str, phone_set: str, approximate: bool,
+            preset: str, language: str | None = None, avatar: Path | None = None, idle: bool = True,
+            seed: int = 0) -> None:
     from .. import phones as _phones
     from ..clone import load_clone
     from ..render import render_mp4, validate_options
@@ -85,7 +87,9 @@ def _render(model: Path | None, segments: Any, out: Path, *, audio: Path | None,
     _check_clone(clone)
     if phone_set != "internal":
         phone_set = phone_set or str(clone.meta.get("phone_set", "internal"))
-        segments = _phones.normalize_segments(segments, phone_set, fallback)
+        mapped = _phones.map_segments(segments, phone_set, language=language, approximate=approximate)
+        echo_warnings(mapped.approximations)
+        segments = mapped.segments
     t0 = time.perf_counter()
     syn = clone.control.synthesize(segments, system)
     t1 = time.perf_counter()
@@ -125,7 +129,10 @@ def render_cmd(
     background: Background = "40,44,52",
     phone_set: Annotated[str, typer.Option("--phone-set", help="Phone set of the labels (default: the "
                                            "clone's).")] = "",
-    fallback: Annotated[bool, typer.Option("--fallback", help="Map unknown phones to a class.")] = False,
+    approximate: Annotated[bool, typer.Option(
+        "--approximate/--no-approximate",
+        help="Map symbols outside the phone table by articulatory features (docs/formats.md).")] = True,
+    language: Language = None,
     preset: Preset = "ultrafast",
     max_duration: MaxDuration = None,
     avatar: Avatar = None,
@@ -148,8 +155,8 @@ def render_cmd(
     by_line = lines and label_formats.get(fmt, "--format").addressing == "line"
     check_duration(labels.name, segs, limit, lines[-1].line if by_line else None)
     _render(model, segs, out, audio=audio, size=size, fps=fps, system=system, framing=framing,
-            background=background, phone_set=phone_set, fallback=fallback, preset=preset, avatar=avatar,
-            idle=idle, seed=seed)
+            background=background, phone_set=phone_set, approximate=approximate, preset=preset,
+            language=language, avatar=avatar, idle=idle, seed=seed)
 
 
 def say_cmd(
@@ -181,7 +188,7 @@ def say_cmd(
         typer.echo(f"festival: {len(speech.segments)} phones, {speech.duration:.2f} s", err=True)
         check_duration("TEXT", speech.segments, limit, None)
         _render(model, speech.segments, out, audio=speech.wav, size=size, fps=fps, system=system,
-                framing=framing, background=background, phone_set="internal", fallback=False,
+                framing=framing, background=background, phone_set="internal", approximate=False,
                 preset=preset, avatar=avatar, idle=idle, seed=seed)
 
 

@@ -53,13 +53,15 @@ def _choices(names: Sequence[str]) -> str:
 
 
 def _query_docs() -> dict[str, tuple[dict[str, Any], str]]:
-    """Query parameter -> (schema, description). A function, not a constant: the enums are the
-    registries' names when an app is made (a format or system registered later is listed too)."""
+    """Schema and description of each query parameter (the registries read when an app is made)."""
     return {
         "speaker": ({"type": "string"}, "speaker id"),
         "system": ({"type": "string", "enum": list(control_systems.names())}, "trajectory formation system"),
-        "phone_set": ({"type": "string"}, "phone set of the symbols"),
+        "phone_set": ({"type": "string"}, "phone set of the symbols, or auto"),
         "frame_rate": ({"type": "number"}, "output frame rate (Hz)"),
+        "language": ({"type": "string"}, "BCP-47 tag the symbols are read in (default English)"),
+        "approximate": ({"type": "boolean"}, "map symbols outside the phone table by articulatory features "
+                        "(default true); false refuses them"),
         "target": ({"type": "string", "enum": list(targets.names())}, "output: " + _choices(
             [f"{n} (default)" if n == targets.DEFAULT else n for n in targets.names()])),
         "size": ({"type": "integer"}, "frame side in pixels, 256-1080"),
@@ -139,6 +141,8 @@ def stream_body_schema() -> dict[str, Any]:
             "frame_rate": {"type": "number"},
             "target": {"type": "string", "enum": list(targets.streaming_names())},
             "lookahead_s": {"type": "number"},
+            "language": {"type": "string"},
+            "approximate": {"type": "boolean"},
             "phones": {"type": "array", "items": _PHONE_SCHEMA},
             "end": {"type": "boolean"},
         },

@@ -28,7 +28,7 @@ from starlette.requests import ClientDisconnect
 from ...core import PhoneSpec
 from ...errors import DeadlineExceeded, FieldError, InvalidInput, LipsyncError, UnsupportedMediaType
 from ...streaming import StreamOptions
-from ..wire import events_json, json_lines, parse_line, stream_header
+from ..wire import events_json, json_lines, parse_line, stream_header, warnings_json
 from .context import context
 from .requests import read_body
 
@@ -42,7 +42,7 @@ def header_json(live: Any) -> dict[str, Any]:
 
 def chunk_json(chunk: Any) -> dict[str, Any]:
     out = chunk.output
-    return {
+    doc = {
         "type": "frames",
         "first_frame": chunk.first_frame,
         "times": out.times.round(6).tolist(),
@@ -50,6 +50,9 @@ def chunk_json(chunk: Any) -> dict[str, Any]:
         "events": events_json(out.events),
         "final": chunk.final,
     }
+    if chunk.warnings:  # the approximated symbols of the phones just sent
+        doc["warnings"] = warnings_json(chunk.warnings)
+    return doc
 
 
 def phone_specs(items: Any, offset: int = 0) -> list[Any]:
@@ -82,7 +85,8 @@ def phone_specs(items: Any, offset: int = 0) -> list[Any]:
     return out
 
 
-_OPTION_KEYS = ("speaker", "system", "phone_set", "frame_rate", "target", "lookahead_s")
+_OPTION_KEYS = ("speaker", "system", "phone_set", "frame_rate", "target", "lookahead_s", "language",
+                "approximate")
 
 
 def stream_options(obj: Any) -> Any:
@@ -94,11 +98,14 @@ def stream_options(obj: Any) -> Any:
     extra = set(obj) - set(_OPTION_KEYS) - {"phones", "end"}
     if extra:
         raise InvalidInput("unknown option(s)", [FieldError(k, "unknown field") for k in sorted(extra)])
-    for k in ("speaker", "system", "phone_set", "target"):
+    for k in ("speaker", "system", "phone_set", "target", "language"):
         if obj.get(k) is not None and not isinstance(obj[k], str):
             raise InvalidInput(f"{k} must be a string", [FieldError(k, "must be a string")])
-        if obj.get(k) == "" and k in ("speaker", "phone_set"):  # as offline: "" is no default
+        if obj.get(k) == "" and k in ("speaker", "phone_set", "language"):  # as offline: "" is no default
             raise InvalidInput(f"{k} is empty", [FieldError(k, "a non-empty string, or leave it out")])
+    if "approximate" in obj and not isinstance(obj["approximate"], bool):
+        raise InvalidInput("approximate must be true or false",
+                           [FieldError("approximate", "must be a boolean")])
     for k in ("frame_rate", "lookahead_s"):
         v = obj.get(k)
         if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))):
@@ -110,6 +117,8 @@ def stream_options(obj: Any) -> Any:
         frame_rate=obj.get("frame_rate"),
         target=obj.get("target") or "parameters",
         lookahead_s=obj.get("lookahead_s"),
+        language=obj.get("language"),
+        approximate=obj.get("approximate", True),
     )
 
 
@@ -221,7 +230,7 @@ async def trajectories_stream(request: Request) -> Response:
     async def body() -> AsyncIterator[bytes]:
         yield encode(header_json(live))
         try:
-            if pending is not None and (len(pending) or pending.output.events):
+            if pending is not None and (len(pending) or pending.output.events or pending.warnings):
                 yield encode(chunk_json(pending))
             n = len(first_phones)
             while not ended:
@@ -233,7 +242,7 @@ async def trajectories_stream(request: Request) -> Response:
                     specs = phone_specs(obj.get("phones", obj if "phone" in obj else []), n)
                     n += len(specs)
                     chunk = await loop.run_in_executor(executor, live.feed, specs)
-                    if len(chunk) or chunk.output.events:
+                    if len(chunk) or chunk.output.events or chunk.warnings:
                         yield encode(chunk_json(chunk))
                 # {"end": true} closes; a phone's own "end" is its time
                 if obj.get("end") is True and "phone" not in obj:
