@@ -123,8 +123,10 @@ paths:
           - arkit
           - oculus
           - azure
-        description: 'output: parameters (default), arkit, oculus or azure (raw label bodies; fills an unset JSON
-          field)'
+          - mouth
+          - landmarks
+        description: 'output: parameters (default), arkit, oculus, azure, mouth or landmarks (raw label bodies;
+          fills an unset JSON field)'
       requestBody:
         required: true
         content:
@@ -719,6 +721,8 @@ paths:
                   - arkit
                   - oculus
                   - azure
+                  - mouth
+                  - landmarks
                 lookahead_s:
                   type: number
                 phones:
@@ -1485,12 +1489,15 @@ components:
         target:
           default: parameters
           description: parameters (the clone's own) | arkit (52 blendshape weights) | oculus (15 viseme weights)
-            | azure (viseme id events); docs/avatars.md
+            | azure (viseme id events) | mouth (aperture, width, protrusion, jaw opening in mm) | landmarks (MPEG-4
+            feature points, x y z in mm, mesh frame); docs/avatars.md
           enum:
           - parameters
           - arkit
           - oculus
           - azure
+          - mouth
+          - landmarks
           title: Target
           type: string
       title: TrajectoryIn

@@ -96,7 +96,7 @@ def test_target_lists() -> None:
     from lipsync.api import schemas
 
     names = targets.names()
-    assert names == ("parameters", "arkit", "oculus", "azure")
+    assert names == ("parameters", "arkit", "oculus", "azure", "mouth", "landmarks")
     assert cm.TARGETS == names
     assert tuple(schemas.TrajectoryIn.model_json_schema()["properties"]["target"]["enum"]) == names
     doc = _openapi()

@@ -1,4 +1,5 @@
-"""Rig maps (lipsync.rigs): ARKit / Oculus / Azure outputs fitted from a shape model."""
+"""Rig maps (lipsync.rigs): ARKit / Oculus / Azure outputs from the physical movement of a shape
+model's mesh (lipsync.rigs.geometry, lipsync.rigs.calibration)."""
 
 from __future__ import annotations
 
@@ -9,7 +10,6 @@ import pytest
 from avatar_support import PARAMS, linear_shape_model
 from lipsync.rigs import (
     ARKIT_NAMES,
-    ARKIT_RULES,
     OCULUS_NAMES,
     RigMaps,
     azure_events,
@@ -59,46 +59,91 @@ def test_arkit_shapes_and_ranges(rigs: RigMaps) -> None:
     p = rng.uniform(-4, 4, size=(200, 6))
     w = rigs.arkit(p)
     assert w.shape == (200, 52) and w.min() >= 0.0 and w.max() <= 1.0
-    # the neutral face is the zero of every shape but jawOpen, whose zero is the most closed jaw
-    at_rest = rigs.arkit(np.zeros((1, 6)))[0]
-    jaw = ARKIT_NAMES.index("jawOpen")
-    np.testing.assert_allclose(np.delete(at_rest, jaw), 0.0, atol=1e-9)
-    assert 0.2 < at_rest[jaw] < 0.8
-    assert rigs.arkit(_frames(jaw1=-2.5))[0, jaw] == pytest.approx(0.0, abs=1e-9)
+    jaw, close = ARKIT_NAMES.index("jawOpen"), ARKIT_NAMES.index("mouthClose")
+    assert np.all(w[:, close] <= w[:, jaw])
     # shapes the lips and jaw do not drive stay 0
     for name in ARKIT_NAMES:
-        if name not in ARKIT_RULES:
+        if name.startswith(("eye", "brow", "cheek", "nose", "tongue")):
             assert np.all(w[:, ARKIT_NAMES.index(name)] == 0.0), name
-    # the range's extremes reach 1 for the jaw
-    assert rigs.arkit(_frames(jaw1=2.5))[0, ARKIT_NAMES.index("jawOpen")] == pytest.approx(1.0, abs=1e-6)
+    # physical units: jawOpen is the lower incisors' drop over 25 mm, whatever the parameter range
+    a = rigs.articulation(p)
+    np.testing.assert_allclose(w[:, jaw], np.clip(a.jaw_opening / 25.0, 0, 1), atol=1e-12)
+
+
+def test_weights_follow_the_mesh_not_the_parameter_scale(shape: Any) -> None:
+    """A clone whose parameters are scaled (basis x 2, parameters / 2: the same meshes) gets the
+    same weights: nothing is normalised to a clone's own range."""
+    from types import SimpleNamespace
+
+    double = SimpleNamespace(**{**vars(shape), "basis": 2.0 * shape.basis,
+                                "reconstruct": lambda p: shape.reconstruct(2.0 * np.asarray(p))})
+    p = np.random.default_rng(2).uniform(-2, 2, size=(50, 6))
+    np.testing.assert_allclose(fit_rig_maps(double).arkit(p / 2.0), fit_rig_maps(shape).arkit(p), atol=1e-9)
 
 
 def test_arkit_directions(rigs: RigMaps) -> None:
     def w(name: str, **kw: float) -> float:
         return float(rigs.arkit(_frames(**kw))[0, ARKIT_NAMES.index(name)])
 
-    assert w("jawOpen", jaw1=2.0) > 0.8 and w("jawOpen", jaw1=-2.0) < 0.2
-    assert w("mouthPucker", lips1=2.0) > 0.5 and w("mouthStretchLeft", lips1=2.0) == 0.0
-    assert w("mouthStretchLeft", lips1=-2.0) > 0.5 and w("mouthStretchRight", lips1=-2.0) > 0.5
-    assert w("mouthFunnel", lips1=2.0) > 0.3 and w("mouthFunnel", lips1=-2.0) == 0.0
+    assert w("jawOpen", jaw1=2.0) > w("jawOpen", jaw1=0.5) > w("jawOpen", jaw1=-2.0)
+    assert w("mouthPucker", lips1=2.0) > 0.3 and w("mouthStretchLeft", lips1=2.0) == 0.0
+    assert w("mouthStretchLeft", lips1=-2.0) > 0.3 and w("mouthStretchRight", lips1=-2.0) > 0.3
+    assert w("mouthPucker", lips1=-2.0) == 0.0 and w("mouthFunnel", lips1=-2.0) == 0.0
     assert w("mouthUpperUpLeft", lips2=2.0) > 0.5 and w("mouthUpperUpRight", lips2=2.0) > 0.5
     assert w("mouthLowerDownLeft", lips3=2.0) > 0.5
-    assert w("jawForward", jaw2=2.0) > 0.5 and w("jawForward", jaw2=-2.0) == 0.0
-    # a bilabial closure (jaw a little open, lower lip raised to meet the upper) closes and presses
-    bilabial = {"jaw1": 0.3, "lips3": _closing_lips3(rigs, 0.3)}
+    assert w("jawForward", jaw2=2.0) > 0.2 and w("jawForward", jaw2=-2.0) == 0.0
+    # a bilabial closure (jaw a little open, lower lip raised past the upper): mouthClose = jawOpen,
+    # pressed; an open vowel: no mouthClose, no press
+    bilabial = {"jaw1": 0.3, "lips3": _closing_lips3(rigs, 0.3) - 1.0}
     vowel = {"jaw1": 2.0, "lips3": 0.3}
-    assert w("mouthClose", **bilabial) > 0.15 and w("mouthClose", **vowel) < 0.1
+    assert w("mouthClose", **bilabial) == pytest.approx(w("jawOpen", **bilabial)) and w("mouthClose", **vowel) < 0.05
     assert w("mouthPressLeft", **bilabial) > 0.3 and w("mouthPressLeft", **vowel) == 0.0
-    assert w("jawOpen", **vowel) > w("jawOpen", **bilabial) + 0.25
+    assert w("mouthPressLeft", **{"jaw1": 0.3, "lips3": _closing_lips3(rigs, 0.3) + 0.5}) == 0.0
+    assert w("jawOpen", **vowel) > w("jawOpen", **bilabial) + 0.1
+
+
+def test_calibration_rules() -> None:
+    """The spans of lipsync.rigs.calibration on hand-made articulations (mm)."""
+    from lipsync.rigs.calibration import arkit_weights
+    from lipsync.rigs.geometry import Articulation
+
+    def art(**kw: float) -> Articulation:
+        base = {k: 0.0 for k in Articulation.__dataclass_fields__}
+        base.update({"width": 50.0, "lip_teeth": 5.0, **kw})
+        return Articulation(**{k: np.array([v]) for k, v in base.items()})
+
+    def w(a: Articulation, name: str) -> float:
+        return float(arkit_weights(a, 50.0, ARKIT_NAMES)[0, ARKIT_NAMES.index(name)])
+
+    assert w(art(jaw_opening=12.5), "jawOpen") == pytest.approx(0.5)
+    assert w(art(jaw_opening=10.0, aperture=0.0), "mouthClose") == pytest.approx(0.4)
+    assert w(art(jaw_opening=10.0, aperture=10.0), "mouthClose") == 0.0
+    assert w(art(jaw_opening=2.0, aperture=-1.0), "mouthClose") == pytest.approx(0.08)
+    assert w(art(compression=1.5), "mouthPressLeft") == pytest.approx(0.5)
+    labiodental = art(lip_teeth=0.5)
+    assert w(labiodental, "mouthRollLower") == 1.0 and w(labiodental, "mouthUpperUpLeft") >= 0.5
+    assert w(art(lip_teeth=4.0), "mouthRollLower") == 0.0
+    rounded = art(width=38.0, protrusion=6.0, aperture=3.0)
+    assert w(rounded, "mouthPucker") == 1.0 and w(rounded, "mouthFunnel") == pytest.approx(0.5)
+    spread = art(width=58.0, corner_out_left=4.0, corner_out_right=4.0)
+    assert w(spread, "mouthStretchLeft") == pytest.approx(0.8) and w(spread, "mouthSmileRight") == pytest.approx(0.4)
+    assert w(spread, "mouthPucker") == 0.0
 
 
 def test_bundle_round_trip_and_faults(rigs: RigMaps) -> None:
+    from dataclasses import replace
+
     section, arrays = rigs.to_bundle()
     back = RigMaps.from_bundle(section, arrays)
+    assert back.geometry is None  # the geometry is the shape model's, attached by rigs_for
     p = np.random.default_rng(1).normal(size=(10, 6))
-    np.testing.assert_array_equal(back.arkit(p), rigs.arkit(p))
-    np.testing.assert_array_equal(back.oculus(p, np.arange(10) / 100, [Segment("b", 0, 0.1)]),
+    again = replace(back, geometry=rigs.geometry)
+    np.testing.assert_array_equal(again.arkit(p), rigs.arkit(p))
+    np.testing.assert_array_equal(again.oculus(p, np.arange(10) / 100, [Segment("b", 0, 0.1)]),
                                   rigs.oculus(p, np.arange(10) / 100, [Segment("b", 0, 0.1)]))
+    # without the mesh: the fitted linear measures, the same aperture and width
+    np.testing.assert_allclose(back.articulation(p).aperture, rigs.articulation(p).aperture, atol=1e-6)
+    assert back.arkit(p).shape == (10, 52)
     bad = dict(arrays)
     bad["arkit_matrix"] = arrays["arkit_matrix"][:, :5]
     with pytest.raises(ValueError, match="arkit_matrix"):
@@ -137,17 +182,17 @@ def test_oculus_bilabial_and_open_vowel(rigs: RigMaps) -> None:
     segs = from_durations([("pau", 0.1), ("b", 0.1), ("aa", 0.1), ("m", 0.1), ("pau", 0.1)])
     t = np.array([0.15, 0.25, 0.35])
     closed = _frames(jaw1=0.3, lips3=_closing_lips3(rigs, 0.3))[0]
-    open_ = _frames(jaw1=2.0)[0]
+    open_ = _frames(jaw1=2.0, lips3=2.0)[0]
     p = np.stack([closed, open_, closed])
     w = rigs.oculus(p, t, segs)
     assert w.shape == (3, 15) and w.min() >= 0 and w.max() <= 1
     np.testing.assert_allclose(w.sum(axis=1), 1.0)
     pp, aa, sil = (OCULUS_NAMES.index(n) for n in ("PP", "aa", "sil"))
-    assert w[0, pp] > 0.8 and w[2, pp] > 0.8 and w[1, pp] == 0
-    assert w[1, aa] > 0.8 and w[0, aa] == 0
-    # a /b/ whose lips do not close is a weak PP: the rest goes to sil
+    assert w[0, pp] > 0.95 and w[2, pp] > 0.95 and w[1, pp] == 0
+    assert w[1, aa] > 0.7 and w[0, aa] == 0
+    # a /b/ whose lips do not close is a weaker PP (the rest goes to sil), still the phone's viseme
     w_open_b = rigs.oculus(open_[None], t[:1], segs)
-    assert w_open_b[0, pp] < 0.2 and w_open_b[0, sil] > 0.8
+    assert 0.6 <= w_open_b[0, pp] < w[0, pp] - 0.3 and w_open_b[0, sil] == pytest.approx(1 - w_open_b[0, pp])
 
 
 def test_azure_events() -> None:
@@ -177,11 +222,11 @@ def test_fit_on_a_guided_pca_shape_model() -> None:
         return float(rigs.arkit(p)[0, ARKIT_NAMES.index(name)])
 
     hi = {n: float(model.ranges[n][1]) for n in model.parameters}
-    assert w("jawOpen", jaw1=hi["jaw1"]) == pytest.approx(1.0, abs=0.05)
+    assert w("jawOpen", jaw1=hi["jaw1"]) > w("jawOpen") + 0.05
     assert w("mouthPucker", lips1=hi["lips1"]) > 0.5
     assert w("mouthUpperUpLeft", lips2=hi["lips2"]) > 0.5
     assert w("mouthLowerDownRight", lips3=hi["lips3"]) > 0.5
-    assert w("jawForward", jaw2=hi["jaw2"]) > 0.5
+    assert w("jawForward", jaw2=hi["jaw2"]) > 0.2
 
 
 def test_clone_with_rigs_saves_checks_and_loads(tmp_path: Any) -> None:
@@ -193,19 +238,23 @@ def test_clone_with_rigs_saves_checks_and_loads(tmp_path: Any) -> None:
     assert check_clone(path) == []
     clone = load_clone(path)
     assert isinstance(clone.rigs, RigMaps) and clone.rigs.parameters == clone.shape.parameters
-    assert rigs_for(clone) is clone.rigs
+    with_mesh = rigs_for(clone)
+    assert with_mesh is not None and with_mesh.geometry is not None and rigs_for(clone) is with_mesh
+    np.testing.assert_array_equal(with_mesh.measure_matrix, clone.rigs.measure_matrix)
     # a clone without stored rigs gets them fitted from its shape model, once
     bare = load_clone(build_face_clone(tmp_path / "bare", with_rigs=False))
     assert bare.rigs is None
     fitted = rigs_for(bare)
     assert fitted is not None and rigs_for(bare) is fitted
     np.testing.assert_allclose(fitted.arkit_matrix, clone.rigs.arkit_matrix, atol=1e-5)
+    p = np.random.default_rng(4).normal(size=(20, 6))
+    np.testing.assert_allclose(fitted.arkit(p), with_mesh.arkit(p), atol=1e-5)
 
 
 def test_default_clone_bilabials_close_and_open_vowels_open() -> None:
     """On the default clone (models/jd3, its control model's PHMM trajectories): mid-phone frames of
-    /m p b/ close and press the lips (ARKit) and are PP (Oculus); those of /aa/ open the jaw more and
-    are aa."""
+    /m p b/ have the lips nearer together than /aa/ and are PP (Oculus); those of /aa/ open the jaw
+    more, press nothing and are aa."""
     from pathlib import Path
 
     import lipsync
@@ -229,10 +278,11 @@ def test_default_clone_bilabials_close_and_open_vowels_open() -> None:
         sel = (out.times >= g.start + q) & (out.times <= g.end - q)
         return float(out.frames[sel, out.names.index(name)].mean())
 
+    mouth = convert_trajectory(clone, "mouth", syn.frames, syn.frame_rate, 60.0, end, syn.gestures)
     for b in (1, 3, 5):  # m p b
         for v in (2, 4, 6):  # aa
-            assert mid(b, ark, "mouthClose") > mid(v, ark, "mouthClose") + 0.2
-            assert mid(b, ark, "mouthPressLeft") > 0.5 > mid(v, ark, "mouthPressLeft")
-            assert mid(v, ark, "jawOpen") > mid(b, ark, "jawOpen") + 0.1
-            assert mid(b, ocu, "PP") > 0.5 and mid(v, ocu, "PP") == 0.0
-            assert mid(v, ocu, "aa") > 0.5 and mid(b, ocu, "aa") < 0.1
+            assert mid(v, mouth, "lip_aperture") > mid(b, mouth, "lip_aperture") + 2.0
+            assert mid(v, ark, "jawOpen") > mid(b, ark, "jawOpen")
+            assert mid(v, ark, "mouthPressLeft") == 0.0 and mid(v, ark, "mouthClose") <= mid(v, ark, "jawOpen")
+            assert mid(b, ocu, "PP") > 0.6 and mid(v, ocu, "PP") == 0.0
+            assert mid(v, ocu, "aa") > 0.6 and mid(b, ocu, "aa") < 0.1

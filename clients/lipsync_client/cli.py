@@ -52,7 +52,8 @@ _NOUNS = {"video": "videos", "trajectories": "trajectories", "boundaries": "boun
 
 TARGET_HELP = (
     "columns: parameters (the clone's), arkit (52 blendshapes), oculus (15 visemes), "
-    "azure (viseme events; CSV: one row per event)"
+    "azure (viseme events; CSV: one row per event), mouth (aperture, width, protrusion, jaw in mm), "
+    "landmarks (3D feature points in mm: <name>.x, .y, .z)"
 )
 
 

@@ -31,9 +31,10 @@ System = Literal["phmm", "hmm", "conc", "tda", "baseline", "baseline_cd"]
 SYSTEMS: tuple[str, ...] = ("phmm", "hmm", "conc", "tda", "baseline", "baseline_cd")
 
 #: Output targets of a trajectory request (docs/avatars.md): the clone's own parameters, the 52 ARKit
-#: blendshape weights, the 15 Oculus viseme weights, or Azure viseme events (no columns).
-Target = Literal["parameters", "arkit", "oculus", "azure"]
-TARGETS: tuple[str, ...] = ("parameters", "arkit", "oculus", "azure")
+#: blendshape weights, the 15 Oculus viseme weights, Azure viseme events (no columns), the mouth's four
+#: distances in mm (``mouth``) or 3D feature points in mm (``landmarks``: ``<name>.x/.y/.z`` columns).
+Target = Literal["parameters", "arkit", "oculus", "azure", "mouth", "landmarks"]
+TARGETS: tuple[str, ...] = ("parameters", "arkit", "oculus", "azure", "mouth", "landmarks")
 
 #: Label formats the service accepts (``lipsync.labels.FORMATS``).
 LABEL_FORMATS: tuple[str, ...] = ("htk", "hts", "mbrola", "textgrid", "festival", "espeak")

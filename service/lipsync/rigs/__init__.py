@@ -1,10 +1,13 @@
 """Rig targets: the clone's articulatory parameters as other avatars' controls (ARKit blendshapes,
-Oculus visemes, Azure viseme events).
+Oculus visemes, Azure viseme events, mouth distances in mm, 3D landmarks).
 
 - :mod:`.registry` owns the target names (:class:`Target`, :func:`register`, :func:`get`);
 - :mod:`.maps` the rig maps fitted from the shape model (:class:`RigMaps`, :func:`fit_rig_maps`,
   landmarks, measures, :func:`rigs_for`); :mod:`.visemes` the phone-driven viseme activation;
-- one module per target (:mod:`.parameters`, :mod:`.arkit`, :mod:`.oculus`, :mod:`.azure`), each
+- :mod:`.geometry` the physical measures on the reconstructed mesh, :mod:`.calibration` the rigs'
+  physical spans;
+- one module per target (:mod:`.parameters`, :mod:`.arkit`, :mod:`.oculus`, :mod:`.azure`,
+  :mod:`.mouth`, :mod:`.landmarks`), each
   registering its :class:`Target` when imported. The imports below are the list of built-in targets:
   adding a target is one new module plus one import line here.
 
@@ -23,7 +26,7 @@ from ..segments import Segment
 
 # isort: off
 # The built-in targets, registered in this order (the order of TARGETS and of the error messages).
-from . import parameters as parameters_target, arkit, oculus, azure  # noqa: F401
+from . import parameters as parameters_target, arkit, oculus, azure, mouth, landmarks  # noqa: F401
 # isort: on
 from . import registry
 from .azure import azure_events

@@ -1,35 +1,43 @@
 """Rig maps: the clone's articulatory parameters as measures of the reconstructed mesh, and the
-clipped linear ARKit map fitted from them (:class:`RigMaps`, stored in a clone as ``rigs.npz``). The
-targets of this package (``arkit``, ``oculus``) read them.
+avatar rigs computed from them (:class:`RigMaps`, stored in a clone as ``rigs.npz``). The targets of
+this package (``arkit``, ``oculus``, ``mouth``, ``landmarks``) read them.
 
-ARKit. Every ARKit weight is a clipped linear function of the parameters ``p`` (K,):
-``w = clip(b + M p, 0, 1)`` (piecewise linear: one linear piece per direction of a movement, e.g.
-``mouthStretchLeft`` is the positive part of the left corner's outward displacement). ``M`` and
-``b`` are *fitted from the shape model*: parameter vectors are sampled in the clone's range, meshes
-reconstructed, and the articulatory measures of :data:`MEASURES` (mouth opening, jaw drop,
-protrusion, lip-corner displacement, lip heights, in mm on the reconstructed mesh) are regressed on
-the parameters by least squares; a weight of 1 is the largest value the measure reaches inside the
-parameter range. Shapes the lips and jaw do not move (eyes, brows, cheeks, nose, tongue) keep a zero
-row. docs/avatars.md has the table; :attr:`RigMaps.report` the fit's R² and scales.
+Physical units. :meth:`RigMaps.articulation` gives the clone's movement in millimetres
+(:class:`lipsync.rigs.geometry.Articulation`): measured on the mesh the shape model reconstructs
+when the maps carry the clone's :class:`~lipsync.rigs.geometry.FaceGeometry` (:func:`rigs_for`
+attaches it), else from the stored linear fit of :data:`MEASURES` on the parameters (no lip-teeth
+distance then). ARKit weights and the Oculus visemes' articulatory gains are fixed physical spans of
+those millimetres (:mod:`lipsync.rigs.calibration`; docs/avatars.md has the table), never the
+clone's own range.
+
+The stored fit (format ``lipsync-rigs/1``): parameter vectors are sampled in the clone's range,
+meshes reconstructed, and the measures of :data:`MEASURES` (mm) regressed on the parameters by least
+squares (R² in :attr:`RigMaps.report`). The format's ``arkit_matrix`` / ``arkit_bias`` (a linear
+ARKit map normalised to the clone's range, :data:`ARKIT_RULES`) are still written and read so that
+clones stay interchangeable, but no output uses them.
 
 Oculus weights (:meth:`RigMaps.oculus`): each frame's phone activation
-(:func:`lipsync.rigs.visemes.viseme_activation`) scaled by the articulation: the bilabial ``PP`` by the
-lip closure, vowel visemes by ``0.25 + 0.75 x`` the mouth opening; the weight removed goes to ``sil``
-(neutral), so the 15 weights sum to 1.
+(:func:`lipsync.rigs.visemes.viseme_activation`) times ``0.6 + 0.4 d`` for the visemes whose degree
+``d`` the articulation gives (:func:`lipsync.rigs.calibration.viseme_degrees`: closure for ``PP``,
+lip-teeth contact for ``FF``, opening for ``aa E``, spreading for ``ih``, rounding for ``oh ou``);
+the weight removed goes to ``sil`` (neutral), so the 15 weights sum to 1.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
-from typing import Any, Protocol
+from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
 from ..segments import Segment
-from .visemes import OCULUS_NAMES, OCULUS_VOWELS, viseme_activation
+from .visemes import OCULUS_NAMES, viseme_activation
+
+if TYPE_CHECKING:
+    from .geometry import Articulation
 
 FloatArray = NDArray[np.float64]
 
@@ -217,6 +225,8 @@ class RigMaps:
     close_ref: float
     crossfade_s: float = 0.06
     report: dict[str, Any] = field(default_factory=dict)
+    #: The clone's mesh geometry (not stored: :func:`rigs_for` attaches it from the shape model).
+    geometry: Any = field(default=None, repr=False, compare=False)
 
     # -- outputs
 
@@ -225,32 +235,64 @@ class RigMaps:
         p = self._check(params)
         return np.asarray(self.measure_bias + p @ self.measure_matrix.T)
 
-    def arkit(self, params: FloatArray) -> FloatArray:
-        """ARKit weights (T, 52) in [0, 1] of ``params`` (T, K), columns in :data:`ARKIT_NAMES` order."""
+    def articulation(self, params: FloatArray) -> Articulation:
+        """The physical movement (:class:`Articulation`, mm) of ``params`` (T, K): on the mesh of
+        :attr:`geometry` when attached, else from the fitted linear measures."""
         p = self._check(params)
-        return np.clip(self.arkit_bias + p @ self.arkit_matrix.T, 0.0, 1.0)
+        if self.geometry is not None:
+            return self.geometry.articulation(p)  # type: ignore[no-any-return]
+        return self._linear_articulation(p)
 
-    def openness(self, params: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """(opening, closure) (T,) each in [0, 1]: the inner-lip aperture over :attr:`open_ref`, and
-        how far it is below :attr:`close_ref` (1 = lips together)."""
-        ap = self.measures(params)[:, self.measure_names.index("aperture")]
-        opening = np.clip(ap / self.open_ref, 0.0, 1.0)
-        closure = np.clip(1.0 - ap / self.close_ref, 0.0, 1.0)
-        return opening, closure
+    @property
+    def rest_width(self) -> float:
+        """The rest posture's mouth width (mm)."""
+        if self.geometry is not None:
+            return float(self.geometry.rest_width)
+        return float(self.measures(np.zeros((1, len(self.parameters))))[0, self.measure_names.index("width")])
+
+    def arkit(self, params: FloatArray) -> FloatArray:
+        """ARKit weights (T, 52) in [0, 1] of ``params`` (T, K), columns in :data:`ARKIT_NAMES`
+        order, from the physical movement (:func:`lipsync.rigs.calibration.arkit_weights`)."""
+        from .calibration import arkit_weights
+
+        return arkit_weights(self.articulation(params), self.rest_width, ARKIT_NAMES)
 
     def oculus(self, params: FloatArray, times: FloatArray, segments: Sequence[Segment]) -> FloatArray:
         """Oculus viseme weights (T, 15) (:data:`OCULUS_NAMES` order, rows sum to 1) for frames
         ``params`` (T, K) at audio times ``times`` (T,), given the (gestural) phone ``segments``."""
+        from .calibration import VISEME_FLOOR, viseme_degrees
+
         act = viseme_activation(np.asarray(times, dtype=np.float64), segments, self.crossfade_s)
-        opening, closure = self.openness(params)
-        gain = np.ones((len(opening), len(OCULUS_NAMES)))
-        gain[:, OCULUS_NAMES.index("PP")] = closure
-        for v in OCULUS_VOWELS:
-            gain[:, OCULUS_NAMES.index(v)] = 0.25 + 0.75 * opening
+        degrees = viseme_degrees(self.articulation(params), self.rest_width)
+        gain = np.ones((len(act), len(OCULUS_NAMES)))
+        for v, d in degrees.items():
+            gain[:, OCULUS_NAMES.index(v)] = VISEME_FLOOR + (1.0 - VISEME_FLOOR) * d
         w = act * gain
         w[:, 0] = 0.0
         w[:, 0] = np.clip(1.0 - w.sum(axis=1), 0.0, 1.0)
         return w
+
+    def _linear_articulation(self, p: FloatArray) -> Articulation:
+        """:class:`Articulation` from the fitted linear measures, relative to the mean face (the
+        rest and the closed teeth of a clone without a mesh); no lip-teeth distance (infinite)."""
+        from .geometry import Articulation
+
+        m = self.measures(p)
+        m0 = self.measures(np.zeros((1, len(self.parameters))))[0]
+
+        def g(name: str, rel: bool = True) -> FloatArray:
+            i = self.measure_names.index(name)
+            return np.asarray(m[:, i] - (m0[i] if rel else 0.0))
+
+        ap = g("aperture", rel=False)
+        return Articulation(
+            aperture=ap, width=g("width", rel=False), protrusion=g("protrusion"), jaw_opening=g("jaw_drop"),
+            jaw_forward=g("jaw_forward"), compression=np.maximum(0.0, -ap), lip_teeth=np.full(len(p), np.inf),
+            corner_out_left=g("corner_left_out"), corner_out_right=g("corner_right_out"),
+            upper_raise_left=g("upper_left_up"), upper_raise_right=g("upper_right_up"),
+            lower_down_left=g("lower_left_down_rel"), lower_down_right=g("lower_right_down_rel"),
+            lower_raise=g("lower_up_rel"),
+        )
 
     def _check(self, params: FloatArray) -> FloatArray:
         p = np.asarray(params, dtype=np.float64)
@@ -416,7 +458,24 @@ def fit_rig_maps(shape_model: Any, ranges: Any = None, *,
     }
     return RigMaps(parameters=params, arkit_matrix=ark_M, arkit_bias=ark_b, measure_names=names,
                    measure_matrix=G, measure_bias=m0, open_ref=float(open_ref), close_ref=float(close_ref),
-                   report=report)
+                   report=report, geometry=_geometry(shape_model, regs))
+
+
+def _geometry(shape_model: Any, regions: Mapping[str, Any], **kw: Any) -> Any:
+    """The :class:`~lipsync.rigs.geometry.FaceGeometry` of a shape model, or ``None`` where its mesh
+    lacks a region the measures need."""
+    from types import SimpleNamespace
+
+    from .geometry import FaceGeometry
+
+    shape = shape_model
+    if not getattr(shape_model, "regions", None):
+        shape = SimpleNamespace(**{k: getattr(shape_model, k) for k in ("parameters", "mean", "reconstruct")},
+                                regions=regions, basis=getattr(shape_model, "basis", None))
+    try:
+        return FaceGeometry(shape, **kw)
+    except ValueError:
+        return None
 
 
 def _corners(box: FloatArray) -> FloatArray:
@@ -426,21 +485,53 @@ def _corners(box: FloatArray) -> FloatArray:
 
 
 def rigs_for(clone: Any) -> RigMaps | None:
-    """The clone's rig maps: its ``rigs`` component, else fitted once from its ``shape`` component
-    (kept in ``clone.extra["rigs"]``), else ``None``."""
-    rigs = getattr(clone, "rigs", None)
-    if isinstance(rigs, RigMaps):
-        return rigs
-    shape = getattr(clone, "shape", None)
-    if shape is None:
-        return None
+    """The clone's rig maps with its mesh geometry attached: its ``rigs`` component (else maps fitted
+    from its ``shape`` component), with the :class:`~lipsync.rigs.geometry.FaceGeometry` of its
+    shape model (rest = its pause posture, upper incisors from its appearance model's teeth); kept
+    in ``clone.extra["rigs"]``. ``None`` without either component."""
     extra = getattr(clone, "extra", None)
     if isinstance(extra, dict) and isinstance(extra.get("rigs"), RigMaps):
         return extra["rigs"]  # type: ignore[no-any-return]
-    fitted = fit_rig_maps(shape)
+    rigs = getattr(clone, "rigs", None)
+    shape = getattr(clone, "shape", None)
+    if shape is None:
+        return rigs if isinstance(rigs, RigMaps) else None
+    if not isinstance(rigs, RigMaps):
+        rigs = fit_rig_maps(shape)
+    geometry = _geometry(shape, getattr(shape, "regions", {}) or {}, rest=rest_params(clone),
+                         upper_incisor=_upper_incisor(clone))
+    out = replace(rigs, geometry=geometry)
     if isinstance(extra, dict):
-        extra["rigs"] = fitted
-    return fitted
+        extra["rigs"] = out
+    return out
+
+
+def rest_params(clone: Any, system: str = "phmm") -> FloatArray | None:
+    """The clone's rest posture (K,): the middle frame of a 1-s pause its control model synthesizes
+    (``system``, else its first), or ``None`` when it cannot."""
+    control = getattr(clone, "control", None)
+    if control is None:
+        return None
+    systems = list(getattr(control, "systems", []) or [])
+    name = system if system in systems or not systems else systems[0]
+    try:
+        syn = control.synthesize([Segment("pau", 0.0, 1.0)], name)
+    except Exception:  # noqa: BLE001 - a control model that cannot: the mean face is the rest
+        return None
+    frames = np.asarray(syn.frames, dtype=np.float64)
+    return frames[len(frames) // 2] if len(frames) else None
+
+
+def _upper_incisor(clone: Any) -> FloatArray | None:
+    """The upper incisors' edge (3,) mm of the clone's appearance model (its inner mouth's lowest
+    head-fixed vertex within 1.5 mm of the midline), or ``None``."""
+    mouth = getattr(getattr(clone, "appearance", None), "mouth", None)
+    if mouth is None:
+        return None
+    v = np.asarray(mouth.vertices, dtype=np.float64)
+    idx = np.arange(len(v))
+    cand = idx[(np.asarray(mouth.jaw_weight) == 0) & (idx >= len(mouth.loop)) & (np.abs(v[:, 0]) < 1.5)]
+    return v[cand[np.argmin(v[cand, 1])]] if cand.size else None
 
 
 #: One-line definitions of :data:`MEASURES` for the docs table (mm on the reconstructed mesh).
