@@ -28,7 +28,8 @@ FPS = 60.0
 #: Hand-timed running speech: "we moved five boats" / "she knew the old man" (seconds per phone).
 BY_HAND = [
     [("pau", 0.3), ("w", 0.06), ("iy", 0.09), ("m", 0.07), ("uw", 0.14), ("v", 0.06), ("d", 0.05),
-     ("f", 0.09), ("ay", 0.16), ("v", 0.06), ("b", 0.07), ("ow", 0.15), ("t", 0.07), ("s", 0.1), ("pau", 0.3)],
+     ("f", 0.09), ("ay", 0.16), ("v", 0.06), ("b", 0.07), ("ow", 0.15), ("t", 0.07), ("s", 0.1),
+     ("pau", 0.3)],
     [("pau", 0.3), ("sh", 0.1), ("iy", 0.1), ("n", 0.06), ("uw", 0.12), ("dh", 0.04), ("ah", 0.05),
      ("ow", 0.16), ("l", 0.06), ("d", 0.05), ("m", 0.08), ("ae", 0.16), ("n", 0.09), ("pau", 0.3)],
     [("pau", 0.3), ("p", 0.08), ("aa", 0.16), ("p", 0.08), ("ah", 0.08), ("f", 0.09), ("ao", 0.14),
@@ -182,7 +183,8 @@ def test_landmarks_are_vertices_of_the_exported_mesh(client: Any) -> None:
         return arr.reshape(acc.count, width).astype(np.float64)
 
     base = read(prim.attributes.POSITION)
-    targets = np.stack([read(t["POSITION"] if isinstance(t, dict) else t.POSITION) for t in prim.targets])  # (2K, V, 3)
+    targets = np.stack([read(t["POSITION"] if isinstance(t, dict) else t.POSITION)
+                        for t in prim.targets])  # (2K, V, 3)
     weights = read(gltf.animations[0].samplers[0].output).reshape(len(pts), len(targets))
     meshes = 1000.0 * (base[None] + np.einsum("tk,kvd->tvd", weights, targets))  # mm
     # each landmark is one vertex of the exported mesh at that frame

@@ -96,7 +96,8 @@ def test_arkit_directions(rigs: RigMaps) -> None:
     # pressed; an open vowel: no mouthClose, no press
     bilabial = {"jaw1": 0.3, "lips3": _closing_lips3(rigs, 0.3) - 1.0}
     vowel = {"jaw1": 2.0, "lips3": 0.3}
-    assert w("mouthClose", **bilabial) == pytest.approx(w("jawOpen", **bilabial)) and w("mouthClose", **vowel) < 0.05
+    assert w("mouthClose", **bilabial) == pytest.approx(w("jawOpen", **bilabial))
+    assert w("mouthClose", **vowel) < 0.05
     assert w("mouthPressLeft", **bilabial) > 0.3 and w("mouthPressLeft", **vowel) == 0.0
     assert w("mouthPressLeft", **{"jaw1": 0.3, "lips3": _closing_lips3(rigs, 0.3) + 0.5}) == 0.0
     assert w("jawOpen", **vowel) > w("jawOpen", **bilabial) + 0.1
@@ -126,7 +127,8 @@ def test_calibration_rules() -> None:
     rounded = art(width=38.0, protrusion=6.0, aperture=3.0)
     assert w(rounded, "mouthPucker") == 1.0 and w(rounded, "mouthFunnel") == pytest.approx(0.5)
     spread = art(width=58.0, corner_out_left=4.0, corner_out_right=4.0)
-    assert w(spread, "mouthStretchLeft") == pytest.approx(0.8) and w(spread, "mouthSmileRight") == pytest.approx(0.4)
+    assert w(spread, "mouthStretchLeft") == pytest.approx(0.8)
+    assert w(spread, "mouthSmileRight") == pytest.approx(0.4)
     assert w(spread, "mouthPucker") == 0.0
 
 
@@ -283,6 +285,7 @@ def test_default_clone_bilabials_close_and_open_vowels_open() -> None:
         for v in (2, 4, 6):  # aa
             assert mid(v, mouth, "lip_aperture") > mid(b, mouth, "lip_aperture") + 2.0
             assert mid(v, ark, "jawOpen") > mid(b, ark, "jawOpen")
-            assert mid(v, ark, "mouthPressLeft") == 0.0 and mid(v, ark, "mouthClose") <= mid(v, ark, "jawOpen")
+            assert mid(v, ark, "mouthPressLeft") == 0.0
+            assert mid(v, ark, "mouthClose") <= mid(v, ark, "jawOpen")
             assert mid(b, ocu, "PP") > 0.6 and mid(v, ocu, "PP") == 0.0
             assert mid(v, ocu, "aa") > 0.6 and mid(b, ocu, "aa") < 0.1

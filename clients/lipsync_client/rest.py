@@ -256,7 +256,8 @@ class LipsyncClient(_Base):
     ) -> Trajectories:
         """Trajectories of ``target`` (docs/avatars.md): ``parameters`` (the clone's), ``arkit`` (52
         blendshape weights), ``oculus`` (15 viseme weights), ``azure`` (viseme ``events``, no
-        columns), ``mouth`` (four distances in mm) or ``landmarks`` (3D points in mm); ``frame_rate`` resamples (1-1000 Hz, the server's limits)."""
+        columns), ``mouth`` (four distances in mm) or ``landmarks`` (3D points in mm); ``frame_rate``
+        resamples (1-1000 Hz, the server's limits)."""
         body = utterance_body(
             phones,
             labels,

@@ -29,7 +29,9 @@ from ..segments import Segment
 from . import parameters as parameters_target, arkit, oculus, azure, mouth, landmarks  # noqa: F401
 # isort: on
 from . import registry
+from .attach import rest_params, rigs_for
 from .azure import azure_events
+from .calibration import describe
 from .maps import (
     ARKIT_NAMES,
     ARKIT_RULES,
@@ -42,12 +44,10 @@ from .maps import (
     Landmarks,
     RigMaps,
     ShapeLike,
-    describe,
     find_landmarks,
     fit_rig_maps,
     measure,
     parameter_box,
-    rigs_for,
 )
 from .registry import FloatArray, Target, TargetOutput, VisemeEvent
 from .visemes import OCULUS_NAMES, OCULUS_VOWELS, viseme_activation
@@ -93,8 +93,8 @@ def convert_trajectory(clone: Any, target: str | None, frames: FloatArray, rate:
 
 
 def main(argv: Sequence[str] | None = None) -> None:
-    """``python -m lipsync.rigs CLONE_DIR``: print the clone's ARKit table (rigs fitted from its
-    shape model when it stores none)."""
+    """``python -m lipsync.rigs CLONE_DIR``: print the ARKit calibration and the clone's rest
+    posture (rigs fitted from its shape model when it stores none)."""
     import sys
 
     from ..clone import load_clone
@@ -107,9 +107,6 @@ def main(argv: Sequence[str] | None = None) -> None:
     if rigs is None:
         raise SystemExit(f"{args[0]}: no rigs and no shape model")
     print(describe(rigs))
-    ranges = zip(rigs.parameters, rigs.report.get("box", []), strict=False)
-    box = ", ".join(f"{n} [{lo:.2f}, {hi:.2f}]" for n, (lo, hi) in ranges)
-    print(f"\nopen_ref = {rigs.open_ref:.2f} mm, close_ref = {rigs.close_ref:.2f} mm, range: {box}")
 
 
 __all__ = [
@@ -117,6 +114,7 @@ __all__ = [
     "NEUTRAL_SCALED", "OCULUS_NAMES", "OCULUS_VOWELS", "ORTHOGONAL", "TARGETS", "Landmarks", "RigMaps",
     "ShapeLike", "Target",
     "TargetOutput", "VisemeEvent", "azure_events", "check_target", "convert_trajectory", "describe",
-    "find_landmarks", "fit_rig_maps", "main", "measure", "parameter_box", "registry", "rigs_for",
+    "find_landmarks", "fit_rig_maps", "main", "measure", "parameter_box", "registry",
+    "rest_params", "rigs_for",
     "target_output", "viseme_activation",
 ]

@@ -29,6 +29,8 @@ in [0, 1] of :func:`viseme_degrees` (a phone's viseme stays dominant where its a
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -140,3 +142,35 @@ def viseme_degrees(a: Articulation, rest_width: float) -> dict[str, FloatArray]:
         "oh": r,
         "ou": r,
     }
+
+
+#: The ARKit calibration as a table (docs/avatars.md, ``python -m lipsync.rigs``): shapes -> rule.
+ARKIT_TABLE: dict[str, str] = {
+    "jawOpen": "jaw_opening / 25 mm (lower-incisor drop below closed teeth; ~14 degrees of rotation)",
+    "jawForward": "jaw_forward / 8 mm (the chin's advance not explained by the rotation, vs rest)",
+    "mouthClose": "jawOpen - max(aperture, 0) / 25 mm, clipped to [0, jawOpen]",
+    "mouthPressLeft/Right": "compression / 3 mm (lips pressed past contact; 0 while they are apart)",
+    "mouthPucker": "rounding r = (narrowing / 12 mm + protrusion / 6 mm) / 2",
+    "mouthFunnel": "r x aperture / 6 mm",
+    "mouthStretchLeft/Right": "corner outward movement (vs rest) / 5 mm",
+    "mouthSmileLeft/Right": "corner outward movement (vs rest) / 10 mm",
+    "mouthRollLower": "labiodental contact c = (3 mm - lip-teeth distance) / 2 mm",
+    "mouthUpperUpLeft/Right": "max(upper-lip raise (vs rest) / 4 mm, c / 2)",
+    "mouthLowerDownLeft/Right": "lower-lip drop relative to the chin (vs rest) / 4 mm",
+    "mouthShrugLower": "lower-lip raise relative to the chin (vs rest) / 4 mm",
+}
+
+
+def describe(rigs: Any) -> str:
+    """The ARKit calibration (:data:`ARKIT_TABLE`) as a Markdown table, and the clone's rest posture
+    (mm) where ``rigs`` (:class:`lipsync.rigs.maps.RigMaps`) carries its mesh geometry."""
+    lines = ["| ARKit shape | weight (clipped to [0, 1]) |", "|---|---|"]
+    lines += [f"| {k} | {v} |" for k, v in ARKIT_TABLE.items()]
+    lines.append("| the other 34 | 0 (eyes, brows, cheeks, nose, tongue, sideways moves) |")
+    geometry = getattr(rigs, "geometry", None)
+    if geometry is not None:
+        rest = geometry.articulation(geometry.rest_params[None])
+        lines.append(f"\nrest posture: aperture {float(rest.aperture[0]):.2f} mm, width "
+                     f"{float(rest.width[0]):.2f} mm, jaw opening {float(rest.jaw_opening[0]):.2f} mm, "
+                     f"lower lip to upper incisors {float(rest.lip_teeth[0]):.2f} mm")
+    return "\n".join(lines)

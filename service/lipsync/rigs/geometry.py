@@ -189,8 +189,8 @@ class FaceGeometry:
             loop = np.concatenate([self.lm.upper_inner, self.lm.lower_inner])
         if upper_incisor is None:
             upper_incisor = anatomy.get("upper_incisor_mm")
-        self.upper_incisor = (np.asarray(upper_incisor, dtype=np.float64).reshape(3) if upper_incisor is not None
-                              else upper_incisor_default(mean, loop))
+        self.upper_incisor = (upper_incisor_default(mean, loop) if upper_incisor is None
+                              else np.asarray(upper_incisor, dtype=np.float64).reshape(3))
         self.condyle = np.asarray(anatomy.get("condyle_mm", DEFAULT_CONDYLE), dtype=np.float64).reshape(3)
         inc_z = float(np.median(mean[loop, 2])) - INCISOR_BEHIND_LIPS_MM
         self.lever = float(anatomy.get("jaw_lever_mm", inc_z - self.condyle[2]))
@@ -262,7 +262,8 @@ class FaceGeometry:
         jaw = self.jaw_mean - chin_d[:, 1] * self.lever / self.arm[2]
         forward = chin_d[:, 2] + chin_d[:, 1] * self.arm[1] / self.arm[2]
         if self.basis is not None:
-            lin = self.mean[None, self.ap_idx] + np.einsum("tk,kvd->tvd", p, np.asarray(self.basis)[:, self.ap_idx])
+            basis = np.asarray(self.basis)[:, self.ap_idx]
+            lin = self.mean[None, self.ap_idx] + np.einsum("tk,kvd->tvd", p, basis)
             n_up = len(L.upper_inner)
             gap_lin = lin[:, :n_up, 1].mean(axis=1) - lin[:, n_up:, 1].mean(axis=1)
         else:

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
@@ -458,12 +458,12 @@ def fit_rig_maps(shape_model: Any, ranges: Any = None, *,
     }
     return RigMaps(parameters=params, arkit_matrix=ark_M, arkit_bias=ark_b, measure_names=names,
                    measure_matrix=G, measure_bias=m0, open_ref=float(open_ref), close_ref=float(close_ref),
-                   report=report, geometry=_geometry(shape_model, regs))
+                   report=report, geometry=geometry_of(shape_model, regs))
 
 
-def _geometry(shape_model: Any, regions: Mapping[str, Any], **kw: Any) -> Any:
-    """The :class:`~lipsync.rigs.geometry.FaceGeometry` of a shape model, or ``None`` where its mesh
-    lacks a region the measures need."""
+def geometry_of(shape_model: Any, regions: Mapping[str, Any], **kw: Any) -> Any:
+    """The :class:`~lipsync.rigs.geometry.FaceGeometry` of a shape model (``kw``: its options), or
+    ``None`` where its mesh lacks a region the measures need."""
     from types import SimpleNamespace
 
     from .geometry import FaceGeometry
@@ -484,56 +484,6 @@ def _corners(box: FloatArray) -> FloatArray:
     return np.where(bits == 1, box[:, 1], box[:, 0])
 
 
-def rigs_for(clone: Any) -> RigMaps | None:
-    """The clone's rig maps with its mesh geometry attached: its ``rigs`` component (else maps fitted
-    from its ``shape`` component), with the :class:`~lipsync.rigs.geometry.FaceGeometry` of its
-    shape model (rest = its pause posture, upper incisors from its appearance model's teeth); kept
-    in ``clone.extra["rigs"]``. ``None`` without either component."""
-    extra = getattr(clone, "extra", None)
-    if isinstance(extra, dict) and isinstance(extra.get("rigs"), RigMaps):
-        return extra["rigs"]  # type: ignore[no-any-return]
-    rigs = getattr(clone, "rigs", None)
-    shape = getattr(clone, "shape", None)
-    if shape is None:
-        return rigs if isinstance(rigs, RigMaps) else None
-    if not isinstance(rigs, RigMaps):
-        rigs = fit_rig_maps(shape)
-    geometry = _geometry(shape, getattr(shape, "regions", {}) or {}, rest=rest_params(clone),
-                         upper_incisor=_upper_incisor(clone))
-    out = replace(rigs, geometry=geometry)
-    if isinstance(extra, dict):
-        extra["rigs"] = out
-    return out
-
-
-def rest_params(clone: Any, system: str = "phmm") -> FloatArray | None:
-    """The clone's rest posture (K,): the middle frame of a 1-s pause its control model synthesizes
-    (``system``, else its first), or ``None`` when it cannot."""
-    control = getattr(clone, "control", None)
-    if control is None:
-        return None
-    systems = list(getattr(control, "systems", []) or [])
-    name = system if system in systems or not systems else systems[0]
-    try:
-        syn = control.synthesize([Segment("pau", 0.0, 1.0)], name)
-    except Exception:  # noqa: BLE001 - a control model that cannot: the mean face is the rest
-        return None
-    frames = np.asarray(syn.frames, dtype=np.float64)
-    return frames[len(frames) // 2] if len(frames) else None
-
-
-def _upper_incisor(clone: Any) -> FloatArray | None:
-    """The upper incisors' edge (3,) mm of the clone's appearance model (its inner mouth's lowest
-    head-fixed vertex within 1.5 mm of the midline), or ``None``."""
-    mouth = getattr(getattr(clone, "appearance", None), "mouth", None)
-    if mouth is None:
-        return None
-    v = np.asarray(mouth.vertices, dtype=np.float64)
-    idx = np.arange(len(v))
-    cand = idx[(np.asarray(mouth.jaw_weight) == 0) & (idx >= len(mouth.loop)) & (np.abs(v[:, 0]) < 1.5)]
-    return v[cand[np.argmin(v[cand, 1])]] if cand.size else None
-
-
 #: One-line definitions of :data:`MEASURES` for the docs table (mm on the reconstructed mesh).
 MEASURE_DOCS: dict[str, str] = {
     "aperture": "inner-lip opening at the midline (upper inner lip y - lower inner lip y)",
@@ -552,20 +502,3 @@ MEASURE_DOCS: dict[str, str] = {
     "lower_up_rel": "lower lip raise relative to the chin (y)",
     "lip_gap_vs_jaw": "jaw drop not matched by lip opening (jaw_drop - aperture)",
 }
-
-
-def describe(rigs: RigMaps) -> str:
-    """The ARKit map as a Markdown table: shape, measure, sign, scale (mm for weight 1), R² of the
-    measure's fit, and the row's coefficients per parameter (weight per unit parameter)."""
-    head = "| ARKit shape | measure | sign | 1.0 = (mm) | R² | " + " | ".join(rigs.parameters) + " |"
-    lines = [head, "|" + "---|" * (5 + len(rigs.parameters))]
-    for shape, (mname, sign) in ARKIT_RULES.items():
-        i = ARKIT_NAMES.index(shape)
-        scale = rigs.report.get("arkit_scale_mm", {}).get(shape)
-        r2 = rigs.report.get("r2", {}).get(mname)
-        coefs = " | ".join(f"{c:+.3f}" for c in rigs.arkit_matrix[i])
-        scale_s = "-" if scale is None else f"{scale:.2f}"
-        r2_s = "-" if r2 is None else f"{r2:.4f}"
-        lines.append(f"| {shape} | {mname} | {'+' if sign > 0 else '-'} | {scale_s} | {r2_s} | {coefs} |")
-    return "\n".join(lines)
-
