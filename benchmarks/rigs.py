@@ -1,7 +1,7 @@
 """Rig figures of a clone on running speech timed by Festival: the dominant Oculus viseme at each
-phone's midpoint (acoustic and gestural) per phone class, Azure's active viseme likewise, the frames
-where ARKit's mouthClose exceeds jawOpen or mouthPress is on with the lips apart, and the ``mouth``
-target's millimetres per class.
+phone's midpoint (acoustic, and the middle of PHMM's gestural segment) per phone class, Azure's
+active viseme likewise, the frames where ARKit's mouthClose exceeds jawOpen or mouthPress is on
+with the lips apart, and the ``mouth`` target's millimetres per class.
 
     nice -n 10 python3 benchmarks/rigs.py [--clone models/jd3] [--sentences 20] [--seed 77] [--fps 60]
 
@@ -23,7 +23,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "service"))
 from lipsync.clone import load_clone  # noqa: E402
 from lipsync.clone.sentences import candidate_pool  # noqa: E402
 from lipsync.phones import info  # noqa: E402
-from lipsync.rigs import ARKIT_NAMES, OCULUS_NAMES, azure_events, convert_trajectory  # noqa: E402
+from lipsync.rigs import ARKIT_NAMES, OCULUS_NAMES, convert_trajectory  # noqa: E402
 from lipsync.tts import festival_batch  # noqa: E402
 
 CLASSES: dict[str, tuple[str, ...]] = {
@@ -63,11 +63,12 @@ def main() -> None:
         syn = clone.control.synthesize(segs, "phmm")
         end = segs[-1].end
 
-        def conv(target: str, syn: object = syn, end: float = end) -> object:
-            return convert_trajectory(clone, target, syn.frames, syn.frame_rate, fps, end, syn.gestures)  # type: ignore[attr-defined]
+        def conv(target: str, syn: object = syn, end: float = end, segs: object = segs) -> object:
+            return convert_trajectory(clone, target, syn.frames, syn.frame_rate, fps, end,  # type: ignore[attr-defined]
+                                      syn.gestures, segs)  # type: ignore[attr-defined]
 
         ocu, ark, mouth = conv("oculus"), conv("arkit"), conv("mouth")
-        events = azure_events(syn.gestures)
+        events = conv("azure").events  # type: ignore[attr-defined]
         a = ark.frames  # type: ignore[attr-defined]
         m = mouth.frames  # type: ignore[attr-defined]
         jaw, close = a[:, ARKIT_NAMES.index("jawOpen")], a[:, ARKIT_NAMES.index("mouthClose")]

@@ -289,3 +289,39 @@ def test_default_clone_bilabials_close_and_open_vowels_open() -> None:
             assert mid(v, ark, "mouthClose") <= mid(v, ark, "jawOpen")
             assert mid(b, ocu, "PP") > 0.6 and mid(v, ocu, "PP") == 0.0
             assert mid(v, ocu, "aa") > 0.6 and mid(b, ocu, "aa") < 0.1
+
+
+def test_visible_segments_follow_the_face_near_the_acoustic_boundaries() -> None:
+    from lipsync.phones import info
+    from lipsync.rigs import visible_segments
+    from lipsync.rigs.calibration import VISEME_FLOOR
+
+    rng = np.random.default_rng(0)
+    phones = ["m", "aa", "f", "uw", "s", "iy", "k", "ow", "b", "w"]
+    for _ in range(100):
+        names = ["pau"] + [phones[i] for i in rng.integers(0, len(phones), 10)] + ["pau"]
+        acoustic = from_durations(list(zip(names, rng.uniform(0.03, 0.2, 12), strict=True)))
+        # gestures up to 120 ms early or 50 ms late, in order
+        shifts = rng.uniform(-0.12, 0.05, 12)
+        starts = np.maximum.accumulate(np.maximum(0.0, [a.start + d for a, d in
+                                                        zip(acoustic, shifts, strict=True)]))
+        ends = list(starts[1:]) + [acoustic[-1].end]
+        ges = [Segment(a.phone, float(s), float(e)) for a, s, e in zip(acoustic, starts, ends, strict=True)]
+        shown = visible_segments(acoustic, ges)
+        assert [s.phone for s in shown] == names
+        for k in range(1, len(shown)):  # at most a quarter of the neighbouring phone's duration away
+            a, prev = acoustic[k], acoustic[k - 1]
+            lo, hi = a.start - 0.25 * (prev.end - prev.start), a.start + 0.25 * (a.end - a.start)
+            assert lo - 1e-12 <= shown[k].start <= hi + 1e-12
+            assert shown[k].start == pytest.approx(min(max(ges[k].start, lo), hi))
+        # at each acoustic midpoint the phone's viseme outweighs the rest even at the least gain
+        t = np.array([0.5 * (a.start + a.end) for a in acoustic])
+        act = viseme_activation(t, shown, 0.06)
+        for row, a in zip(act, acoustic, strict=True):
+            own = row[OCULUS_NAMES.index(info(a.phone).oculus)]
+            assert VISEME_FLOOR * own > 1.0 - own
+    # gaps are the control models' pauses; a list that does not pair up is left alone
+    gap = [Segment("m", 0.1, 0.2), Segment("aa", 0.2, 0.4)]
+    ges = [Segment("pau", 0.0, 0.08), Segment("m", 0.08, 0.19), Segment("aa", 0.19, 0.4)]
+    assert [s.phone for s in visible_segments(gap, ges)] == ["pau", "m", "aa"]
+    assert visible_segments(gap, ges[1:]) == ges[1:]

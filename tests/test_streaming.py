@@ -215,7 +215,8 @@ def test_session_targets_stream_like_offline(control: object, target: str, fps: 
         times, frames = np.arange(len(offline.frames)) / rate, offline.frames
     else:
         times, frames = resample(offline.frames, rate, fps, utt.segments[-1].end)
-    ref = target_output(target, frames, times, offline.gestures, model.parameters, rigs)  # type: ignore[attr-defined]
+    ref = target_output(target, frames, times, offline.gestures, model.parameters, rigs,  # type: ignore[attr-defined]
+                        utt.segments)
     sess = StreamSession(model, target=target, fps=fps, rigs=rigs, lookahead_s=0.3)
     chunks = [sess.feed([s]) for s in utt.segments] + [sess.finish()]
     got = np.concatenate([c.output.frames for c in chunks])

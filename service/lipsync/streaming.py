@@ -473,7 +473,8 @@ class StreamSession:
                     self.parameters)), f2], axis=0)
         frames = np.asarray(frames, dtype=np.float64).reshape(-1, len(self.parameters))
         gestures = list(self.engine.gestures)
-        out = target_output(self.target, frames, times, gestures, self.parameters, self.rigs)
+        out = target_output(self.target, frames, times, gestures, self.parameters, self.rigs,
+                            self.engine.segments)
         if self._target.events:
             events = out.events
             if not final:

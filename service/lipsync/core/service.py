@@ -233,7 +233,7 @@ class LipsyncService:
             from ..rigs import convert_trajectory
 
             out = convert_trajectory(
-                p.clone, target, syn.frames, rate_in, p.frame_rate, p.duration, list(syn.gestures)
+                p.clone, target, syn.frames, rate_in, p.frame_rate, p.duration, list(syn.gestures), p.segments
             )
             return Trajectory(
                 p.speaker,

@@ -50,7 +50,7 @@ from .maps import (
     parameter_box,
 )
 from .registry import FloatArray, Target, TargetOutput, VisemeEvent
-from .visemes import OCULUS_NAMES, OCULUS_VOWELS, viseme_activation
+from .visemes import OCULUS_NAMES, OCULUS_VOWELS, viseme_activation, visible_segments
 
 #: The built-in target names (:func:`registry.names` also lists the ones registered later).
 TARGETS: tuple[str, ...] = registry.names()
@@ -63,23 +63,29 @@ def check_target(target: str | None, field_name: str = "target") -> str:
 
 
 def target_output(target: str, params: FloatArray, times: FloatArray, gestures: Sequence[Segment],
-                  parameters: Sequence[str], rigs: RigMaps | None) -> TargetOutput:
+                  parameters: Sequence[str], rigs: RigMaps | None,
+                  segments: Sequence[Segment] | None = None) -> TargetOutput:
     """Convert parameter frames ``params`` (T, K) at audio ``times`` (T,) to ``target``, using the
-    (gestural) phone segments ``gestures`` for the phone-dependent rigs. A target that requires rig
-    maps (``arkit``) raises :class:`lipsync.errors.InvalidInput` without ``rigs``; ``oculus`` without
-    ``rigs`` is the phone activation alone (no articulatory modulation)."""
+    (gestural) phone segments ``gestures`` for the phone-dependent rigs; with the acoustic
+    ``segments`` too, the phones' viseme segments are the gestures kept near the acoustic boundaries
+    (:func:`lipsync.rigs.visemes.visible_segments`). A target that requires rig maps (``arkit``)
+    raises :class:`lipsync.errors.InvalidInput` without ``rigs``; ``oculus`` without ``rigs`` is the
+    phone activation alone (no articulatory modulation)."""
     t = registry.get(target)
     registry.check_rigs(t, rigs)
     p = np.asarray(params, dtype=np.float64)
     tm = np.asarray(times, dtype=np.float64)
-    return t.convert(p, tm, gestures, list(parameters), rigs if t.rigs != "none" else None)
+    shown = list(gestures) if segments is None else visible_segments(segments, gestures)
+    return t.convert(p, tm, shown, list(parameters), rigs if t.rigs != "none" else None)
 
 
 def convert_trajectory(clone: Any, target: str | None, frames: FloatArray, rate: float, fps: float,
-                       duration: float, gestures: Sequence[Segment]) -> TargetOutput:
-    """A synthesis (``frames`` (T, K) at ``rate``, gestural segments) as ``target`` at ``fps`` on the
-    audio clock: :func:`lipsync.resample.resample` (the caller checks ``fps``), then
-    :func:`target_output` with the clone's rig maps (:func:`rigs_for`) where the target reads them."""
+                       duration: float, gestures: Sequence[Segment],
+                       segments: Sequence[Segment] | None = None) -> TargetOutput:
+    """A synthesis (``frames`` (T, K) at ``rate``, gestural segments; ``segments`` the acoustic
+    phones, see :func:`target_output`) as ``target`` at ``fps`` on the audio clock:
+    :func:`lipsync.resample.resample` (the caller checks ``fps``), then :func:`target_output` with
+    the clone's rig maps (:func:`rigs_for`) where the target reads them."""
     from ..resample import frame_times, resample
 
     t = registry.get(target)
@@ -89,7 +95,7 @@ def convert_trajectory(clone: Any, target: str | None, frames: FloatArray, rate:
     else:
         times, x = resample(x, rate, fps, duration, check=False)
     rigs = rigs_for(clone) if t.rigs != "none" else None
-    return target_output(t.name, x, times, gestures, list(clone.parameters), rigs)
+    return target_output(t.name, x, times, gestures, list(clone.parameters), rigs, segments)
 
 
 def main(argv: Sequence[str] | None = None) -> None:
@@ -116,5 +122,5 @@ __all__ = [
     "TargetOutput", "VisemeEvent", "azure_events", "check_target", "convert_trajectory", "describe",
     "find_landmarks", "fit_rig_maps", "main", "measure", "parameter_box", "registry",
     "rest_params", "rigs_for",
-    "target_output", "viseme_activation",
+    "target_output", "viseme_activation", "visible_segments",
 ]

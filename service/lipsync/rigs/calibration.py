@@ -12,7 +12,8 @@ are chosen from adult speech and anatomy (docs/avatars.md has the table and the 
   the lips against an open jaw, so with jawOpen opening the lips by ``jawOpen x 25 mm`` the lips
   are held together by what the jaw opens and the lips do not: never above jawOpen;
 - ``mouthPress = compression / 3 mm``: only when the lips press past contact;
-- rounding ``r = (narrowing / 12 mm + protrusion / 6 mm) / 2`` (narrowing: rest width minus width):
+- rounding ``r = min((narrowing - 3 mm) / 9 mm, protrusion / 6 mm)`` (narrowing: rest width minus
+  width; the first 3 mm are what opening the mouth alone draws in):
   ``mouthPucker = r``, ``mouthFunnel = r x aperture / 6 mm`` (rounded lips around an opening);
 - spreading (each corner's outward movement ``s``): ``mouthStretch = s / 5 mm``,
   ``mouthSmile = s / 10 mm``;
@@ -43,7 +44,7 @@ SPAN_MM: dict[str, float] = {
     "jaw_open": 25.0,
     "jaw_forward": 8.0,
     "press": 3.0,
-    "narrowing": 12.0,
+    "narrowing": 9.0,
     "protrusion": 6.0,
     "funnel_aperture": 6.0,
     "stretch": 5.0,
@@ -53,6 +54,8 @@ SPAN_MM: dict[str, float] = {
     "mid_vowel": 8.0,
     "spread_vowel": 4.0,
 }
+#: Mouth narrowing (mm below the rest width) that an open vowel's opening alone gives: no rounding.
+NARROWING_FREE_MM = 3.0
 #: Labiodental contact: full within NEAR, none beyond FAR (mm from the upper incisors' edge).
 CONTACT_NEAR_MM, CONTACT_FAR_MM = 1.0, 3.0
 #: A bilabial counts as closed at this aperture (mm) or less, open from OPEN.
@@ -71,10 +74,12 @@ def contact(a: Articulation) -> FloatArray:
 
 
 def rounding(a: Articulation, rest_width: float) -> FloatArray:
-    """Lip rounding (T,) in [0, 1]: narrowing (``rest_width - width``) and protrusion together."""
-    narrow = np.maximum(rest_width - a.width, 0.0) / SPAN_MM["narrowing"]
-    prot = np.maximum(a.protrusion, 0.0) / SPAN_MM["protrusion"]
-    return _clip(0.5 * (narrow + prot))
+    """Lip rounding (T,) in [0, 1]: narrowing *and* protrusion, the lesser of the two degrees. The
+    narrowing (``rest_width - width``) counts from :data:`NARROWING_FREE_MM`: opening the mouth draws
+    the corners in that much without rounding."""
+    narrow = (rest_width - a.width - NARROWING_FREE_MM) / SPAN_MM["narrowing"]
+    prot = a.protrusion / SPAN_MM["protrusion"]
+    return _clip(np.minimum(narrow, prot))
 
 
 def closure(a: Articulation) -> FloatArray:
@@ -124,7 +129,7 @@ VISEME_MEASURE: dict[str, str] = {
     "aa": "aperture / 12 mm",
     "E": "aperture / 8 mm",
     "ih": "spreading: width - rest width, / 4 mm",
-    "oh": "rounding (narrowing / 12 mm + protrusion / 6 mm) / 2",
+    "oh": "rounding min((narrowing - 3 mm) / 9 mm, protrusion / 6 mm)",
     "ou": "rounding",
 }
 
@@ -150,7 +155,7 @@ ARKIT_TABLE: dict[str, str] = {
     "jawForward": "jaw_forward / 8 mm (the chin's advance not explained by the rotation, vs rest)",
     "mouthClose": "jawOpen - max(aperture, 0) / 25 mm, clipped to [0, jawOpen]",
     "mouthPressLeft/Right": "compression / 3 mm (lips pressed past contact; 0 while they are apart)",
-    "mouthPucker": "rounding r = (narrowing / 12 mm + protrusion / 6 mm) / 2",
+    "mouthPucker": "rounding r = min((narrowing - 3 mm) / 9 mm, protrusion / 6 mm)",
     "mouthFunnel": "r x aperture / 6 mm",
     "mouthStretchLeft/Right": "corner outward movement (vs rest) / 5 mm",
     "mouthSmileLeft/Right": "corner outward movement (vs rest) / 10 mm",

@@ -76,3 +76,36 @@ def _soft_step(t: FloatArray, at: float, half: float) -> FloatArray:
     return np.asarray(0.5 - 0.5 * np.cos(np.pi * u))
 
 
+
+
+#: How far (fraction of the neighbouring phone's acoustic duration) a viseme boundary may follow the
+#: face's gestural boundary away from the acoustic one.
+REACH = 0.25
+
+
+def visible_segments(segments: Sequence[Segment], gestures: Sequence[Segment],
+                     reach: float = REACH) -> list[Segment]:
+    """The segments the visemes are shown over: each phone's gestural boundaries (the face's
+    anticipation or carry-over, PHMM's lags) clamped to within ``reach`` x the adjacent phone's
+    acoustic duration of its acoustic boundary, so that every phone's viseme holds the middle half
+    of its acoustic segment and, cross-faded, outweighs its neighbours at the acoustic midpoint
+    (activation >= 0.69 for phones of 30 ms or more, tests/test_rigs.py). ``segments``: the
+    acoustic phones; ``gestures``: the control model's gestural
+    segments, one per phone plus the pauses it fills gaps with. Where the two do not pair up, the
+    gestures are returned unchanged."""
+    acoustic: list[Segment] = []
+    end = 0.0
+    for s in segments:
+        if s.start > end + 1e-6:
+            acoustic.append(Segment("pau", end, s.start))  # the control models' gap pause
+        acoustic.append(s)
+        end = max(end, s.end)
+    if len(acoustic) != len(gestures) or not acoustic:
+        return list(gestures)
+    dur = [max(a.end - a.start, 0.0) for a in acoustic]
+    bounds = []
+    for k, (a, g) in enumerate(zip(acoustic, gestures, strict=True)):
+        lo = a.start - reach * (dur[k - 1] if k else dur[k])
+        bounds.append(min(max(g.start, lo), a.start + reach * dur[k]))
+    bounds.append(acoustic[-1].end)
+    return [Segment(a.phone, bounds[k], max(bounds[k + 1], bounds[k])) for k, a in enumerate(acoustic)]
