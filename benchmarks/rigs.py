@@ -15,6 +15,7 @@ import argparse
 import sys
 import tempfile
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -63,23 +64,22 @@ def main() -> None:
         syn = clone.control.synthesize(segs, "phmm")
         end = segs[-1].end
 
-        def conv(target: str, syn: object = syn, end: float = end, segs: object = segs) -> object:
-            return convert_trajectory(clone, target, syn.frames, syn.frame_rate, fps, end,  # type: ignore[attr-defined]
-                                      syn.gestures, segs)  # type: ignore[attr-defined]
+        def conv(target: str, syn: Any = syn, end: float = end, segs: Any = segs) -> Any:
+            return convert_trajectory(clone, target, syn.frames, syn.frame_rate, fps, end, syn.gestures, segs)
 
         ocu, ark, mouth = conv("oculus"), conv("arkit"), conv("mouth")
-        events = conv("azure").events  # type: ignore[attr-defined]
-        a = ark.frames  # type: ignore[attr-defined]
-        m = mouth.frames  # type: ignore[attr-defined]
+        events = conv("azure").events
+        a = ark.frames
+        m = mouth.frames
         jaw, close = a[:, ARKIT_NAMES.index("jawOpen")], a[:, ARKIT_NAMES.index("mouthClose")]
         press = np.maximum(a[:, ARKIT_NAMES.index("mouthPressLeft")],
                            a[:, ARKIT_NAMES.index("mouthPressRight")])
         frames += len(a)
         close_viol += int(np.sum(close > jaw))
         press_open += int(np.sum((press > 0) & (m[:, 0] > 0.5)))
-        o = ocu.frames  # type: ignore[attr-defined]
-        for k, s in enumerate(segs):
-            g = syn.gestures[k]
+        o = ocu.frames
+        for j, s in enumerate(segs):
+            g = syn.gestures[j]
             keys = ("ac", "ge", "az", "ap", "w", "pr", "jaw")
             r = rows.setdefault(class_of(s.phone), {k2: [] for k2 in keys})
             for key, t in (("ac", 0.5 * (s.start + s.end)), ("ge", 0.5 * (g.start + g.end))):

@@ -2,9 +2,10 @@
 Oculus visemes, Azure viseme events, mouth distances in mm, 3D landmarks).
 
 - :mod:`.registry` owns the target names (:class:`Target`, :func:`register`, :func:`get`);
-- :mod:`.maps` the rig maps fitted from the shape model (:class:`RigMaps`, :func:`fit_rig_maps`,
-  landmarks, measures, :func:`rigs_for`); :mod:`.visemes` the phone-driven viseme activation;
-- :mod:`.geometry` the physical measures on the reconstructed mesh, :mod:`.calibration` the rigs'
+- :mod:`.maps` the rig maps (:class:`RigMaps`, :func:`fit_rig_maps`), :mod:`.attach` those of a
+  loaded clone (:func:`rigs_for`); :mod:`.visemes` the phone-driven viseme activation;
+- :mod:`.measures` the measured points and measures of a mesh, :mod:`.geometry` the physical
+  articulation on the reconstructed mesh, :mod:`.calibration` the rigs'
   physical spans;
 - one module per target (:mod:`.parameters`, :mod:`.arkit`, :mod:`.oculus`, :mod:`.azure`,
   :mod:`.mouth`, :mod:`.landmarks`), each
@@ -37,18 +38,14 @@ from .maps import (
     ARKIT_RULES,
     CLOSED_AT_RANGE_END,
     FORMAT,
-    MEASURE_DOCS,
-    MEASURES,
     NEUTRAL_SCALED,
     ORTHOGONAL,
-    Landmarks,
     RigMaps,
     ShapeLike,
-    find_landmarks,
     fit_rig_maps,
-    measure,
     parameter_box,
 )
+from .measures import MEASURE_DOCS, MEASURES, Landmarks, find_landmarks, measure
 from .registry import FloatArray, Target, TargetOutput, VisemeEvent
 from .visemes import OCULUS_NAMES, OCULUS_VOWELS, viseme_activation, visible_segments
 

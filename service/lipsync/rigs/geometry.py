@@ -8,7 +8,7 @@ mesh frame of :mod:`lipsync.shape.facemesh` (``x`` to the speaker's left, ``y`` 
 camera), so the figures are the clone's real movement and mean the same on any clone: nothing is
 normalised to a clone's own range.
 
-- ``aperture``: inner-lip midline gap, :data:`lipsync.rigs.maps.MEASURES` ``aperture`` (upper minus
+- ``aperture``: inner-lip midline gap, :data:`lipsync.rigs.measures.MEASURES` ``aperture`` (upper minus
   lower inner-lip midline height);
 - ``width``: corner to corner (``MEASURES`` ``width``);
 - ``protrusion``: forward movement of the lips relative to the rest posture, the mean of the upper
@@ -32,7 +32,7 @@ normalised to a clone's own range.
   chin, relative to rest; ``lower_raise``: the lower lip raised relative to the chin.
 
 Rest = the clone's pause posture (the middle of a synthesized 1-s pause,
-:func:`lipsync.rigs.maps.rigs_for`), else the mean face.
+:func:`lipsync.rigs.rigs_for`), else the mean face.
 """
 
 from __future__ import annotations
@@ -44,7 +44,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .maps import MEASURES, Landmarks, find_landmarks
+from .measures import MEASURES, Landmarks, find_landmarks
 
 FloatArray = NDArray[np.float64]
 
