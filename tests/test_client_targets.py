@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 from lipsync import core
 from lipsync.rigs import ARKIT_NAMES, OCULUS_NAMES
+from lipsync.segments import Segment
 from lipsync.settings import Settings
 from lipsync_client import (
     AsyncGrpcClient,
@@ -109,7 +110,11 @@ def test_oculus_gives_15_visemes_summing_to_one(client: Any, servers: FaceServer
     o = t.as_array()
     assert o.shape[1] == 15 and o.min() >= 0.0 and o.max() <= 1.0
     np.testing.assert_allclose(o.sum(axis=1), 1.0, atol=1e-4)
-    mid_aa = o[round(0.415 * t.frame_rate)]
+    # the middle of /aa/'s *gestural* segment (the visemes follow PHMM's boundaries, not the acoustic ones)
+    control = servers.service.clones["face"].control
+    g = control.synthesize([Segment(p.phone, p.start, p.end) for p in PHONES], "phmm").gestures[2]
+    assert g.phone == "aa"
+    mid_aa = o[round(0.5 * (g.start + g.end) * t.frame_rate)]
     assert mid_aa[t.names.index("aa")] > 0.1
     assert mid_aa.sum() - mid_aa[t.names.index("aa")] - mid_aa[t.names.index("sil")] < 1e-6, "aa + rest only"
     _close_to(t, offline(servers.service, "oculus"))
@@ -388,7 +393,7 @@ def test_grpc_answers_without_a_target_read_as_parameters() -> None:
     """An answer names its target (an older server, which knew none, answers the clone's own
     parameters whatever was asked); a stream's later chunks take the first one's."""
     from lipsync.api.proto.lipsync.v1 import lipsync_pb2 as pb
-    from lipsync_client.grpc import _ChunkReader, _trajectories
+    from lipsync_client.grpc_codec import _ChunkReader, _trajectories
 
     t = pb.Trajectory(speaker="s", system="phmm", frame_rate=50.0, parameters=["jaw1"], num_frames=1,
                       values=[0.5])

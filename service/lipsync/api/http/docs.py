@@ -52,26 +52,30 @@ def _choices(names: Sequence[str]) -> str:
     return " or ".join([", ".join(names[:-1]), names[-1]]) if len(names) > 1 else "".join(names)
 
 
-_QUERY_DOC: dict[str, tuple[dict[str, Any], str]] = {
-    "speaker": ({"type": "string"}, "speaker id"),
-    "system": ({"type": "string", "enum": list(control_systems.names())}, "trajectory formation system"),
-    "phone_set": ({"type": "string"}, "phone set of the symbols"),
-    "frame_rate": ({"type": "number"}, "output frame rate (Hz)"),
-    "target": ({"type": "string", "enum": list(targets.names())}, "output: " + _choices(
-        [f"{n} (default)" if n == targets.DEFAULT else n for n in targets.names()])),
-    "size": ({"type": "integer"}, "frame side in pixels, 256-1080"),
-    "fps": ({"type": "number"}, "video frame rate: 25, 30, 50 or 60"),
-}
+def _query_docs() -> dict[str, tuple[dict[str, Any], str]]:
+    """Query parameter -> (schema, description). A function, not a constant: the enums are the
+    registries' names when an app is made (a format or system registered later is listed too)."""
+    return {
+        "speaker": ({"type": "string"}, "speaker id"),
+        "system": ({"type": "string", "enum": list(control_systems.names())}, "trajectory formation system"),
+        "phone_set": ({"type": "string"}, "phone set of the symbols"),
+        "frame_rate": ({"type": "number"}, "output frame rate (Hz)"),
+        "target": ({"type": "string", "enum": list(targets.names())}, "output: " + _choices(
+            [f"{n} (default)" if n == targets.DEFAULT else n for n in targets.names()])),
+        "size": ({"type": "integer"}, "frame side in pixels, 256-1080"),
+        "fps": ({"type": "number"}, "video frame rate: 25, 30, 50 or 60"),
+    }
 
 
 def _query_doc(names: tuple[str, ...]) -> list[dict[str, Any]]:
+    docs = _query_docs()
     return [
         {
             "name": n,
             "in": "query",
             "required": False,
-            "schema": _QUERY_DOC[n][0],
-            "description": f"{_QUERY_DOC[n][1]} (raw label bodies; fills an unset JSON field)",
+            "schema": docs[n][0],
+            "description": f"{docs[n][1]} (raw label bodies; fills an unset JSON field)",
         }
         for n in names
     ]
@@ -117,20 +121,22 @@ _PHONE_SCHEMA = {
     },
 }
 
-#: The options line (or the whole body as one JSON object).
-STREAM_BODY_SCHEMA = {
-    "type": "object",
-    "properties": {
-        "speaker": {"type": "string"},
-        "system": {"type": "string", "enum": list(control_systems.streaming_names())},
-        "phone_set": {"type": "string"},
-        "frame_rate": {"type": "number"},
-        "target": {"type": "string", "enum": list(targets.streaming_names())},
-        "lookahead_s": {"type": "number"},
-        "phones": {"type": "array", "items": _PHONE_SCHEMA},
-        "end": {"type": "boolean"},
-    },
-}
+def stream_body_schema() -> dict[str, Any]:
+    """The options line (or the whole body as one JSON object), with the registries' names as they
+    are when the app is made."""
+    return {
+        "type": "object",
+        "properties": {
+            "speaker": {"type": "string"},
+            "system": {"type": "string", "enum": list(control_systems.streaming_names())},
+            "phone_set": {"type": "string"},
+            "frame_rate": {"type": "number"},
+            "target": {"type": "string", "enum": list(targets.streaming_names())},
+            "lookahead_s": {"type": "number"},
+            "phones": {"type": "array", "items": _PHONE_SCHEMA},
+            "end": {"type": "boolean"},
+        },
+    }
 
 STREAM_BODY_EXAMPLE = {
     "target": "oculus",
