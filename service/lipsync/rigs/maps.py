@@ -1,35 +1,44 @@
 """Rig maps: the clone's articulatory parameters as measures of the reconstructed mesh, and the
-clipped linear ARKit map fitted from them (:class:`RigMaps`, stored in a clone as ``rigs.npz``). The
-targets of this package (``arkit``, ``oculus``) read them.
+avatar rigs computed from them (:class:`RigMaps`, stored in a clone as ``rigs.npz``). The targets of
+this package (``arkit``, ``oculus``, ``mouth``, ``landmarks``) read them.
 
-ARKit. Every ARKit weight is a clipped linear function of the parameters ``p`` (K,):
-``w = clip(b + M p, 0, 1)`` (piecewise linear: one linear piece per direction of a movement, e.g.
-``mouthStretchLeft`` is the positive part of the left corner's outward displacement). ``M`` and
-``b`` are *fitted from the shape model*: parameter vectors are sampled in the clone's range, meshes
-reconstructed, and the articulatory measures of :data:`MEASURES` (mouth opening, jaw drop,
-protrusion, lip-corner displacement, lip heights, in mm on the reconstructed mesh) are regressed on
-the parameters by least squares; a weight of 1 is the largest value the measure reaches inside the
-parameter range. Shapes the lips and jaw do not move (eyes, brows, cheeks, nose, tongue) keep a zero
-row. docs/avatars.md has the table; :attr:`RigMaps.report` the fit's R² and scales.
+Physical units. :meth:`RigMaps.articulation` gives the clone's movement in millimetres
+(:class:`lipsync.rigs.geometry.Articulation`): measured on the mesh the shape model reconstructs
+when the maps carry the clone's :class:`~lipsync.rigs.geometry.FaceGeometry` (:func:`rigs_for`
+attaches it), else from the stored linear fit of :data:`MEASURES` on the parameters (no lip-teeth
+distance then). ARKit weights and the Oculus visemes' articulatory gains are fixed physical spans of
+those millimetres (:mod:`lipsync.rigs.calibration`; docs/avatars.md has the table), never the
+clone's own range.
+
+The stored fit (format ``lipsync-rigs/1``): parameter vectors are sampled in the clone's range,
+meshes reconstructed, and the measures of :data:`MEASURES` (mm) regressed on the parameters by least
+squares (R² in :attr:`RigMaps.report`). The format's ``arkit_matrix`` / ``arkit_bias`` (a linear
+ARKit map normalised to the clone's range, :data:`ARKIT_RULES`) are still written and read so that
+clones stay interchangeable, but no output uses them.
 
 Oculus weights (:meth:`RigMaps.oculus`): each frame's phone activation
-(:func:`lipsync.rigs.visemes.viseme_activation`) scaled by the articulation: the bilabial ``PP`` by the
-lip closure, vowel visemes by ``0.25 + 0.75 x`` the mouth opening; the weight removed goes to ``sil``
-(neutral), so the 15 weights sum to 1.
+(:func:`lipsync.rigs.visemes.viseme_activation`) times ``0.6 + 0.4 d`` for the visemes whose degree
+``d`` the articulation gives (:func:`lipsync.rigs.calibration.viseme_degrees`: closure for ``PP``,
+lip-teeth contact for ``FF``, opening for ``aa E``, spreading for ``ih``, rounding for ``oh ou``);
+the weight removed goes to ``sil`` (neutral), so the 15 weights sum to 1.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
 from ..segments import Segment
-from .visemes import OCULUS_NAMES, OCULUS_VOWELS, viseme_activation
+from .measures import MEASURES, find_landmarks, measure
+from .visemes import OCULUS_NAMES, viseme_activation
+
+if TYPE_CHECKING:
+    from .geometry import Articulation
 
 FloatArray = NDArray[np.float64]
 
@@ -62,95 +71,6 @@ class ShapeLike(Protocol):
 
     def reconstruct(self, params: FloatArray) -> FloatArray: ...
 
-
-# --- landmarks and measures ---------------------------------------------------------------------------
-
-@dataclass(frozen=True)
-class Landmarks:
-    """Vertex index groups (int64 arrays) of the measured points, resolved from a mesh's regions."""
-
-    upper_inner: NDArray[np.int64]
-    lower_inner: NDArray[np.int64]
-    upper_outer: NDArray[np.int64]
-    lower_outer: NDArray[np.int64]
-    upper_left: NDArray[np.int64]
-    upper_right: NDArray[np.int64]
-    lower_left: NDArray[np.int64]
-    lower_right: NDArray[np.int64]
-    corner_left: NDArray[np.int64]
-    corner_right: NDArray[np.int64]
-    chin: NDArray[np.int64]
-
-
-def find_landmarks(vertices: FloatArray, regions: Mapping[str, NDArray[np.int64]]) -> Landmarks:
-    """Measured points of a neutral mesh ``vertices`` (V, 3) (frame of :mod:`lipsync.shape.facemesh`:
-    mm, ``x`` to the speaker's left, ``y`` up, ``z`` to the camera) from its ``regions``: midline lip
-    points are the region vertices within 2.5 mm of the midline (at least the nearest one), side
-    points those at 20-60 % of the mouth's half-width."""
-    x = vertices[:, 0]
-
-    def region(name: str) -> NDArray[np.int64]:
-        if name not in regions or len(regions[name]) == 0:
-            raise ValueError(f"the shape model's mesh has no {name!r} region")
-        return np.asarray(regions[name], dtype=np.int64)
-
-    def midline(name: str) -> NDArray[np.int64]:
-        idx = region(name)
-        ax = np.abs(x[idx])
-        sel = idx[ax <= max(2.5, float(ax.min()) + 1e-9)]
-        return sel
-
-    corners = region("lip_corners")
-    half = float(np.abs(x[corners]).max())
-
-    def side(name: str, sign: float) -> NDArray[np.int64]:
-        idx = region(name)
-        sx = sign * x[idx]
-        sel = idx[(sx >= 0.2 * half) & (sx <= 0.6 * half)]
-        if len(sel) == 0:
-            raise ValueError(f"region {name!r} has no vertex on the {'left' if sign > 0 else 'right'} side")
-        return sel
-
-    left = corners[x[corners] > 0]
-    right = corners[x[corners] < 0]
-    if len(left) == 0 or len(right) == 0:
-        raise ValueError("the lip_corners region needs vertices on both sides of the midline")
-    return Landmarks(
-        upper_inner=midline("upper_lip_inner"), lower_inner=midline("lower_lip_inner"),
-        upper_outer=midline("upper_lip_outer"), lower_outer=midline("lower_lip_outer"),
-        upper_left=side("upper_lip_outer", 1.0), upper_right=side("upper_lip_outer", -1.0),
-        lower_left=side("lower_lip_outer", 1.0), lower_right=side("lower_lip_outer", -1.0),
-        corner_left=left, corner_right=right, chin=region("chin"),
-    )
-
-
-def _c(v: FloatArray, idx: NDArray[np.int64], axis: int) -> FloatArray:
-    """Mean coordinate ``axis`` of vertex group ``idx`` for meshes ``v`` (N, V, 3) -> (N,)."""
-    return np.asarray(v[:, idx, axis].mean(axis=1))
-
-
-X, Y, Z = 0, 1, 2
-
-#: Articulatory measures (mm) of meshes (N, V, 3), each -> (N,). All are linear in the vertex
-#: coordinates, so with a linear shape model they are exactly linear in the parameters.
-MEASURES: dict[str, Callable[[FloatArray, Landmarks], FloatArray]] = {
-    "aperture": lambda v, L: _c(v, L.upper_inner, Y) - _c(v, L.lower_inner, Y),
-    "jaw_drop": lambda v, L: -_c(v, L.chin, Y),
-    "jaw_forward": lambda v, L: _c(v, L.chin, Z),
-    # The lower lip rides the mandible: its protrusion is measured relative to the chin.
-    "protrusion": lambda v, L: 0.5 * (_c(v, L.upper_outer, Z) + _c(v, L.lower_outer, Z) - _c(v, L.chin, Z)),
-    "upper_forward": lambda v, L: _c(v, L.upper_outer, Z),
-    "lower_forward_rel": lambda v, L: _c(v, L.lower_outer, Z) - _c(v, L.chin, Z),
-    "width": lambda v, L: _c(v, L.corner_left, X) - _c(v, L.corner_right, X),
-    "corner_left_out": lambda v, L: _c(v, L.corner_left, X),
-    "corner_right_out": lambda v, L: -_c(v, L.corner_right, X),
-    "upper_left_up": lambda v, L: _c(v, L.upper_left, Y),
-    "upper_right_up": lambda v, L: _c(v, L.upper_right, Y),
-    "lower_left_down_rel": lambda v, L: _c(v, L.chin, Y) - _c(v, L.lower_left, Y),
-    "lower_right_down_rel": lambda v, L: _c(v, L.chin, Y) - _c(v, L.lower_right, Y),
-    "lower_up_rel": lambda v, L: 0.5 * (_c(v, L.lower_left, Y) + _c(v, L.lower_right, Y)) - _c(v, L.chin, Y),
-    "lip_gap_vs_jaw": lambda v, L: -_c(v, L.chin, Y) - (_c(v, L.upper_inner, Y) - _c(v, L.lower_inner, Y)),
-}
 
 #: ARKit shape -> (measure, sign): the weight is the positive part of ``sign x (measure - neutral)``,
 #: scaled so that the largest value inside the parameter range is 1.
@@ -189,12 +109,6 @@ NEUTRAL_SCALED: frozenset[str] = frozenset({"mouthPressLeft", "mouthPressRight"}
 ORTHOGONAL: dict[str, str] = {"jaw_forward": "jaw_drop"}
 
 
-def measure(meshes: FloatArray, landmarks: Landmarks) -> FloatArray:
-    """All :data:`MEASURES` of meshes (N, V, 3) -> (N, len(MEASURES)) mm, in :data:`MEASURES` order."""
-    v = np.asarray(meshes, dtype=np.float64)
-    return np.stack([f(v, landmarks) for f in MEASURES.values()], axis=1)
-
-
 # --- the component ------------------------------------------------------------------------------------
 
 @dataclass
@@ -217,6 +131,8 @@ class RigMaps:
     close_ref: float
     crossfade_s: float = 0.06
     report: dict[str, Any] = field(default_factory=dict)
+    #: The clone's mesh geometry (not stored: :func:`rigs_for` attaches it from the shape model).
+    geometry: Any = field(default=None, repr=False, compare=False)
 
     # -- outputs
 
@@ -225,32 +141,64 @@ class RigMaps:
         p = self._check(params)
         return np.asarray(self.measure_bias + p @ self.measure_matrix.T)
 
-    def arkit(self, params: FloatArray) -> FloatArray:
-        """ARKit weights (T, 52) in [0, 1] of ``params`` (T, K), columns in :data:`ARKIT_NAMES` order."""
+    def articulation(self, params: FloatArray) -> Articulation:
+        """The physical movement (:class:`Articulation`, mm) of ``params`` (T, K): on the mesh of
+        :attr:`geometry` when attached, else from the fitted linear measures."""
         p = self._check(params)
-        return np.clip(self.arkit_bias + p @ self.arkit_matrix.T, 0.0, 1.0)
+        if self.geometry is not None:
+            return self.geometry.articulation(p)  # type: ignore[no-any-return]
+        return self._linear_articulation(p)
 
-    def openness(self, params: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """(opening, closure) (T,) each in [0, 1]: the inner-lip aperture over :attr:`open_ref`, and
-        how far it is below :attr:`close_ref` (1 = lips together)."""
-        ap = self.measures(params)[:, self.measure_names.index("aperture")]
-        opening = np.clip(ap / self.open_ref, 0.0, 1.0)
-        closure = np.clip(1.0 - ap / self.close_ref, 0.0, 1.0)
-        return opening, closure
+    @property
+    def rest_width(self) -> float:
+        """The rest posture's mouth width (mm)."""
+        if self.geometry is not None:
+            return float(self.geometry.rest_width)
+        return float(self.measures(np.zeros((1, len(self.parameters))))[0, self.measure_names.index("width")])
+
+    def arkit(self, params: FloatArray) -> FloatArray:
+        """ARKit weights (T, 52) in [0, 1] of ``params`` (T, K), columns in :data:`ARKIT_NAMES`
+        order, from the physical movement (:func:`lipsync.rigs.calibration.arkit_weights`)."""
+        from .calibration import arkit_weights
+
+        return arkit_weights(self.articulation(params), self.rest_width, ARKIT_NAMES)
 
     def oculus(self, params: FloatArray, times: FloatArray, segments: Sequence[Segment]) -> FloatArray:
         """Oculus viseme weights (T, 15) (:data:`OCULUS_NAMES` order, rows sum to 1) for frames
         ``params`` (T, K) at audio times ``times`` (T,), given the (gestural) phone ``segments``."""
+        from .calibration import VISEME_FLOOR, viseme_degrees
+
         act = viseme_activation(np.asarray(times, dtype=np.float64), segments, self.crossfade_s)
-        opening, closure = self.openness(params)
-        gain = np.ones((len(opening), len(OCULUS_NAMES)))
-        gain[:, OCULUS_NAMES.index("PP")] = closure
-        for v in OCULUS_VOWELS:
-            gain[:, OCULUS_NAMES.index(v)] = 0.25 + 0.75 * opening
+        degrees = viseme_degrees(self.articulation(params), self.rest_width)
+        gain = np.ones((len(act), len(OCULUS_NAMES)))
+        for v, d in degrees.items():
+            gain[:, OCULUS_NAMES.index(v)] = VISEME_FLOOR + (1.0 - VISEME_FLOOR) * d
         w = act * gain
         w[:, 0] = 0.0
         w[:, 0] = np.clip(1.0 - w.sum(axis=1), 0.0, 1.0)
         return w
+
+    def _linear_articulation(self, p: FloatArray) -> Articulation:
+        """:class:`Articulation` from the fitted linear measures, relative to the mean face (the
+        rest and the closed teeth of a clone without a mesh); no lip-teeth distance (infinite)."""
+        from .geometry import Articulation
+
+        m = self.measures(p)
+        m0 = self.measures(np.zeros((1, len(self.parameters))))[0]
+
+        def g(name: str, rel: bool = True) -> FloatArray:
+            i = self.measure_names.index(name)
+            return np.asarray(m[:, i] - (m0[i] if rel else 0.0))
+
+        ap = g("aperture", rel=False)
+        return Articulation(
+            aperture=ap, width=g("width", rel=False), protrusion=g("protrusion"), jaw_opening=g("jaw_drop"),
+            jaw_forward=g("jaw_forward"), compression=np.maximum(0.0, -ap), lip_teeth=np.full(len(p), np.inf),
+            corner_out_left=g("corner_left_out"), corner_out_right=g("corner_right_out"),
+            upper_raise_left=g("upper_left_up"), upper_raise_right=g("upper_right_up"),
+            lower_down_left=g("lower_left_down_rel"), lower_down_right=g("lower_right_down_rel"),
+            lower_raise=g("lower_up_rel"),
+        )
 
     def _check(self, params: FloatArray) -> FloatArray:
         p = np.asarray(params, dtype=np.float64)
@@ -416,65 +364,27 @@ def fit_rig_maps(shape_model: Any, ranges: Any = None, *,
     }
     return RigMaps(parameters=params, arkit_matrix=ark_M, arkit_bias=ark_b, measure_names=names,
                    measure_matrix=G, measure_bias=m0, open_ref=float(open_ref), close_ref=float(close_ref),
-                   report=report)
+                   report=report, geometry=geometry_of(shape_model, regs))
+
+
+def geometry_of(shape_model: Any, regions: Mapping[str, Any], **kw: Any) -> Any:
+    """The :class:`~lipsync.rigs.geometry.FaceGeometry` of a shape model (``kw``: its options), or
+    ``None`` where its mesh lacks a region the measures need."""
+    from types import SimpleNamespace
+
+    from .geometry import FaceGeometry
+
+    shape = shape_model
+    if not getattr(shape_model, "regions", None):
+        shape = SimpleNamespace(**{k: getattr(shape_model, k) for k in ("parameters", "mean", "reconstruct")},
+                                regions=regions, basis=getattr(shape_model, "basis", None))
+    try:
+        return FaceGeometry(shape, **kw)
+    except ValueError:
+        return None
 
 
 def _corners(box: FloatArray) -> FloatArray:
     K = box.shape[0]
     bits = (np.arange(2 ** K)[:, None] >> np.arange(K)[None, :]) & 1
     return np.where(bits == 1, box[:, 1], box[:, 0])
-
-
-def rigs_for(clone: Any) -> RigMaps | None:
-    """The clone's rig maps: its ``rigs`` component, else fitted once from its ``shape`` component
-    (kept in ``clone.extra["rigs"]``), else ``None``."""
-    rigs = getattr(clone, "rigs", None)
-    if isinstance(rigs, RigMaps):
-        return rigs
-    shape = getattr(clone, "shape", None)
-    if shape is None:
-        return None
-    extra = getattr(clone, "extra", None)
-    if isinstance(extra, dict) and isinstance(extra.get("rigs"), RigMaps):
-        return extra["rigs"]  # type: ignore[no-any-return]
-    fitted = fit_rig_maps(shape)
-    if isinstance(extra, dict):
-        extra["rigs"] = fitted
-    return fitted
-
-
-#: One-line definitions of :data:`MEASURES` for the docs table (mm on the reconstructed mesh).
-MEASURE_DOCS: dict[str, str] = {
-    "aperture": "inner-lip opening at the midline (upper inner lip y - lower inner lip y)",
-    "jaw_drop": "chin lowering (-y of the chin region)",
-    "jaw_forward": "chin advance (z), minus the part explained by jaw_drop",
-    "protrusion": "lip advance: mean of upper-lip z and lower-lip z relative to the chin",
-    "upper_forward": "upper-lip advance (z, midline)",
-    "lower_forward_rel": "lower-lip advance relative to the chin (z)",
-    "width": "lip-corner distance (x)",
-    "corner_left_out": "left corner outward (x)",
-    "corner_right_out": "right corner outward (-x)",
-    "upper_left_up": "upper lip raise, left half (y)",
-    "upper_right_up": "upper lip raise, right half (y)",
-    "lower_left_down_rel": "lower lip lowering relative to the chin, left half (-y)",
-    "lower_right_down_rel": "lower lip lowering relative to the chin, right half (-y)",
-    "lower_up_rel": "lower lip raise relative to the chin (y)",
-    "lip_gap_vs_jaw": "jaw drop not matched by lip opening (jaw_drop - aperture)",
-}
-
-
-def describe(rigs: RigMaps) -> str:
-    """The ARKit map as a Markdown table: shape, measure, sign, scale (mm for weight 1), R² of the
-    measure's fit, and the row's coefficients per parameter (weight per unit parameter)."""
-    head = "| ARKit shape | measure | sign | 1.0 = (mm) | R² | " + " | ".join(rigs.parameters) + " |"
-    lines = [head, "|" + "---|" * (5 + len(rigs.parameters))]
-    for shape, (mname, sign) in ARKIT_RULES.items():
-        i = ARKIT_NAMES.index(shape)
-        scale = rigs.report.get("arkit_scale_mm", {}).get(shape)
-        r2 = rigs.report.get("r2", {}).get(mname)
-        coefs = " | ".join(f"{c:+.3f}" for c in rigs.arkit_matrix[i])
-        scale_s = "-" if scale is None else f"{scale:.2f}"
-        r2_s = "-" if r2 is None else f"{r2:.4f}"
-        lines.append(f"| {shape} | {mname} | {'+' if sign > 0 else '-'} | {scale_s} | {r2_s} | {coefs} |")
-    return "\n".join(lines)
-
