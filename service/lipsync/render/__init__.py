@@ -71,8 +71,12 @@ def drive_avatar(avatar: Avatar, clone: Any, params: np.ndarray, fps: float, ges
         times = np.arange(len(params)) / fps
         oculus = rigs.oculus(params, times, list(gestures)) if gestures else None
         if oculus is None:
-            # No phone segments: the open vowel scaled by the mouth opening, the rest silence.
-            opening, _ = rigs.openness(params)
+            # No phone segments: the open vowel scaled by the inner-lip aperture (mm over the open
+            # vowel's calibrated span), the rest silence.
+            from ..rigs.calibration import SPAN_MM
+
+            aperture = rigs.articulation(params).aperture
+            opening = np.clip(aperture / SPAN_MM["open_vowel"], 0.0, 1.0)
             oculus = np.zeros((len(params), 15))
             oculus[:, 10], oculus[:, 0] = opening, 1 - opening
     return avatar_weights(avatar, arkit, oculus, None if track is None else track.blink[: len(params)],
