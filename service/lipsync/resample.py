@@ -25,7 +25,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.signal import firwin
 
 from .errors import FieldError, InvalidInput
 
@@ -67,6 +66,9 @@ def antialias_taps(rate: float, fps: float) -> np.ndarray:
     ``[1.0]`` when no filtering is needed (``fps >= rate``)."""
     if fps >= rate:
         return np.ones(1)
+    # Imported here: scipy.signal takes about a second to import, and only down-sampling needs it.
+    from scipy.signal import firwin
+
     half = int(math.ceil(4.0 * rate / fps))
     return np.asarray(firwin(2 * half + 1, 0.9 * fps / 2.0, fs=rate), dtype=np.float64)
 

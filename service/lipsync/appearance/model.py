@@ -22,7 +22,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from scipy import ndimage
 
 from .camera import Camera
 from .mouth import MouthGeometry
@@ -152,6 +151,7 @@ def coarsen(coefficients: np.ndarray, step: int) -> np.ndarray:
 def fill_unseen(mean: np.ndarray, seen: np.ndarray) -> np.ndarray:
     """Copy the nearest seen texel into unseen ones (mean (S, S, 3), seen (S, S)), so that texture
     filtering near the layout's borders never blends in black."""
+    from scipy import ndimage  # only where clones are built: a second to import
     if seen.all() or not seen.any():
         return mean
     _, (ii, jj) = ndimage.distance_transform_edt(~seen, return_indices=True)
@@ -218,6 +218,7 @@ class AppearanceModel:
         Supports smaller than ``(S/32)^2`` texels are dropped too: they are specks at the borders
         of visibility, seen in few images. Measured on the virtual speaker, the held-out PSNR is
         the same as with one threshold on the summed reach (+0.1 dB), for half the active texels."""
+        from scipy import ndimage  # only where clones are built: a second to import
         min_area = max(4, (self.size // (32 * self.step)) ** 2)
         for k in range(len(self.parameters)):
             reach = 3.0 * abs(float(self.scale[k])) * np.abs(self.coefficients[k]).max(axis=-1)

@@ -18,7 +18,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy import ndimage
 
 from .camera import Camera, framing_camera
 from .model import (
@@ -50,6 +49,7 @@ AMBIENT = 0.24
 
 def _smooth_noise(shape: tuple[int, int], sigma: float, rng: np.random.Generator) -> np.ndarray:
     """Zero-mean, unit-std Gaussian-filtered white noise (H, W)."""
+    from scipy import ndimage  # only where clones are built: a second to import
     n = ndimage.gaussian_filter(rng.standard_normal(shape), sigma, mode="wrap")
     return (n - n.mean()) / (n.std() + 1e-12)
 
@@ -58,6 +58,7 @@ def skin_albedo(uv: np.ndarray, triangles: np.ndarray, lips: np.ndarray, size: i
                 seed: int = 0) -> np.ndarray:
     """Procedural albedo (S, S, 3) float32 in [0, 1] over the uv layout (uv (V, 2), v up;
     triangles (F, 3)); ``lips`` (V,) bool marks vermilion vertices."""
+    from scipy import ndimage  # only where clones are built: a second to import
     rng = np.random.default_rng(seed)
     shape = (size, size)
     low = _smooth_noise(shape, size / 14.0, rng)

@@ -1,4 +1,12 @@
-"""`lipsync` commands of the render group: ``render`` (labels -> MP4) and ``say`` (text -> MP4)."""
+"""`lipsync` commands of the render group: ``render`` (labels -> MP4) and ``say`` (text -> MP4).
+
+Start-up is part of a one-shot command's time (benchmarks/cli_startup.py): the GL context (and the
+pyrender import before it, about a second) is started on the renderer's thread as soon as the
+options are valid, so it overlaps Festival, the clone's loading and the synthesis; the HMM systems
+are synthesized by the NumPy reference (frame statistics + banded MLPG, the same numbers as the
+compiled kernels to 1e-9: tests/test_kernels.py), which needs no numba import and no compilation
+(several seconds on a first run); nothing is drawn ahead of the frames themselves.
+"""
 
 from __future__ import annotations
 
@@ -59,26 +67,54 @@ def _check_clone(clone: Any) -> None:
                                        "`lipsync clone build`") for m in missing])
 
 
-def _render(model: Path | None, segments: Any, out: Path, *, audio: Path | None, size: int, fps: int,
-            system: str, framing: str, background: str, phone_set: str, fallback: bool,
-            preset: str) -> None:
-    from .. import phones as _phones
-    from ..clone import load_clone
-    from ..render import render_mp4, validate_options
-    from ._common import honour_umask
+def _start_renderer(size: int, fps: int, framing: str, background: str) -> Any:
+    """Validate the render options (before anything is loaded) and start the process's renderer's
+    GL context in the background (:meth:`lipsync.render.Renderer.prepare`); returns the renderer."""
+    from ..render import shared_renderer, validate_options
 
     bg = _background(background)
-    validate_options(size=size, fps=fps, framing=framing, background=bg)  # fail before loading anything
+    validate_options(size=size, fps=fps, framing=framing, background=bg)
+    renderer = shared_renderer()
+    renderer.configure(size=size, framing=framing, background=bg)
+    renderer.prepare()
+    return renderer
+
+
+def _synthesize(control: Any, segments: Any, system: str) -> Any:
+    """``control.synthesize(segments, system)``; the HMM systems through the NumPy reference
+    (:meth:`~lipsync.control.model.ControlModel.frame_statistics` + :func:`~lipsync.control.mlpg.mlpg`)
+    rather than the compiled kernels, whose import and first compilation cost a one-shot command
+    more than the whole synthesis."""
+    from ..control.mlpg import mlpg
+    from ..control.model import Synthesis
+
+    if system in control.systems and (system == "hmm" or system.startswith("phmm")):
+        mean, precision, gestures = control.frame_statistics(segments, system)
+        return Synthesis(mlpg(mean, precision), control.frame_rate, gestures, system)
+    return control.synthesize(segments, system)
+
+
+def _render(model: Path | None, segments: Any, out: Path, *, audio: Path | None, size: int, fps: int,
+            system: str, framing: str, background: str, phone_set: str, fallback: bool,
+            preset: str, renderer: Any = None) -> None:
+    from .. import phones as _phones
+    from ..clone import load_clone
+    from ..render import render_mp4
+    from ._common import honour_umask
+
+    if renderer is None:
+        renderer = _start_renderer(size, fps, framing, background)  # fails before loading anything
+    bg = _background(background)
     clone = load_clone(model or default_model())
     _check_clone(clone)
     if phone_set != "internal":
         phone_set = phone_set or str(clone.meta.get("phone_set", "internal"))
         segments = _phones.normalize_segments(segments, phone_set, fallback)
     t0 = time.perf_counter()
-    syn = clone.control.synthesize(segments, system)
+    syn = _synthesize(clone.control, segments, system)
     t1 = time.perf_counter()
     res = render_mp4(clone, syn, out, size=size, fps=fps, framing=framing, background=bg, audio_wav=audio,
-                     duration=segments[-1].end, preset=preset)
+                     duration=segments[-1].end, preset=preset, renderer=renderer)
     honour_umask(out)  # written through mkstemp (0600)
     typer.echo(f"wrote {out}: {res.frames} frames at {res.fps} fps ({res.duration:.2f} s, {res.size} px"
                f"{', with audio' if res.audio else ''}); synthesis {t1 - t0:.2f} s, render+encode "
@@ -157,13 +193,14 @@ def say_cmd(
     from ._common import check_duration
 
     limit = _check_usage(out, [], preset, max_duration)
+    renderer = _start_renderer(size, fps, framing, background)  # its start overlaps Festival's run
     with tempfile.TemporaryDirectory(prefix="lipsync-say-") as tmp:
         speech = tts.festival(text, Path(tmp) / "say.wav", voice=voice)
         typer.echo(f"festival: {len(speech.segments)} phones, {speech.duration:.2f} s", err=True)
         check_duration("TEXT", speech.segments, limit, None)
         _render(model, speech.segments, out, audio=speech.wav, size=size, fps=fps, system=system,
                 framing=framing, background=background, phone_set="internal", fallback=False,
-                preset=preset)
+                preset=preset, renderer=renderer)
 
 
 def register(app: typer.Typer) -> None:

@@ -431,13 +431,19 @@ class Renderer:
             cancel.set()
             fut.result()
 
-    def warm_up(self) -> None:
-        """Create the GL context now (on the GL thread), so the first request does not pay for it."""
+    def prepare(self) -> Future[Any]:
+        """Start creating the GL context (importing pyrender first) on the GL thread and return at
+        once: a one-shot command overlaps it with its other start-up work. Draws nothing; the
+        future holds the error of a failed start (the first frame raises it again)."""
         def init() -> None:
             with self._lock:
                 self._gl(self._options)
 
-        self._pool.submit(init).result()
+        return self._pool.submit(init)
+
+    def warm_up(self) -> None:
+        """Create the GL context now (on the GL thread), so the first request does not pay for it."""
+        self.prepare().result()
 
     def render(self, clone: Any, params: np.ndarray) -> np.ndarray:
         """One (S, S, 3) uint8 RGB frame for ``params`` (K,)."""

@@ -1,0 +1,69 @@
+"""What keeps `lipsync render` / `lipsync say` start-up short (benchmarks/cli_startup.py measures it):
+the HMM systems synthesized by the NumPy reference (no numba import, no compilation) with the same
+trajectories as the service's compiled kernels, and none of the slow imports a render does not need
+(numba, scipy.signal) on the command's path."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from lipsync.cli.render import _synthesize, default_model
+from lipsync.segments import Segment
+
+ROOT = Path(__file__).resolve().parents[1]
+SEGS = [Segment("pau", 0.0, 0.2), Segment("m", 0.2, 0.28), Segment("aa", 0.28, 0.45),
+        Segment("s", 0.45, 0.6), Segment("iy", 0.6, 0.8), Segment("pau", 0.8, 1.0)]
+
+
+@pytest.fixture(scope="module")
+def control():  # type: ignore[no-untyped-def]
+    from lipsync.clone import load_clone
+
+    model = default_model()
+    if not (model / "manifest.json").is_file():
+        pytest.skip("models/jd3 is not built here")
+    return load_clone(model).control
+
+
+@pytest.mark.parametrize("system", ["hmm", "phmm", "conc"])
+def test_the_cli_synthesis_equals_the_service_synthesis(control, system: str) -> None:  # type: ignore[no-untyped-def]
+    if system not in control.systems:
+        pytest.skip(f"the default clone has no {system}")
+    got, want = _synthesize(control, SEGS, system), control.synthesize(SEGS, system)
+    assert got.frames.shape == want.frames.shape and len(got.frames) == 50
+    np.testing.assert_allclose(got.frames, want.frames, rtol=0, atol=1e-9)
+    assert [(g.phone, g.start, g.end) for g in got.gestures] == pytest.approx(
+        [(g.phone, g.start, g.end) for g in want.gestures]) or system == "conc"
+    assert got.system == system
+
+
+def test_an_unknown_system_is_refused_by_the_model(control) -> None:  # type: ignore[no-untyped-def]
+    from lipsync.errors import InvalidInput
+
+    with pytest.raises(InvalidInput, match="unknown system"):
+        _synthesize(control, SEGS, "phmm_iter99")
+
+
+def test_the_render_path_imports_nothing_slow() -> None:
+    if not (default_model() / "manifest.json").is_file():
+        pytest.skip("models/jd3 is not built here")
+    code = (
+        "import sys\n"
+        "from lipsync.cli.render import _synthesize, default_model\n"
+        "from lipsync.clone import load_clone\n"
+        "from lipsync.segments import Segment\n"
+        "import lipsync.render, lipsync.render.gl\n"
+        "c = load_clone(default_model())\n"
+        "_synthesize(c.control, [Segment('pau', 0, .2), Segment('m', .2, .3), Segment('pau', .3, .5)], 'phmm')\n"
+        "print(' '.join(m for m in ('numba', 'scipy.signal') if m in sys.modules))\n"
+    )
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT / "service"), str(ROOT / "clients")])}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip() == "", f"imported on the CLI's render path: {out.stdout.strip()}"
