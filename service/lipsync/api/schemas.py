@@ -3,7 +3,7 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any
 
 import msgspec
 from pydantic import BaseModel, ConfigDict, Field, Strict, with_config
@@ -11,6 +11,9 @@ from typing_extensions import NotRequired, TypedDict
 
 from .. import core
 from ..errors import FieldError, InvalidInput
+from ..labels import registry as label_formats
+from ..rigs import registry as targets
+from .wire import speaker_fields
 
 
 def _examples(examples: list[Any]) -> dict[str, Any]:
@@ -20,8 +23,15 @@ def _examples(examples: list[Any]) -> dict[str, Any]:
 #: phmm | hmm | conc | tda (the paper's systems), or another system the speaker lists
 #: (``GET /v1/speakers/{id}``: ``systems``, e.g. ``phmm_iter1``); the core checks it against the clone.
 System = str
-LabelFormat = Literal["htk", "hts", "mbrola", "textgrid", "festival", "espeak"]
-Target = Literal["parameters", "arkit", "oculus", "azure"]  # lipsync.rigs.TARGETS
+#: A label format and an output target: strings that the core checks against their registries
+#: (lipsync.labels.registry, lipsync.rigs.registry) at request time, so that a format or target
+#: registered at run time is accepted; the schema's enum lists the ones registered at import.
+LabelFormat = str
+Target = str
+
+
+def _enum(names: tuple[str, ...]) -> dict[str, Any]:
+    return {"enum": list(names)}
 
 _PHONES_EXAMPLE = [
     {"phone": "pau", "start": 0.0, "end": 0.22},
@@ -68,8 +78,8 @@ class Labels(BaseModel):
         extra="forbid", json_schema_extra=_examples([{"format": "htk", "text": _HTK_EXAMPLE}])
     )
     format: LabelFormat = Field(
-        description="htk (100 ns units), hts (full-context), mbrola (.pho), textgrid "
-        "(MFA phones tier), festival (utt.save.segs), espeak (JSON events)"
+        description=", ".join(f.description for f in label_formats.formats()),
+        json_schema_extra=_enum(label_formats.names()),
     )
     text: str
 
@@ -123,9 +133,9 @@ class TrajectoryIn(UtteranceIn):
     )
 
     target: Target = Field(
-        "parameters",
-        description="parameters (the clone's own) | arkit (52 blendshape weights) | oculus (15 viseme "
-        "weights) | azure (viseme id events); docs/avatars.md",
+        targets.DEFAULT,
+        description=" | ".join(targets.get(n).description for n in targets.names()) + "; docs/avatars.md",
+        json_schema_extra=_enum(targets.names()),
     )
 
     def to_domain(self) -> core.TrajectoryRequest:
@@ -276,17 +286,7 @@ class SpeakerOut(BaseModel):
 
     @classmethod
     def from_domain(cls, s: core.SpeakerInfo) -> SpeakerOut:
-        return cls(
-            id=s.id,
-            name=s.name,
-            frame_rate=s.frame_rate,
-            parameters=s.parameters,
-            units=s.units,
-            phone_set=s.phone_set,
-            systems=s.systems,
-            can_render=s.can_render,
-            report=s.report,
-        )
+        return cls(**speaker_fields(s))
 
 
 class SpeakersOut(BaseModel):

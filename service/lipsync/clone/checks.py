@@ -8,6 +8,8 @@ of shapes consistent with each other and with the ``parameters``, finite, varian
 indices in range. Each fault is a :class:`~lipsync.errors.FieldError` naming the file and the key
 (``manifest.json/frame_rate``, ``control.npz/store``) and, for a missing array, the system needing it.
 The checks are vectorised reductions over arrays already in memory: a few milliseconds for models/jd3.
+One file (over 500 lines) because it is one table of rules: every component's and system's arrays
+checked against the same manifest, read top to bottom.
 """
 
 from __future__ import annotations
@@ -39,7 +41,6 @@ SECTION_FORMATS: dict[str, tuple[str | None, ...]] = {
 }
 #: The unit dictionaries of the ``conc`` and ``tda`` systems (``lipsync.control.conc.UnitDictionary``).
 UNIT_ARRAYS = ("a", "b", "prev", "next", "start", "join", "end", "lo", "hi", "utt_key", "left", "right")
-_SYSTEM = re.compile(r"hmm|phmm|phmm_iter[1-9][0-9]*|conc|tda|baseline|baseline_cd")
 
 
 # ---- manifest fields ------------------------------------------------------------------------------
@@ -240,7 +241,9 @@ def _control_section(body: dict[str, Any], manifest: Mapping[str, Any], at: str)
         if (why := _names_fault(systems)) is not None:
             faults.append(FieldError(at + "systems", why))
         else:
-            bad = [s for s in systems if not _SYSTEM.fullmatch(s)]
+            from ..control import systems as control_systems  # lazily: it imports the control model
+
+            bad = [s for s in systems if control_systems.find(s) is None]
             if bad:
                 faults.append(FieldError(at + "systems", f"unknown system(s) {bad}"))
     return faults
