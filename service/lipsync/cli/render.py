@@ -88,7 +88,7 @@ def _synthesize(control: Any, segments: Any, system: str) -> Any:
     rather than the compiled kernels, whose import and first compilation cost a one-shot command
     more than the whole synthesis."""
     from ..control.mlpg import mlpg
-    from ..control.model import Synthesis
+    from ..control.systems import Synthesis
 
     if system in control.systems and (system == "hmm" or system.startswith("phmm")):
         mean, precision, gestures = control.frame_statistics(segments, system)
