@@ -187,8 +187,32 @@ paths:
               '
           application/x-espeak-events+json:
             schema:
-              type: string
-            example: '[{"phone":"D","start":0.22,"end":0.257},{"phone":"_:","start":0.5,"end":0.5}]'
+              type: array
+              items:
+                type: object
+                required:
+                - phone
+                - start
+                - end
+                properties:
+                  phone:
+                    type: string
+                    description: espeak-ng phoneme mnemonic
+                  start:
+                    type: number
+                    minimum: 0
+                    description: seconds
+                  end:
+                    type: number
+                    minimum: 0
+                    description: seconds
+            example:
+            - phone: D
+              start: 0.22
+              end: 0.257
+            - phone: '_:'
+              start: 0.5
+              end: 0.5
   /v1/boundaries:
     post:
       tags:
@@ -344,8 +368,32 @@ paths:
               '
           application/x-espeak-events+json:
             schema:
-              type: string
-            example: '[{"phone":"D","start":0.22,"end":0.257},{"phone":"_:","start":0.5,"end":0.5}]'
+              type: array
+              items:
+                type: object
+                required:
+                - phone
+                - start
+                - end
+                properties:
+                  phone:
+                    type: string
+                    description: espeak-ng phoneme mnemonic
+                  start:
+                    type: number
+                    minimum: 0
+                    description: seconds
+                  end:
+                    type: number
+                    minimum: 0
+                    description: seconds
+            example:
+            - phone: D
+              start: 0.22
+              end: 0.257
+            - phone: '_:'
+              start: 0.5
+              end: 0.5
   /v1/render:
     post:
       tags:
@@ -520,8 +568,32 @@ paths:
               '
           application/x-espeak-events+json:
             schema:
-              type: string
-            example: '[{"phone":"D","start":0.22,"end":0.257},{"phone":"_:","start":0.5,"end":0.5}]'
+              type: array
+              items:
+                type: object
+                required:
+                - phone
+                - start
+                - end
+                properties:
+                  phone:
+                    type: string
+                    description: espeak-ng phoneme mnemonic
+                  start:
+                    type: number
+                    minimum: 0
+                    description: seconds
+                  end:
+                    type: number
+                    minimum: 0
+                    description: seconds
+            example:
+            - phone: D
+              start: 0.22
+              end: 0.257
+            - phone: '_:'
+              start: 0.5
+              end: 0.5
           multipart/form-data:
             schema:
               type: object
@@ -641,6 +713,9 @@ paths:
       tags:
       - ops
       summary: Readyz
+      description: 'Ready when not draining and every required capability is ready: by default the clones (trajectories
+        are served while the renderer starts); `?require=clones,renderer` for a render pool. Each capability''s
+        state is in `capabilities`.'
       operationId: readyz_readyz_get
       responses:
         '200':
@@ -655,19 +730,34 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/Ready'
+        '422':
+          description: 'invalid input: unknown phones, bad segments, limits, render options, bad audio'
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+      parameters:
+      - name: require
+        in: query
+        required: false
+        description: 'comma-separated capabilities that must be ready: clones, renderer'
+        schema:
+          type: string
+          default: clones
   /metrics:
     get:
       tags:
       - ops
-      summary: Prometheus metrics
+      summary: Prometheus metrics (the text format, or OpenMetrics by Accept)
       operationId: metrics_metrics_get
       responses:
         '200':
-          description: Successful Response
+          description: the metrics
           content:
-            application/json:
-              schema: {}
             text/plain:
+              schema:
+                type: string
+            application/openmetrics-text:
               schema:
                 type: string
   /v1/trajectories/stream:
@@ -985,8 +1075,32 @@ paths:
               '
           application/x-espeak-events+json:
             schema:
-              type: string
-            example: '[{"phone":"D","start":0.22,"end":0.257},{"phone":"_:","start":0.5,"end":0.5}]'
+              type: array
+              items:
+                type: object
+                required:
+                - phone
+                - start
+                - end
+                properties:
+                  phone:
+                    type: string
+                    description: espeak-ng phoneme mnemonic
+                  start:
+                    type: number
+                    minimum: 0
+                    description: seconds
+                  end:
+                    type: number
+                    minimum: 0
+                    description: seconds
+            example:
+            - phone: D
+              start: 0.22
+              end: 0.257
+            - phone: '_:'
+              start: 0.5
+              end: 0.5
 components:
   schemas:
     BoundariesOut:
@@ -1018,6 +1132,23 @@ components:
           start: 0.22
         speaker: jd3
         system: phmm
+    Capability:
+      properties:
+        state:
+          type: string
+          title: State
+          description: 'clones: ready; renderer: starting | ready | failed | disabled'
+        error:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Error
+          description: why the capability failed (renderer)
+      additionalProperties: true
+      type: object
+      required:
+      - state
+      title: Capability
     FieldErrorOut:
       properties:
         field:
@@ -1122,6 +1253,20 @@ components:
         ready:
           type: boolean
           title: Ready
+          description: not draining, and every required capability ready
+        require:
+          items:
+            type: string
+          type: array
+          title: Require
+          description: the capabilities asked for (?require=clones,renderer)
+          default:
+          - clones
+        capabilities:
+          additionalProperties:
+            $ref: '#/components/schemas/Capability'
+          type: object
+          title: Capabilities
         speakers:
           items:
             type: string
@@ -1130,7 +1275,7 @@ components:
         renderer:
           type: string
           title: Renderer
-          description: starting | ready | failed | disabled
+          description: the renderer's state (as capabilities.renderer.state)
       additionalProperties: true
       type: object
       required:
@@ -1139,8 +1284,17 @@ components:
       - renderer
       title: Ready
       examples:
-      - ready: true
-        renderer: ready
+      - capabilities:
+          clones:
+            speakers:
+            - jd3
+            state: ready
+          renderer:
+            state: starting
+        ready: true
+        renderer: starting
+        require:
+        - clones
         speakers:
         - jd3
     SpeakerOut:

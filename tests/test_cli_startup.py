@@ -12,7 +12,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from lipsync.cli.render import _synthesize, default_model
 from lipsync.segments import Segment
 
@@ -60,7 +59,8 @@ def test_the_render_path_imports_nothing_slow() -> None:
         "from lipsync.segments import Segment\n"
         "import lipsync.render, lipsync.render.gl\n"
         "c = load_clone(default_model())\n"
-        "_synthesize(c.control, [Segment('pau', 0, .2), Segment('m', .2, .3), Segment('pau', .3, .5)], 'phmm')\n"
+        "segs = [Segment('pau', 0, .2), Segment('m', .2, .3), Segment('pau', .3, .5)]\n"
+        "_synthesize(c.control, segs, 'phmm')\n"
         "print(' '.join(m for m in ('numba', 'scipy.signal') if m in sys.modules))\n"
     )
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT / "service"), str(ROOT / "clients")])}

@@ -92,6 +92,10 @@ class Settings(BaseSettings):
     default_fps: float = 25.0
 
     # time limits and load
+    gzip_min_bytes: int = Field(
+        default=4096, ge=0,
+        description="responses at least this large are gzip-compressed for clients that accept it",
+    )
     inline_max_duration: float = Field(
         default=20.0, ge=0, description="utterances up to this long (s) are synthesized on the event loop"
     )

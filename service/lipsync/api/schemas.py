@@ -331,14 +331,27 @@ class Health(BaseModel):
     status: str
 
 
+class Capability(BaseModel):
+    model_config = ConfigDict(extra="allow")
+    state: str = Field(description="clones: ready; renderer: starting | ready | failed | disabled")
+    error: str | None = Field(None, description="why the capability failed (renderer)")
+
+
 class Ready(BaseModel):
     model_config = ConfigDict(
         extra="allow",
-        json_schema_extra=_examples([{"ready": True, "speakers": ["jd3"], "renderer": "ready"}]),
+        json_schema_extra=_examples([{
+            "ready": True, "require": ["clones"],
+            "capabilities": {"clones": {"state": "ready", "speakers": ["jd3"]},
+                             "renderer": {"state": "starting"}},
+            "speakers": ["jd3"], "renderer": "starting"}]),
     )
-    ready: bool
+    ready: bool = Field(description="not draining, and every required capability ready")
+    require: list[str] = Field(["clones"],
+                               description="the capabilities asked for (?require=clones,renderer)")
+    capabilities: dict[str, Capability] = Field(default_factory=dict)
     speakers: list[str]
-    renderer: str = Field(description="starting | ready | failed | disabled")
+    renderer: str = Field(description="the renderer's state (as capabilities.renderer.state)")
 
 
 # ---------------------------------------------------------------------------------------------------

@@ -1,8 +1,18 @@
-"""Prometheus metrics of one service: requests, latency, render queue, synthesis cache, frames."""
+"""Prometheus metrics of one service: requests, latency, render queue, synthesis cache, frames,
+and the process's own (CPU, memory, open files, start time: ``process_*``; Python's GC and
+version: ``python_*``)."""
 
 from __future__ import annotations
 
-from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram
+from prometheus_client import (
+    GC_COLLECTOR,
+    PLATFORM_COLLECTOR,
+    PROCESS_COLLECTOR,
+    CollectorRegistry,
+    Counter,
+    Gauge,
+    Histogram,
+)
 
 
 class Metrics:
@@ -10,6 +20,10 @@ class Metrics:
 
     def __init__(self) -> None:
         self.registry = CollectorRegistry()
+        # the default registry's process, platform and GC collectors, in this registry too (they read
+        # the process at each scrape; registering one in several registries is allowed)
+        for collector in (PROCESS_COLLECTOR, PLATFORM_COLLECTOR, GC_COLLECTOR):
+            self.registry.register(collector)
         self.requests = Counter(
             "lipsync_requests_total",
             "Requests by endpoint, protocol and status",

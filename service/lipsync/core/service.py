@@ -46,6 +46,8 @@ from .types import (
 )
 
 _F64 = np.dtype(np.float64)
+#: what :meth:`LipsyncService.readiness` can require
+CAPABILITIES = ("clones", "renderer")
 
 
 def resample_frames(frames: np.ndarray, rate_in: float, rate_out: float, n_out: int) -> np.ndarray:
@@ -143,11 +145,29 @@ class LipsyncService:
 
     # -- lifecycle ---------------------------------------------------------------------------------
 
-    def readiness(self) -> dict[str, Any]:
-        """``ready`` is true once the clones are loaded and the renderer is ready (or disabled)."""
-        renderer = self.pool.state
-        ok = not self.draining and renderer in ("ready", "disabled")
-        out: dict[str, Any] = {"ready": ok, "speakers": sorted(self.clones), "renderer": renderer}
+    def capabilities(self) -> dict[str, dict[str, Any]]:
+        """Each capability's state: ``clones`` (trajectories, boundaries, export; ``ready`` once this
+        object exists, since the clones are loaded at construction) and ``renderer`` (the render
+        pool: ``starting | ready | failed | disabled``, with ``error`` when it failed)."""
+        renderer: dict[str, Any] = {"state": self.pool.state}
+        if self.pool.error:
+            renderer["error"] = self.pool.error
+        return {"clones": {"state": "ready", "speakers": sorted(self.clones)}, "renderer": renderer}
+
+    def readiness(self, require: Sequence[str] = ("clones",)) -> dict[str, Any]:
+        """``ready`` is true while not draining and every capability in ``require`` (names of
+        :data:`CAPABILITIES`) is ``ready``: by default the clones only, so trajectories are served
+        while the renderer still starts (or after it failed, when ``/v1/render`` answers 503 with
+        the cause); a render-only pool asks ``require=("clones", "renderer")``. The flat
+        ``speakers``/``renderer``/``renderer_error`` fields stay for older probes."""
+        unknown = [r for r in require if r not in CAPABILITIES]
+        if unknown:
+            raise InvalidInput(f"unknown capability {unknown[0]!r}",
+                               [FieldError("require", f"choose from {', '.join(CAPABILITIES)}")])
+        caps = self.capabilities()
+        ok = not self.draining and all(caps[r]["state"] == "ready" for r in require)
+        out: dict[str, Any] = {"ready": ok, "require": list(require), "capabilities": caps,
+                               "speakers": sorted(self.clones), "renderer": self.pool.state}
         if self.pool.error:
             out["renderer_error"] = self.pool.error
         if self.draining:

@@ -4,6 +4,7 @@ service and server reflection, bearer-token authentication and lenient decoding 
 from __future__ import annotations
 
 import threading
+import time
 from collections.abc import Callable
 from concurrent import futures
 from typing import Any
@@ -91,6 +92,128 @@ def _lenient(deserialize: Callable[[bytes], Any]) -> Callable[[bytes], Any]:
 
 
 # ---------------------------------------------------------------------------------------------------
+# metrics of the standard services
+
+
+def _code(context: Any, default: str = "OK") -> str:
+    code = context.code() if hasattr(context, "code") else None
+    return code.name if isinstance(code, grpc.StatusCode) else default
+
+
+class CountStandardCalls(grpc.ServerInterceptor):
+    """Counts the calls of the standard services (health checking, reflection) in the service's
+    metrics as lipsync.v1's methods count theirs (:func:`lipsync.api.grpc.status.handled`):
+    endpoint = the full method name, protocol ``grpc``, status = the call's code."""
+
+    def __init__(self, metrics: Any) -> None:
+        self.metrics = metrics
+
+    def intercept_service(self, continuation: Callable[[Any], Any], details: Any) -> Any:
+        handler = continuation(details)
+        if handler is None or details.method.startswith(f"/{SERVICE_NAME}/"):
+            return handler
+        endpoint, observe = details.method, self.metrics.observe
+        if handler.unary_unary is not None:
+            inner = handler.unary_unary
+
+            def unary(request: Any, context: Any) -> Any:
+                t0, code = time.perf_counter(), "UNKNOWN"
+                try:
+                    result = inner(request, context)
+                    code = _code(context)
+                    return result
+                finally:
+                    observe(endpoint, "grpc", code, time.perf_counter() - t0)
+
+            return handler._replace(unary_unary=unary)
+        if handler.unary_stream is not None:
+            inner_us = handler.unary_stream
+
+            def unary_stream(request: Any, context: Any, send_response_callback: Any = None) -> Any:
+                t0 = time.perf_counter()
+                if send_response_callback is None:
+                    return _counted(inner_us(request, context), context, endpoint, observe, t0)
+
+                def send(response: Any) -> None:  # grpcio's non-blocking stream ends on None
+                    if response is None:
+                        observe(endpoint, "grpc", _code(context), time.perf_counter() - t0)
+                    send_response_callback(response)
+
+                return inner_us(request, context, send_response_callback=send)
+
+            # grpcio passes a callback (no thread held per open Watch) only to a behaviour that says so
+            for attr in ("experimental_non_blocking", "experimental_thread_pool"):
+                if hasattr(inner_us, attr):
+                    setattr(unary_stream, attr, getattr(inner_us, attr))
+            return handler._replace(unary_stream=unary_stream)
+        if handler.stream_stream is not None:
+            inner_ss = handler.stream_stream
+
+            def stream_stream(requests: Any, context: Any) -> Any:
+                return _counted(inner_ss(requests, context), context, endpoint, observe, time.perf_counter())
+
+            return handler._replace(stream_stream=stream_stream)
+        return handler
+
+
+def _counted(responses: Any, context: Any, endpoint: str, observe: Callable[..., None], t0: float) -> Any:
+    code = "CANCELLED"
+    try:
+        yield from responses or ()
+        code = _code(context)
+    except Exception:
+        code = _code(context, "UNKNOWN")
+        raise
+    finally:
+        observe(endpoint, "grpc", code, time.perf_counter() - t0)
+
+
+# ---------------------------------------------------------------------------------------------------
+# reflection
+
+
+#: the released reflection protocol; grpcio-reflection serves only v1alpha, whose messages are the
+#: same on the wire (same fields and numbers), so v1 is v1alpha's servicer under v1's name
+REFLECTION_V1 = "grpc.reflection.v1.ServerReflection"
+
+
+def _add_reflection(server: grpc.Server, services: tuple[str, ...]) -> None:
+    """Server reflection as ``grpc.reflection.v1alpha.ServerReflection`` (grpcio-reflection) and as
+    ``grpc.reflection.v1.ServerReflection`` (what grpcurl and newer clients ask first)."""
+    from grpc_reflection.v1alpha import reflection_pb2
+
+    names = (*services, reflection.SERVICE_NAME, REFLECTION_V1)
+    reflection.enable_server_reflection(names, server)
+    servicer = reflection.ReflectionServicer(names)
+    handler = grpc.stream_stream_rpc_method_handler(
+        servicer.ServerReflectionInfo,
+        request_deserializer=reflection_pb2.ServerReflectionRequest.FromString,
+        response_serializer=reflection_pb2.ServerReflectionResponse.SerializeToString,
+    )
+    server.add_generic_rpc_handlers(
+        (grpc.method_handlers_generic_handler(REFLECTION_V1, {"ServerReflectionInfo": handler}),)
+    )
+
+
+# ---------------------------------------------------------------------------------------------------
+# health
+
+
+class Health(health.HealthServicer):
+    """grpcio's health servicer, plus :meth:`end_watches`: a ``Watch`` stream otherwise stays open
+    until the client leaves, so one open watch made every shutdown wait for the whole grace."""
+
+    def end_watches(self) -> int:
+        """End every open ``Watch`` stream with status OK (after its last status was sent);
+        returns how many."""
+        with self._lock:
+            callbacks = [cb for cbs in self._send_response_callbacks.values() for cb in cbs]
+        for cb in callbacks:
+            cb(None)  # grpcio's non-blocking stream (or the blocking watcher) ends on None
+        return len(callbacks)
+
+
+# ---------------------------------------------------------------------------------------------------
 # server
 
 
@@ -100,7 +223,7 @@ class GrpcServer:
     def __init__(self, service: LipsyncService, host: str = "127.0.0.1", port: int = 0) -> None:
         s = service.settings
         self.service = service
-        interceptors: list[grpc.ServerInterceptor] = [DecodeFaults()]
+        interceptors: list[grpc.ServerInterceptor] = [DecodeFaults(), CountStandardCalls(service.metrics)]
         if s.api_keys:
             interceptors.append(BearerAuth(s.api_keys))
         # grpc's own receive limit sits above ours so that an over-size request gets our error.
@@ -113,16 +236,10 @@ class GrpcServer:
             ],
         )
         pb_grpc.add_LipsyncServicer_to_server(LipsyncServicer(service), self.server)
-        self.health = health.HealthServicer()
+        self.health = Health()
         health_pb2_grpc.add_HealthServicer_to_server(self.health, self.server)
-        reflection.enable_server_reflection(
-            (
-                SERVICE_NAME,
-                health_pb2.DESCRIPTOR.services_by_name["Health"].full_name,
-                reflection.SERVICE_NAME,
-            ),
-            self.server,
-        )
+        health_name = health_pb2.DESCRIPTOR.services_by_name["Health"].full_name
+        _add_reflection(self.server, (SERVICE_NAME, health_name))
         self.port = self.server.add_insecure_port(f"{host}:{port}")
         self._stop = threading.Event()
 
@@ -134,18 +251,23 @@ class GrpcServer:
         return self
 
     def _watch_ready(self) -> None:
+        """Follow the service's default readiness (the clones; not draining) in the health status of
+        ``lipsync.v1.Lipsync``. ``set`` sends to every ``Watch`` stream, so it is called on a change
+        only (the protocol sends a status when it changes)."""
+        last = None
         while not self._stop.is_set():
-            ready = self.service.readiness()["ready"]
-            self.health.set(
-                SERVICE_NAME,
-                health_pb2.HealthCheckResponse.SERVING
-                if ready
-                else health_pb2.HealthCheckResponse.NOT_SERVING,
-            )
+            status = (health_pb2.HealthCheckResponse.SERVING if self.service.readiness()["ready"]
+                      else health_pb2.HealthCheckResponse.NOT_SERVING)
+            if status != last:
+                self.health.set(SERVICE_NAME, status)
+                last = status
             self._stop.wait(0.5)
 
     def stop(self, grace: float | None = None) -> None:
-        """Refuse new calls, let those in flight finish within ``grace`` seconds."""
+        """Refuse new calls, let those in flight finish within ``grace`` seconds. Health watchers
+        get NOT_SERVING and then the end of their stream at once, so they do not hold the grace."""
         self._stop.set()
         self.health.enter_graceful_shutdown()
-        self.server.stop(grace).wait()
+        stopped = self.server.stop(grace)
+        self.health.end_watches()
+        stopped.wait()

@@ -18,6 +18,7 @@ from typing import Any
 from fastapi import FastAPI
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.responses import Response
+from starlette.middleware.gzip import GZipMiddleware
 
 from ...core import LipsyncService
 from ...settings import Settings
@@ -34,6 +35,7 @@ from .docs import (
     install_openapi,
     request_body,
 )
+from .manners import Manners, route_table
 from .middleware import LimitsAndMetrics
 from .problems import install_handlers
 
@@ -108,11 +110,21 @@ ROUTES: list[Route] = [
     Route("GET", "/healthz", handlers.healthz, dict(tags=["ops"], response_model=schemas.Health)),
     Route("GET", "/readyz", handlers.readyz, dict(
         tags=["ops"], response_model=schemas.Ready,
-        responses={503: {"model": schemas.Ready, "description": "not ready"}},
+        description="Ready when not draining and every required capability is ready: by default the "
+        "clones (trajectories are served while the renderer starts); `?require=clones,renderer` for a "
+        "render pool. Each capability's state is in `capabilities`.",
+        responses={503: {"model": schemas.Ready, "description": "not ready"}, **error_responses(422)},
+        openapi_extra={"parameters": [{
+            "name": "require", "in": "query", "required": False,
+            "description": "comma-separated capabilities that must be ready: clones, renderer",
+            "schema": {"type": "string", "default": "clones"}}]},
     )),
     Route("GET", "/metrics", handlers.metrics, dict(
-        tags=["ops"], summary="Prometheus metrics",
-        responses={200: {"content": {"text/plain": {"schema": {"type": "string"}}}}},
+        tags=["ops"], summary="Prometheus metrics (the text format, or OpenMetrics by Accept)",
+        response_class=Response,
+        responses={200: {"description": "the metrics", "content": {
+            "text/plain": {"schema": {"type": "string"}},
+            "application/openmetrics-text": {"schema": {"type": "string"}}}}},
     )),
     Route("POST", "/v1/trajectories/stream", stream.trajectories_stream, dict(
         tags=["v1"],
@@ -151,6 +163,29 @@ ROUTES: list[Route] = [
 ]
 
 
+#: the media types each route answers with (its 2xx bodies; errors are problem+json), the first the
+#: default: :class:`.manners.Manners` answers 406 to an ``Accept`` that allows none of them and adds
+#: ``Vary: Accept``. ``tests/test_http_manners.py`` checks it against :data:`ROUTES` and the OpenAPI.
+PRODUCES: dict[str, tuple[str, ...]] = {
+    "/v1/trajectories": ("application/json", "text/csv"),
+    "/v1/boundaries": ("application/json",),
+    "/v1/render": ("video/mp4",),
+    "/v1/speakers": ("application/json",),
+    "/v1/speakers/{speaker_id}": ("application/json",),
+    "/v1/noop": ("application/json",),
+    "/healthz": ("application/json",),
+    "/readyz": ("application/json",),
+    "/metrics": ("text/plain", "application/openmetrics-text"),
+    "/v1/trajectories/stream": STREAM_MEDIA_TYPES,
+    "/v1/export": ("model/gltf-binary", "application/octet-stream"),
+    "/openapi.json": ("application/json",),
+    "/docs": ("text/html",),
+}
+#: bodies never compressed: video (already is), live streams (gzip would hold frames back until a
+#: block fills) and gRPC
+NO_GZIP = ("video/*", "text/event-stream", "application/x-ndjson", "application/grpc")
+
+
 def create_app(source: LipsyncService | Settings | None = None) -> FastAPI:
     service = LipsyncService(source) if isinstance(source, Settings) else source
     settings = service.settings if service is not None else Settings()
@@ -166,6 +201,11 @@ def create_app(source: LipsyncService | Settings | None = None) -> FastAPI:
     app.state.service = service
     app.state.executor = executor
     app.state.ctx = Context(lambda: app.state.service, settings, executor)
+    # innermost first: compression of the route's answer, then the manners (HEAD, 415, 406, Vary),
+    # then the limits and metrics, which so count every answer, 406 and 415 included
+    app.add_middleware(GZipMiddleware, minimum_size=settings.gzip_min_bytes, compresslevel=5,
+                       exclude_content_types=NO_GZIP)
+    app.add_middleware(Manners, produces=route_table(lambda: app.routes, PRODUCES))
     app.add_middleware(
         LimitsAndMetrics, service_ref=lambda: app.state.service, max_body=settings.max_body_bytes,
         routes=lambda: app.routes,
@@ -174,7 +214,7 @@ def create_app(source: LipsyncService | Settings | None = None) -> FastAPI:
         app.add_middleware(
             CORSMiddleware,
             allow_origins=settings.cors_origins,
-            allow_methods=["GET", "POST"],
+            allow_methods=["GET", "HEAD", "POST"],
             allow_headers=["*"],
             # what a browser client needs to read: when to retry, how to authenticate, the file name
             expose_headers=["Retry-After", "WWW-Authenticate", "Content-Disposition"],

@@ -4,6 +4,7 @@ is generated from it (``python -m lipsync.api.gen_openapi``)."""
 
 from __future__ import annotations
 
+import json
 from collections.abc import Sequence
 from typing import Any
 
@@ -40,6 +41,22 @@ def error_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
         }
         for c in codes
     }
+
+
+#: a JSON label body (``application/x-espeak-events+json``): espeak-ng's phoneme events, seconds
+#: (:func:`lipsync.labels.espeak.parse_lines`)
+LABEL_EVENTS_SCHEMA: dict[str, Any] = {
+    "type": "array",
+    "items": {
+        "type": "object",
+        "required": ["phone", "start", "end"],
+        "properties": {
+            "phone": {"type": "string", "description": "espeak-ng phoneme mnemonic"},
+            "start": {"type": "number", "minimum": 0, "description": "seconds"},
+            "end": {"type": "number", "minimum": 0, "description": "seconds"},
+        },
+    },
+}
 
 
 def _raw_label_examples() -> dict[str, str]:
@@ -82,7 +99,10 @@ def request_body(schema_name: str, multipart: bool = False, target: bool = False
         "application/json": {"schema": {"$ref": f"#/components/schemas/{schema_name}"}}
     }
     for ct, ex in _raw_label_examples().items():
-        content[ct] = {"schema": {"type": "string"}, "example": ex}
+        if ct.endswith("+json"):  # a JSON body (espeak's events): its schema, not a string to encode
+            content[ct] = {"schema": LABEL_EVENTS_SCHEMA, "example": json.loads(ex)}
+        else:
+            content[ct] = {"schema": {"type": "string"}, "example": ex}
     if multipart:
         content["multipart/form-data"] = {
             "schema": {

@@ -116,13 +116,17 @@ async def readyz(request: Request) -> Response:
     s = context(request).service_ref()
     if s is None:
         return json_response({"ready": False, "speakers": [], "renderer": "disabled"}, 503)
-    r = s.readiness()
+    require = request.query_params.get("require")
+    r = s.readiness(tuple(x.strip() for x in require.split(",") if x.strip()) if require else ("clones",))
     return json_response(r, 200 if r["ready"] else 503)
 
 
 async def metrics(request: Request) -> Response:
-    from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
+    from prometheus_client import CollectorRegistry
+    from prometheus_client.exposition import choose_encoder
 
     s = context(request).service_ref()
-    data = generate_latest(s.metrics.registry) if s is not None else b""
-    return Response(data, media_type=CONTENT_TYPE_LATEST)
+    # the text format, or OpenMetrics where Accept asks for it (prometheus_client's negotiation)
+    encode, content_type = choose_encoder(request.headers.get("accept", ""))
+    data = encode(s.metrics.registry if s is not None else CollectorRegistry())
+    return Response(data, headers={"Content-Type": content_type})
