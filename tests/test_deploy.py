@@ -234,6 +234,17 @@ def test_nginx_speaks_http1_and_grpc_to_the_replicas() -> None:
 
 
 @pytest.mark.skipif(shutil.which("nginx") is None, reason="nginx not installed (apt-get install nginx-light)")
+def test_nginx_gzips_as_the_app_does_and_never_the_streams() -> None:
+    from lipsync.settings import Settings
+
+    conf = (DOCKER / "nginx.conf").read_text()
+    assert re.search(r"^\s*gzip on;", conf, re.M)
+    assert int(re.search(r"gzip_min_length (\d+);", conf).group(1)) == Settings().gzip_min_bytes  # type: ignore[union-attr]
+    types = re.search(r"gzip_types ([^;]+);", conf).group(1).split()  # type: ignore[union-attr]
+    assert "application/json" in types and "text/csv" in types
+    assert not {"application/x-ndjson", "text/event-stream", "video/mp4"} & set(types)
+
+
 def test_nginx_config_passes_nginx_t(tmp_path: Path) -> None:
     def check(text: str) -> subprocess.CompletedProcess[str]:
         conf = tmp_path / "nginx.conf"

@@ -27,7 +27,8 @@ from lipsync.core import LipsyncService
 from lipsync.settings import Settings
 from service_support import PHONES
 
-GETS = [r.path.replace("{speaker_id}", "tiny") for r in ROUTES if r.method == "GET"] + ["/openapi.json", "/docs"]
+GETS = [r.path.replace("{speaker_id}", "tiny") for r in ROUTES if r.method == "GET"]
+GETS += ["/openapi.json", "/docs"]
 
 
 @pytest.fixture(scope="module")
@@ -104,7 +105,8 @@ def test_accept_is_honoured_on_every_get_route(client: TestClient, path: str) ->
     assert ok.status_code == 200 and "accept" in ok.headers["vary"].lower()
 
 
-@pytest.mark.parametrize("path", ["/v1/trajectories", "/v1/boundaries", "/v1/export", "/v1/trajectories/stream"])
+@pytest.mark.parametrize("path", ["/v1/trajectories", "/v1/boundaries", "/v1/export",
+                                  "/v1/trajectories/stream"])
 def test_accept_is_honoured_on_post_routes(client: TestClient, path: str) -> None:
     r = client.post(path, json={"phones": PHONES}, headers={"accept": "image/png"})
     assert r.status_code == 406 and r.headers["vary"] == "Accept"
@@ -123,7 +125,8 @@ def test_acceptable() -> None:
     assert acceptable(None, ["application/json"]) == "application/json"
     assert acceptable("text/*", ["application/json", "text/csv"]) == "text/csv"
     assert acceptable("application/json;q=0, */*", ["application/json"]) is None
-    assert acceptable("text/csv;q=0.5, application/json", ["application/json", "text/csv"]) == "application/json"
+    both = ["application/json", "text/csv"]
+    assert acceptable("text/csv;q=0.5, application/json", both) == "application/json"
     assert acceptable("image/png", ["application/json"]) is None
 
 
@@ -253,4 +256,5 @@ def test_reflection_v1_and_v1alpha_and_their_calls_counted(service: LipsyncServi
     for ep, code in (("/grpc.health.v1.Health/Check", "OK"), ("/grpc.health.v1.Health/Check", "NOT_FOUND"),
                      (f"/{REFLECTION_V1}/ServerReflectionInfo", "OK"),
                      ("/grpc.reflection.v1alpha.ServerReflection/ServerReflectionInfo", "OK")):
-        assert f'lipsync_requests_total{{endpoint="{ep}",protocol="grpc",status="{code}"}}' in text, (ep, code)
+        line = f'lipsync_requests_total{{endpoint="{ep}",protocol="grpc",status="{code}"}}'
+        assert line in text, (ep, code)
