@@ -29,13 +29,14 @@ def _post(url: str, body: dict[str, object], timeout: float) -> tuple[int, str, 
         return exc.code, exc.headers.get("content-type", ""), exc.read()
 
 
-def wait_ready(base: str, timeout: float) -> float:
-    """Seconds until ``/readyz`` answered 200; raises TimeoutError with its last answer."""
+def wait_ready(base: str, timeout: float, require: str = "clones,renderer") -> float:
+    """Seconds until ``/readyz?require=...`` answered 200 (by default the renderer too: the smoke
+    renders); raises TimeoutError with its last answer."""
     t0 = time.monotonic()
     last = "no answer"
     while time.monotonic() - t0 < timeout:
         try:
-            with urllib.request.urlopen(base + "/readyz", timeout=5) as r:
+            with urllib.request.urlopen(f"{base}/readyz?require={require}", timeout=5) as r:
                 if r.status == 200:
                     return time.monotonic() - t0
         except urllib.error.HTTPError as exc:
@@ -57,7 +58,7 @@ def main(argv: list[str] | None = None) -> int:
     except TimeoutError as exc:
         print(f"smoke: {exc}", file=sys.stderr)
         return 1
-    print(f"smoke: ready after {ready:.1f} s")
+    print(f"smoke: ready (clones and renderer) after {ready:.1f} s")
     t0 = time.monotonic()
     status, ctype, body = _post(base + "/v1/trajectories", {"phones": PHONES}, 60)
     if status != 200 or not ctype.startswith("application/json") or not json.loads(body).get("frames"):

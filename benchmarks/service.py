@@ -12,9 +12,12 @@ Starts ``lipsync serve`` in a subprocess (default clone models/jd3 when present,
 trained on a synthetic corpus), then measures with a minimal keep-alive HTTP/1.1 client (asyncio
 streams, so the load generator costs little of the shared CPUs):
 
-1. ``GET /v1/noop`` closed loop (the stack's ceiling: same app, middleware and auth check);
-2. ``POST /v1/trajectories`` of a 5-second utterance, same closed loop; the ratio to 1. (target >= 50 %);
-3. the trajectories open loop at half the no-op throughput: p50 / p99 (target p99 < 20 ms), latency
+1. ``GET /healthz`` and ``GET /v1/noop`` closed loop (the stack's ceiling: same app and middleware;
+   the no-op also checks auth);
+2. ``POST /v1/trajectories`` of a 5-second utterance, same closed loop; the ratio to each of 1.
+   (issue 18's target: >= 45 % of /healthz);
+3. the trajectories open loop at half the /healthz and the no-op throughput: p50 / p99 (target p99 <
+   20 ms), latency
    measured from each request's scheduled send time (no coordinated omission);
 4. ``POST /v1/render`` of the same utterance at 512 px, 25 fps, one at a time.
 
@@ -291,6 +294,7 @@ def load(args: argparse.Namespace) -> None:
         repeated = [traj_request(phones)]
         seeds = iter(range(10**9))  # every distinct request is used once: no cache hits
         noop = raw_request("GET", "/v1/noop")
+        healthz = raw_request("GET", "/healthz")  # issue 18's yardstick (no auth check, no body)
         print(
             f"server: lipsync serve --models {models} --workers {args.workers} (speaker {speaker}), "
             f"cpus {os.cpu_count()}; "
@@ -305,7 +309,8 @@ def load(args: argparse.Namespace) -> None:
         asyncio.run(closed_loop(port, distinct(100), 100, c))
         # Interleaved rounds, medians reported: the CPUs are shared, so load from elsewhere hits every
         # endpoint alike instead of whichever phase it happens to coincide with.
-        runs: dict[str, list[tuple[float, np.ndarray]]] = {"noop": [], "distinct": [], "repeated": []}
+        runs: dict[str, list[tuple[float, np.ndarray]]] = {
+            "healthz": [], "noop": [], "distinct": [], "repeated": []}
         # CPU time per request of the server process and of this load generator: what each request
         # costs whatever else shares the cores (the throughput ratio also pays for the client)
         cpu: dict[str, list[tuple[float, float]]] = {k: [] for k in runs}
@@ -316,12 +321,14 @@ def load(args: argparse.Namespace) -> None:
             cpu[key].append(((cpu_seconds(server.pid) - s0) / n, (time.process_time() - c0) / n))
 
         for _ in range(args.rounds):
+            measured("healthz", healthz)
             measured("noop", noop)
             measured("distinct", distinct(n))
             measured("repeated", repeated)
         rps = {k: float(np.median([r for r, _ in v])) for k, v in runs.items()}
         lat = {k: np.concatenate([x for _, x in v]) for k, v in runs.items()}
         labels = {
+            "healthz": "GET /healthz",
             "noop": "GET /v1/noop",
             "distinct": "POST /v1/trajectories, distinct 5-s utterances",
             "repeated": "POST /v1/trajectories, one 5-s utterance repeated (synthesis cache)",
@@ -329,9 +336,10 @@ def load(args: argparse.Namespace) -> None:
         for k, label in labels.items():
             # each round's ratio pairs phases run back to back, which cancels most of the drift
             paired = [t / n0 for (t, _), (n0, _) in zip(runs[k], runs["noop"], strict=True)]
-            ratio = (
-                "" if k == "noop" else f"  = {100 * float(np.median(paired)):.0f} % of no-op (target >= 50 %)"
-            )
+            paired_h = [t / n0 for (t, _), (n0, _) in zip(runs[k], runs["healthz"], strict=True)]
+            ratio = "" if k in ("noop", "healthz") else (
+                f"  = {100 * float(np.median(paired)):.0f} % of no-op, "
+                f"{100 * float(np.median(paired_h)):.0f} % of /healthz (target >= 45 %)")
             rounds = ", ".join(f"{r:.0f}" for r, _ in runs[k])
             print(
                 f"{label:70s} {rps[k]:7.0f} req/s  p50 {ms(lat[k], 50):6.2f} ms  p99 {ms(lat[k], 99):6.2f} ms"
@@ -341,14 +349,15 @@ def load(args: argparse.Namespace) -> None:
             srv = 1e3 * float(np.median([a for a, _ in cpu[k]]))
             cli = 1e3 * float(np.median([b for _, b in cpu[k]]))
             print(f"CPU per request, {label:55s} server {srv:6.3f} ms  load generator {cli:6.3f} ms")
-        rate = rps["noop"] / 2
-        count = min(n, int(rate * 5))
-        for k, raws in (("distinct", distinct(count)), ("repeated", repeated)):
-            lo = asyncio.run(open_loop(port, raws, rate, count))
-            print(
-                f"open loop at {rate:.0f} req/s (half the no-op), {k}: p50 {ms(lo, 50):7.2f} ms  "
-                f"p99 {ms(lo, 99):7.2f} ms (target p99 < 20 ms)"
-            )
+        for base in ("healthz", "noop"):
+            rate = rps[base] / 2
+            count = min(n, int(rate * 5))
+            for k, raws in (("distinct", distinct(count)), ("repeated", repeated)):
+                lo = asyncio.run(open_loop(port, raws, rate, count))
+                print(
+                    f"open loop at {rate:.0f} req/s (half {labels[base]}), {k}: p50 {ms(lo, 50):7.2f} ms  "
+                    f"p99 {ms(lo, 99):7.2f} ms (target p99 < 20 ms)"
+                )
         # below saturation: where a distinct-utterance load still gets sentence-scale latencies
         rate = 0.8 * rps["distinct"]
         count = min(n, int(rate * 5))

@@ -43,7 +43,11 @@ RUN if [ -s build-ca.crt ]; then export PIP_CERT=/src/build-ca.crt; fi \
 # (pyrender is not imported here: its viewer loads libX11, which only the runtime stage's Mesa brings)
 # The default clone, readable by the non-root user whatever the modes of the checkout it came from.
 COPY models/jd3 /opt/lipsync/models/jd3
-RUN chmod -R a+rX,go-w /opt/lipsync
+# The synthesis kernels compiled once here (what the service's start-up compiles): `lipsync serve`
+# copies them into the empty NUMBA_CACHE_DIR of a fresh /tmp (LIPSYNC_NUMBA_SEED below).
+RUN NUMBA_CACHE_DIR=/opt/lipsync/numba-cache python -c "from lipsync.clone import load_clone; \
+from lipsync.api import wire; load_clone('/opt/lipsync/models/jd3').control.warm_up(); wire.warm_up()" \
+ && chmod -R a+rX,go-w /opt/lipsync
 
 FROM ${BASE} AS runtime
 LABEL org.opencontainers.image.title="lipsync" \
@@ -73,6 +77,7 @@ ENV PATH=/opt/venv/bin:$PATH \
     PYOPENGL_PLATFORM=osmesa \
     XDG_CACHE_HOME=/tmp/.cache \
     NUMBA_CACHE_DIR=/tmp/.cache/numba \
+    LIPSYNC_NUMBA_SEED=/opt/lipsync/numba-cache \
     MPLCONFIGDIR=/tmp/.matplotlib \
     LIPSYNC_MODELS=/opt/lipsync/models \
     LIPSYNC_HOST=0.0.0.0 \

@@ -67,3 +67,18 @@ def test_the_render_path_imports_nothing_slow() -> None:
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.strip() == "", f"imported on the CLI's render path: {out.stdout.strip()}"
+
+
+def test_the_numba_cache_is_seeded_only_when_empty(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from lipsync.cli.serve import seed_numba_cache
+
+    seed, cache = tmp_path / "seed", tmp_path / "cache"
+    (seed / "sub").mkdir(parents=True)
+    (seed / "sub" / "k.nbi").write_bytes(b"index")
+    monkeypatch.delenv("LIPSYNC_NUMBA_SEED", raising=False)
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(cache))
+    assert seed_numba_cache() is False and not cache.exists()
+    monkeypatch.setenv("LIPSYNC_NUMBA_SEED", str(seed))
+    assert seed_numba_cache() is True and (cache / "sub" / "k.nbi").read_bytes() == b"index"
+    (cache / "sub" / "k.nbi").write_bytes(b"newer")
+    assert seed_numba_cache() is False and (cache / "sub" / "k.nbi").read_bytes() == b"newer"

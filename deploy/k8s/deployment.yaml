@@ -93,6 +93,8 @@ spec:
             periodSeconds: 15
             timeoutSeconds: 5
             failureThreshold: 3
+          # Ready once the clones are loaded (trajectories), while the render workers still start;
+          # a Deployment that serves renders only would probe /readyz?require=clones,renderer.
           readinessProbe:
             httpGet:
               path: /readyz

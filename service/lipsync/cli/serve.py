@@ -7,6 +7,7 @@ exits 0.
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
 import threading
@@ -78,6 +79,27 @@ def _cannot_bind(field: str, options: Collection[str], address: str, why: str) -
     return InvalidInput(f"cannot listen on {address} ({name})", [FieldError(name, why)])
 
 
+def seed_numba_cache() -> bool:
+    """Copy the compiled kernels of ``$LIPSYNC_NUMBA_SEED`` (a numba cache made when the image was
+    built) into an empty or missing ``$NUMBA_CACHE_DIR``, so that a container whose ``/tmp`` is fresh
+    at every start loads the kernels (under a second) instead of compiling them (several). numba
+    needs a writable cache folder, so it cannot read the image's read-only copy itself; a seed it
+    finds stale (another CPU, other sources) it simply recompiles. Returns whether it copied."""
+    import shutil
+
+    seed, cache = os.environ.get("LIPSYNC_NUMBA_SEED"), os.environ.get("NUMBA_CACHE_DIR")
+    if not seed or not cache or not os.path.isdir(seed):
+        return False
+    if os.path.isdir(cache) and os.listdir(cache):
+        return False
+    try:
+        shutil.copytree(seed, cache, dirs_exist_ok=True)
+    except OSError as exc:  # a cache that cannot be written: numba compiles, as without a seed
+        print(f"lipsync: numba cache not seeded ({exc})", file=sys.stderr, flush=True)
+        return False
+    return True
+
+
 def run(settings: Any, log_level: str = "info", options: Collection[str] = ()) -> None:
     """Build the service (refusing clones that fail their check), start gRPC, run uvicorn until a
     signal, then drain both and stop the render pool. ``options``: the settings given on the command
@@ -94,6 +116,7 @@ def run(settings: Any, log_level: str = "info", options: Collection[str] = ()) -
     # spin against the event loop and the load on the other core (docs/service.md, "Benchmarks").
     # Render workers are spawned processes and keep their own setting.
     threadpool_limits(limits=1, user_api="blas")
+    seed_numba_cache()
     service = LipsyncService(settings)
     grpc_server = None
     if settings.grpc_port >= 0:
