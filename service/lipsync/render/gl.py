@@ -4,10 +4,11 @@ The appearance model's texture already carries the lighting (section 5 of Bailly
 texture *is* the appearance), so the face is drawn with ``RenderFlags.FLAT``: colour = texture,
 and the inner-mouth layers with their baked vertex colours.
 
-Workarounds for pyrender 0.1.45 on these machines (docs/rendering.md):
+Workarounds for pyrender (the ``pyrender2`` fork of 0.1.45) on these machines (docs/rendering.md):
 
-- numpy 2 removed ``np.infty``, which pyrender uses for scene bounds: we alias it to ``np.inf``
-  before importing pyrender (the alias is the same float; nothing else in numpy changes).
+- numpy 2 removed ``np.infty``, which pyrender 0.1.45 itself used for scene bounds (the fork uses
+  ``np.inf``): we alias it to ``np.inf`` before importing pyrender, so an environment that still has
+  0.1.45 works too (the alias is the same float; nothing else in numpy changes).
 - pyrender keys its shader cache on ``OpenGL.contextdata.getContext()``, which under OSMesa is a new
   object at every call: a program is compiled (and leaked) every frame. Our cache drops the context
   from the key, which is sound because each pyrender ``Renderer`` (and so each cache) lives in one
@@ -51,7 +52,7 @@ def import_pyrender() -> Any:
     # Must be decided before anything imports OpenGL; osmesa is the faster of the two here.
     os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
     if "infty" not in np.__dict__:
-        # pyrender 0.1.45 still uses np.infty, removed in numpy 2.0; np.inf is the same value.
+        # pyrender 0.1.45 used np.infty, removed in numpy 2.0; np.inf is the same value.
         setattr(np, "infty", np.inf)  # noqa: B010
     import pyrender
 
