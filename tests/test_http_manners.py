@@ -116,7 +116,8 @@ def test_accept_is_honoured_on_post_routes(client: TestClient, path: str) -> Non
 
 def test_csv_or_json_by_accept(client: TestClient) -> None:
     csv = client.post("/v1/trajectories", json={"phones": PHONES}, headers={"accept": "text/csv"})
-    assert csv.headers["content-type"].startswith("text/csv") and csv.headers["vary"] == "Accept"
+    assert csv.headers["content-type"].startswith("text/csv")
+    assert csv.headers["vary"] == "Accept, Accept-Encoding"
     js = client.post("/v1/trajectories", json={"phones": PHONES}, headers={"accept": "application/json"})
     assert js.headers["content-type"] == "application/json"
 

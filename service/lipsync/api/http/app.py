@@ -201,11 +201,11 @@ def create_app(source: LipsyncService | Settings | None = None) -> FastAPI:
     app.state.service = service
     app.state.executor = executor
     app.state.ctx = Context(lambda: app.state.service, settings, executor)
-    # innermost first: compression of the route's answer, then the manners (HEAD, 415, 406, Vary),
-    # then the limits and metrics, which so count every answer, 406 and 415 included
-    app.add_middleware(GZipMiddleware, minimum_size=settings.gzip_min_bytes, compresslevel=5,
-                       exclude_content_types=NO_GZIP)
-    app.add_middleware(Manners, produces=route_table(lambda: app.routes, PRODUCES))
+    # the manners (HEAD, 415, 406, Vary, and gzip where the client accepts it), then outside them
+    # the limits and metrics, which so count every answer, 406 and 415 included
+    app.add_middleware(Manners, produces=route_table(lambda: app.routes, PRODUCES),
+                       compress=lambda inner: GZipMiddleware(inner, minimum_size=settings.gzip_min_bytes,
+                                                             compresslevel=5, exclude_content_types=NO_GZIP))
     app.add_middleware(
         LimitsAndMetrics, service_ref=lambda: app.state.service, max_body=settings.max_body_bytes,
         routes=lambda: app.routes,

@@ -9,7 +9,9 @@ dictionary look-up per request, and no route can forget them):
   the route produces (:data:`PRODUCES`) gets 406 naming the ones it does; every response of such a
   route says ``Vary: Accept`` (its content depends on that header: a type, or a 406).
 
-Response compression is Starlette's ``GZipMiddleware`` (see :func:`lipsync.api.http.app.create_app`).
+- responses go through ``gzip`` (Starlette's ``GZipMiddleware``, given as ``compress``) only when
+  the request's ``Accept-Encoding`` names gzip, so the usual uncompressed request pays nothing for
+  it; ``Vary`` then says ``Accept-Encoding`` as well.
 """
 
 from __future__ import annotations
@@ -68,9 +70,11 @@ class Manners:
     """See the module docstring. ``produces(scope)`` is the media types the request's route
     answers with (None: the route negotiates nothing, e.g. an unknown path)."""
 
-    def __init__(self, app: ASGIApp, produces: Callable[[Scope], Sequence[str] | None]) -> None:
+    def __init__(self, app: ASGIApp, produces: Callable[[Scope], Sequence[str] | None],
+                 compress: Callable[[ASGIApp], ASGIApp] | None = None) -> None:
         self.app = app
         self.produces = produces
+        self.compressed = compress(app) if compress is not None else app
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
@@ -95,6 +99,8 @@ class Manners:
                     [FieldError("accept", f"must allow {' or '.join(offered)}")]), vary=True)
                 return
 
+        gzip = b"gzip" in headers.get(b"accept-encoding", b"")
+
         async def polite(message: Message) -> None:
             if message["type"] == "http.response.start" and offered:
                 message = {**message, "headers": _vary(message.get("headers", []))}
@@ -102,7 +108,7 @@ class Manners:
                 message = {**message, "body": b""}
             await send(message)
 
-        await self.app(scope, receive, polite)
+        await (self.compressed if gzip else self.app)(scope, receive, polite)
 
     @staticmethod
     async def _refuse(scope: Scope, receive: Receive, send: Send, head: bool, exc: Any,
@@ -125,14 +131,16 @@ def _headers(scope: Scope) -> dict[bytes, bytes]:
 
 
 def _vary(headers: Sequence[tuple[bytes, bytes]]) -> list[tuple[bytes, bytes]]:
-    """``headers`` with ``Accept`` added to ``Vary`` (merged into an existing one)."""
+    """``headers`` with ``Accept`` and ``Accept-Encoding`` in ``Vary`` (merged into an existing one):
+    what the body depends on besides the request's path and body."""
     out = list(headers)
     for i, (k, v) in enumerate(out):
         if k.lower() == b"vary":
-            if b"accept" not in [x.strip().lower() for x in v.split(b",")]:
-                out[i] = (k, v + b", Accept")
+            have = [x.strip().lower() for x in v.split(b",")]
+            extra = [name for name in (b"Accept", b"Accept-Encoding") if name.lower() not in have]
+            out[i] = (k, b", ".join([v, *extra]) if extra else v)
             return out
-    out.append((b"vary", b"Accept"))
+    out.append((b"vary", b"Accept, Accept-Encoding"))
     return out
 
 
