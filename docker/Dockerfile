@@ -39,7 +39,7 @@ RUN if [ -s build-ca.crt ]; then export PIP_CERT=/src/build-ca.crt; fi \
  && pip install -c constraints.txt --upgrade pip \
  && pip install -c constraints.txt . \
  && pip check \
- && python -c "import lipsync.api.rest, imageio_ffmpeg; print(imageio_ffmpeg.get_ffmpeg_exe())"
+ && python -c "import lipsync.api.http, lipsync.api.grpc, imageio_ffmpeg; print(imageio_ffmpeg.get_ffmpeg_exe())"
 # (pyrender is not imported here: its viewer loads libX11, which only the runtime stage's Mesa brings)
 # The default clone, readable by the non-root user whatever the modes of the checkout it came from.
 COPY models/jd3 /opt/lipsync/models/jd3
