@@ -83,7 +83,7 @@ def server(models: Path, tmp_path_factory: pytest.TempPathFactory) -> Iterator[t
         state: dict[str, object] = {}
         while time.monotonic() < deadline and proc.poll() is None:
             try:
-                state = httpx.get(f"{url}/readyz", timeout=2).json()
+                state = httpx.get(f"{url}/readyz?require=clones,renderer", timeout=2).json()
                 if state.get("ready") or state.get("renderer") == "failed":
                     break
             except httpx.HTTPError:

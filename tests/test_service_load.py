@@ -44,7 +44,7 @@ def wait_ready(url: str, timeout: float = 120.0) -> dict:
     deadline = time.monotonic() + timeout
     body: dict = {}
     while time.monotonic() < deadline:
-        r = httpx.get(url + "/readyz", timeout=5)
+        r = httpx.get(url + "/readyz?require=clones,renderer", timeout=5)  # these tests render
         body = r.json()
         if r.status_code == 200:
             return body
