@@ -15,20 +15,22 @@ from typing import Any
 
 import grpc
 import pytest
+from fastapi.routing import APIRoute
 from fastapi.testclient import TestClient
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 from grpc_reflection.v1alpha import reflection_pb2
 from lipsync.api.grpc import GrpcServer
 from lipsync.api.grpc.server import REFLECTION_V1
 from lipsync.api.http import create_app
-from lipsync.api.http.app import PRODUCES, ROUTES, openapi_document
+from lipsync.api.http.app import PRODUCES, openapi_document
 from lipsync.api.http.manners import acceptable
 from lipsync.core import LipsyncService
 from lipsync.settings import Settings
 from service_support import PHONES
 
-GETS = [r.path.replace("{speaker_id}", "tiny") for r in ROUTES if r.method == "GET"]
-GETS += ["/openapi.json", "/docs"]
+#: (method, path) of every API route, read from the app itself
+ROUTES = [(m, r.path) for r in create_app(None).routes if isinstance(r, APIRoute) for m in r.methods]
+GETS = [p.replace("{speaker_id}", "tiny") for m, p in ROUTES if m == "GET"] + ["/openapi.json", "/docs"]
 
 
 @pytest.fixture(scope="module")
@@ -44,11 +46,12 @@ def _long_phones(seconds: float) -> list[dict[str, Any]]:
 
 def test_every_route_declares_what_it_produces() -> None:
     doc = openapi_document()
-    for r in ROUTES:
-        assert r.path in PRODUCES, f"{r.path}: add it to PRODUCES"
-        content = doc["paths"][r.path][r.method.lower()]["responses"]["200"].get("content", {})
+    assert len(ROUTES) >= 11
+    for method, path in ROUTES:
+        assert path in PRODUCES, f"{path}: add it to PRODUCES"
+        content = doc["paths"][path][method.lower()]["responses"]["200"].get("content", {})
         documented = set(content) - {"application/problem+json"}
-        assert documented <= set(PRODUCES[r.path]), (r.path, documented, PRODUCES[r.path])
+        assert documented <= set(PRODUCES[path]), (path, documented, PRODUCES[path])
 
 
 @pytest.mark.parametrize("path", GETS)
