@@ -203,8 +203,32 @@ paths:
               '
           application/x-espeak-events+json:
             schema:
-              type: string
-            example: '[{"phone":"D","start":0.22,"end":0.257},{"phone":"_:","start":0.5,"end":0.5}]'
+              type: array
+              items:
+                type: object
+                required:
+                - phone
+                - start
+                - end
+                properties:
+                  phone:
+                    type: string
+                    description: espeak-ng phoneme mnemonic
+                  start:
+                    type: number
+                    minimum: 0
+                    description: seconds
+                  end:
+                    type: number
+                    minimum: 0
+                    description: seconds
+            example:
+            - phone: D
+              start: 0.22
+              end: 0.257
+            - phone: '_:'
+              start: 0.5
+              end: 0.5
           text/x-ctm:
             schema:
               type: string
@@ -215,8 +239,36 @@ paths:
               '
           application/x-gentle+json:
             schema:
-              type: string
-            example: '{"words":[{"case":"success","start":0.22,"end":0.33,"word":"the","phones":[{"phone":"dh_B","duration":0.037},{"phone":"ah_E","duration":0.073}]}]}'
+              type: array
+              items:
+                type: object
+                required:
+                - phone
+                - start
+                - end
+                properties:
+                  phone:
+                    type: string
+                    description: espeak-ng phoneme mnemonic
+                  start:
+                    type: number
+                    minimum: 0
+                    description: seconds
+                  end:
+                    type: number
+                    minimum: 0
+                    description: seconds
+            example:
+              words:
+              - case: success
+                start: 0.22
+                end: 0.33
+                word: the
+                phones:
+                - phone: dh_B
+                  duration: 0.037
+                - phone: ah_E
+                  duration: 0.073
           application/x-polly-speechmarks+jsonl:
             schema:
               type: string
@@ -231,8 +283,34 @@ paths:
               '
           application/x-azure-visemes+json:
             schema:
-              type: string
-            example: '[{"visemeId":0,"audioOffset":0},{"visemeId":17,"audioOffset":2200000},{"visemeId":1,"audioOffset":2570000},{"visemeId":0,"audioOffset":3300000}]'
+              type: array
+              items:
+                type: object
+                required:
+                - phone
+                - start
+                - end
+                properties:
+                  phone:
+                    type: string
+                    description: espeak-ng phoneme mnemonic
+                  start:
+                    type: number
+                    minimum: 0
+                    description: seconds
+                  end:
+                    type: number
+                    minimum: 0
+                    description: seconds
+            example:
+            - visemeId: 0
+              audioOffset: 0
+            - visemeId: 17
+              audioOffset: 2200000
+            - visemeId: 1
+              audioOffset: 2570000
+            - visemeId: 0
+              audioOffset: 3300000
           text/x-marytts-durations:
             schema:
               type: string
@@ -416,8 +494,32 @@ paths:
               '
           application/x-espeak-events+json:
             schema:
-              type: string
-            example: '[{"phone":"D","start":0.22,"end":0.257},{"phone":"_:","start":0.5,"end":0.5}]'
+              type: array
+              items:
+                type: object
+                required:
+                - phone
+                - start
+                - end
+                properties:
+                  phone:
+                    type: string
+                    description: espeak-ng phoneme mnemonic
+                  start:
+                    type: number
+                    minimum: 0
+                    description: seconds
+                  end:
+                    type: number
+                    minimum: 0
+                    description: seconds
+            example:
+            - phone: D
+              start: 0.22
+              end: 0.257
+            - phone: '_:'
+              start: 0.5
+              end: 0.5
           text/x-ctm:
             schema:
               type: string
@@ -428,8 +530,36 @@ paths:
               '
           application/x-gentle+json:
             schema:
-              type: string
-            example: '{"words":[{"case":"success","start":0.22,"end":0.33,"word":"the","phones":[{"phone":"dh_B","duration":0.037},{"phone":"ah_E","duration":0.073}]}]}'
+              type: array
+              items:
+                type: object
+                required:
+                - phone
+                - start
+                - end
+                properties:
+                  phone:
+                    type: string
+                    description: espeak-ng phoneme mnemonic
+                  start:
+                    type: number
+                    minimum: 0
+                    description: seconds
+                  end:
+                    type: number
+                    minimum: 0
+                    description: seconds
+            example:
+              words:
+              - case: success
+                start: 0.22
+                end: 0.33
+                word: the
+                phones:
+                - phone: dh_B
+                  duration: 0.037
+                - phone: ah_E
+                  duration: 0.073
           application/x-polly-speechmarks+jsonl:
             schema:
               type: string
@@ -444,8 +574,34 @@ paths:
               '
           application/x-azure-visemes+json:
             schema:
-              type: string
-            example: '[{"visemeId":0,"audioOffset":0},{"visemeId":17,"audioOffset":2200000},{"visemeId":1,"audioOffset":2570000},{"visemeId":0,"audioOffset":3300000}]'
+              type: array
+              items:
+                type: object
+                required:
+                - phone
+                - start
+                - end
+                properties:
+                  phone:
+                    type: string
+                    description: espeak-ng phoneme mnemonic
+                  start:
+                    type: number
+                    minimum: 0
+                    description: seconds
+                  end:
+                    type: number
+                    minimum: 0
+                    description: seconds
+            example:
+            - visemeId: 0
+              audioOffset: 0
+            - visemeId: 17
+              audioOffset: 2200000
+            - visemeId: 1
+              audioOffset: 2570000
+            - visemeId: 0
+              audioOffset: 3300000
           text/x-marytts-durations:
             schema:
               type: string
@@ -667,8 +823,32 @@ paths:
               '
           application/x-espeak-events+json:
             schema:
-              type: string
-            example: '[{"phone":"D","start":0.22,"end":0.257},{"phone":"_:","start":0.5,"end":0.5}]'
+              type: array
+              items:
+                type: object
+                required:
+                - phone
+                - start
+                - end
+                properties:
+                  phone:
+                    type: string
+                    description: espeak-ng phoneme mnemonic
+                  start:
+                    type: number
+                    minimum: 0
+                    description: seconds
+                  end:
+                    type: number
+                    minimum: 0
+                    description: seconds
+            example:
+            - phone: D
+              start: 0.22
+              end: 0.257
+            - phone: '_:'
+              start: 0.5
+              end: 0.5
           text/x-ctm:
             schema:
               type: string
@@ -679,8 +859,36 @@ paths:
               '
           application/x-gentle+json:
             schema:
-              type: string
-            example: '{"words":[{"case":"success","start":0.22,"end":0.33,"word":"the","phones":[{"phone":"dh_B","duration":0.037},{"phone":"ah_E","duration":0.073}]}]}'
+              type: array
+              items:
+                type: object
+                required:
+                - phone
+                - start
+                - end
+                properties:
+                  phone:
+                    type: string
+                    description: espeak-ng phoneme mnemonic
+                  start:
+                    type: number
+                    minimum: 0
+                    description: seconds
+                  end:
+                    type: number
+                    minimum: 0
+                    description: seconds
+            example:
+              words:
+              - case: success
+                start: 0.22
+                end: 0.33
+                word: the
+                phones:
+                - phone: dh_B
+                  duration: 0.037
+                - phone: ah_E
+                  duration: 0.073
           application/x-polly-speechmarks+jsonl:
             schema:
               type: string
@@ -695,8 +903,34 @@ paths:
               '
           application/x-azure-visemes+json:
             schema:
-              type: string
-            example: '[{"visemeId":0,"audioOffset":0},{"visemeId":17,"audioOffset":2200000},{"visemeId":1,"audioOffset":2570000},{"visemeId":0,"audioOffset":3300000}]'
+              type: array
+              items:
+                type: object
+                required:
+                - phone
+                - start
+                - end
+                properties:
+                  phone:
+                    type: string
+                    description: espeak-ng phoneme mnemonic
+                  start:
+                    type: number
+                    minimum: 0
+                    description: seconds
+                  end:
+                    type: number
+                    minimum: 0
+                    description: seconds
+            example:
+            - visemeId: 0
+              audioOffset: 0
+            - visemeId: 17
+              audioOffset: 2200000
+            - visemeId: 1
+              audioOffset: 2570000
+            - visemeId: 0
+              audioOffset: 3300000
           text/x-marytts-durations:
             schema:
               type: string
@@ -860,6 +1094,9 @@ paths:
       tags:
       - ops
       summary: Readyz
+      description: 'Ready when not draining and every required capability is ready: by default the clones (trajectories
+        are served while the renderer starts); `?require=clones,renderer` for a render pool. Each capability''s
+        state is in `capabilities`.'
       operationId: readyz_readyz_get
       responses:
         '200':
@@ -874,19 +1111,34 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/Ready'
+        '422':
+          description: 'invalid input: unknown phones, bad segments, limits, render options, bad audio'
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+      parameters:
+      - name: require
+        in: query
+        required: false
+        description: 'comma-separated capabilities that must be ready: clones, renderer'
+        schema:
+          type: string
+          default: clones
   /metrics:
     get:
       tags:
       - ops
-      summary: Prometheus metrics
+      summary: Prometheus metrics (the text format, or OpenMetrics by Accept)
       operationId: metrics_metrics_get
       responses:
         '200':
-          description: Successful Response
+          description: the metrics
           content:
-            application/json:
-              schema: {}
             text/plain:
+              schema:
+                type: string
+            application/openmetrics-text:
               schema:
                 type: string
   /v1/trajectories/stream:
@@ -1224,8 +1476,32 @@ paths:
               '
           application/x-espeak-events+json:
             schema:
-              type: string
-            example: '[{"phone":"D","start":0.22,"end":0.257},{"phone":"_:","start":0.5,"end":0.5}]'
+              type: array
+              items:
+                type: object
+                required:
+                - phone
+                - start
+                - end
+                properties:
+                  phone:
+                    type: string
+                    description: espeak-ng phoneme mnemonic
+                  start:
+                    type: number
+                    minimum: 0
+                    description: seconds
+                  end:
+                    type: number
+                    minimum: 0
+                    description: seconds
+            example:
+            - phone: D
+              start: 0.22
+              end: 0.257
+            - phone: '_:'
+              start: 0.5
+              end: 0.5
           text/x-ctm:
             schema:
               type: string
@@ -1236,8 +1512,36 @@ paths:
               '
           application/x-gentle+json:
             schema:
-              type: string
-            example: '{"words":[{"case":"success","start":0.22,"end":0.33,"word":"the","phones":[{"phone":"dh_B","duration":0.037},{"phone":"ah_E","duration":0.073}]}]}'
+              type: array
+              items:
+                type: object
+                required:
+                - phone
+                - start
+                - end
+                properties:
+                  phone:
+                    type: string
+                    description: espeak-ng phoneme mnemonic
+                  start:
+                    type: number
+                    minimum: 0
+                    description: seconds
+                  end:
+                    type: number
+                    minimum: 0
+                    description: seconds
+            example:
+              words:
+              - case: success
+                start: 0.22
+                end: 0.33
+                word: the
+                phones:
+                - phone: dh_B
+                  duration: 0.037
+                - phone: ah_E
+                  duration: 0.073
           application/x-polly-speechmarks+jsonl:
             schema:
               type: string
@@ -1252,8 +1556,34 @@ paths:
               '
           application/x-azure-visemes+json:
             schema:
-              type: string
-            example: '[{"visemeId":0,"audioOffset":0},{"visemeId":17,"audioOffset":2200000},{"visemeId":1,"audioOffset":2570000},{"visemeId":0,"audioOffset":3300000}]'
+              type: array
+              items:
+                type: object
+                required:
+                - phone
+                - start
+                - end
+                properties:
+                  phone:
+                    type: string
+                    description: espeak-ng phoneme mnemonic
+                  start:
+                    type: number
+                    minimum: 0
+                    description: seconds
+                  end:
+                    type: number
+                    minimum: 0
+                    description: seconds
+            example:
+            - visemeId: 0
+              audioOffset: 0
+            - visemeId: 17
+              audioOffset: 2200000
+            - visemeId: 1
+              audioOffset: 2570000
+            - visemeId: 0
+              audioOffset: 3300000
           text/x-marytts-durations:
             schema:
               type: string
@@ -1364,6 +1694,23 @@ components:
           start: 0.22
         speaker: jd3
         system: phmm
+    Capability:
+      properties:
+        state:
+          type: string
+          title: State
+          description: 'clones: ready; renderer: starting | ready | failed | disabled'
+        error:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Error
+          description: why the capability failed (renderer)
+      additionalProperties: true
+      type: object
+      required:
+      - state
+      title: Capability
     FieldErrorOut:
       properties:
         field:
@@ -1511,6 +1858,20 @@ components:
         ready:
           type: boolean
           title: Ready
+          description: not draining, and every required capability ready
+        require:
+          items:
+            type: string
+          type: array
+          title: Require
+          description: the capabilities asked for (?require=clones,renderer)
+          default:
+          - clones
+        capabilities:
+          additionalProperties:
+            $ref: '#/components/schemas/Capability'
+          type: object
+          title: Capabilities
         speakers:
           items:
             type: string
@@ -1519,7 +1880,7 @@ components:
         renderer:
           type: string
           title: Renderer
-          description: starting | ready | failed | disabled
+          description: the renderer's state (as capabilities.renderer.state)
       additionalProperties: true
       type: object
       required:
@@ -1528,8 +1889,17 @@ components:
       - renderer
       title: Ready
       examples:
-      - ready: true
-        renderer: ready
+      - capabilities:
+          clones:
+            speakers:
+            - jd3
+            state: ready
+          renderer:
+            state: starting
+        ready: true
+        renderer: starting
+        require:
+        - clones
         speakers:
         - jd3
     SpeakerOut:
