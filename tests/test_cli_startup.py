@@ -37,8 +37,10 @@ def test_the_cli_synthesis_equals_the_service_synthesis(control, system: str) ->
     got, want = _synthesize(control, SEGS, system), control.synthesize(SEGS, system)
     assert got.frames.shape == want.frames.shape and len(got.frames) == 50
     np.testing.assert_allclose(got.frames, want.frames, rtol=0, atol=1e-9)
-    assert [(g.phone, g.start, g.end) for g in got.gestures] == pytest.approx(
-        [(g.phone, g.start, g.end) for g in want.gestures]) or system == "conc"
+    if system != "conc":  # CONC's units carry the gestural boundaries of their source sentences
+        assert [g.phone for g in got.gestures] == [g.phone for g in want.gestures]
+        np.testing.assert_allclose([(g.start, g.end) for g in got.gestures],
+                                   [(g.start, g.end) for g in want.gestures], rtol=0, atol=1e-9)
     assert got.system == system
 
 
