@@ -425,7 +425,7 @@ class Ready(BaseModel):
 # JSON bytes (a third of pydantic's time, which was the largest cost of a request after synthesis).
 # The Structs below accept a subset of what TrajectoryIn / BoundaryIn accept (strict types, every
 # phone with numeric start and end, no labels, no unknown field): any body they refuse goes to
-# pydantic, whose errors are the ones clients see. tests/test_rest_fast_decode.py checks that
+# pydantic, whose errors are the ones clients see. tests/api/test_rest_fast_decode.py checks that
 # whatever they accept, pydantic accepts as the same request.
 
 

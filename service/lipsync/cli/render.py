@@ -4,7 +4,7 @@ Start-up is part of a one-shot command's time (benchmarks/cli_startup.py): the G
 pyrender import before it, about a second) is started on the renderer's thread as soon as the
 options are valid, so it overlaps Festival, the clone's loading and the synthesis; the HMM systems
 are synthesized by the NumPy reference (frame statistics + banded MLPG, the same numbers as the
-compiled kernels to 1e-9: tests/test_kernels.py), which needs no numba import and no compilation
+compiled kernels to 1e-9: tests/control/test_kernels.py), which needs no numba import and no compilation
 (several seconds on a first run); nothing is drawn ahead of the frames themselves.
 """
 

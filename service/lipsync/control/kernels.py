@@ -8,7 +8,7 @@ with NumPy code: pauses in the gaps, the context model of each phone, the phasin
 (:func:`lipsync.control.mlpg.mlpg`). Why: on a sentence those steps cost about a hundred NumPy calls,
 and LAPACK's banded Cholesky (``dpbsv``) makes a few BLAS calls per unknown: 0.3–0.4 ms of which
 the arithmetic is a few tens of microseconds (docs/service.md). The NumPy functions stay the
-reference: ``tests/test_kernels.py`` checks these kernels against them and against a dense solve.
+reference: ``tests/control/test_kernels.py`` checks these kernels against them and against a dense solve.
 
 This module imports numba, so ``lipsync.control.model`` imports it only when it first synthesizes;
 each function compiles on its first call (``cache=True`` keeps the machine code in ``__pycache__``

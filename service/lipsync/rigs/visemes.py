@@ -89,7 +89,7 @@ def visible_segments(segments: Sequence[Segment], gestures: Sequence[Segment],
     anticipation or carry-over, PHMM's lags) clamped to within ``reach`` x the adjacent phone's
     acoustic duration of its acoustic boundary, so that every phone's viseme holds the middle half
     of its acoustic segment and, cross-faded, outweighs its neighbours at the acoustic midpoint
-    (activation >= 0.69 for phones of 30 ms or more, tests/test_rigs.py). ``segments``: the
+    (activation >= 0.69 for phones of 30 ms or more, tests/rigs/test_rigs.py). ``segments``: the
     acoustic phones; ``gestures``: the control model's gestural
     segments, one per phone plus the pauses it fills gaps with. Where the two do not pair up, the
     gestures are returned unchanged."""

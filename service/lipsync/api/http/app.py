@@ -173,7 +173,7 @@ def routes() -> list[Route]:
 
 #: the media types each route answers with (its 2xx bodies; errors are problem+json), the first the
 #: default: :class:`.manners.Manners` answers 406 to an ``Accept`` that allows none of them and adds
-#: ``Vary: Accept``. ``tests/test_http_manners.py`` checks it against :func:`routes` and the OpenAPI.
+#: ``Vary: Accept``. ``tests/api/test_http_manners.py`` checks it against :func:`routes` and the OpenAPI.
 PRODUCES: dict[str, tuple[str, ...]] = {
     "/v1/trajectories": ("application/json", "text/csv"),
     "/v1/boundaries": ("application/json",),

@@ -16,7 +16,7 @@ from lipsync.render import Renderer, probe, render_mp4, wav_bytes
 from lipsync.render.avatar_gl import avatar_camera
 
 SIZE = 256
-JD3 = Path(__file__).resolve().parents[1] / "models" / "jd3"
+JD3 = Path(__file__).resolve().parents[2] / "models" / "jd3"
 
 
 @pytest.fixture(scope="module")

@@ -322,7 +322,7 @@ def test_a_dead_worker_is_replaced(service_models: Path) -> None:
         svc.close()
 
 
-DEFAULT_MODELS = Path(__file__).resolve().parents[1] / "models"
+DEFAULT_MODELS = Path(__file__).resolve().parents[2] / "models"
 
 
 @pytest.mark.skipif(

@@ -647,7 +647,7 @@ def _dialog_module() -> Any:
     import sys
     from pathlib import Path
 
-    path = Path(__file__).resolve().parents[1] / "clients" / "examples" / "dialog_loop.py"
+    path = Path(__file__).resolve().parents[2] / "clients" / "examples" / "dialog_loop.py"
     spec = importlib.util.spec_from_file_location("dialog_loop", path)
     assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)
@@ -704,7 +704,7 @@ def balancer(servers: Servers) -> Iterator[tuple[str, str]]:
 
     if shutil.which("nginx") is None:
         pytest.skip("nginx is not installed (apt-get install nginx-light)")
-    conf = (Path(__file__).resolve().parents[1] / "docker" / "nginx.conf").read_text()
+    conf = (Path(__file__).resolve().parents[2] / "docker" / "nginx.conf").read_text()
     rest_port = int(servers.url.rsplit(":", 1)[1])
     grpc_port = int(servers.grpc_target.rsplit(":", 1)[1])
     ports = []

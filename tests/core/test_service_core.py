@@ -193,7 +193,7 @@ def test_trajectory_chunks_of_the_azure_target_carry_the_events_first(service: L
 
 
 def test_docs_print_the_status_table() -> None:
-    text = (Path(__file__).resolve().parents[1] / "docs" / "service.md").read_text()
+    text = (Path(__file__).resolve().parents[2] / "docs" / "service.md").read_text()
     found = re.findall(r"^\| `(\w+)` \| (\d+) \| `(\w+)` \|$", text, flags=re.M)
     assert {name: (int(http), code) for name, http, code in found} == STATUS_TABLE
 
@@ -226,7 +226,7 @@ def test_synthesis_cache(service_models: Path) -> None:
     assert off.trajectories(req).frames is not off.trajectories(req).frames
 
 
-DEFAULT_MODELS = Path(__file__).resolve().parents[1] / "models"
+DEFAULT_MODELS = Path(__file__).resolve().parents[2] / "models"
 
 
 @pytest.mark.skipif(

@@ -22,7 +22,7 @@ from lipsync.segments import Segment
 from lipsync.settings import Settings
 from typer.testing import CliRunner
 
-JD3 = Path(os.environ.get("LIPSYNC_TEST_CLONE", Path(__file__).resolve().parents[1] / "models" / "jd3"))
+JD3 = Path(os.environ.get("LIPSYNC_TEST_CLONE", Path(__file__).resolve().parents[2] / "models" / "jd3"))
 
 
 @pytest.fixture()

@@ -24,7 +24,7 @@ from lipsync.render.avatar_gl import avatar_camera
 from lipsync.settings import Settings
 from service_support import running_uvicorn
 
-JD3 = Path(__file__).resolve().parents[1] / "models" / "jd3"
+JD3 = Path(__file__).resolve().parents[2] / "models" / "jd3"
 pytestmark = pytest.mark.skipif(not (JD3 / "manifest.json").is_file(), reason="models/jd3 is not here")
 
 SIZE, FPS, SEED = 256, 25, 5

@@ -15,7 +15,7 @@ import pytest
 from lipsync.cli.render import _synthesize, default_model
 from lipsync.segments import Segment
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 SEGS = [Segment("pau", 0.0, 0.2), Segment("m", 0.2, 0.28), Segment("aa", 0.28, 0.45),
         Segment("s", 0.45, 0.6), Segment("iy", 0.6, 0.8), Segment("pau", 0.8, 1.0)]
 

@@ -374,7 +374,7 @@ def test_train_refuses_to_drop_a_full_clones_other_components(tmp_path: Path) ->
     and rigs."""
     import shutil
 
-    src = Path(__file__).resolve().parents[1] / "models" / "jd3"
+    src = Path(__file__).resolve().parents[2] / "models" / "jd3"
     if not (src / "manifest.json").is_file():
         pytest.skip("models/jd3 is not in this checkout")
     full = tmp_path / "full"

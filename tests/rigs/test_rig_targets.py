@@ -22,7 +22,7 @@ from lipsync.rigs.landmarks import COLUMNS as LANDMARK_COLUMNS
 from lipsync.segments import Segment, from_durations
 from lipsync.settings import Settings
 
-MODELS = Path(__file__).resolve().parents[1] / "models"
+MODELS = Path(__file__).resolve().parents[2] / "models"
 FPS = 60.0
 
 #: Hand-timed running speech: "we moved five boats" / "she knew the old man" (seconds per phone).
