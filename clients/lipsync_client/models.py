@@ -6,6 +6,9 @@ Results: :class:`Trajectories` (frames ``(T, D)``), :class:`Boundaries`, :class:
 :class:`Video`. Faults: :class:`ProblemError` (RFC 7807 problem details, from either protocol).
 
 This module needs only the standard library; ``Trajectories.as_array`` imports numpy when called.
+
+One file (just over 500 lines) because every transport's results and inputs are these types; a
+split would make each transport import several modules for one call.
 """
 
 from __future__ import annotations

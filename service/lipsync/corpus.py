@@ -15,6 +15,9 @@ A corpus is a directory (spec for users: ``docs/formats.md``)::
 
 :func:`load_corpus` checks everything and raises one :class:`~lipsync.errors.CorpusError` whose
 ``FieldError``s name each file, line and fault.
+
+One file (over 500 lines) because the reader, the writer and the split share one format and one
+error report (every fault of every file at once).
 """
 
 from __future__ import annotations

@@ -30,6 +30,9 @@ the eyelids are two spherical patches slightly larger than the eyeball whose edg
 with the blink closure (0 open, 1 shut: the upper edge comes down onto the lower one).
 
 (~600 lines: the parts share the head frame's constants and the shading; split them off if they grow.)
+
+One file (over 500 lines) because the shell, the eyes, the ears and the hair are built on one
+frame and one border parametrisation: apart, each piece would re-derive them.
 """
 
 from __future__ import annotations

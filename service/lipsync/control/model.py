@@ -4,6 +4,10 @@ Systems (Bailly et al. 2009, sec. 4 and 6.1): ``hmm`` (context-dependent HMMs an
 boundaries = PHMM iteration 0), ``phmm`` (after the last phasing iteration) and ``phmm_iter<k>``,
 ``conc`` (multi-represented diphones), ``tda`` (gestural units selected by distance to PHMM), and the
 reference ``baseline`` / ``baseline_cd`` (smoothed per-phone / per-context means).
+
+One file (over 500 lines) because training and synthesis share the model's arrays and their
+indexing (context table, state layout, lag table); the algorithms themselves live in their own
+modules (hmm, phmm, mlpg, durations, conc, tda) and the dispatch in :mod:`.systems`.
 """
 
 from __future__ import annotations
