@@ -14,6 +14,8 @@ Layout (glTF 2.0 specification, Khronos 2017/2021, sections 3.7.2.2 "Morph Targe
 * one animation, one channel (``path = "weights"`` on the mesh node) with a ``LINEAR`` sampler whose
   input is the frame times on the audio clock (``i / frame_rate`` s) and whose output holds
   ``max(p, 0)`` and ``max(-p, 0)`` per component per frame;
+* a shape model with a closure component (:mod:`lipsync.shape.model`) adds the targets
+  ``closure+`` / ``closure-``, animated by the component's per-frame weight (``closure-`` stays 0);
 * the texture (optional), embedded as PNG, as ``baseColorTexture`` of an unlit material
   (``KHR_materials_unlit``): the appearance model's texture is already shaded.
 """
@@ -198,6 +200,15 @@ def export_clone_glb(clone: object, params: FloatArray, frame_rate: float) -> by
         # changes are baked at rest).
         static = getattr(appearance, "static_texture", None)
         texture = static() if callable(static) else appearance.texture(np.zeros(len(shape.parameters)))
-    return export_glb(shape.mean, shape.basis, shape.triangles, getattr(shape, "uv", None),
-                      list(shape.parameters), params, frame_rate, texture=texture,
+    basis, names, weights = shape.basis, list(shape.parameters), np.asarray(params, dtype=np.float64)
+    closure = getattr(shape, "closure", None)
+    if closure is not None and weights.ndim == 2 and weights.shape[1] == len(names):
+        # the shape model's closure component (lips that never cross) is one more morph target,
+        # ``closure+``, weighted per frame by its non-linear weight (lipsync.shape.model)
+        linear = shape.mean[None] + np.einsum("tk,kvd->tvd", weights, shape.basis)
+        basis = np.concatenate([basis, np.asarray(closure)[None]])
+        names.append("closure")
+        weights = np.column_stack([weights, shape.closure_weights(linear)])
+    return export_glb(shape.mean, basis, shape.triangles, getattr(shape, "uv", None),
+                      names, weights, frame_rate, texture=texture,
                       name=str(getattr(clone, "name", "clone")))

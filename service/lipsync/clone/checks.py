@@ -444,6 +444,9 @@ def _shape_faults(section: Mapping[str, Any], arrays: Mapping[str, np.ndarray],
         "uv": Spec(_F, ("V", 2), "finite", who),
         "mouth_opening": Spec(_I, ("L",), "index:V", who),
     }
+    if "closure" in section:  # the optional closure component (lips that never cross)
+        specs["closure"] = Spec(_F, ("V", 3), "finite", "the shape section's closure component")
+        specs["contact"] = Spec(_I, ("contact_pairs", 2), "index:V", "the shape section's closure component")
     for name in _names(section.get("regions", []), empty_ok=True) or []:
         specs[f"region_{name}"] = Spec(_I, (f"R_{name}",), "index:V", f"the shape section's region {name!r}")
     return _spec_faults("shape.npz", arrays, specs, dims)

@@ -11,6 +11,14 @@ next component is taken. The spec (names, subsets, sign conventions) is data, st
 Parameters are standardised: after fitting, the basis is rescaled so that the least-squares
 parameters of the training frames have unit variance; :meth:`ShapeModel.invert` is that least-squares
 inversion and :meth:`ShapeModel.reconstruct` its linear model ``x = mean + sum_k p_k B_k``.
+
+Closure component (optional). A linear model cannot keep the lips from crossing: a bilabial's
+compression drives the linear inner contours through each other. ``closure`` (V, 3) is a shape that
+opens the inner lips (1 mm more midline gap per unit) and ``contact`` (C, 2) the inner-contour vertex
+pairs (upper, lower) it keeps apart: :meth:`ShapeModel.reconstruct` adds ``w(p) closure`` with
+``w(p) = max(0, max_i -gap_i(p) / c_i)``, ``gap_i`` the pair's vertical gap on the linear mesh and
+``c_i`` the gap one unit of closure adds, the least weight for which no pair crosses. A morph-target
+exporter sends ``w`` as one more weight (:meth:`ShapeModel.closure_weights`).
 """
 
 from __future__ import annotations
@@ -89,6 +97,9 @@ class ShapeModel:
     spec: list[dict[str, Any]] = field(default_factory=list)
     ranges: dict[str, list[float]] = field(default_factory=dict)
     variance_explained: list[float] = field(default_factory=list)
+    closure: np.ndarray | None = None
+    contact: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.int64))
+    anatomy: dict[str, Any] = field(default_factory=dict)
     _pinv: np.ndarray | None = field(default=None, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -110,6 +121,29 @@ class ShapeModel:
         for name, idx in self.regions.items():
             if idx.size and (idx.min() < 0 or idx.max() >= v):
                 raise ValueError(f"region {name!r} indexes vertices out of range")
+        self.contact = np.asarray(self.contact, dtype=np.int64).reshape(-1, 2)
+        if self.closure is not None:
+            self.closure = np.asarray(self.closure, dtype=np.float64)
+            if self.closure.shape != (v, 3) or not np.all(np.isfinite(self.closure)):
+                raise ValueError(f"closure has shape {self.closure.shape}, expected ({v}, 3), finite")
+            if self.contact.size and (self.contact.min() < 0 or self.contact.max() >= v):
+                raise ValueError("contact indexes vertices out of range")
+            if self.contact.size and not np.all(self._closure_gain() > 0):
+                raise ValueError("the closure shape must open every contact pair")
+
+    def _closure_gain(self) -> np.ndarray:
+        """Gap (C,) mm that one unit of closure adds to each contact pair."""
+        assert self.closure is not None
+        return self.closure[self.contact[:, 0], 1] - self.closure[self.contact[:, 1], 1]
+
+    def closure_weights(self, linear: np.ndarray) -> np.ndarray:
+        """Closure weights (T,) >= 0 of linear meshes (T, V, 3): the least that keeps every contact
+        pair from crossing (zeros without a closure component)."""
+        v = np.asarray(linear)
+        if self.closure is None or not self.contact.size:
+            return np.zeros(len(v))
+        gap = v[:, self.contact[:, 0], 1] - v[:, self.contact[:, 1], 1]
+        return np.maximum(0.0, np.max(-gap / self._closure_gain()[None, :], axis=1))
 
     @property
     def n_vertices(self) -> int:
@@ -123,6 +157,8 @@ class ShapeModel:
         if p2.shape[1] != len(self.parameters):
             raise ValueError(f"params have {p2.shape[1]} columns, expected {len(self.parameters)}")
         out = self.mean[None] + np.einsum("tk,kvd->tvd", p2, self.basis)
+        if self.closure is not None and self.contact.size:
+            out = out + self.closure_weights(out)[:, None, None] * self.closure[None]
         return out[0] if single else out
 
     def invert(self, markers: np.ndarray, indices: np.ndarray | None = None) -> np.ndarray:
@@ -169,6 +205,10 @@ class ShapeModel:
             "units": {"vertices": "mm", "parameters": "standard deviations of the training data"},
             "regions": sorted(self.regions),
         }
+        if self.closure is not None:
+            section["closure"] = {"pairs": int(len(self.contact)), "units": "mm of midline gap per unit"}
+        if self.anatomy:
+            section["anatomy"] = self.anatomy
         arrays: dict[str, np.ndarray] = {
             "mean": self.mean.astype(np.float32),
             "basis": self.basis.astype(np.float32),
@@ -178,6 +218,9 @@ class ShapeModel:
         }
         for name, idx in self.regions.items():
             arrays[f"region_{name}"] = idx.astype(np.int32)
+        if self.closure is not None:
+            arrays["closure"] = self.closure.astype(np.float32)
+            arrays["contact"] = self.contact.astype(np.int32)
         return section, arrays
 
     @classmethod
@@ -196,6 +239,10 @@ class ShapeModel:
             spec=list(section.get("spec", [])),
             ranges={k: list(v) for k, v in section.get("ranges", {}).items()},
             variance_explained=list(section.get("variance_explained", [])),
+            closure=arrays["closure"] if "closure" in section else None,
+            contact=(np.asarray(arrays["contact"], np.int64) if "closure" in section
+                     else np.zeros((0, 2), np.int64)),
+            anatomy=dict(section.get("anatomy", {})),
         )
 
 
