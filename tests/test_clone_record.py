@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from lipsync.clone import record as R
+from lipsync.clone.rig import FleshpointRig
 from lipsync.clone.sentences import FIGURE7, candidate_pool, coverage, greedy_select, units
 from lipsync.segments import Segment
 from lipsync.shape.facemesh import projected_areas
@@ -79,68 +80,84 @@ def test_resample_frames_at_k_over_rate() -> None:
     assert np.allclose(out[:, 0], np.arange(50) / 50)
 
 
-def _frames(t: int, **changes: np.ndarray) -> R.ArticulatoryFrames:
-    tract = np.zeros((t, 19))
-    ema = np.zeros((t, 18))
-    tract[:, R.TRACT_PARAMS.index("JA")] = -3.0
-    tract[:, R.TRACT_PARAMS.index("LD")] = 0.3
-    tract[:, R.TRACT_PARAMS.index("HY")] = -4.5
-    ema[:, 9:11] = [7.0, 0.2]  # UL x, y
-    ema[:, 12:14] = [6.7, -2.0]  # LL x, y
-    for k, v in changes.items():
-        if k in R.TRACT_PARAMS:
-            tract[:, R.TRACT_PARAMS.index(k)] = v
-        else:
-            j, ax = R.EMA_POINTS.index(k[:-1]), "xyz".index(k[-1])
-            ema[:, 3 * j + ax] = v
-    return R.ArticulatoryFrames(tract, ema)
+def _channels(t: int, **changes: np.ndarray) -> dict[str, np.ndarray]:
+    """Visible channels (mm) at the rig's neutral posture, with ``changes``."""
+    from lipsync.clone.rig import JAW_NEUTRAL_MM
+
+    ch = {"jaw": np.full(t, JAW_NEUTRAL_MM), "aperture": np.full(t, 3.408), "spread": np.zeros(t),
+          "labiodental": np.zeros(t), "protrusion": np.zeros(t)}
+    ch.update({k: np.asarray(v, dtype=np.float64) for k, v in changes.items()})
+    return ch
 
 
 @pytest.fixture(scope="module")
-def rig() -> R.FleshpointRig:
-    ref = R.reference_posture([_frames(5)])
-    return R.FleshpointRig(ref)
+def rig() -> FleshpointRig:
+    r = FleshpointRig({"HY": -4.5, "incisor": np.array([0.0, -0.8, 1.8])})
+    return r
 
 
-def test_rig_reference_posture_is_the_neutral_mesh(rig: R.FleshpointRig) -> None:
-    m = rig.markers(_frames(3))
+def _gap(rig: FleshpointRig, m: np.ndarray) -> np.ndarray:
+    inner = rig.mesh.mouth_opening
+    n = len(inner)
+    return m[:, inner[n // 4], 1] - m[:, inner[3 * n // 4], 1]
+
+
+def test_rig_neutral_channels_give_the_neutral_mesh(rig: FleshpointRig) -> None:
+    ch = _channels(3, aperture=np.full(3, rig.aperture_neutral))
+    m = rig.markers(ch, np.full(3, -4.5))
     assert m.shape == (3, rig.mesh.n_vertices, 3)
     assert np.allclose(m, rig.mesh.vertices[None], atol=1e-6)
 
 
-def test_rig_jaw_opening_lowers_chin_keeps_nose(rig: R.FleshpointRig) -> None:
-    ja = np.linspace(-3.0, -8.0, 4)  # more negative jaw angle = more open
-    m = rig.markers(_frames(4, JA=ja))
+def test_rig_jaw_opening_in_mm_lowers_chin_keeps_nose(rig: FleshpointRig) -> None:
+    jaw = np.array([2.0, 6.0, 10.0, 14.0])
+    m = rig.markers(_channels(4, jaw=jaw, aperture=jaw + 1.4), np.full(4, -4.5))
     chin = rig.mesh.regions["chin"]
     dy = (m[:, chin, 1] - rig.mesh.vertices[chin, 1]).mean(axis=1)
-    assert dy[0] == pytest.approx(0, abs=1e-6) and np.all(np.diff(dy) < 0) and dy[-1] < -5
+    # 12 mm at the incisors: the chin (behind them, nearer the condyle) drops a little less
+    assert dy[0] == pytest.approx(0, abs=1e-6) and np.all(np.diff(dy) < 0) and -12 < dy[-1] < -10
     nose = rig.mesh.regions["nose"]
     assert np.abs(m[:, nose] - rig.mesh.vertices[nose]).max() < 1e-6
-    # the deformed mesh stays a valid front-facing mesh (no fold-over)
-    assert np.all(projected_areas(m[-1], rig.mesh.triangles) > 0)
+    assert np.all(projected_areas(m[-1], rig.mesh.triangles) > 0)  # no fold-over
+    assert _gap(rig, m) == pytest.approx(jaw + 1.4, abs=1e-6)  # the aperture is what was asked
 
 
-def test_rig_lips_compress_but_never_cross(rig: R.FleshpointRig) -> None:
-    m = rig.markers(
-        _frames(2, LD=np.array([0.3, -0.4]), ULy=np.array([0.2, -0.3]), LLy=np.array([-2.0, -1.2]))
-    )
-    inner = rig.mesh.mouth_opening
-    n = len(inner)
-    gap = m[:, inner[n // 4], 1] - m[:, inner[3 * n // 4], 1]
-    assert gap[0] == pytest.approx(rig.ref["inner_gap"], abs=1e-6)
-    assert gap[1] == pytest.approx(0.0, abs=1e-6)
+def test_rig_lips_compress_in_the_virtual_markers_but_never_cross(rig: FleshpointRig) -> None:
+    ch = _channels(3, aperture=np.array([3.0, 0.0, -3.0]))
+    virtual = rig.markers(ch, np.full(3, -4.5), physical=False)
+    physical = rig.markers(ch, np.full(3, -4.5))
+    assert _gap(rig, virtual) == pytest.approx([3.0, 0.0, -3.0], abs=1e-6)
+    assert _gap(rig, physical) == pytest.approx([3.0, 0.0, 0.0], abs=1e-6)
+    # no inner-contour pair crosses, and the physical lips are the virtual plus w x closure
+    v = physical[:, rig.inner]
+    assert np.all(v[:, rig.pairs[:, 0], 1] - v[:, rig.pairs[:, 1], 1] >= -1e-9)
+    np.testing.assert_allclose(physical[2] - virtual[2], 3.0 * rig.closure_basis(), atol=1e-6)
 
 
-def test_rig_protrusion_narrows_and_advances(rig: R.FleshpointRig) -> None:
-    m = rig.markers(_frames(2, LP=np.array([0.0, 0.6]), ULx=np.array([7.0, 7.6]), LLx=np.array([6.7, 7.3])))
-    inner = rig.mesh.mouth_opening
-    width = m[:, inner[0], 0] - m[:, inner[len(inner) // 2], 0]
-    assert width[1] < width[0] - 5  # rounding: corners come in
+def test_rig_spreading_widens_protrusion_narrows_and_advances(rig: FleshpointRig) -> None:
+    from lipsync.clone.rig import LARYNX_GAIN, WIDTH_PER_PROTRUSION, WIDTH_PER_SPREAD
+
+    ch = _channels(3, spread=np.array([0.0, 1.0, 0.0]), protrusion=np.array([0.0, 0.0, 5.0]))
+    m = rig.markers(ch, np.full(3, -4.5))
+    corners = rig.mesh.regions["lip_corners"]
+    left, right = corners[rig.mesh.vertices[corners, 0] > 0], corners[rig.mesh.vertices[corners, 0] < 0]
+    width = m[:, left, 0].mean(axis=1) - m[:, right, 0].mean(axis=1)
+    assert width[1] - width[0] == pytest.approx(WIDTH_PER_SPREAD, rel=0.05)
+    assert width[0] - width[2] == pytest.approx(5 * WIDTH_PER_PROTRUSION, rel=0.05)
     ul = rig.mesh.regions["upper_lip_outer"]
-    assert (m[1, ul, 2] - m[0, ul, 2]).max() > 5  # lips move forward
+    assert (m[2, ul, 2] - m[0, ul, 2]).max() == pytest.approx(5.0, abs=0.01)
     lar = rig.mesh.regions["larynx"]
-    m2 = rig.markers(_frames(2, HY=np.array([-4.5, -3.5])))
-    assert (m2[1, lar, 1] - m2[0, lar, 1]).mean() == pytest.approx(10 * R.LARYNX_GAIN, rel=1e-6)
+    m2 = rig.markers(_channels(2), np.array([-4.5, -3.5]))
+    assert (m2[1, lar, 1] - m2[0, lar, 1]).mean() == pytest.approx(10 * LARYNX_GAIN, rel=1e-6)
+
+
+def test_rig_labiodental_puts_the_lower_lip_on_the_incisors(rig: FleshpointRig) -> None:
+    ch = _channels(2, labiodental=np.array([0.0, 1.0]), jaw=np.full(2, 2.5), aperture=np.full(2, 3.0))
+    m = rig.markers(ch, np.full(2, -4.5))
+    lo = rig.inner[rig.mid_lo]
+    edge = np.asarray(rig.ref["incisor"])
+    assert np.linalg.norm(m[0, lo] - edge) > 5
+    assert np.linalg.norm(m[1, lo] - edge) < 0.5
 
 
 def test_sentence_pool_is_deterministic() -> None:

@@ -91,10 +91,12 @@ def parse_festival_segs(text: str, source: str = "segs") -> list[Segment]:
 
 
 def festival_batch(texts: Sequence[str], out_dir: str | os.PathLike[str], names: Sequence[str] | None = None,
-                   *, voice: str = "kal_diphone", timeout: float | None = None) -> list[Speech]:
+                   *, voice: str = "kal_diphone", timeout: float | None = None,
+                 stretch: Sequence[float] | None = None) -> list[Speech]:
     """Synthesize ``texts`` in one Festival process; writes ``<name>.wav`` and ``<name>.segs`` under
     ``out_dir`` (names default to ``s0000``...) and returns one :class:`Speech` per text. ``timeout``
-    defaults to 10 s + 2 s per text."""
+    defaults to 10 s + 2 s per text. ``stretch`` (one per text): Festival's ``Duration_Stretch`` (> 1
+    slower), the recording recipe's per-utterance speaking rate."""
     from .phones import normalize_segments
 
     if shutil.which("festival") is None:
@@ -106,7 +108,11 @@ def festival_batch(texts: Sequence[str], out_dir: str | os.PathLike[str], names:
     if len(names) != len(clean):
         raise ValueError("names and texts differ in length")
     lines = [f"(voice_{voice})"]
-    for name, t in zip(names, clean, strict=True):
+    if stretch is not None and len(stretch) != len(clean):
+        raise ValueError("stretch and texts differ in length")
+    for k, (name, t) in enumerate(zip(names, clean, strict=True)):
+        if stretch is not None:
+            lines.append(f"(Parameter.set 'Duration_Stretch {float(stretch[k]):.4f})")
         segs = _scheme_string(str((out / f"{name}.segs").resolve()))
         wav = _scheme_string(str((out / f"{name}.wav").resolve()))
         lines.append(f"(set! u (utt.synth (Utterance Text {_scheme_string(t)})))")

@@ -239,6 +239,11 @@ def build_default_appearance(shape_model: Any, params_samples: np.ndarray, *, me
     mean, coef, seen = acc.solve(scale)
     assert acc.center is not None
     mouth = build_mouth(neutral, tris, loop, carrier)
+    # build_mouth sets the teeth together on the neutral face; a shape model whose mean face has
+    # the jaw open (its anatomy's jaw_mean_mm, recipe v2) gets its lower teeth that much lower.
+    jaw_mean = float((getattr(shape_model, "anatomy", None) or {}).get("jaw_mean_mm", 0.0))
+    if jaw_mean > 0:
+        mouth.vertices[:, 1] -= (mouth.jaw_weight * jaw_mean).astype(np.float32)
     if texture_size % coefficient_step:
         raise ValueError(f"texture_size {texture_size} is not a multiple of "
                          f"coefficient_step {coefficient_step}")

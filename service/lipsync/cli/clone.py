@@ -45,6 +45,11 @@ def record_cmd(
     jobs: Annotated[int, typer.Option(help="VocalTractLab worker processes")] = 2,
     test_out: Annotated[Path | None, typer.Option(help="held-out corpus (default: <out>-test)")] = None,
     pool: Annotated[int, typer.Option(help="candidate sentences generated")] = 6000,
+    seed: Annotated[int, typer.Option(help="seed of the between-token variability")] = 2009,
+    variability: Annotated[
+        bool, typer.Option(help="between-token variability (rate, timing, speed, undershoot); "
+                                "--no-variability records VTL's deterministic speaker")
+    ] = True,
 ) -> None:
     """Record the default virtual speaker: greedy sentence selection, Festival audio and timings,
     VocalTractLab JD3 articulation, face-mesh fleshpoints, guided-PCA shape model, corpora."""
@@ -58,12 +63,14 @@ def record_cmd(
         raise usage("--test-out", f"{held} is the training corpus (--out) too")
     check_corpus_out(held, option="--test-out", marks=marks)
     try:
-        from ..clone.record import check_options, record
+        from ..clone.record import Recipe, check_options, record
+        from ..clone.variability import Variability
     except ImportError as exc:  # pragma: no cover - depends on the optional extra
         typer.echo(f"the recording recipe needs the record extra (pip install '.[record]'): {exc}", err=True)
         raise typer.Exit(EXIT_USAGE) from exc
     check_options(sentences, jobs, pool, out, held)
-    summary = record(out, sentences, jobs, test_dir=str(held), pool_size=pool)
+    recipe = Recipe(seed=seed, variability=Variability() if variability else Variability.none())
+    summary = record(out, sentences, jobs, test_dir=str(held), pool_size=pool, recipe=recipe)
     sm = summary["shape_model"]
     typer.echo(
         json.dumps(

@@ -34,13 +34,14 @@ import time
 import xml.etree.ElementTree as ET
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from ..segments import Segment
+from .variability import UtteranceDraw, Variability, draw_utterance
 
 FRAME_RATE = 50.0
 #: VTL's 19 vocal-tract parameters, in the order of its tract-sequence files.
@@ -113,25 +114,36 @@ class Vtl:
             raise RuntimeError(f"vtlInitialize({speaker}) failed with {rc}")
 
     def articulate(
-        self, vtl_segments: Sequence[tuple[str, float]], workdir: Path
+        self,
+        vtl_segments: Sequence[tuple[str, float]],
+        workdir: Path,
+        transform: Callable[[str], str] | None = None,
+        ema: bool = True,
     ) -> tuple[str, np.ndarray, np.ndarray, np.ndarray]:
         """Run VTL on ``(symbol, duration_s)`` pairs: (gestural score XML, tract states (N, 19) every
-        110/44100 s, EMA times (M,), EMA points (M, 18) in cm)."""
+        110/44100 s, EMA times (M,), EMA points (M, 18) in cm). ``transform`` rewrites the gestural
+        score between VTL's score and its articulation (the recipe's variability); ``ema=False``
+        skips the virtual EMA (about 40 % of VTL's time; recipe v2 does not use it): times and
+        points then come back empty, (0,) and (0, 18)."""
         workdir.mkdir(parents=True, exist_ok=True)
-        seg, ges, tract, ema = (workdir / n for n in ("seg.txt", "ges.xml", "tract.txt", "ema.txt"))
+        seg, ges, tract, ema_f = (workdir / n for n in ("seg.txt", "ges.xml", "tract.txt", "ema.txt"))
         seg.write_text(vtl_segment_file(vtl_segments))
-        for f in (ges, tract, ema):
+        for f in (ges, tract, ema_f):
             if f.exists():
                 f.unlink()
-        for fn, args in (
-            (self.lib.vtlSegmentSequenceToGesturalScore, (seg, ges, False)),
-            (self.lib.vtlGesturalScoreToTractSequence, (ges, tract)),
-            (self.lib.vtlGesturalScoreToEma, (ges, ema)),
-        ):
-            rc = fn(*[str(a).encode() if isinstance(a, Path) else a for a in args])
+        rc = self.lib.vtlSegmentSequenceToGesturalScore(str(seg).encode(), str(ges).encode(), False)
+        if rc != 0:
+            raise RuntimeError(f"vtlSegmentSequenceToGesturalScore failed with {rc}")
+        if transform is not None:
+            ges.write_text(transform(ges.read_text()))
+        steps = [(self.lib.vtlGesturalScoreToTractSequence, tract)]
+        if ema:
+            steps.append((self.lib.vtlGesturalScoreToEma, ema_f))
+        for fn, target in steps:
+            rc = fn(str(ges).encode(), str(target).encode())
             if rc != 0:
                 raise RuntimeError(f"{fn.__name__} failed with {rc}")
-        t, pts = parse_ema(ema.read_text())
+        t, pts = parse_ema(ema_f.read_text()) if ema else (np.zeros(0), np.zeros((0, 3 * len(EMA_POINTS))))
         return ges.read_text(), parse_tract_sequence(tract.read_text()), t, pts
 
 
@@ -277,16 +289,55 @@ def resample(
     return np.stack([np.interp(t, times, values[:, j]) for j in range(values.shape[1])], axis=1)
 
 
-# --- fleshpoints -------------------------------------------------------------------------------------
+# --- the recipe's options ---------------------------------------------------------------------------
 
-#: Condyle axis of the mandible (parallel to x) in the face-mesh frame, mm: behind and above the mouth.
-CONDYLE = np.array([0.0, 20.0, -100.0])
-#: Fraction of the hyoid's vertical travel (VTL's HY) seen on the skin over the larynx.
-LARYNX_GAIN = 0.5
-#: Lateral movement of each mouth corner per mm of protrusion (rounding narrows the mouth) and per
-#: mm of aperture (opening draws the corners in a little). VTL has no spreading parameter.
-CORNER_PER_PROTRUSION = 0.8
-CORNER_PER_APERTURE = 0.15
+#: Version of the recording recipe (2: human-scale visible articulation and between-token variability).
+RECIPE_VERSION = 2
+
+
+@dataclass(frozen=True)
+class Recipe:
+    """What a recording depends on beyond its script: the variability ``seed`` and magnitudes.
+    Stored in ``recipe.json``; a cache recorded with other options is refused (:func:`check_recipe`)."""
+
+    seed: int = 2009
+    variability: Variability = field(default_factory=Variability)
+
+    def draw(self, uid: str) -> UtteranceDraw:
+        return draw_utterance(self.seed, uid, self.variability)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"version": RECIPE_VERSION, "seed": self.seed, "variability": self.variability.as_dict()}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Recipe:
+        return cls(seed=int(d["seed"]), variability=Variability(**d["variability"]))
+
+
+def check_recipe(out: Path, recipe: Recipe) -> None:
+    """Write ``out/recipe.json``, or check that the one there (a cache being resumed) matches.
+    Raises :class:`~lipsync.errors.InvalidInput` when it does not."""
+    from ..errors import FieldError, InvalidInput
+
+    path = out / "recipe.json"
+    want = recipe.as_dict()
+    if path.is_file():
+        have = json.loads(path.read_text())
+        if have != want:
+            raise InvalidInput(
+                f"{out} was recorded with another recipe: {have}",
+                [FieldError("out", f"holds a recording made with {have}; use a new directory for {want}")],
+            )
+        return
+    if (out / "vtl").is_dir() and any((out / "vtl").glob("*.npz")):
+        raise InvalidInput(
+            f"{out} holds a recording of recipe v1 (no recipe.json)",
+            [FieldError("out", "holds a v1 recording; use a new directory")],
+        )
+    path.write_text(json.dumps(want, indent=2) + "\n")
+
+
+# --- articulation frames and the visible channels ------------------------------------------------
 
 
 @dataclass
@@ -305,146 +356,43 @@ class ArticulatoryFrames:
         return 10.0 * self.ema[:, 3 * j : 3 * j + 2]
 
 
-class FleshpointRig:
-    """Fleshpoint trajectories of the face mesh from VTL's articulation (section 2, point (b) of
-    Bailly et al. 2009: poorly contrasted fleshpoints follow the robust ones by interpolation).
-
-    *Control* fleshpoints move by an explicit kinematic model, relative to a reference posture
-    (``reference``: the corpus mean of the tract parameters and EMA points):
-
-    - **Jaw** (chin and jaw-line vertices): a rigid rotation about the condyle axis
-      :data:`CONDYLE` by ``-(JA - JA_ref)`` degrees (VTL's jaw angle) and a forward translation by
-      ``JX`` (jaw advance).
-    - **Lips** (inner and outer contour rings): the midline of the upper (lower) lip moves like the
-      UL (LL) EMA point, vertically (y) and forwards (z, protrusion); the movement tapers toward the
-      corners, which take 0.15 UL + 0.4 LL vertically and 0.3 of the protrusion; the mouth width
-      changes by ``-2 (0.8 dLP + 0.15 dLD)`` (spreading derived from protrusion and aperture). The
-      inner contour keeps a midline gap ``max(0, g0 + dLD)``: compressed lips meet, never cross.
-    - **Larynx** skin: vertical translation by :data:`LARYNX_GAIN` x ``dHY``.
-    - **Anchors** (nose, upper face, the outline above the jaw, the base of the neck) stay put.
-
-    Every other vertex follows by a thin-plate-spline interpolation of the control displacements
-    (``scipy.interpolate.RBFInterpolator``), precomputed as a linear operator ``W`` (V, N) so that
-    ``markers = neutral + W @ displacements``. All in mm in the mesh frame (x right, y up, z to the
-    camera)."""
-
-    def __init__(self, reference: dict[str, Any], mesh: Any = None) -> None:
-        from scipy.interpolate import RBFInterpolator
-
-        from ..shape.facemesh import N_ANGLES, build_face_mesh, jaw_line_y
-
-        self.mesh = mesh if mesh is not None else build_face_mesh()
-        self.ref = reference
-        v = self.mesh.vertices
-        self.n_angles = N_ANGLES
-        reg = self.mesh.regions
-        n_ang = N_ANGLES
-        self.inner = np.arange(0, n_ang)
-        self.outer = np.arange(3 * n_ang, 4 * n_ang)
-        self.jaw = np.union1d(reg["chin"], reg["jaw_line"])
-        self.larynx = reg["larynx"]
-        last_ring = np.arange(len(v) - n_ang, len(v))
-        x, y = v[:, 0], v[:, 1]
-        anchor_mask = np.zeros(len(v), bool)
-        anchor_mask[reg["nose"]] = True
-        anchor_mask[reg["upper_face"]] = True
-        anchor_mask[last_ring[(y[last_ring] > jaw_line_y(x[last_ring]) + 8) | (y[last_ring] < -112)]] = True
-        anchor_mask[self.jaw] = False
-        anchor_mask[self.larynx] = False
-        self.anchors = np.flatnonzero(anchor_mask)
-        self.control = np.concatenate([self.inner, self.outer, self.jaw, self.larynx, self.anchors])
-        if len(np.unique(self.control)) != len(self.control):
-            raise AssertionError("control fleshpoint groups overlap")
-        interp = RBFInterpolator(v[self.control], np.eye(len(self.control)), kernel="thin_plate_spline")
-        self.W = interp(v)  # (V, N)
-        self.W[self.control] = np.eye(len(self.control))
-
-    def _lip_ring(self, ring: np.ndarray, art: ArticulatoryFrames, inner: bool) -> np.ndarray:
-        """Displacements (T, len(ring), 3) of one lip contour ring."""
-        v = self.mesh.vertices[ring]
-        x, y = v[:, 0], v[:, 1]
-        half = np.abs(x).max()
-        ul = art.point("UL") - self.ref["UL"]
-        ll = art.point("LL") - self.ref["LL"]
-        d_lp = 10.0 * (art.param("LP") - self.ref["LP"])
-        d_ld = 10.0 * (art.param("LD") - self.ref["LD"])
-        upper = (np.arange(len(ring)) > 0) & (np.arange(len(ring)) < len(ring) // 2)
-        lower = np.arange(len(ring)) > len(ring) // 2
-        xn = np.clip(np.abs(x) / half, 0, 1)
-        taper = np.sqrt(1.0 - xn**2)  # 1 on the midline, 0 at the corners
-        corner_dy = 0.15 * ul[:, 1] + 0.4 * ll[:, 1]  # (T,)
-        mid_dy = np.where(
-            upper[None, :], ul[:, 1:2], np.where(lower[None, :], ll[:, 1:2], corner_dy[:, None])
-        )
-        if inner:
-            # Keep the inner midline gap at max(0, g0 + dLD): split any overlap equally.
-            g0 = float(self.ref["inner_gap"])
-            want = np.maximum(0.0, g0 + d_ld)
-            have = g0 + (ul[:, 1] - ll[:, 1])
-            a = 0.5 * (want - have)
-            mid_dy = mid_dy + np.where(upper[None, :], a[:, None], np.where(lower[None, :], -a[:, None], 0.0))
-        dy = corner_dy[:, None] + (mid_dy - corner_dy[:, None]) * taper[None, :]
-        prot = np.where(
-            upper[None, :], ul[:, 0:1], np.where(lower[None, :], ll[:, 0:1], 0.5 * (ul[:, 0:1] + ll[:, 0:1]))
-        )
-        dz = prot * (0.3 + 0.7 * taper[None, :])
-        spread = -(CORNER_PER_PROTRUSION * d_lp + CORNER_PER_APERTURE * d_ld)  # (T,) mm per corner
-        dx = spread[:, None] * (x / half)[None, :]
-        del y
-        return np.stack([dx, dy, dz], axis=2)
-
-    def _jaw(self, art: ArticulatoryFrames) -> np.ndarray:
-        """Displacements (T, len(jaw), 3) of the jaw vertices: rotation about the condyle + advance."""
-        p = self.mesh.vertices[self.jaw] - CONDYLE
-        alpha = np.deg2rad(-(art.param("JA") - self.ref["JA"]))  # (T,), > 0 opens
-        jx = 10.0 * (art.param("JX") - self.ref["JX"])
-        c, s = np.cos(alpha)[:, None], np.sin(alpha)[:, None]
-        # Rotation about the x axis: opening moves points in front of the condyle down and back.
-        y = p[None, :, 1] * c - p[None, :, 2] * s
-        z = p[None, :, 1] * s + p[None, :, 2] * c
-        d = np.zeros((len(alpha), len(self.jaw), 3))
-        d[:, :, 1] = y - p[None, :, 1]
-        d[:, :, 2] = z - p[None, :, 2] + jx[:, None]
-        return d
-
-    def displacements(self, art: ArticulatoryFrames) -> np.ndarray:
-        """Control displacements (T, N, 3), in the order of ``self.control``."""
-        t = art.tract.shape[0]
-        lar = np.zeros((t, len(self.larynx), 3))
-        lar[:, :, 1] = LARYNX_GAIN * 10.0 * (art.param("HY") - self.ref["HY"])[:, None]
-        anchors = np.zeros((t, len(self.anchors), 3))
-        return np.concatenate(
-            [
-                self._lip_ring(self.inner, art, True),
-                self._lip_ring(self.outer, art, False),
-                self._jaw(art),
-                lar,
-                anchors,
-            ],
-            axis=1,
-        )
-
-    def markers(self, art: ArticulatoryFrames) -> np.ndarray:
-        """Fleshpoint positions (T, V, 3) in mm."""
-        d = self.displacements(art)
-        return self.mesh.vertices[None] + np.einsum("vn,tnd->tvd", self.W, d)
+def pause_lp(arts: Sequence[ArticulatoryFrames], segs: Sequence[Sequence[Segment]]) -> float:
+    """VTL's lip protrusion LP (cm) at rest: its median over the frames inside pauses."""
+    vals = []
+    for art, ss in zip(arts, segs, strict=True):
+        lp = art.param("LP")
+        for s in ss:
+            if s.phone == "pau":
+                k0, k1 = int(np.ceil(s.start * FRAME_RATE)), int(s.end * FRAME_RATE)
+                vals.append(lp[k0 : min(k1 + 1, len(lp))])
+    cat = np.concatenate(vals) if vals else np.concatenate([a.param("LP") for a in arts])
+    return float(np.median(cat))
 
 
-def reference_posture(arts: Sequence[ArticulatoryFrames], mesh: Any = None) -> dict[str, Any]:
-    """The rig's reference: corpus means of JA, JX, LP, LD, HY and of the UL / LL EMA points (mm),
-    plus the neutral mesh's inner-lip midline gap (mm)."""
-    from ..shape.facemesh import N_ANGLES, build_face_mesh
+def channels_for(
+    art: ArticulatoryFrames,
+    segments: Sequence[Segment],
+    onsets: Sequence[float] | np.ndarray,
+    lp_rest: float,
+    draw: UtteranceDraw,
+    var: Variability,
+    gestures: Sequence[Gesture] | None = None,
+) -> dict[str, np.ndarray]:
+    """The visible channels (:func:`lipsync.clone.articulation.visible_channels`) of one recorded
+    utterance: its target score from the gestural onsets, with the token gains and time constants
+    of its variability draw; the lip closures and labiodental contacts from VTL's lip ``gestures``
+    (its varied gestural score)."""
+    from .articulation import BASE_TAU, target_score, visible_channels
+    from .variability import token_gains, token_taus
 
-    m = mesh if mesh is not None else build_face_mesh()
-    tract = np.concatenate([a.tract for a in arts])
-    ema = np.concatenate([a.ema for a in arts])
-    all_art = ArticulatoryFrames(tract, ema)
-    ref: dict[str, Any] = {k: float(all_art.param(k).mean()) for k in ("JA", "JX", "LP", "LD", "HY")}
-    for p in ("UL", "LL", "JAW"):
-        ref[p] = all_art.point(p).mean(axis=0)
-    inner = m.vertices[:N_ANGLES]
-    ref["inner_gap"] = float(inner[N_ANGLES // 4, 1] - inner[3 * N_ANGLES // 4, 1])
-    return ref
+    n = len(segments)
+    score = target_score(segments, onsets, token_gains(n, draw, var), token_taus(n, draw, var, BASE_TAU))
+    lips = None
+    if gestures is not None:
+        lips = [(g.value, g.start, g.end) for g in gestures if g.tier == "lip-gestures"]
+    return visible_channels(
+        score, len(art.tract), art.param("LD"), art.param("LP"), lp_rest, FRAME_RATE, lips, segments
+    )
 
 
 # --- the recipe --------------------------------------------------------------------------------------
@@ -493,17 +441,20 @@ def make_script(out: Path, n: int, pool_size: int = 6000, seed: int = 2009) -> l
     return script
 
 
-def synthesize_audio(out: Path, script: Sequence[tuple[str, str]]) -> None:
-    """Step 2: Festival WAV + segments per sentence under ``audio/`` (skips those present)."""
+def synthesize_audio(out: Path, script: Sequence[tuple[str, str]], recipe: Recipe | None = None) -> None:
+    """Step 2: Festival WAV + segments per sentence under ``audio/`` (skips those present), each at
+    its drawn speaking rate (Festival's ``Duration_Stretch``)."""
     from ..tts import festival_batch
 
+    rc = recipe if recipe is not None else Recipe()
     audio = out / "audio"
     todo = [
         (i, t) for i, t in script if not ((audio / f"{i}.wav").is_file() and (audio / f"{i}.segs").is_file())
     ]
     for c in range(0, len(todo), 100):
         part = todo[c : c + 100]
-        festival_batch([t for _, t in part], audio, [i for i, _ in part])
+        festival_batch([t for _, t in part], audio, [i for i, _ in part],
+                       stretch=[rc.draw(i).rate for i, _ in part])
         _log(f"festival: {c + len(part)}/{len(todo)}")
 
 
@@ -519,21 +470,28 @@ def festival_segments(out: Path, uid: str) -> list[Segment]:
 _WORKER: dict[str, Vtl] = {}
 
 
-def _articulate_one(out: str, uid: str) -> tuple[str, float]:
-    """Step 3 for one sentence, in a worker process: VTL gestural score, tract sequence and EMA,
-    saved as ``vtl/<id>.npz`` (+ ``<id>.ges.xml``). Returns (id, seconds)."""
+def _articulate_one(out: str, uid: str, recipe: dict[str, Any] | None = None) -> tuple[str, float]:
+    """Step 3 for one sentence, in a worker process: VTL gestural score (varied by the recipe's
+    draw, :func:`lipsync.clone.variability.perturb_score`), tract sequence and EMA, saved as
+    ``vtl/<id>.npz`` (+ ``<id>.ges.xml``, the varied score). Returns (id, seconds)."""
+    from .variability import perturb_score
+
     t0 = time.time()
     root = Path(out)
+    rc = Recipe.from_dict(recipe) if recipe is not None else Recipe()
     if "vtl" not in _WORKER:
         _WORKER["vtl"] = Vtl()
     segs = festival_segments(root, uid)
     vseg = to_vtl(segs)
+    draw = rc.draw(uid)
     with tempfile.TemporaryDirectory(prefix=f"vtl-{uid}-") as tmp:
-        xml, tract, ema_t, ema = _WORKER["vtl"].articulate(vseg, Path(tmp))
+        xml, tract, ema_t, ema = _WORKER["vtl"].articulate(
+            vseg, Path(tmp), lambda x: perturb_score(x, draw, rc.variability), ema=False
+        )
     dur = segs[-1].end
     n = int(round(dur * FRAME_RATE))
     tract50 = resample(np.arange(len(tract)) * VTL_STATE_STEP, tract, n)
-    ema50 = resample(ema_t, ema, n)
+    ema50 = resample(ema_t, ema, n) if len(ema_t) else np.zeros((n, ema.shape[1]))  # v2: no EMA
     gest = gestural_boundaries(segs, [s for s, _ in vseg], parse_gestural_score(xml))
     d = root / "vtl"
     (d / f"{uid}.ges.xml").write_text(xml)
@@ -549,7 +507,7 @@ def _articulate_one(out: str, uid: str) -> tuple[str, float]:
     return uid, time.time() - t0
 
 
-def articulate_all(out: Path, ids: Sequence[str], jobs: int) -> None:
+def articulate_all(out: Path, ids: Sequence[str], jobs: int, recipe: Recipe | None = None) -> None:
     """Step 3 for every sentence not yet cached, in ``jobs`` processes."""
     (out / "vtl").mkdir(parents=True, exist_ok=True)
     todo = [i for i in ids if not (out / "vtl" / f"{i}.npz").is_file()]
@@ -560,7 +518,8 @@ def articulate_all(out: Path, ids: Sequence[str], jobs: int) -> None:
     import multiprocessing as mp
 
     with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as ex:
-        futs = [ex.submit(_articulate_one, str(out), i) for i in todo]
+        rd = (recipe if recipe is not None else Recipe()).as_dict()
+        futs = [ex.submit(_articulate_one, str(out), i, rd) for i in todo]
         for k, f in enumerate(as_completed(futs), 1):
             uid, sec = f.result()
             if k % 10 == 0 or k == len(todo):
@@ -578,43 +537,93 @@ def held_out_ids(ids: Sequence[str]) -> list[str]:
     return [u for k, u in enumerate(ids) if k % 10 == 0]
 
 
+def incisor_on_mean_face(rig: Any, mean_face: np.ndarray) -> np.ndarray:
+    """The upper incisors' edge (3,) where the appearance model puts its teeth for the shape
+    model's mean face ``mean_face`` (V, 3) (:func:`lipsync.appearance.mouth.build_mouth`)."""
+    from ..appearance.mouth import build_mouth
+    from .rig import upper_incisor_edge
+
+    m = rig.mesh
+    return upper_incisor_edge(build_mouth(mean_face, m.triangles, m.mouth_opening, m.regions["chin"]))
+
+
 def assemble(
     out: Path,
     script: Sequence[tuple[str, str]],
     test_dir: Path | None = None,
     spec: list[dict[str, Any]] | None = None,
+    recipe: Recipe | None = None,
 ) -> dict[str, Any]:
-    """Steps 4-5: markers, shape model, parameter trajectories, and the two corpora (``out`` =
-    training sentences, ``test_dir`` = held-out). Returns the recording summary (also written to
-    ``recording.json``)."""
+    """Steps 4-5: visible channels, markers, shape model (with its closure component), parameter
+    trajectories, and the two corpora (``out`` = training sentences, ``test_dir`` = held-out).
+    Returns the recording summary (also written to ``recording.json``)."""
     from ..bundle import write_bundle
     from ..corpus import Corpus, Utterance, write_corpus
     from ..shape.model import DEFAULT_SPEC, fit_guided_pca
+    from .rig import CONDYLE, JAW_NEUTRAL_MM, FleshpointRig
     from .sentences import coverage
+    from .variability import summary as variability_summary
 
+    rc = recipe if recipe is not None else Recipe()
     test_dir = test_dir if test_dir is not None else out.with_name(out.name + "-test")
     ids = [i for i, _ in script]
     test_ids = set(held_out_ids(ids))
+    train_ids = [u for u in ids if u not in test_ids]
     arts = {u: load_articulation(out, u) for u in ids}
     segs = {u: festival_segments(out, u) for u in ids}
-    ref = reference_posture([a for a, _ in arts.values()])
-    rig = FleshpointRig(ref)
+    lp_rest = pause_lp([arts[u][0] for u in ids], [segs[u] for u in ids])
+    chans = {
+        u: channels_for(arts[u][0], segs[u], arts[u][1], lp_rest, rc.draw(u), rc.variability,
+                        parse_gestural_score((out / "vtl" / f"{u}.ges.xml").read_text()))
+        for u in ids
+    }
+    hy = {u: arts[u][0].param("HY") for u in ids}
+    ref: dict[str, Any] = {"HY": float(np.mean(np.concatenate(list(hy.values())))), "LP_rest": lp_rest}
+    rig = FleshpointRig({**ref, "incisor": np.zeros(3)})
+    # The labiodental target is the upper incisors' edge of the appearance model, which is built on
+    # the shape model's mean face: a fixed point, reached in a few steps (the labiodentals move the
+    # mean little).
+    neutral = rig.mesh.vertices
+    mean_face = neutral
+    lab = [(chans[u]["labiodental"] > 0.5) for u in train_ids]
+    if any(m.any() for m in lab):
+        rig.ref["labiodental_from"] = np.concatenate(
+            [rig.lower_midline(chans[u])[m] for u, m in zip(train_ids, lab, strict=True)]
+        ).mean(axis=0)
+    for _ in range(3):
+        rig.ref["incisor"] = incisor_on_mean_face(rig, mean_face)
+        d_all = [rig.displacements(chans[u], hy[u], physical=False) for u in train_ids]
+        d_mean = np.concatenate(d_all).mean(0)
+        mean_face = neutral + rig.W @ d_mean
+    ref["incisor"] = rig.ref["incisor"].tolist()
+    if "labiodental_from" in rig.ref:
+        ref["labiodental_from"] = rig.ref["labiodental_from"].tolist()
     test_dir.mkdir(parents=True, exist_ok=True)
 
     def marker_path(u: str) -> Path:
         # Written where the corpus keeps it, so write_corpus has nothing to copy.
         return (test_dir if u in test_ids else out) / f"{u}.markers.npy"
 
-    for u in ids:
-        np.save(marker_path(u), rig.markers(arts[u][0]).astype(np.float32))
-    _log("markers written; fitting the guided PCA")
-    train_ids = [u for u in ids if u not in test_ids]
-    train_markers = np.concatenate([np.load(marker_path(u)) for u in train_ids]).astype(np.float64)
+    for u in ids:  # the physical markers (lips never cross): what a motion capture would see
+        np.save(marker_path(u), rig.markers(chans[u], hy[u]).astype(np.float32))
+    _log("markers written; fitting the guided PCA on the virtual (crossing) lips")
     # Every other frame is enough for the fit (50 Hz frames are strongly correlated).
-    model, fit_report = fit_guided_pca(train_markers[::2], spec or DEFAULT_SPEC, mesh=rig.mesh)
-    del train_markers
+    train_virtual = np.concatenate([rig.markers(chans[u], hy[u], physical=False)[::2] for u in train_ids])
+    model, fit_report = fit_guided_pca(train_virtual, spec or DEFAULT_SPEC, mesh=rig.mesh)
+    del train_virtual
+    model.closure = rig.closure_basis()
+    model.contact = rig.inner[rig.pairs].astype(np.int64)
+    jaw_train = np.concatenate([chans[u]["jaw"] for u in train_ids])
+    model.anatomy = {
+        "upper_incisor_mm": ref["incisor"],
+        "jaw_neutral_mm": JAW_NEUTRAL_MM,
+        "jaw_mean_mm": float(jaw_train.mean()),
+        "jaw_lever_mm": float(rig.lever),
+        "condyle_mm": [float(x) for x in CONDYLE],
+    }
     test_markers = np.concatenate([np.load(marker_path(u)) for u in sorted(test_ids)]).astype(np.float64)
     held = model.evaluate(test_markers)
+    del test_markers
     _log(
         f"shape model: {fit_report['variance_explained_total']:.4f} of the variance, "
         f"held-out RMSE {held['rmse_mm']:.3f} mm"
@@ -624,8 +633,8 @@ def assemble(
     utts: dict[str, list[Utterance]] = {"train": [], "test": []}
     for u in ids:
         art, onsets = arts[u]
-        m = np.load(marker_path(u)).astype(np.float64)
-        params = model.invert(m)
+        # the parameters carry the lips' compression in a closure (the virtual lips)
+        params = model.invert(rig.markers(chans[u], hy[u], physical=False))
         s = segs[u]
         ends = list(onsets[1:]) + [s[-1].end]
         gest = [Segment(x.phone, float(a), float(b)) for x, a, b in zip(s, onsets, ends, strict=True)]
@@ -664,6 +673,8 @@ def assemble(
         "script": json.loads((out / "script.json").read_text()) if (out / "script.json").is_file() else {},
         "shape_model": {**fit_report, "held_out": held},
         "reference_posture": {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in ref.items()},
+        "recipe": rc.as_dict(),
+        "variability": variability_summary(rc.variability, [rc.draw(u) for u in ids]),
     }
     (out / "recording.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
@@ -701,18 +712,21 @@ def record(
     *,
     test_dir: str | None = None,
     pool_size: int = 6000,
+    recipe: Recipe | None = None,
     log: Callable[[str], None] = _log,
 ) -> dict[str, Any]:
     """The whole recipe (resumable): script, Festival audio, VTL articulation, corpora. Options are
-    checked first (:func:`check_options`)."""
+    checked first (:func:`check_options`), then the cache's ``recipe.json`` (:func:`check_recipe`)."""
     root = Path(out)
+    rc = recipe if recipe is not None else Recipe()
     check_options(n_sentences, jobs, pool_size, root, Path(test_dir) if test_dir else None)
     root.mkdir(parents=True, exist_ok=True)
+    check_recipe(root, rc)
     t0 = time.time()
     script = make_script(root, n_sentences, pool_size)
-    synthesize_audio(root, script)
-    articulate_all(root, [i for i, _ in script], jobs)
-    summary = assemble(root, script, Path(test_dir) if test_dir else None)
+    synthesize_audio(root, script, rc)
+    articulate_all(root, [i for i, _ in script], jobs, rc)
+    summary = assemble(root, script, Path(test_dir) if test_dir else None, recipe=rc)
     log(
         f"recording done in {time.time() - t0:.0f} s: {summary['sentences']} sentences, "
         f"{summary['duration_s']:.0f} s of speech"
