@@ -60,6 +60,128 @@ def _boundary_table(ev: dict[str, Any]) -> list[str]:
     return rows
 
 
+#: Rows of the visible-articulation table: (class, measured columns, human range, source).
+_HUMAN = {
+    "open vowels": ("aperture 10-20 mm (peak), jaw 8-15 mm, teeth apart",
+                    "Fromkin 1964; Westbury 1994; Lindblom & Sundberg 1971"),
+    "front unrounded": ("aperture 5-8 mm, width +3-8 mm (spread)",
+                        "Fromkin 1964; Linker 1982; Abry & Boe 1986"),
+    "rounded": ("aperture 3-6 mm, width -8-15 mm, protrusion +3-7 mm over /iy/",
+                "Fromkin 1964; Linker 1982; Westbury & Hashi 1997"),
+    "bilabials": ("contact (0 mm), compression; closure leads the acoustic onset",
+                  "Loefqvist & Gracco 1997; Westbury & Hashi 1997"),
+    "labiodentals": ("lower lip on the upper incisors", "Ladefoged & Maddieson 1996"),
+    "rest": ("lips together or nearly (0-3 mm), jaw 1-3 mm", "Westbury 1994"),
+}
+
+
+def _num(v: Any, fmt: str = "{:.1f}") -> str:
+    return "-" if v is None else fmt.format(v)
+
+
+def _recipe_section(recording: dict[str, Any]) -> list[str]:
+    var = (recording.get("variability") or {}).get("magnitudes")
+    recipe = recording.get("recipe") or {}
+    if not var:
+        return []
+    v = recording["variability"]
+    return [
+        "## Recording recipe v2",
+        "",
+        f"Recipe version {recipe.get('version')}, seed {recipe.get('seed')}. VocalTractLab gives the",
+        "timing (gestures lead the acoustic segments, anticipatory rounding, the lip gestures of",
+        "bilabials and labiodentals); the visible channels (jaw, inner-lip aperture, spreading,",
+        "labiodental contact) are phone-class targets in millimetres reached by VTL's target-approximation",
+        "dynamics (`lipsync.clone.articulation`); protrusion is VTL's LP; a bilabial aims 3 mm beyond",
+        "contact and the shape model's closure component keeps the lips from crossing. Between-token",
+        "variability (`lipsync.clone.variability`, seeded):",
+        "",
+        "| what | magnitude | drawn over the corpus |",
+        "|---|---|---|",
+        f"| speaking rate per utterance (Festival Duration_Stretch) | log-sd {var['rate_sd']:.2f} | "
+        f"{v['rate_range'][0]:.2f}-{v['rate_range'][1]:.2f} |",
+        "| gesture timing (lip, tongue, vowel tiers) | utterance sd "
+        f"{1000 * var['timing_utterance_sd_s']:.0f} ms"
+        f" + boundary sd {1000 * var['timing_sd_s']:.0f} ms | |",
+        f"| articulation speed (time constants) | utterance log-sd {var['speed_sd']:.2f}, gesture "
+        f"{var['speed_gesture_sd']:.2f} | {v['speed_range'][0]:.2f}-{v['speed_range'][1]:.2f} |",
+        f"| target undershoot (per-token gain about a neutral posture) | log-sd {var['undershoot_sd']:.2f}"
+        " | + the dynamics' duration-dependent undershoot |",
+        "",
+    ]
+
+
+def _articulation_section(a: dict[str, Any]) -> list[str]:
+    rows = [
+        "## Visible articulation (running speech, sentences not in training)",
+        "",
+        f"{a['utterances']} English sentences timed by Festival (`benchmarks/articulation.py`), trajectories",
+        f"synthesized by the clone's `{a.get('system')}` system, measured on the mesh its shape model",
+        "reconstructs (`lipsync.clone.visible`): aperture = inner-lip midline gap, width = corner to",
+        "corner, protrusion = outer lip midlines relative to the chin, jaw = lower-incisor drop below",
+        "closed teeth, teeth gap = between the appearance model's incisal edges; width and protrusion",
+        "relative to rest (pauses). Peak over the phone for aperture and jaw, value at the midpoint for",
+        "width and protrusion; bilabial closure = first time the aperture is at most 0.5 mm, relative",
+        "to the acoustic onset.",
+        "",
+        "| class | tokens | aperture peak / mid (mm) | width (mm) | protrusion (mm) | jaw (mm) "
+        "| teeth gap (mm) "
+        "| other | human (running speech) | sources |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for c, r in a["classes"].items():
+        other = ""
+        if "closure_ms" in r:
+            other = (f"min {_num(r.get('aperture_min'), '{:.2f}')} mm; "
+                     f"closes {_num(r['closure_ms'], '{:+.0f}')} ms")
+        if "lip_teeth_min" in r:
+            other = f"lip-teeth {_num(r['lip_teeth_min'], '{:.2f}')} mm"
+        human, src = _HUMAN.get(c, ("", ""))
+        rows.append(
+            f"| {c} | {r.get('tokens')} | {_num(r.get('aperture_peak'))} / {_num(r.get('aperture_mid'))} | "
+            f"{_num(r.get('width'), '{:+.1f}')} | {_num(r.get('protrusion'), '{:+.1f}')} | "
+            f"{_num(r.get('jaw'))} | "
+            f"{_num(r.get('teeth_gap'))} | {other} | {human} | {src} |"
+        )
+    checks = [
+        ("open vowels: mean peak aperture >= 10 mm", a["open_vowel_peak_aperture_mm"], 10.0, "ge"),
+        ("open vowels: teeth apart (gap > 0 mm)", a["open_vowel_teeth_gap_mm"], 0.0, "gt"),
+        ("every bilabial closes (largest minimum <= 0.5 mm)", a["bilabial_max_min_aperture_mm"], 0.5, "le"),
+        ("lips never cross (smallest aperture >= -0.2 mm)", a["min_aperture_mm"], -0.2, "ge"),
+        ("/iy/ width - rest >= 2 mm", a["iy_width_minus_rest_mm"], 2.0, "ge"),
+        ("/uw/ - /iy/ protrusion >= 3 mm", a["uw_minus_iy_protrusion_mm"], 3.0, "ge"),
+        ("labiodentals: lower lip to upper incisors <= 1 mm (mean)", a["labiodental_lip_teeth_mm"],
+         1.0, "le"),
+    ]
+    ops = {"ge": lambda x, t: x >= t, "gt": lambda x, t: x > t, "le": lambda x, t: x <= t}
+    rows += ["", "| issue 14 target | measured | met |", "|---|---|---|"]
+    for name, v, t, op in checks:
+        met = "-" if v is None else ("yes" if ops[op](v, t) else "**no**")
+        rows.append(f"| {name} | {_num(v, '{:.2f}')} | {met} |")
+    rows += [
+        f"| bilabials closed | {a['bilabials_closed']}/{a['bilabial_tokens']} | |",
+        f"| labiodentals within 1 mm | {a['labiodentals_within_1mm']}/{a['labiodental_tokens']} | |",
+        "| bilabial closure, median (ms, re acoustic onset) | "
+        f"{_num(a['closure_timing_median_ms'], '{:+.0f}')} "
+        "| (v1: -30) |",
+        "",
+        "Sources: Fromkin, V. (1964) Lip positions in American English vowels, *Language and Speech* 7;",
+        "Linker, W. (1982) Articulatory and acoustic correlates of labial activity in vowels, UCLA WPP 56;",
+        "Abry, C. & Boe, L.-J. (1986) \"Laws\" for lips, *Speech Communication* 5; Westbury, J. (1994)",
+        "*X-ray Microbeam Speech Production Database User's Handbook*; Westbury, J. & Hashi, M. (1997)",
+        "Lip-pellet positions during vowels and labial consonants, *J. Phonetics* 25; Loefqvist, A. &",
+        "Gracco, V. (1997) Lip and jaw kinematics in bilabial stop consonant production, *JSLHR* 40;",
+        "Lindblom, B. & Sundberg, J. (1971) Acoustical consequences of lip, tongue, jaw and larynx",
+        "movement, *JASA* 50; Ladefoged, P. & Maddieson, I. (1996) *The Sounds of the World's Languages*.",
+        "The ranges are the recipe's calibration targets, read from these studies as approximate typical",
+        "values for adult English speakers; the virtual speaker is calibrated to them, not measured.",
+        "",
+        "Command: `python benchmarks/articulation.py models/jd3 --json models/jd3/articulation.json`.",
+        "",
+    ]
+    return rows
+
+
 def render(
     recording: dict[str, Any],
     ev: dict[str, Any],
@@ -68,6 +190,7 @@ def render(
     size_mb: float,
     plot: str | None,
     ev_paper: dict[str, Any] | None = None,
+    articulation: dict[str, Any] | None = None,
 ) -> str:
     sm = recording["shape_model"]
     cov = recording["coverage"]
@@ -189,17 +312,10 @@ def render(
         lines += [
             "### At the paper's threshold (10 samples per context-dependent model)",
             "",
-            "The same training and test sentences and the same build (`lipsync clone build`: every one of",
-            "the 4 phasing iterations), with `--min-context-count 10` (section 4.4 of the paper). With 315",
-            "sentences many phone+next contexts have fewer than 10 samples and fall back to the",
-            "context-independent model, and PHMM falls further behind concatenation, which always uses the",
-            "right neighbours and wins at both thresholds on this deterministic speaker. The threshold is a",
-            "parameter. 5-fold cross-validation on the 315 training sentences alone (`python -m",
-            "lipsync.control.select --corpus corpora/jd3 --thresholds 1 2 3 5 7 10`: PHMM 0.955 at 1,",
-            "0.952 at 2, 0.950 at 3, 0.936 at 5, 0.921 at 7, 0.909 at 10; docs/control.md) ranks the",
-            "thresholds as these test sentences do; the shipped clone stays at 3 rather than 1 because",
-            "with a model for every context seen the live stream's deviation from offline passes 1e-2",
-            "(1.1e-2 on jd3-test, 2.4e-2 on synthetic sentences; docs/control.md).",
+            "The same training and test sentences and the same build, with `--min-context-count 10`",
+            f"(section 4.4 of the paper). With {recording['train']} sentences many phone+next contexts have",
+            "fewer than 10 samples and fall back to the context-independent model. The threshold is a",
+            "parameter; docs/control.md has its cross-validation on the training sentences.",
             "",
             *_eval_table(ev_paper),
             "",
@@ -208,6 +324,9 @@ def render(
             "--json models/jd3/eval_threshold10.json -q`",
             "",
         ]
+    lines += _recipe_section(recording)
+    if articulation is not None:
+        lines += _articulation_section(articulation)
     app = clone_meta.get("appearance_report") or {}
     if app:
         lines += [
@@ -238,10 +357,11 @@ def render(
         "lipsync evaluate --model models/jd3 --corpus corpora/jd3-test --json models/jd3/eval.json \\",
         "    --plot models/jd3/figure7.png --utterance jd3_0000",
         "python -m lipsync.clone.report --corpus corpora/jd3 --eval models/jd3/eval.json \\",
-        "    --clone models/jd3 \\",
-        "    --eval-paper models/jd3/eval_threshold10.json",
+        "    --clone models/jd3 --articulation models/jd3/articulation.json",
         "lipsync clone check models/jd3",
         "python benchmarks/clone_load.py models/jd3   # load time and size",
+        "# visible articulation (writes the table's figures)",
+        "python benchmarks/articulation.py models/jd3 --json models/jd3/articulation.json",
         "```",
     ]
     return "\n".join(lines) + "\n"
@@ -254,6 +374,8 @@ def main() -> None:
     ap.add_argument("--clone", default="models/jd3")
     ap.add_argument("--plot", default="figure7.png", help="figure path relative to the clone directory")
     ap.add_argument("--eval-paper", default=None, help="evaluation at the paper's threshold of 10 (optional)")
+    ap.add_argument("--articulation", default=None,
+                    help="figures of benchmarks/articulation.py --json (the visible-articulation table)")
     args = ap.parse_args()
     clone = Path(args.clone)
     recording = json.loads((Path(args.corpus) / "recording.json").read_text())
@@ -271,6 +393,7 @@ def main() -> None:
     }
     size = sum(p.stat().st_size for p in clone.iterdir() if p.is_file()) / 1e6
     ev_paper = json.loads(Path(args.eval_paper).read_text()) if args.eval_paper else None
+    articulation = json.loads(Path(args.articulation).read_text()) if args.articulation else None
     text = render(
         recording,
         ev,
@@ -278,6 +401,7 @@ def main() -> None:
         size_mb=size,
         plot=args.plot if (clone / args.plot).is_file() else None,
         ev_paper=ev_paper,
+        articulation=articulation,
     )
     (clone / "REPORT.md").write_text(text)
     print(f"wrote {clone / 'REPORT.md'}")
