@@ -119,8 +119,9 @@ def main() -> None:
             print(f"warning: {len(overlap)} benchmark sentence(s) are in the training script",
                   file=sys.stderr)
     system = args.system or default_system(clone)
-    trajs = synthesize_and_measure(clone, segments_for(SENTENCES), system)
-    fig = figures(trajs)
+    rig: dict = {}  # type: ignore[type-arg]
+    trajs = synthesize_and_measure(clone, segments_for(SENTENCES), system, rig_stats=rig)
+    fig = {**figures(trajs), "rigs": rig}
     print(f"{args.clone}: system {system}, {fig['utterances']} sentences timed by Festival, "
           f"{fig['frames']} frames")
     for key, target, ok in TARGETS:
@@ -130,6 +131,9 @@ def main() -> None:
     print(f"  bilabials closed                 {fig['bilabials_closed']}/{fig['bilabial_tokens']}")
     print(f"  frames with lips crossing        {fig['frames_crossing']}/{fig['frames']}")
     print(f"  labiodentals within 1 mm         {fig['labiodentals_within_1mm']}/{fig['labiodental_tokens']}")
+    print(f"  rigs (another helper's): Oculus dominant viseme right {rig['oculus_dominant_correct']:.0%} "
+          f"(rounded vowels {rig['oculus_dominant_correct_rounded']:.0%}; target >= 90 %), ARKit "
+          f"mouthClose <= jawOpen in {rig['arkit_mouthclose_le_jawopen']:.0%} of frames (target 100 %)")
     print("  per class (mm; width and protrusion relative to rest; closure relative to acoustic onset):")
     for c, row in fig["classes"].items():
         cells = ", ".join(f"{k} {v:.2f}" if isinstance(v, float) else f"{k} {v}" for k, v in row.items())

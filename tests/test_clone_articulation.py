@@ -203,3 +203,61 @@ def test_vtl_recordings_with_two_seeds_differ(tmp_path: Path) -> None:
     n = min(len(a) for a in tracts)
     ld = [a[:n, R.TRACT_PARAMS.index("LD")] for a in tracts]
     assert float(np.sqrt(np.mean((ld[0] - ld[1]) ** 2))) > 0.005  # cm
+
+
+#: The tests' own sentences (not in the recording's grammar, not the benchmark's).
+OWN_SENTENCES = [
+    "Mom baked a fine apple pie.",
+    "Five brave boys have a map.",
+    "Pat saw the blue moon above the farm.",
+    "We need cheap food for the zoo.",
+]
+
+
+@pytest.fixture(scope="module")
+def default_clone_figures() -> dict[str, object]:
+    import lipsync
+    from lipsync.clone import load_clone
+    from lipsync.clone.visible import figures, synthesize_and_measure
+    from lipsync.tts import available, festival_batch
+
+    path = Path(lipsync.__file__).resolve().parents[2] / "models" / "jd3"
+    if not (path / "manifest.json").is_file():
+        pytest.skip("models/jd3 is not in this checkout")
+    if not available()["festival"]:
+        pytest.skip("Festival is not installed")
+    clone = load_clone(path)
+    if getattr(clone.shape, "closure", None) is None:
+        pytest.skip("models/jd3 predates recipe v2 (no closure component)")
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        segs = [s.segments for s in festival_batch(OWN_SENTENCES, tmp)]
+    return figures(synthesize_and_measure(clone, segs))
+
+
+def test_default_clone_open_vowels_open_with_the_teeth_apart(default_clone_figures: dict) -> None:
+    f = default_clone_figures
+    assert f["open_vowel_tokens"] >= 5
+    assert f["open_vowel_peak_aperture_mm"] >= 10.0
+    assert f["open_vowel_teeth_gap_mm"] > 0.0
+
+
+def test_default_clone_bilabials_close_and_lips_never_cross(default_clone_figures: dict) -> None:
+    f = default_clone_figures
+    assert f["bilabial_tokens"] >= 5 and f["bilabials_closed"] == f["bilabial_tokens"]
+    assert f["min_aperture_mm"] >= -0.2
+    # the lips close before the bilabial's acoustic onset, as a person's do
+    assert -80.0 < f["closure_timing_median_ms"] < 0.0
+
+
+def test_default_clone_spreads_iy_and_protrudes_uw(default_clone_figures: dict) -> None:
+    f = default_clone_figures
+    assert f["iy_width_minus_rest_mm"] >= 2.0
+    assert f["uw_minus_iy_protrusion_mm"] >= 3.0
+
+
+def test_default_clone_labiodentals_touch_the_upper_incisors(default_clone_figures: dict) -> None:
+    f = default_clone_figures
+    assert f["labiodental_tokens"] >= 3
+    assert f["labiodental_lip_teeth_mm"] <= 1.0

@@ -111,6 +111,21 @@ def _recipe_section(recording: dict[str, Any]) -> list[str]:
     ]
 
 
+def _rig_rows(r: dict[str, Any]) -> list[str]:
+    if not r:
+        return []
+
+    def pct(v: Any) -> str:
+        return "-" if v is None else f"{100 * v:.0f} %"
+    return [
+        f"| Oculus: dominant viseme at the phone's midpoint is its own (>= 90 %) | "
+        f"{pct(r.get('oculus_dominant_correct'))} "
+        f"(rounded vowels {pct(r.get('oculus_dominant_correct_rounded'))}) | rigs: not this rebuild's |",
+        f"| ARKit: mouthClose <= jawOpen in every frame | "
+        f"{pct(r.get('arkit_mouthclose_le_jawopen'))} of frames | rigs: not this rebuild's |",
+    ]
+
+
 def _articulation_section(a: dict[str, Any]) -> list[str]:
     rows = [
         "## Visible articulation (running speech, sentences not in training)",
@@ -160,6 +175,7 @@ def _articulation_section(a: dict[str, Any]) -> list[str]:
         rows.append(f"| {name} | {_num(v, '{:.2f}')} | {met} |")
     rows += [
         f"| bilabials closed | {a['bilabials_closed']}/{a['bilabial_tokens']} | |",
+        *_rig_rows(a.get("rigs") or {}),
         f"| labiodentals within 1 mm | {a['labiodentals_within_1mm']}/{a['labiodental_tokens']} | |",
         "| bilabial closure, median (ms, re acoustic onset) | "
         f"{_num(a['closure_timing_median_ms'], '{:+.0f}')} "
@@ -200,11 +216,13 @@ def render(
     lines = [
         "# `jd3` — the default clone",
         "",
-        "**A virtual speaker.** The articulation comes from VocalTractLab's JD3 speaker (a German adult",
-        "male articulatory model) driven by English phones timed by Festival (`kal_diphone`), and the face",
-        "is a procedural mesh whose fleshpoints follow VTL's jaw, lip and larynx by a kinematic rig and",
-        "thin-plate interpolation. Its trajectories follow VTL's rules, not measured human movement: the",
-        "figures below describe that virtual speaker, not a person. How it is made: `models/README.md`.",
+        "**A virtual speaker.** The timing comes from VocalTractLab's JD3 speaker (a German adult male",
+        "articulatory model) driven by English phones timed by Festival (`kal_diphone`); the visible",
+        "articulation (jaw, lips) is built in millimetres from phone-class targets calibrated to published",
+        "human ranges (recipe v2, below), with seeded between-token variability; the face is a procedural",
+        "mesh whose fleshpoints follow by a kinematic rig and thin-plate interpolation. It is not measured",
+        "human movement: the figures below describe that virtual speaker, not a person. How it is made:",
+        "`models/README.md`, `docs/clone.md`.",
         "",
         f"Generated {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; clone size {size_mb:.1f} MB.",
         "",
@@ -223,7 +241,8 @@ def render(
         + (f" (pool: {sc['triphones_pool']})" if sc else "")
         + " |",
         "",
-        "Command: `nice -n 10 lipsync clone record --out corpora/jd3 --sentences 350 --jobs 2` (writes",
+        f"Command: `nice -n 10 lipsync clone record --out corpora/jd3 --sentences {recording['sentences']} "
+        "--jobs 2` (writes",
         "`corpora/jd3/recording.json`, from which these figures are read).",
         "",
         "## Shape model (guided PCA)",
@@ -238,8 +257,9 @@ def render(
         f"{sm['held_out']['frames']} frames: **{sm['held_out']['rmse_mm']:.3f} mm** (max "
         f"{sm['held_out']['max_error_mm']:.2f} mm; training {sm['train_rmse_mm']:.3f} mm); "
         "the paper: under 0.5 mm.",
-        "- The virtual speaker's fleshpoints are driven by about nine VTL quantities through a nearly",
-        "  linear rig, so a six-component linear model fits it far better than it would fit a face.",
+        "- The virtual speaker's fleshpoints are driven by six visible channels through a nearly linear",
+        "  rig, so a six-component linear model fits it far better than it would fit a face; the fit is",
+        "  on the virtual (crossing) lips, the closure component makes them meet.",
         "",
         "Command: the recording fits it (`lipsync.clone.record.assemble`); stored in",
         "`corpora/jd3/shape_model/` and in the clone.",
@@ -350,7 +370,7 @@ def render(
         "",
         "```sh",
         "# corpus + shape model (resumable)",
-        "nice -n 10 lipsync clone record --out corpora/jd3 --sentences 350 --jobs 2",
+        f"nice -n 10 lipsync clone record --out corpora/jd3 --sentences {recording['sentences']} --jobs 2",
         "# the clone (replaces the directory, so run the lines below after it)",
         f"nice -n 10 lipsync clone build --corpus corpora/jd3 --out models/jd3 --min-context-count {mcc}",
         "# evaluation table, boundary errors, figure 7",

@@ -16,7 +16,8 @@ Measures (mm, mesh frame of :mod:`lipsync.shape.facemesh`), per frame:
   region ``lower_lip`` within 10 mm of the midline, sampled densely).
 
 Token figures use the acoustic segments: peak aperture over an open vowel, the value at the
-midpoint for width and protrusion, the minimum over a bilabial (from 30 ms before its acoustic onset
+midpoint for width and protrusion (the /uw/-/iy/ figure: the peak protrusion over /uw/ against the
+midpoint of /iy/), the minimum over a bilabial (from 30 ms before its acoustic onset
 to its end), the minimum lip-teeth distance over a labiodental; a bilabial closes at the first time
 its aperture falls to :data:`CLOSED_MM` (linear interpolation), reported relative to its acoustic
 onset. Rest = frames inside pauses at least 0.15 s from speech.
@@ -248,19 +249,60 @@ def figures(trajs: Sequence[Trajectory]) -> dict[str, Any]:
 
 
 def synthesize_and_measure(
-    clone: Any, utterances: Sequence[Sequence[Segment]], system: str | None = None
+    clone: Any, utterances: Sequence[Sequence[Segment]], system: str | None = None,
+    rig_stats: dict[str, Any] | None = None,
 ) -> list[Trajectory]:
     """Synthesize each phone sequence with the clone's control model (``system``, default the
-    clone's default system or PHMM) and measure the reconstructed meshes."""
+    clone's default system or PHMM) and measure the reconstructed meshes. ``rig_stats``, when
+    given, receives :func:`rig_figures` of the same syntheses."""
     meter = Meter(clone)
     sys_name = system or default_system(clone)
     out = []
+    syns = []
     for segs in utterances:
         syn = clone.control.synthesize(list(segs), sys_name)
+        syns.append(syn)
         frames = np.asarray(syn.frames, dtype=np.float64)
         times = np.arange(len(frames)) / float(syn.frame_rate)
         out.append(meter.measure(frames, times, segs))
+    if rig_stats is not None:
+        rig_stats.update(rig_figures(clone, utterances, syns))
     return out
+
+
+def rig_figures(clone: Any, utterances: Sequence[Sequence[Segment]], syns: Sequence[Any]) -> dict[str, Any]:
+    """The rigs' figures of syntheses ``syns`` of ``utterances``: the share of phone tokens (pauses
+    excluded) whose dominant Oculus viseme at the acoustic midpoint is the phone's own
+    (:func:`lipsync.phones.info`), overall and for rounded vowels, and the share of 60-fps frames
+    where ARKit ``mouthClose`` <= ``jawOpen``."""
+    from ..phones import info
+    from ..rigs import OCULUS_NAMES, convert_trajectory
+
+    hits = total = r_hits = r_total = 0
+    ok_frames = n_frames = 0
+    for segs, syn in zip(utterances, syns, strict=True):
+        end = float(segs[-1].end)
+        ocu = convert_trajectory(clone, "oculus", syn.frames, syn.frame_rate, 60.0, end, syn.gestures)
+        ark = convert_trajectory(clone, "arkit", syn.frames, syn.frame_rate, 60.0, end, syn.gestures)
+        close, jaw = ark.frames[:, ark.names.index("mouthClose")], ark.frames[:, ark.names.index("jawOpen")]
+        ok_frames += int(np.sum(close <= jaw + 1e-9))
+        n_frames += len(close)
+        for s in segs:
+            if s.phone == "pau":
+                continue
+            i = int(np.argmin(np.abs(ocu.times - 0.5 * (s.start + s.end))))
+            good = OCULUS_NAMES[int(np.argmax(ocu.frames[i]))] == info(s.phone).oculus
+            hits += good
+            total += 1
+            if s.phone in ("uw", "uh", "ow", "ao", "w"):
+                r_hits += good
+                r_total += 1
+    return {
+        "oculus_dominant_correct": hits / total if total else None,
+        "oculus_dominant_correct_rounded": r_hits / r_total if r_total else None,
+        "oculus_tokens": total,
+        "arkit_mouthclose_le_jawopen": ok_frames / n_frames if n_frames else None,
+    }
 
 
 def default_system(clone: Any) -> str:

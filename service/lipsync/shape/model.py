@@ -254,7 +254,12 @@ def subset_columns(indices: np.ndarray, axes: str, n_vertices: int) -> np.ndarra
 
 
 def first_pc(data: np.ndarray) -> np.ndarray:
-    """Unit first principal direction (D,) of centred data (T, D) (the top right singular vector)."""
+    """Unit first principal direction (D,) of centred data (T, D) (the top right singular vector).
+    For tall data (T > D, every corpus) the top eigenvector of the (D, D) Gram matrix: the same
+    direction (up to sign, which the spec's convention fixes), many times faster than an SVD."""
+    if data.shape[0] > data.shape[1]:
+        _, vecs = np.linalg.eigh(data.T @ data)
+        return vecs[:, -1]
     _, _, vt = np.linalg.svd(data, full_matrices=False)
     return vt[0]
 
