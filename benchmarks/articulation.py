@@ -4,6 +4,7 @@ parameters, its shape model reconstructs the mesh, and :mod:`lipsync.clone.visib
 
     python benchmarks/articulation.py models/jd3 [--system phmm] [--json out.json]
     python benchmarks/articulation.py models/jd3 --seeds 1 2   # + two recordings, two seeds (VTL)
+    python benchmarks/articulation.py models/jd3 --natural corpora/jd3-test   # recorded trajectories
 
 Prints every figure with the issue's target beside it, then the per-class table.
 """
@@ -103,6 +104,8 @@ def main() -> None:
     ap.add_argument("clone", nargs="?", default="models/jd3")
     ap.add_argument("--system", default=None, help="trajectory system (default: the clone's default)")
     ap.add_argument("--json", type=Path, default=None, help="write the figures here too")
+    ap.add_argument("--natural", type=Path, default=None,
+                    help="measure a corpus' recorded trajectories (e.g. corpora/jd3-test), not syntheses")
     ap.add_argument("--seeds", type=int, nargs=2, default=None,
                     help="also record one sentence with two seeds")
     args = ap.parse_args()
@@ -120,10 +123,23 @@ def main() -> None:
                   file=sys.stderr)
     system = args.system or default_system(clone)
     rig: dict = {}  # type: ignore[type-arg]
-    trajs = synthesize_and_measure(clone, segments_for(SENTENCES), system, rig_stats=rig)
-    fig = {**figures(trajs), "rigs": rig}
-    print(f"{args.clone}: system {system}, {fig['utterances']} sentences timed by Festival, "
-          f"{fig['frames']} frames")
+    if args.natural is not None:
+        import numpy as np
+        from lipsync.clone.visible import Meter
+        from lipsync.corpus import load_corpus
+
+        corpus = load_corpus(args.natural)
+        meter = Meter(clone)
+        trajs = [meter.measure(u.frames, np.arange(len(u.frames)) / corpus.frame_rate, u.segments)
+                 for u in corpus.utterances]
+        fig = figures(trajs)
+        print(f"{args.natural}: the recorded trajectories through {args.clone}'s shape model, "
+              f"{fig['utterances']} utterances, {fig['frames']} frames")
+    else:
+        trajs = synthesize_and_measure(clone, segments_for(SENTENCES), system, rig_stats=rig)
+        fig = {**figures(trajs), "rigs": rig}
+        print(f"{args.clone}: system {system}, {fig['utterances']} sentences timed by Festival, "
+              f"{fig['frames']} frames")
     for key, target, ok in TARGETS:
         v = fig[key]
         mark = "" if ok is None or v is None else ("  ok" if ok(v) else "  MISSED")
@@ -131,9 +147,10 @@ def main() -> None:
     print(f"  bilabials closed                 {fig['bilabials_closed']}/{fig['bilabial_tokens']}")
     print(f"  frames with lips crossing        {fig['frames_crossing']}/{fig['frames']}")
     print(f"  labiodentals within 1 mm         {fig['labiodentals_within_1mm']}/{fig['labiodental_tokens']}")
-    print(f"  rigs (another helper's): Oculus dominant viseme right {rig['oculus_dominant_correct']:.0%} "
-          f"(rounded vowels {rig['oculus_dominant_correct_rounded']:.0%}; target >= 90 %), ARKit "
-          f"mouthClose <= jawOpen in {rig['arkit_mouthclose_le_jawopen']:.0%} of frames (target 100 %)")
+    if rig:
+        print(f"  rigs (another helper's): Oculus dominant viseme right {rig['oculus_dominant_correct']:.0%} "
+              f"(rounded vowels {rig['oculus_dominant_correct_rounded']:.0%}; target >= 90 %), ARKit "
+              f"mouthClose <= jawOpen in {rig['arkit_mouthclose_le_jawopen']:.0%} of frames (target 100 %)")
     print("  per class (mm; width and protrusion relative to rest; closure relative to acoustic onset):")
     for c, row in fig["classes"].items():
         cells = ", ".join(f"{k} {v:.2f}" if isinstance(v, float) else f"{k} {v}" for k, v in row.items())
@@ -141,7 +158,8 @@ def main() -> None:
     if args.seeds:
         print("  " + seed_difference(list(args.seeds)))
     if args.json:
-        args.json.write_text(json.dumps({"clone": str(args.clone), "system": system, **fig}, indent=2) + "\n")
+        src = {"natural": str(args.natural)} if args.natural is not None else {"system": system}
+        args.json.write_text(json.dumps({"clone": str(args.clone), **src, **fig}, indent=2) + "\n")
 
 
 if __name__ == "__main__":

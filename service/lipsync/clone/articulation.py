@@ -2,22 +2,24 @@
 calibrated to published human ranges, reached by VocalTractLab's timing.
 
 VocalTractLab's JD3 model (:mod:`.record`) gives human-like *timing* (gestures lead the acoustic
-segments, lips close ~30 ms before a bilabial's acoustic onset, anticipatory rounding) but not
+segments, the lip gestures of bilabials and labiodentals, anticipatory rounding) but not
 human *magnitudes*: its jaw moves a few degrees, its lip distance ``LD`` is the same for /a/ and /t/
 and it has no spreading. So the visible channels are built here:
 
-===========  ====================================================  ===================================
-channel      what (mm unless stated)                               from
-===========  ====================================================  ===================================
-``jaw``      lower-incisor drop below closed teeth                 targets per phone (:data:`TARGETS`)
-``aperture`` inner-lip midline gap; negative = compression         targets, limited by VTL's ``LD``
-             (the "virtual target" beyond contact)                 (the bilabial closures and their
-                                                                   timing are VTL's)
-``spread``   active spreading, 0 (rest) .. 1 (/iy/)                targets
-``labiodental`` 0..1: lower lip drawn to the upper incisors        /f v/ target intervals
-``protrusion`` both lips forward of rest                           VTL's ``LP`` (anticipatory rounding)
-                                                                   minus spreading retraction
-===========  ====================================================  ===================================
+===============  ==============================================  ===================================
+channel          what (mm unless stated)                         from
+===============  ==============================================  ===================================
+``jaw``          lower-incisor drop below closed teeth           targets per phone (:data:`VOWELS`,
+                                                                 :data:`CONSONANTS`)
+``aperture``     inner-lip midline gap; negative = compression   targets; over VTL's lip-closure
+                 (the "virtual target" beyond contact)           gestures :data:`BILABIAL_COMPRESSION_MM`
+                                                                 (:func:`lip_intervals`); softly
+                                                                 limited by VTL's ``LD``
+``spread``       active spreading, 0 (rest) .. 1 (/iy/)          targets
+``labiodental``  0..1: lower lip drawn to the upper incisors     VTL's labiodental lip gestures
+``protrusion``   both lips forward of rest                       VTL's ``LP`` (anticipatory rounding)
+                                                                 minus spreading retraction
+===============  ==============================================  ===================================
 
 Targets switch at the reference gestural onsets (``gestural_boundaries`` of :mod:`.record`: a
 consonant at its constriction gesture's onset, a vowel at the preceding consonant's release, a
@@ -68,7 +70,7 @@ VOWELS: dict[str, tuple[_V, ...]] = {
 REST: _V = (1.5, 0.5, 0.0)
 
 #: Virtual aperture target of a bilabial closure (mm): the lips aim beyond contact (compression).
-BILABIAL_COMPRESSION_MM = -3.0
+BILABIAL_COMPRESSION_MM = -5.0
 #: Time-constant multiplier of the closing movement (relative to the aperture's): with it the lips
 #: meet about 30 ms before the acoustic onset, as VTL's own lip distance did in recipe v1.
 CLOSURE_TAU_SCALE = 1.6
@@ -233,9 +235,8 @@ def target_score(
     for k, s in enumerate(segments):
         v = vt[k]
         if v is not None:
-            parts = v if len(v) > 1 else v
-            n = len(parts)
-            for i, part in enumerate(parts):
+            n = len(v)
+            for i, part in enumerate(v):
                 sw.append(starts[k] + (ends[k] - starts[k]) * i / n)
                 rows.append((part[0], part[1], part[2], 0.0))
                 tau.append(tk[k])

@@ -43,13 +43,17 @@ def _eval_table(ev: dict[str, Any]) -> list[str]:
     return rows
 
 
-def _boundary_table(ev: dict[str, Any]) -> list[str]:
-    b = ev.get("boundaries") or {}
+def _boundary_table(ev: dict[str, Any], key: str = "boundaries") -> list[str]:
+    b = ev.get(key) or {}
     if not b:
-        return ["(no reference gestural boundaries)"]
+        return [f"(no {key})"]
+    against = {
+        "boundaries": "VTL's gesture onsets (`<id>.gestures.lab`)",
+        "landmarks": "movement landmarks of the natural trajectories (docs/control.md)",
+    }[key]
     rows = [
         f"{b['boundaries']} boundaries in {b['utterances']} held-out utterances; mean absolute error "
-        "against VTL's gesture onsets (`<id>.gestures.lab`):",
+        f"against {against}:",
         "",
         "| boundaries used | MAE (ms) |",
         "|---|---|",
@@ -92,8 +96,8 @@ def _recipe_section(recording: dict[str, Any]) -> list[str]:
         "timing (gestures lead the acoustic segments, anticipatory rounding, the lip gestures of",
         "bilabials and labiodentals); the visible channels (jaw, inner-lip aperture, spreading,",
         "labiodental contact) are phone-class targets in millimetres reached by VTL's target-approximation",
-        "dynamics (`lipsync.clone.articulation`); protrusion is VTL's LP; a bilabial aims 3 mm beyond",
-        "contact and the shape model's closure component keeps the lips from crossing. Between-token",
+        "dynamics (`lipsync.clone.articulation`); protrusion is VTL's LP; a bilabial aims beyond contact",
+        "(compression) and the shape model's closure component keeps the lips from crossing. Between-token",
         "variability (`lipsync.clone.variability`, seeded):",
         "",
         "| what | magnitude | drawn over the corpus |",
@@ -126,7 +130,7 @@ def _rig_rows(r: dict[str, Any]) -> list[str]:
     ]
 
 
-def _articulation_section(a: dict[str, Any]) -> list[str]:
+def _articulation_section(a: dict[str, Any], nat: dict[str, Any] | None = None) -> list[str]:
     rows = [
         "## Visible articulation (running speech, sentences not in training)",
         "",
@@ -159,27 +163,32 @@ def _articulation_section(a: dict[str, Any]) -> list[str]:
             f"{_num(r.get('teeth_gap'))} | {other} | {human} | {src} |"
         )
     checks = [
-        ("open vowels: mean peak aperture >= 10 mm", a["open_vowel_peak_aperture_mm"], 10.0, "ge"),
-        ("open vowels: teeth apart (gap > 0 mm)", a["open_vowel_teeth_gap_mm"], 0.0, "gt"),
-        ("every bilabial closes (largest minimum <= 0.5 mm)", a["bilabial_max_min_aperture_mm"], 0.5, "le"),
-        ("lips never cross (smallest aperture >= -0.2 mm)", a["min_aperture_mm"], -0.2, "ge"),
-        ("/iy/ width - rest >= 2 mm", a["iy_width_minus_rest_mm"], 2.0, "ge"),
-        ("/uw/ - /iy/ protrusion >= 3 mm", a["uw_minus_iy_protrusion_mm"], 3.0, "ge"),
-        ("labiodentals: lower lip to upper incisors <= 1 mm (mean)", a["labiodental_lip_teeth_mm"],
-         1.0, "le"),
+        ("open vowels: mean peak aperture >= 10 mm", "open_vowel_peak_aperture_mm", 10.0, "ge"),
+        ("open vowels: teeth apart (gap > 0 mm)", "open_vowel_teeth_gap_mm", 0.0, "gt"),
+        ("every bilabial closes (largest minimum <= 0.5 mm)", "bilabial_max_min_aperture_mm", 0.5, "le"),
+        ("lips never cross (smallest aperture >= -0.2 mm)", "min_aperture_mm", -0.2, "ge"),
+        ("/iy/ width - rest >= 2 mm", "iy_width_minus_rest_mm", 2.0, "ge"),
+        ("/uw/ - /iy/ protrusion >= 3 mm", "uw_minus_iy_protrusion_mm", 3.0, "ge"),
+        ("labiodentals: lower lip to upper incisors <= 1 mm (mean)", "labiodental_lip_teeth_mm", 1.0, "le"),
     ]
     ops = {"ge": lambda x, t: x >= t, "gt": lambda x, t: x > t, "le": lambda x, t: x <= t}
-    rows += ["", "| issue 14 target | measured | met |", "|---|---|---|"]
-    for name, v, t, op in checks:
+    nat = nat or {}
+    rows += ["", "| issue 14 target | synthesized | met | recorded, held-out sentences |",
+             "|---|---|---|---|"]
+    for name, key, t, op in checks:
+        v = a[key]
         met = "-" if v is None else ("yes" if ops[op](v, t) else "**no**")
-        rows.append(f"| {name} | {_num(v, '{:.2f}')} | {met} |")
+        rec = _num(nat.get(key), "{:.2f}") if nat else ""
+        rows.append(f"| {name} | {_num(v, '{:.2f}')} | {met} | {rec} |")
     rows += [
-        f"| bilabials closed | {a['bilabials_closed']}/{a['bilabial_tokens']} | |",
+        f"| bilabials closed | {a['bilabials_closed']}/{a['bilabial_tokens']} | | "
+        + (f"{nat['bilabials_closed']}/{nat['bilabial_tokens']} |" if nat else "|"),
         *_rig_rows(a.get("rigs") or {}),
-        f"| labiodentals within 1 mm | {a['labiodentals_within_1mm']}/{a['labiodental_tokens']} | |",
+        f"| labiodentals within 1 mm | {a['labiodentals_within_1mm']}/{a['labiodental_tokens']} | | "
+        + (f"{nat['labiodentals_within_1mm']}/{nat['labiodental_tokens']} |" if nat else "|"),
         "| bilabial closure, median (ms, re acoustic onset) | "
-        f"{_num(a['closure_timing_median_ms'], '{:+.0f}')} "
-        "| (v1: -30) |",
+        f"{_num(a['closure_timing_median_ms'], '{:+.0f}')} | (v1: -30) | "
+        + (f"{_num(nat.get('closure_timing_median_ms'), '{:+.0f}')} |" if nat else "|"),
         "",
         "Sources: Fromkin, V. (1964) Lip positions in American English vowels, *Language and Speech* 7;",
         "Linker, W. (1982) Articulatory and acoustic correlates of labial activity in vowels, UCLA WPP 56;",
@@ -192,7 +201,9 @@ def _articulation_section(a: dict[str, Any]) -> list[str]:
         "The ranges are the recipe's calibration targets, read from these studies as approximate typical",
         "values for adult English speakers; the virtual speaker is calibrated to them, not measured.",
         "",
-        "Command: `python benchmarks/articulation.py models/jd3 --json models/jd3/articulation.json`.",
+        "Commands: `python benchmarks/articulation.py models/jd3 --json models/jd3/articulation.json`",
+        "(synthesized) and `... --natural corpora/jd3-test --json models/jd3/articulation_recorded.json`",
+        "(the recorded trajectories of the held-out sentences through the same shape model).",
         "",
     ]
     return rows
@@ -207,6 +218,7 @@ def render(
     plot: str | None,
     ev_paper: dict[str, Any] | None = None,
     articulation: dict[str, Any] | None = None,
+    articulation_recorded: dict[str, Any] | None = None,
 ) -> str:
     sm = recording["shape_model"]
     cov = recording["coverage"]
@@ -281,6 +293,7 @@ def render(
         "",
         *_boundary_table(ev),
         "",
+        *(_boundary_table(ev, "landmarks") + [""] if ev.get("landmarks") else []),
     ]
     if ctrl:
         lags = ctrl.get("mean_lag_s")
@@ -321,11 +334,22 @@ def render(
                 f"{max(abs(v - iters[0]) for v in iters[1:]):.1f} ms (the paper: asymptote within one "
                 "or two iterations)."
             )
+    var = (recording.get("variability") or {}).get("magnitudes")
     if best == "conc":
         reading.append(
-            "Concatenation wins on this speaker: VTL is deterministic (the same phone sequence always "
-            "gives the same movement), which favours reusing recorded diphones; real speakers' "
-            "variability is absent here."
+            "Concatenation wins on this speaker"
+            + (" even with recipe v2's between-token variability (two recordings of a sentence differ)."
+               if var else
+               ": VTL is deterministic (the same phone sequence always gives the same movement), which "
+               "favours reusing recorded diphones; real speakers' variability is absent here.")
+        )
+    sel = (clone_meta.get("selection") or {})
+    if clone_meta.get("default_system"):
+        reading.append(
+            f"The clone's default system (what the service synthesizes when a request names none): "
+            f"**{clone_meta['default_system']}**"
+            + (", chosen by cross-validation on the training sentences (`--select auto`, "
+               f"{sel.get('folds')} folds; settings chosen: {sel.get('chosen')})." if sel else ".")
         )
     lines += ["Reading:", "", *[f"- {r}" for r in reading], ""]
     if ev_paper is not None:
@@ -346,7 +370,7 @@ def render(
         ]
     lines += _recipe_section(recording)
     if articulation is not None:
-        lines += _articulation_section(articulation)
+        lines += _articulation_section(articulation, articulation_recorded)
     app = clone_meta.get("appearance_report") or {}
     if app:
         lines += [
@@ -372,7 +396,9 @@ def render(
         "# corpus + shape model (resumable)",
         f"nice -n 10 lipsync clone record --out corpora/jd3 --sentences {recording['sentences']} --jobs 2",
         "# the clone (replaces the directory, so run the lines below after it)",
-        f"nice -n 10 lipsync clone build --corpus corpora/jd3 --out models/jd3 --min-context-count {mcc}",
+        f"nice -n 10 lipsync clone build --corpus corpora/jd3 --out models/jd3 --min-context-count {mcc}"
+        + (f" --select auto --folds {clone_meta['selection'].get('folds', 5)}"
+           if isinstance(clone_meta.get("selection"), dict) else ""),
         "# evaluation table, boundary errors, figure 7",
         "lipsync evaluate --model models/jd3 --corpus corpora/jd3-test --json models/jd3/eval.json \\",
         "    --plot models/jd3/figure7.png --utterance jd3_0000",
@@ -394,6 +420,8 @@ def main() -> None:
     ap.add_argument("--clone", default="models/jd3")
     ap.add_argument("--plot", default="figure7.png", help="figure path relative to the clone directory")
     ap.add_argument("--eval-paper", default=None, help="evaluation at the paper's threshold of 10 (optional)")
+    ap.add_argument("--articulation-recorded", default=None,
+                    help="figures of benchmarks/articulation.py --natural ... --json (recorded trajectories)")
     ap.add_argument("--articulation", default=None,
                     help="figures of benchmarks/articulation.py --json (the visible-articulation table)")
     args = ap.parse_args()
@@ -402,6 +430,9 @@ def main() -> None:
     ev = json.loads(Path(args.eval).read_text())
     manifest = json.loads((clone / "manifest.json").read_text())
     meta = {
+        "default_system": manifest.get("default_system") or manifest.get("control", {}).get("default_system"),
+        "selection": manifest.get("report", {}).get("selection")
+        or manifest.get("control", {}).get("report", {}).get("selection"),
         "min_context_count": manifest.get("report", {}).get("min_context_count", 10),
         "control_report": manifest.get("control", {}).get("report", {}),
         "appearance_report": manifest.get("appearance", {}).get("report", {}),
@@ -414,6 +445,9 @@ def main() -> None:
     size = sum(p.stat().st_size for p in clone.iterdir() if p.is_file()) / 1e6
     ev_paper = json.loads(Path(args.eval_paper).read_text()) if args.eval_paper else None
     articulation = json.loads(Path(args.articulation).read_text()) if args.articulation else None
+    recorded = None
+    if args.articulation_recorded:
+        recorded = json.loads(Path(args.articulation_recorded).read_text())
     text = render(
         recording,
         ev,
@@ -422,6 +456,7 @@ def main() -> None:
         plot=args.plot if (clone / args.plot).is_file() else None,
         ev_paper=ev_paper,
         articulation=articulation,
+        articulation_recorded=recorded,
     )
     (clone / "REPORT.md").write_text(text)
     print(f"wrote {clone / 'REPORT.md'}")
