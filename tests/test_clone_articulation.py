@@ -241,6 +241,9 @@ def test_default_clone_open_vowels_open_with_the_teeth_apart(default_clone_figur
     assert f["open_vowel_tokens"] >= 5
     assert f["open_vowel_peak_aperture_mm"] >= 10.0
     assert f["open_vowel_teeth_gap_mm"] > 0.0
+    classes = f["classes"]
+    assert isinstance(classes, dict)
+    assert classes["open vowels"]["jaw"] > classes["bilabials"]["jaw"] + 1.0  # mm
 
 
 def test_default_clone_bilabials_close_and_lips_never_cross(default_clone_figures: dict) -> None:

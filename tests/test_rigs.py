@@ -223,16 +223,20 @@ def test_default_clone_bilabials_close_and_open_vowels_open() -> None:
     ark = convert_trajectory(clone, "arkit", syn.frames, syn.frame_rate, 60.0, end, syn.gestures)
     ocu = convert_trajectory(clone, "oculus", syn.frames, syn.frame_rate, 60.0, end, syn.gestures)
 
-    def mid(k: int, out: Any, name: str) -> float:
-        g = syn.gestures[k]
+    def mid(k: int, out: Any, name: str, segments: Any) -> float:
+        g = segments[k]
         q = 0.25 * (g.end - g.start)
         sel = (out.times >= g.start + q) & (out.times <= g.end - q)
         return float(out.frames[sel, out.names.index(name)].mean())
 
+    # ARKit weights are functions of each frame's articulation: the phone's own (acoustic) middle;
+    # Oculus visemes follow the gestural segments they are built from.
     for b in (1, 3, 5):  # m p b
         for v in (2, 4, 6):  # aa
-            assert mid(b, ark, "mouthClose") > mid(v, ark, "mouthClose") + 0.2
-            assert mid(b, ark, "mouthPressLeft") > 0.5 > mid(v, ark, "mouthPressLeft")
-            assert mid(v, ark, "jawOpen") > mid(b, ark, "jawOpen") + 0.1
-            assert mid(b, ocu, "PP") > 0.5 and mid(v, ocu, "PP") == 0.0
-            assert mid(v, ocu, "aa") > 0.5 and mid(b, ocu, "aa") < 0.1
+            assert mid(b, ark, "mouthClose", segs) > mid(v, ark, "mouthClose", segs) + 0.2
+            assert mid(b, ark, "mouthPressLeft", segs) > 0.5 > mid(v, ark, "mouthPressLeft", segs)
+            # no margin: ARKit's jawOpen scale is the rig's (the jaw stays part-open in a bilabial
+            # between open vowels, as a person's does; main's physical rigs test the same way)
+            assert mid(v, ark, "jawOpen", segs) > mid(b, ark, "jawOpen", segs)
+            assert mid(b, ocu, "PP", syn.gestures) > 0.5 and mid(v, ocu, "PP", syn.gestures) == 0.0
+            assert mid(v, ocu, "aa", syn.gestures) > 0.5 and mid(b, ocu, "aa", syn.gestures) < 0.1

@@ -50,10 +50,10 @@ STEP = 110 / 44100.0
 # (jaw mm, aperture mm, spread 0..1) per vowel: a diphthong has two (first half, second half).
 _V = tuple[float, float, float]
 VOWELS: dict[str, tuple[_V, ...]] = {
-    "aa": ((16.0, 23.0, 0.15),),
-    "ae": ((15.0, 20.5, 0.5),),
-    "ah": ((13.5, 19.0, 0.15),),
-    "ao": ((15.0, 20.0, 0.0),),
+    "aa": ((16.0, 25.0, 0.15),),
+    "ae": ((15.0, 22.5, 0.5),),
+    "ah": ((13.5, 21.0, 0.15),),
+    "ao": ((15.0, 22.0, 0.0),),
     "eh": ((8.0, 10.5, 0.6),),
     "ih": ((5.0, 7.5, 0.75),),
     "iy": ((4.0, 6.5, 1.0),),
@@ -70,10 +70,10 @@ VOWELS: dict[str, tuple[_V, ...]] = {
 REST: _V = (1.5, 0.5, 0.0)
 
 #: Virtual aperture target of a bilabial closure (mm): the lips aim beyond contact (compression).
-BILABIAL_COMPRESSION_MM = -5.0
+BILABIAL_COMPRESSION_MM = -7.0
 #: Time-constant multiplier of the closing movement (relative to the aperture's): with it the lips
 #: meet about 30 ms before the acoustic onset, as VTL's own lip distance did in recipe v1.
-CLOSURE_TAU_SCALE = 1.6
+CLOSURE_TAU_SCALE = 1.75
 
 #: Consonants: (jaw mm, alpha_jaw, aperture mm, alpha_aperture, spread, alpha_spread). Bilabials
 #: leave the aperture mostly to VTL's closure (its LD, see :func:`visible_channels`).
@@ -104,7 +104,7 @@ NEUTRAL: _V = (6.0, 7.0, 0.2)
 
 #: Time-constant multipliers of the channels relative to VTL's gesture time constant (12 ms): the
 #: jaw is the heaviest articulator (opening movements of 100-150 ms, Tasko & McClean 2004).
-TAU_SCALE = {"jaw": 1.3, "aperture": 1.1, "spread": 1.4, "labiodental": 1.0}
+TAU_SCALE = {"jaw": 1.15, "aperture": 0.9, "spread": 1.4, "labiodental": 1.0}
 BASE_TAU = 0.012
 
 #: Protrusion (mm) per cm of VTL's LP above its rest value, and the retraction of full spreading.

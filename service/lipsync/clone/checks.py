@@ -180,6 +180,14 @@ def manifest_faults(manifest: Mapping[str, Any]) -> tuple[list[FieldError], bool
                                                   "unit string per parameter"))
     if "ranges" in manifest:
         faults += _ranges_faults(m + "ranges", manifest["ranges"], parameters)
+    if "default_system" in manifest:  # what the service synthesizes when a request names no system
+        ds = manifest["default_system"]
+        control = manifest.get("control")
+        systems = control.get("systems") if isinstance(control, dict) else None
+        listed = systems if isinstance(systems, list) else None
+        if not isinstance(ds, str) or (listed is not None and ds not in listed):
+            faults.append(FieldError(m + "default_system", f"must name one of the control model's systems "
+                                                           f"{listed}, got {_short(ds)}"))
     files_faults = _files_faults(manifest.get("files"))
     faults += files_faults
     files = manifest.get("files") if not files_faults else {}
@@ -258,6 +266,16 @@ def _shape_section(body: dict[str, Any], manifest: Mapping[str, Any], at: str) -
     ve = body.get("variance_explained", [])
     if not (isinstance(ve, list) and all(_is_number(v) for v in ve)):
         faults.append(FieldError(at + "variance_explained", "must be a list of numbers"))
+    if "anatomy" in body:
+        an = body["anatomy"]
+        ok = isinstance(an, dict) and all(
+            _is_number(v) or (isinstance(v, list) and all(_is_number(x) for x in v)) for v in an.values()
+        )
+        if not ok:
+            faults.append(FieldError(at + "anatomy", f"must map names to numbers or lists of numbers, "
+                                                     f"got {_short(an)}"))
+    if "closure" in body and not isinstance(body["closure"], dict):
+        faults.append(FieldError(at + "closure", f"must be an object, got {_short(body['closure'])}"))
     return faults
 
 

@@ -79,6 +79,19 @@ _HUMAN = {
 }
 
 
+def _chosen(sel: dict[str, Any]) -> str:
+    """The phasing settings ``--select auto`` chose, in words."""
+    c = sel.get("chosen") or {}
+    st = c.get("settings") or {}
+    sc = c.get("scores") or {}
+    words = [f"alignment with the {st.get('align_with')} models",
+             "left context" if st.get("left_context") else "no left context",
+             f"{st.get('align_passes')} alignment pass(es)", f"{c.get('n_iterations')} iteration(s)"]
+    if "mean_correlation" in sc:
+        words.append(f"cross-validated PHMM mean r {sc['mean_correlation']:.3f}")
+    return ", ".join(words)
+
+
 def _num(v: Any, fmt: str = "{:.1f}") -> str:
     return "-" if v is None else fmt.format(v)
 
@@ -111,6 +124,13 @@ def _recipe_section(recording: dict[str, Any]) -> list[str]:
         f"{var['speed_gesture_sd']:.2f} | {v['speed_range'][0]:.2f}-{v['speed_range'][1]:.2f} |",
         f"| target undershoot (per-token gain about a neutral posture) | log-sd {var['undershoot_sd']:.2f}"
         " | + the dynamics' duration-dependent undershoot |",
+        "",
+        "The magnitudes are chosen within what these report for speakers' token-to-token variation:",
+        "Miller, Grosjean & Lomanto (1984) Articulation rate and its variability in spontaneous speech,",
+        "*Phonetica* 41 (rate); Loefqvist & Gracco (1997, below; movement onsets relative to acoustic",
+        "landmarks); Tasko & McClean (2004) Variations in articulatory movement with changes in speech",
+        "task, *JSLHR* 47 (movement speed); Lindblom (1963) Spectrographic study of vowel reduction,",
+        "*JASA* 35 (duration-dependent undershoot). Reproducible: `--seed` (default 2009).",
         "",
     ]
 
@@ -349,7 +369,7 @@ def render(
             f"The clone's default system (what the service synthesizes when a request names none): "
             f"**{clone_meta['default_system']}**"
             + (", chosen by cross-validation on the training sentences (`--select auto`, "
-               f"{sel.get('folds')} folds; settings chosen: {sel.get('chosen')})." if sel else ".")
+               f"{sel.get('folds')} folds; {_chosen(sel)})." if sel else ".")
         )
     lines += ["Reading:", "", *[f"- {r}" for r in reading], ""]
     if ev_paper is not None:
