@@ -181,6 +181,14 @@ def manifest_faults(manifest: Mapping[str, Any]) -> tuple[list[FieldError], bool
                                                   "unit string per parameter"))
     if "ranges" in manifest:
         faults += _ranges_faults(m + "ranges", manifest["ranges"], parameters)
+    if "default_system" in manifest:  # what the service synthesizes when a request names no system
+        ds = manifest["default_system"]
+        control = manifest.get("control")
+        systems = control.get("systems") if isinstance(control, dict) else None
+        listed = systems if isinstance(systems, list) else None
+        if not isinstance(ds, str) or (listed is not None and ds not in listed):
+            faults.append(FieldError(m + "default_system", f"must name one of the control model's systems "
+                                                           f"{listed}, got {_short(ds)}"))
     files_faults = _files_faults(manifest.get("files"))
     faults += files_faults
     files = manifest.get("files") if not files_faults else {}
@@ -261,6 +269,16 @@ def _shape_section(body: dict[str, Any], manifest: Mapping[str, Any], at: str) -
     ve = body.get("variance_explained", [])
     if not (isinstance(ve, list) and all(_is_number(v) for v in ve)):
         faults.append(FieldError(at + "variance_explained", "must be a list of numbers"))
+    if "anatomy" in body:
+        an = body["anatomy"]
+        ok = isinstance(an, dict) and all(
+            _is_number(v) or (isinstance(v, list) and all(_is_number(x) for x in v)) for v in an.values()
+        )
+        if not ok:
+            faults.append(FieldError(at + "anatomy", f"must map names to numbers or lists of numbers, "
+                                                     f"got {_short(an)}"))
+    if "closure" in body and not isinstance(body["closure"], dict):
+        faults.append(FieldError(at + "closure", f"must be an object, got {_short(body['closure'])}"))
     return faults
 
 
@@ -447,6 +465,9 @@ def _shape_faults(section: Mapping[str, Any], arrays: Mapping[str, np.ndarray],
         "uv": Spec(_F, ("V", 2), "finite", who),
         "mouth_opening": Spec(_I, ("L",), "index:V", who),
     }
+    if "closure" in section:  # the optional closure component (lips that never cross)
+        specs["closure"] = Spec(_F, ("V", 3), "finite", "the shape section's closure component")
+        specs["contact"] = Spec(_I, ("contact_pairs", 2), "index:V", "the shape section's closure component")
     for name in _names(section.get("regions", []), empty_ok=True) or []:
         specs[f"region_{name}"] = Spec(_I, (f"R_{name}",), "index:V", f"the shape section's region {name!r}")
     return _spec_faults("shape.npz", arrays, specs, dims)
