@@ -52,27 +52,36 @@ def viseme_activation(times: FloatArray, segments: Sequence[Segment],
     ends.append(math.inf)
     vis.append(0)
     st, en = np.asarray(starts), np.asarray(ends)
-    out = np.zeros((len(t), n_v))
-    # Each piece's membership is a product of two soft steps (rising at its start, falling at its
-    # end); the steps at a shared boundary are complementary, so memberships sum to 1.
+    vis_a = np.asarray(vis, dtype=np.intp)
     dur = en - st
-    for k in range(len(st)):
-        rise = _soft_step(t, st[k], _half_width(crossfade_s, dur, k - 1, k)) if k > 0 else np.ones_like(t)
-        fall = (1.0 - _soft_step(t, en[k], _half_width(crossfade_s, dur, k, k + 1))
-                if k < len(st) - 1 else np.ones_like(t))
-        out[:, vis[k]] += rise * fall
+    n_p = len(st)
+    # half[j]: the half-width of the cross-fade at boundary j (between pieces j and j + 1)
+    half = np.minimum(crossfade_s / 2.0, 0.5 * np.minimum(dur[:-1], dur[1:]))
+    out = np.zeros((len(t), n_v))
+    if len(t) == 0:
+        return out
+    # Each piece's membership is a product of two soft steps (rising at its start, falling at its
+    # end); the steps at a shared boundary are complementary, so memberships sum to 1. A fade is
+    # at most half of either neighbour, so at a time inside piece k only pieces k - 1, k and k + 1
+    # can be nonzero: three passes over the frames, O(frames + phones) rather than a soft step of
+    # every piece at every frame (issue 19: 5,000 phones at 1,000 Hz took 46 s).
+    k = np.searchsorted(st, t, side="right") - 1  # st[0] = -inf, so k >= 0
+    rows = np.arange(len(t))
+    for shift in (-1, 0, 1):  # the order of the sum of the old all-pieces loop
+        j = k + shift
+        ok = (j >= 0) & (j < n_p)
+        jj = np.clip(j, 0, n_p - 1)
+        rise = np.where(jj > 0, _soft_steps(t, st[jj], half[np.maximum(jj - 1, 0)]), 1.0)
+        fall = np.where(jj < n_p - 1, 1.0 - _soft_steps(t, en[jj], half[np.minimum(jj, n_p - 2)]), 1.0)
+        m = np.where(ok, rise * fall, 0.0)
+        np.add.at(out, (rows[ok], vis_a[jj[ok]]), m[ok])
     return out
 
 
-def _half_width(crossfade_s: float, dur: FloatArray, a: int, b: int) -> float:
-    return float(min(crossfade_s / 2.0, 0.5 * dur[a], 0.5 * dur[b]))
-
-
-def _soft_step(t: FloatArray, at: float, half: float) -> FloatArray:
-    """0 before ``at - half``, 1 after ``at + half``, a raised cosine between."""
-    if half <= 0:
-        return (t >= at).astype(np.float64)
-    u = np.clip((t - (at - half)) / (2.0 * half), 0.0, 1.0)
-    return np.asarray(0.5 - 0.5 * np.cos(np.pi * u))
-
-
+def _soft_steps(t: FloatArray, at: FloatArray, half: FloatArray) -> FloatArray:
+    """0 before ``at - half``, 1 after ``at + half``, a raised cosine between; a boundary ``at``
+    (T,) and half-width ``half`` (T,) per time ``t`` (T,) (a step where ``half`` is 0)."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        u = np.clip((t - (at - half)) / (2.0 * half), 0.0, 1.0)
+        smooth = 0.5 - 0.5 * np.cos(np.pi * u)
+    return np.where(half > 0, smooth, (t >= at).astype(np.float64))
