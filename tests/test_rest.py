@@ -443,7 +443,7 @@ def test_large_answers_are_encoded_off_the_loop(client: TestClient, monkeypatch:
     off_csv = app_client.post("/v1/trajectories", json={"phones": PHONES, "frame_rate": 60.0},
                               headers={"Accept": "text/csv"})
     assert off.content == inline.content and off_csv.content == inline_csv.content
-    assert encoded_in and encoded_in[0].startswith("lipsync-rest")
+    assert encoded_in and encoded_in[0].startswith("lipsync-large")  # the lane of large requests
 
 
 @pytest.mark.parametrize(

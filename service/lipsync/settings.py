@@ -115,6 +115,38 @@ class Settings(BaseSettings):
     )
     grpc_threads: int = Field(default=16, gt=0)
 
+    # hostile clients (docs/service.md, "Limits against hostile clients"; lipsync.core.budget)
+    max_request_cost: int = Field(
+        default=2_000_000, gt=0, description="most output values + phones of a request, checked before work",
+    )
+    heavy_threads: int = Field(
+        default=2, gt=0, description="threads for requests too large for the event loop (REST)"
+    )
+    heavy_queue: int = Field(
+        default=8, ge=0, description="large requests waiting beyond those running; one more is a 503"
+    )
+    max_live_streams: int = Field(
+        default=64, gt=0, description="live streams open at once over HTTP; one more is a 503"
+    )
+    stream_max_lines: int = Field(default=100_000, gt=0, description="most lines of one live stream")
+    send_timeout: float = Field(
+        default=30.0, gt=0, description="an answer the client does not take for this long (s) is dropped"
+    )
+    header_timeout: float = Field(
+        default=10.0, gt=0, description="a connection without its full request headers after (s) is closed"
+    )
+    body_timeout: float = Field(
+        default=30.0, gt=0, description="a request body with no new bytes for this long (s) is a 408"
+    )
+    keep_alive_timeout: float = Field(default=5.0, gt=0, description="idle keep-alive closed after (s)")
+    max_connections: int = Field(
+        default=900, gt=0, description="HTTP connections + requests at once; beyond, new requests get 503"
+    )
+    grpc_keepalive_time: float = Field(default=60.0, gt=0, description="gRPC: ping after this long idle (s)")
+    grpc_keepalive_timeout: float = Field(default=20.0, gt=0, description="gRPC: no ping answer -> close (s)")
+    grpc_max_connection_idle: float = Field(default=300.0, gt=0, description="gRPC: idle closed after (s)")
+    grpc_max_connection_age: float = Field(default=3600.0, gt=0, description="gRPC: GOAWAY after (s)")
+
     # security
     api_keys: Annotated[list[str], NoDecode] = Field(
         default_factory=list, description="bearer tokens; empty = no authentication"

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from .. import boundedjson
 from ..core.types import PhoneBoundary, SpeakerInfo, Trajectory
 from ..errors import FieldError, InvalidInput, PayloadTooLarge
 from ..jit import jit
@@ -91,9 +92,9 @@ async def json_lines(chunks: AsyncIterator[bytes], limit: int) -> AsyncIterator[
 def parse_line(line: bytes, line_no: int) -> Any:
     """One JSON value; :class:`InvalidInput` naming ``line_no`` of the body when it is none."""
     try:
-        return json.loads(line)
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise InvalidInput(f"line {line_no} is not JSON", [FieldError("body", str(exc), line_no)]) from None
+        return boundedjson.loads(line)
+    except boundedjson.JsonFault as exc:  # a depth or integer limit too, never a 500 or a cut stream
+        raise InvalidInput(f"line {line_no} is not JSON", [FieldError("body", exc.reason, line_no)]) from None
 
 
 # ---------------------------------------------------------------------------------------------------

@@ -25,6 +25,7 @@ from ..clone.discovery import load_checked_clones
 from ..errors import CloneError, DeadlineExceeded, FieldError, InvalidInput, Unavailable
 from ..segments import Segment
 from ..settings import Settings
+from . import budget
 from .audio import check_wav
 from .cache import SynthesisCache
 from .metrics import Metrics
@@ -193,8 +194,11 @@ class LipsyncService:
         )
 
     def prepare(self, req: Utterance) -> Prepared:
-        """Validate and normalise a request (:meth:`lipsync.core.prepare.Normaliser.prepare`)."""
-        return self.normaliser.prepare(req)
+        """Validate and normalise a request (:meth:`lipsync.core.prepare.Normaliser.prepare`), and
+        check its cost against ``max_request_cost`` before any work (:mod:`.budget`)."""
+        p = self.normaliser.prepare(req)
+        budget.check_cost(p, self.settings.max_request_cost)
+        return p
 
     # -- operations --------------------------------------------------------------------------------
 
@@ -227,6 +231,7 @@ class LipsyncService:
 
             target = check_target(target)
         syn, memo = self.cache.get(p, self._synthesize_uncached)
+        budget.checkpoint()  # a request past its deadline stops between stages (its caller has a 504)
         rate_in = float(syn.frame_rate)
         if target != "parameters" or abs(p.frame_rate - rate_in) > 1e-9:
             # lipsync.resample (FIR + Catmull-Rom, the live stream's resampler too), then the rig map
@@ -301,6 +306,7 @@ class LipsyncService:
     def boundaries(self, req: BoundaryRequest | Prepared) -> Boundaries:
         p = req if isinstance(req, Prepared) else self.prepare(req)
         syn = self._synthesize(p)
+        budget.checkpoint()
         gestures = phone_gestures(p.segments, list(syn.gestures))
         phones = [
             PhoneBoundary(a.phone, a.start, a.end, g.start, g.end)

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-import json
 import math
 
+from .. import boundedjson
 from ..errors import FieldError, LabelParseError
 from ..segments import Segment
 from .common import FIELD as _FIELD
@@ -16,10 +16,10 @@ def parse_lines(text: str) -> list[LabelLine]:
     """JSON list of ``{"phone", "start", "end"}`` (seconds) as espeak-ng's phoneme events give them.
     Zero-length events (espeak-ng reports a final pause with start == end) are dropped."""
     try:
-        data = json.loads(text)
-    except json.JSONDecodeError as e:
+        data = boundedjson.loads(text)
+    except boundedjson.JsonFault as e:
         raise LabelParseError(
-            "the espeak labels are not JSON", [FieldError(_FIELD, e.msg, e.lineno)]
+            "the espeak labels are not JSON", [FieldError(_FIELD, e.reason, e.line)]
         ) from None
     if not isinstance(data, list):
         raise LabelParseError("the espeak labels must be a JSON list", [FieldError(_FIELD, "not a list")])

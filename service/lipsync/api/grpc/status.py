@@ -18,7 +18,8 @@ from typing import Any, NoReturn, TypeVar
 
 import grpc
 
-from ...errors import FieldError, LipsyncError, Overloaded
+from ...errors import FieldError, LipsyncError, Overloaded, Unavailable
+from ..caps import DETAILS_BYTES, PROBLEM_BYTES, retry_after, wire_details, wire_problem
 from ..proto.lipsync.v1 import lipsync_pb2 as pb
 
 log = logging.getLogger("lipsync.api.grpc")
@@ -26,98 +27,17 @@ log = logging.getLogger("lipsync.api.grpc")
 SERVICE_NAME = pb.DESCRIPTOR.services_by_name["Lipsync"].full_name
 PROBLEM_KEY = "lipsync-problem-bin"
 F = TypeVar("F", bound=Callable[..., Any])
+__all__ = ["DETAILS_BYTES", "PROBLEM_BYTES", "abort", "handled", "wire_details", "wire_problem"]
 
 
 def status_code(exc: LipsyncError) -> grpc.StatusCode:
     return getattr(grpc.StatusCode, exc.grpc_code)
 
 
-#: Bytes of the problem JSON and of the status details in the trailers: 4 KiB together (about 5 KiB as
-#: sent, the problem base64-encoded), well inside gRPC's default metadata limit of 8 KiB.
-PROBLEM_BYTES = 3072
-DETAILS_BYTES = 1024
-_DETAIL_BYTES = 600  # the detail sentence, within either bound
-_FIELD_BYTES = 200
-_REASON_BYTES = 300
-_LEFT_OUT_BYTES = 80  # room kept for the entry that counts the faults left out
-
-
-def _json_len(obj: object) -> int:
-    return len(json.dumps(obj))
-
-
-def _wire_len(text: str) -> int:
-    """Length of ``text`` as gRPC sends a status message (UTF-8, percent-encoding bytes outside
-    0x20-0x7E and ``%``; gRPC over HTTP/2 spec, "Responses": Status-Message)."""
-    return sum(1 if 0x20 <= b <= 0x7E and b != 0x25 else 3 for b in text.encode())
-
-
-def _fit(text: str, limit: int, size: Callable[[str], int]) -> str:
-    """``text``, or its longest prefix + ``...`` whose ``size`` is at most ``limit``."""
-    if size(text) <= limit:
-        return text
-    text = text[:limit]  # every character costs at least one byte
-    lo, hi = 0, len(text)
-    while lo < hi:
-        mid = (lo + hi + 1) // 2
-        if size(text[:mid] + "...") <= limit:
-            lo = mid
-        else:
-            hi = mid - 1
-    return text[:lo] + "..."
-
-
-def _left_out(n: int) -> FieldError:
-    return FieldError("errors", f"{n} more fault(s) left out")
-
-
-def wire_problem(exc: LipsyncError) -> dict[str, object]:
-    """``exc.problem()`` within ``PROBLEM_BYTES`` of JSON: long texts cut (ending in ``...``), as
-    many ``errors`` entries as fit, then one entry (field ``errors``) counting those left out."""
-    p = exc.problem()
-    p["detail"] = _fit(str(p.get("detail", "")), _DETAIL_BYTES, _json_len)
-    entries = [
-        FieldError(
-            _fit(e.field, _FIELD_BYTES, _json_len), _fit(e.reason, _REASON_BYTES, _json_len), e.line
-        ).as_dict()
-        for e in exc.errors
-    ]
-    kept: list[dict[str, object]] = []
-    p["errors"] = kept
-    used = _json_len(p)
-    for i, e in enumerate(entries):
-        n = _json_len(e) + 2  # and the ", " before it
-        if used + n + (_LEFT_OUT_BYTES if i < len(entries) - 1 else 0) > PROBLEM_BYTES:
-            kept.append(_left_out(len(entries) - i).as_dict())
-            break
-        kept.append(e)
-        used += n
-    if _json_len(p) > PROBLEM_BYTES:  # a subclass's own long member: keep the standard ones only
-        p = {k: p[k] for k in ("type", "title", "status", "detail") if k in p}
-        p["errors"] = [_left_out(len(entries)).as_dict()] if entries else []
-    return p
-
-
-def wire_details(exc: LipsyncError) -> str:
-    """``str(exc)`` (the detail sentence, then one line per fault) within ``DETAILS_BYTES`` as sent."""
-    lines = [_fit(exc.detail, _DETAIL_BYTES, _wire_len)]
-    used = _wire_len(lines[0])
-    for i, e in enumerate(exc.errors):
-        where = f"{e.field}:{e.line}" if e.line is not None else e.field
-        line = "  " + _fit(f"{_fit(where, _FIELD_BYTES, _wire_len)}: {e.reason}", 240, _wire_len)
-        n = _wire_len(line) + 3  # the newline, sent as %0A
-        if used + n + (_LEFT_OUT_BYTES if i < len(exc.errors) - 1 else 0) > DETAILS_BYTES:
-            lines.append(f"  ... {len(exc.errors) - i} more fault(s) left out")
-            break
-        lines.append(line)
-        used += n
-    return "\n".join(lines)
-
-
 def abort(context: grpc.ServicerContext, exc: LipsyncError) -> NoReturn:
     metadata: list[tuple[str, str | bytes]] = [(PROBLEM_KEY, json.dumps(wire_problem(exc)).encode())]
-    if isinstance(exc, Overloaded):
-        metadata.append(("retry-after", str(max(1, round(exc.retry_after)))))
+    if isinstance(exc, (Overloaded, Unavailable)):  # the same Retry-After as REST's
+        metadata.append(("retry-after", retry_after(exc)))
     context.set_trailing_metadata(tuple(metadata))
     context.abort(status_code(exc), wire_details(exc))
     raise AssertionError("unreachable")  # context.abort raises

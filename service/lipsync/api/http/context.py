@@ -5,7 +5,6 @@ the two ways of running domain work (inline on the event loop, or off it under t
 from __future__ import annotations
 
 import asyncio
-import functools
 import json
 import time
 from collections.abc import Awaitable, Callable
@@ -16,6 +15,7 @@ from fastapi import Request
 from fastapi.responses import Response
 
 from ...core import LipsyncService, Utterance
+from ...core.budget import Lane
 from ...errors import DeadlineExceeded, FieldError, Unauthenticated, Unavailable
 from ...settings import Settings
 from ..wire import bearer_ok
@@ -32,6 +32,9 @@ class Context:
         self.settings = settings
         self.executor = executor
         self.keys = [k.encode() for k in settings.api_keys]
+        #: large requests (parsing, synthesis, encoding) in a lane of their own, bounded: they can
+        #: neither take the threads of the live streams and renders nor queue without end
+        self.heavy = Lane("large", settings.heavy_threads, settings.heavy_queue, settings.retry_after)
 
     def service(self) -> LipsyncService:
         s = self.service_ref()
@@ -48,11 +51,12 @@ class Context:
             )
 
     async def limited(self, fn: Callable[..., T], *args: Any) -> T:
-        """Run ``fn`` off the event loop under the request time limit."""
-        loop = asyncio.get_running_loop()
+        """Run ``fn`` off the event loop, in the lane of large requests (503 when it is full),
+        under the request time limit: at the limit the caller gets its 504 and the job stops at its
+        next :func:`lipsync.core.budget.checkpoint`, freeing its thread."""
         limit = self.settings.request_timeout
         t0 = time.perf_counter()  # not loop.time(): uvloop's clock moves in whole milliseconds
-        fut: Awaitable[T] = loop.run_in_executor(self.executor, functools.partial(fn, *args))
+        fut: Awaitable[T] = asyncio.wrap_future(self.heavy.submit(time.monotonic() + limit, fn, *args))
         try:
             result = await asyncio.wait_for(fut, limit)
         except (TimeoutError, asyncio.TimeoutError):

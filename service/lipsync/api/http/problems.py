@@ -15,20 +15,21 @@ from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from ...errors import FieldError, InvalidInput, LipsyncError, Overloaded, Unauthenticated, Unavailable
+from ..caps import retry_after, wire_problem
 from ..wire import PROBLEM, problem_document
 
 log = logging.getLogger("lipsync.api.http")
 
 
 def problem_response(exc: LipsyncError) -> JSONResponse:
+    """``exc`` as its status and problem+json body, capped as gRPC's trailers are
+    (:func:`lipsync.api.caps.wire_problem`: a 10^6-line label fault is a 3-KiB answer)."""
     headers: dict[str, str] = {}
-    if isinstance(exc, Overloaded):
-        headers["Retry-After"] = str(max(1, round(exc.retry_after)))
-    if isinstance(exc, Unavailable):
-        headers["Retry-After"] = "1"
+    if isinstance(exc, (Overloaded, Unavailable)):
+        headers["Retry-After"] = retry_after(exc)
     if isinstance(exc, Unauthenticated):
         headers["WWW-Authenticate"] = "Bearer"
-    return JSONResponse(exc.problem(), status_code=exc.status, media_type=PROBLEM, headers=headers)
+    return JSONResponse(wire_problem(exc), status_code=exc.status, media_type=PROBLEM, headers=headers)
 
 
 

@@ -18,6 +18,7 @@ from ...errors import FieldError, InvalidInput, LipsyncError, NotAcceptable, Uns
 from ...labels import registry as label_formats
 from .. import schemas
 from ..wire import read_limited
+from .context import context
 from .problems import validation_error
 
 M = TypeVar("M", bound=schemas.UtteranceIn)
@@ -139,7 +140,10 @@ async def read_utterance(request: Request, model: type[M], limit: int, own_query
     query = _query(request, model, own_query)
     label_types = label_formats.by_media_type()
     if mtype in ("application/json", "") or mtype.endswith("+json") and mtype not in label_types:
-        return _merge_query(parse_json_model(model, await read_body(request, limit)), query), None
+        body = await read_body(request, limit)
+        if len(body) > INLINE_PARSE_BYTES:
+            return _merge_query(await context(request).limited(parse_json_model, model, body), query), None
+        return _merge_query(parse_json_model(model, body), query), None
     if mtype in label_types:
         return _raw_labels_model(
             model, label_types[mtype].name, await read_body(request, limit), query, _charset(request)
@@ -181,11 +185,23 @@ async def read_request(
     :func:`read_utterance` does for every other body."""
     if not request.scope.get("query_string") and _media_type(request) == "application/json":
         body = await read_body(request, limit)
-        fast = schemas.fast_request(model, body)
-        return fast if fast is not None else parse_json_model(model, body).to_domain()
+        if len(body) > INLINE_PARSE_BYTES:  # megabytes of phones: decoded off the event loop
+            return await context(request).limited(_decode_json, model, body)
+        return _decode_json(model, body)
     obj, _ = await read_utterance(request, model, limit, own_query)
     return obj.to_domain()
 
+
+
+#: JSON bodies larger than this (bytes; a sentence is 4 kB) are decoded in the lane of large requests,
+#: so that a 29-MB body of 10^6 phones does not stall every other request for seconds (issue 19)
+INLINE_PARSE_BYTES = 64 * 1024
+
+
+def _decode_json(model: type[schemas.TrajectoryIn] | type[schemas.BoundaryIn], body: bytes
+                 ) -> TrajectoryRequest | BoundaryRequest:
+    fast = schemas.fast_request(model, body)
+    return fast if fast is not None else parse_json_model(model, body).to_domain()
 
 
 #: the Accept headers clients usually send, answered without parsing

@@ -28,6 +28,7 @@ from starlette.requests import ClientDisconnect
 from ...core import PhoneSpec
 from ...errors import DeadlineExceeded, FieldError, InvalidInput, LipsyncError, UnsupportedMediaType
 from ...streaming import StreamOptions
+from ..caps import wire_problem
 from ..wire import events_json, json_lines, parse_line, stream_header
 from .context import context
 from .requests import read_body
@@ -240,7 +241,7 @@ async def trajectories_stream(request: Request) -> Response:
                     break
             yield encode(chunk_json(await loop.run_in_executor(executor, live.finish)))
         except LipsyncError as exc:
-            yield encode({"type": "error", "problem": exc.problem()})
+            yield encode({"type": "error", "problem": wire_problem(exc)})
         except ClientDisconnect:  # the client left while sending phones: nothing to answer
             log.info("live stream: the client disconnected")
 

@@ -1,0 +1,147 @@
+"""What a request may cost, checked before its work starts, and its deadline, checked while it runs
+(issue 19, attack 1). Protocol-free: both adapters and the live streams use it.
+
+**Cost model.** Every stage of a trajectory or boundary request is linear in its size (the rig
+conversions too, :func:`lipsync.rigs.visemes.viseme_activation`), so one number bounds its CPU time
+and its answer's bytes::
+
+    cost = frames_model x parameters      (synthesis: MLPG on the clone's frame rate)
+         + frames_out x columns           (resampling, rig map, JSON/CSV encoding)
+         + phones                         (normalisation, gestures, boundaries)
+
+with ``frames = ceil(duration x rate) + 1``, ``columns`` the target's (6 parameters, 52 ARKit
+shapes, 15 Oculus visemes; 0 for Azure events and for boundaries). A request over
+``LIPSYNC_MAX_REQUEST_COST`` is a 422 naming the limit before any work: the default (2,000,000)
+admits the longest utterance (``LIPSYNC_MAX_DURATION`` 120 s) at 1,000 Hz as Oculus visemes
+(1.8 M), about 0.5 s of CPU and 22 MB of JSON (``python3 benchmarks/hostile.py``).
+
+**Deadlines.** :func:`run_until` runs a job in a thread under a deadline that :func:`checkpoint`
+(called between the stages of the service's operations) enforces: a job whose caller has already
+had its 504 stops at its next stage and frees its thread rather than burning its CPU to the end.
+
+**Lanes.** :class:`Lane` is a bounded thread pool for one class of work: ``threads`` running and
+``queue`` waiting, one more refused at once with :class:`~lipsync.errors.Overloaded` (503 /
+RESOURCE_EXHAUSTED + Retry-After), so that large requests cannot take the threads the small ones
+and the probes need.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
+from typing import Any, TypeVar
+
+from ..errors import DeadlineExceeded, FieldError, InvalidInput, Overloaded
+from .types import Prepared
+
+T = TypeVar("T")
+
+
+def _frames(duration: float, rate: float) -> int:
+    return math.ceil(duration * rate) + 1
+
+
+def columns_of(p: Prepared) -> int:
+    """Output columns of a prepared request: its target's (the clone's parameters by default); 0
+    for a request without frames in its answer (boundaries, renders)."""
+    from .types import TrajectoryRequest
+
+    if not isinstance(p.request, TrajectoryRequest):
+        return 0
+    target = getattr(p.request, "target", None) or "parameters"
+    from ..rigs import registry
+
+    try:
+        return len(registry.get(target).columns(list(p.clone.parameters)))
+    except Exception:  # an unknown target: refused by its own check, after this one
+        return len(p.clone.parameters)
+
+
+def request_cost(p: Prepared) -> int:
+    """The cost (module docstring) of a prepared request."""
+    model = _frames(p.duration, float(p.clone.frame_rate)) * len(p.clone.parameters)
+    out = _frames(p.duration, p.frame_rate) * columns_of(p)
+    return model + out + len(p.phones)
+
+
+def check_cost(p: Prepared, limit: int) -> None:
+    """:class:`InvalidInput` (422) naming ``LIPSYNC_MAX_REQUEST_COST`` when ``p`` costs more."""
+    cost = request_cost(p)
+    if cost > limit:
+        raise InvalidInput(
+            f"the request costs {cost} (frames x columns + phones), over the limit of {limit}",
+            [FieldError("frame_rate", f"{p.duration:.3f} s at {p.frame_rate:g} Hz with {columns_of(p)} "
+                        f"column(s) and {len(p.phones)} phones costs {cost}; at most {limit} "
+                        "(LIPSYNC_MAX_REQUEST_COST): a lower frame rate or a shorter utterance")],
+        )
+
+
+# ---------------------------------------------------------------------------------------------------
+# deadlines
+
+_local = threading.local()
+
+
+def checkpoint() -> None:
+    """:class:`DeadlineExceeded` when the job running in this thread is past its deadline (none
+    outside :func:`run_until`)."""
+    deadline = getattr(_local, "deadline", None)
+    if deadline is not None and time.monotonic() > deadline:
+        raise DeadlineExceeded("the request was stopped at its deadline")
+
+
+def run_until(deadline: float | None, fn: Callable[..., T], *args: Any) -> T:
+    """``fn(*args)`` with ``deadline`` (``time.monotonic()`` seconds) enforced by :func:`checkpoint`."""
+    before = getattr(_local, "deadline", None)
+    _local.deadline = deadline
+    try:
+        checkpoint()  # a job that waited in a queue past its deadline does not start
+        return fn(*args)
+    finally:
+        _local.deadline = before
+
+
+class Lane:
+    """A bounded thread pool for one class of work (module docstring)."""
+
+    def __init__(self, name: str, threads: int, queue: int, retry_after: float) -> None:
+        self.name = name
+        self.capacity = threads + queue
+        self.retry_after = retry_after
+        self._executor = ThreadPoolExecutor(max_workers=threads, thread_name_prefix=f"lipsync-{name}")
+        self._admitted = 0
+        self._lock = threading.Lock()
+
+    @property
+    def admitted(self) -> int:
+        """Jobs running or waiting."""
+        return self._admitted
+
+    def submit(self, deadline: float | None, fn: Callable[..., T], *args: Any) -> Future[T]:
+        """``fn(*args)`` under ``deadline`` (:func:`run_until`); :class:`Overloaded` at once when the
+        lane's threads and queue are full."""
+        with self._lock:
+            if self._admitted >= self.capacity:
+                raise Overloaded(
+                    f"the server already has {self.capacity} {self.name} requests in hand",
+                    self.retry_after,
+                    [FieldError("body", f"at most {self.capacity} {self.name} requests at once")],
+                )
+            self._admitted += 1
+        try:
+            fut = self._executor.submit(run_until, deadline, fn, *args)
+        except BaseException:
+            self._release(None)
+            raise
+        fut.add_done_callback(self._release)
+        return fut
+
+    def _release(self, _: object) -> None:
+        with self._lock:
+            self._admitted -= 1
+
+    def shutdown(self) -> None:
+        self._executor.shutdown(wait=False, cancel_futures=True)
