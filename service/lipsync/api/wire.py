@@ -69,24 +69,35 @@ async def read_limited(chunks: AsyncIterator[bytes], limit: int) -> bytes:
     return b"".join(parts)
 
 
-async def json_lines(chunks: AsyncIterator[bytes], limit: int) -> AsyncIterator[Any]:
+async def json_lines(chunks: AsyncIterator[bytes], limit: int, max_lines: int | None = None
+                     ) -> AsyncIterator[Any]:
     """Parsed JSON objects of a JSON-lines byte stream (blank lines skipped), as they arrive;
-    :class:`PayloadTooLarge` past ``limit`` bytes, :class:`InvalidInput` naming the bad line."""
-    buf = b""
+    :class:`PayloadTooLarge` past ``limit`` bytes or ``max_lines`` lines, :class:`InvalidInput`
+    naming the bad line. Each chunk is split once (the rest of a line kept for the next): linear
+    in the body, where splitting one line at a time off a growing buffer was quadratic."""
+    pending: list[bytes] = []  # the start of a line whose end has not arrived
     size = 0
     line_no = 0
     async for chunk in chunks:
         size += len(chunk)
         if size > limit:
             raise too_large("stream", limit)
-        buf += chunk
-        while b"\n" in buf:
-            line, buf = buf.split(b"\n", 1)
+        if b"\n" not in chunk:
+            pending.append(chunk)
+            continue
+        head, *lines = chunk.split(b"\n")
+        lines[:0] = [b"".join((*pending, head))]
+        pending = [lines.pop()]
+        for line in lines:
             line_no += 1
+            if max_lines is not None and line_no > max_lines:
+                raise PayloadTooLarge(f"the stream exceeds the limit of {max_lines} lines",
+                                      [FieldError("body", f"at most {max_lines} lines")])
             if line.strip():
                 yield parse_line(line, line_no)
-    if buf.strip():
-        yield parse_line(buf, line_no + 1)
+    rest = b"".join(pending)
+    if rest.strip():
+        yield parse_line(rest, line_no + 1)
 
 
 def parse_line(line: bytes, line_no: int) -> Any:

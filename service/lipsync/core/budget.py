@@ -145,3 +145,46 @@ class Lane:
 
     def shutdown(self) -> None:
         self._executor.shutdown(wait=False, cancel_futures=True)
+
+
+class Slots:
+    """At most ``limit`` holders at once (live streams): :meth:`take` a slot or get
+    :class:`~lipsync.errors.Overloaded` naming ``setting`` at once."""
+
+    def __init__(self, what: str, limit: int, setting: str, retry_after: float) -> None:
+        self.what, self.limit, self.setting, self.retry_after = what, limit, setting, retry_after
+        self._sem = threading.BoundedSemaphore(limit)
+        self._held = 0
+        self._lock = threading.Lock()
+
+    @property
+    def held(self) -> int:
+        return self._held
+
+    def take(self) -> Slot:
+        if not self._sem.acquire(blocking=False):
+            raise Overloaded(
+                f"this server already has its {self.limit} {self.what} open",
+                self.retry_after,
+                [FieldError("body", f"at most {self.limit} {self.what} at once ({self.setting})")],
+            )
+        with self._lock:
+            self._held += 1
+        return Slot(self)
+
+    def _give_back(self) -> None:
+        with self._lock:
+            self._held -= 1
+        self._sem.release()
+
+
+class Slot:
+    """One taken slot of :class:`Slots`; :meth:`release` is idempotent."""
+
+    def __init__(self, slots: Slots) -> None:
+        self._slots: Slots | None = slots
+
+    def release(self) -> None:
+        slots, self._slots = self._slots, None
+        if slots is not None:
+            slots._give_back()

@@ -15,7 +15,7 @@ from fastapi import Request
 from fastapi.responses import Response
 
 from ...core import LipsyncService, Utterance
-from ...core.budget import Lane
+from ...core.budget import Lane, Slots
 from ...errors import DeadlineExceeded, FieldError, Unauthenticated, Unavailable
 from ...settings import Settings
 from ..wire import bearer_ok
@@ -35,6 +35,8 @@ class Context:
         #: large requests (parsing, synthesis, encoding) in a lane of their own, bounded: they can
         #: neither take the threads of the live streams and renders nor queue without end
         self.heavy = Lane("large", settings.heavy_threads, settings.heavy_queue, settings.retry_after)
+        self.live_streams = Slots("live streams", settings.max_live_streams, "LIPSYNC_MAX_LIVE_STREAMS",
+                                  settings.retry_after)
 
     def service(self) -> LipsyncService:
         s = self.service_ref()

@@ -18,7 +18,7 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
-from collections.abc import AsyncIterator, Awaitable
+from collections.abc import AsyncIterator, Awaitable, Callable
 from typing import Any, TypeVar
 
 from fastapi import Request
@@ -26,10 +26,17 @@ from fastapi.responses import Response, StreamingResponse
 from starlette.requests import ClientDisconnect
 
 from ...core import PhoneSpec
-from ...errors import DeadlineExceeded, FieldError, InvalidInput, LipsyncError, UnsupportedMediaType
+from ...errors import (
+    DeadlineExceeded,
+    FieldError,
+    InvalidInput,
+    LipsyncError,
+    Unavailable,
+    UnsupportedMediaType,
+)
 from ...streaming import StreamOptions
 from ..caps import wire_problem
-from ..wire import events_json, json_lines, parse_line, stream_header
+from ..wire import events_json, json_lines, parse_line, problem_document, stream_header
 from .context import context
 from .requests import read_body
 
@@ -153,15 +160,23 @@ def wants_sse(accept: str | None) -> bool:
 
 class DuplexStreamingResponse(StreamingResponse):
     """A streaming response that does not consume the request while it streams (Starlette's
-    disconnect listener would swallow the body chunks the handler is still reading)."""
+    disconnect listener would swallow the body chunks the handler is still reading); ``on_close``
+    runs when it ends, however it ends (the live-stream slot is given back)."""
+
+    def __init__(self, *args: Any, on_close: Callable[[], None] = lambda: None, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.on_close = on_close
 
     async def __call__(self, scope: Any, receive: Any, send: Any) -> None:
-        await self.stream_response(send)
+        try:
+            await self.stream_response(send)
+        finally:
+            self.on_close()
 
 
 async def trajectories_stream(request: Request) -> Response:
     ctx = context(request)
-    settings, executor = ctx.settings, ctx.executor
+    settings = ctx.settings
     ctx.auth(request)
     service = ctx.service()
     sse = wants_sse(request.headers.get("accept"))
@@ -174,16 +189,33 @@ async def trajectories_stream(request: Request) -> Response:
     loop = asyncio.get_running_loop()
     idle, limit = settings.stream_idle_timeout, settings.stream_timeout
     deadline = loop.time() + limit
+    slot = ctx.live_streams.take()  # LIPSYNC_MAX_LIVE_STREAMS: one more is a 503 at once
+    released = False
+
+    def release() -> None:
+        nonlocal released
+        if not released:
+            released = True
+            slot.release()
 
     async def within_limits(awaitable: Awaitable[T]) -> T:
         """``awaitable`` (the next piece of the request body) within the idle limit and the
         stream's time limit (a client that opens a stream and sends nothing holds no connection
-        for ever); raised before the response starts, a fault is a plain 504 problem."""
-        wait = min(idle, deadline - loop.time())
+        for ever), ended by :class:`Unavailable` when the server starts draining (SIGTERM); raised
+        before the response starts, a fault is a plain 504/503 problem, after it the error line."""
+        task = asyncio.ensure_future(awaitable)
+        until = min(loop.time() + idle, deadline)
         try:
-            if wait <= 0:
-                raise TimeoutError
-            return await asyncio.wait_for(awaitable, wait)
+            while True:  # in slices, to notice the drain within half a second
+                if service.draining:
+                    raise Unavailable("the server is shutting down; reconnect to another replica",
+                                      [FieldError("body", "the stream was ended by the server's drain")])
+                wait = min(0.5, until - loop.time())
+                if wait <= 0:
+                    raise TimeoutError
+                done, _ = await asyncio.wait({task}, timeout=wait)
+                if done:
+                    return task.result()
         except (TimeoutError, asyncio.TimeoutError):
             if loop.time() >= deadline:
                 raise DeadlineExceeded(f"the stream took longer than {limit} s",
@@ -191,6 +223,23 @@ async def trajectories_stream(request: Request) -> Response:
                                        ) from None
             raise DeadlineExceeded(f"no new line for {idle} s",
                                    [FieldError("body", f"send a line at least every {idle} s")]) from None
+        finally:
+            if not task.done():
+                task.cancel()
+
+    try:
+        return await _start(ctx, request, service, sse, mtype, within_limits, release)
+    except BaseException:
+        release()
+        raise
+
+
+async def _start(ctx: Any, request: Request, service: Any, sse: bool, mtype: str,
+                 within_limits: Callable[[Awaitable[Any]], Awaitable[Any]], release: Callable[[], None]
+                 ) -> Response:
+    """The stream's first line and its response (the handler holds its live-stream slot)."""
+    settings, executor = ctx.settings, ctx.executor
+    loop = asyncio.get_running_loop()
 
     async def next_line() -> Any:
         """The next line of the body, ``None`` at its end."""
@@ -207,7 +256,7 @@ async def trajectories_stream(request: Request) -> Response:
         lines = _no_lines()
         first = parse_line(whole, 1)
     else:
-        lines = json_lines(request.stream(), settings.max_body_bytes)
+        lines = json_lines(request.stream(), settings.max_body_bytes, settings.stream_max_lines)
         first = await next_line()
         if first is None:
             raise InvalidInput("the stream is empty",
@@ -244,9 +293,14 @@ async def trajectories_stream(request: Request) -> Response:
             yield encode({"type": "error", "problem": wire_problem(exc)})
         except ClientDisconnect:  # the client left while sending phones: nothing to answer
             log.info("live stream: the client disconnected")
+        except Exception:  # a fault of ours: the stream still ends with its error line, never cut
+            log.exception("live stream: internal error")
+            yield encode({"type": "error", "problem": problem_document(
+                500, "Internal error", "the server failed to answer; the fault is logged")})
 
     return DuplexStreamingResponse(
         body(),
         media_type="text/event-stream" if sse else "application/x-ndjson",
         headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"},
+        on_close=release,
     )
