@@ -27,10 +27,11 @@ and the probes need.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Any, TypeVar
 
@@ -104,6 +105,20 @@ def run_until(deadline: float | None, fn: Callable[..., T], *args: Any) -> T:
         _local.deadline = before
 
 
+@contextlib.contextmanager
+def deadline_in(seconds: float | None) -> Iterator[None]:
+    """The work of this thread, within the block, stops at its next :func:`checkpoint` once
+    ``seconds`` have passed (``None``: no deadline of its own; an outer one stays)."""
+    before = getattr(_local, "deadline", None)
+    if seconds is not None:
+        mine = time.monotonic() + seconds
+        _local.deadline = mine if before is None else min(before, mine)
+    try:
+        yield
+    finally:
+        _local.deadline = before
+
+
 class Lane:
     """A bounded thread pool for one class of work (module docstring)."""
 
@@ -161,12 +176,13 @@ class Slots:
     def held(self) -> int:
         return self._held
 
-    def take(self) -> Slot:
+    def take(self, field: str = "body") -> Slot:
+        """A slot, or :class:`~lipsync.errors.Overloaded` whose fault names ``field``."""
         if not self._sem.acquire(blocking=False):
             raise Overloaded(
                 f"this server already has its {self.limit} {self.what} open",
                 self.retry_after,
-                [FieldError("body", f"at most {self.limit} {self.what} at once ({self.setting})")],
+                [FieldError(field, f"at most {self.limit} {self.what} at once ({self.setting})")],
             )
         with self._lock:
             self._held += 1

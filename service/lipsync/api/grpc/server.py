@@ -94,6 +94,27 @@ def _lenient(deserialize: Callable[[bytes], Any]) -> Callable[[bytes], Any]:
 # server
 
 
+def edge_options(s: Any) -> list[tuple[str, int]]:
+    """The connection limits of the gRPC server (docs/service.md, "Limits against hostile clients"):
+    keepalive pings (a peer gone silent is dropped), idle connections closed, every connection
+    retired (GOAWAY, then a grace for its calls) after ``grpc_max_connection_age``."""
+
+    def ms(seconds: float) -> int:
+        return int(seconds * 1000)
+
+    return [
+        ("grpc.keepalive_time_ms", ms(s.grpc_keepalive_time)),
+        ("grpc.keepalive_timeout_ms", ms(s.grpc_keepalive_timeout)),
+        ("grpc.max_connection_idle_ms", ms(s.grpc_max_connection_idle)),
+        ("grpc.max_connection_age_ms", ms(s.grpc_max_connection_age)),
+        ("grpc.max_connection_age_grace_ms", ms(s.drain_timeout)),
+        # a client may ping at most once a minute without calls in flight (grpcio's default policy)
+        ("grpc.http2.min_ping_interval_without_data_ms", 60_000),
+        ("grpc.max_concurrent_streams", 2 * s.grpc_threads),
+    ]
+
+
+
 class GrpcServer:
     """The gRPC server of one service: ``start()`` binds (port 0 = free port, see ``port``)."""
 
@@ -110,6 +131,7 @@ class GrpcServer:
             options=[
                 ("grpc.max_receive_message_length", 2 * s.max_body_bytes + 1024),
                 ("grpc.max_send_message_length", 512 * 1024 * 1024),
+                *edge_options(s),
             ],
         )
         pb_grpc.add_LipsyncServicer_to_server(LipsyncServicer(service), self.server)

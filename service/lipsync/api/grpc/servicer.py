@@ -4,29 +4,35 @@ faults. The live stream (``StreamUtterance``) is :mod:`.stream`."""
 
 from __future__ import annotations
 
-import threading
+import itertools
 import time
 from collections.abc import Iterator
-from typing import Any
+from typing import Any, TypeVar
 
 import grpc
 
 from ...core import BoundaryRequest, LipsyncService, RenderRequest, TrajectoryRequest
-from ...errors import DeadlineExceeded, FieldError, NotFound, Overloaded
+from ...core.budget import Slots
+from ...core.budget import deadline_in as budget_scope
+from ...errors import DeadlineExceeded, FieldError, NotFound
 from ..proto.lipsync.v1 import lipsync_pb2 as pb
 from ..proto.lipsync.v1 import lipsync_pb2_grpc as pb_grpc
 from ..wire import boundary_fields, too_large
 from .convert import events_pb, speaker_pb, utterance_fields
+from .flow import paced, within_limits
 from .status import decoded, handled
 from .stream import stream_utterance
 
-#: Handler threads kept free of live streams, for unary calls and health checks (an idle
-#: ``StreamUtterance`` holds its thread while it waits for the client's next message).
+T = TypeVar("T")
+
+#: Handler threads kept free of streaming calls, for unary calls and health checks (a streaming
+#: call holds its thread while it waits for the client: its next message, or room to send).
 FREE_THREADS = 4
 
 
 def live_stream_limit(grpc_threads: int) -> int:
-    """Live ``StreamUtterance`` calls a server takes at once: ``grpc_threads - FREE_THREADS``, at least 1."""
+    """Streaming calls (``StreamUtterance``, ``StreamTrajectories``, ``StreamRender``) a server takes
+    at once: ``grpc_threads - FREE_THREADS``, at least 1."""
     return max(1, grpc_threads - FREE_THREADS)
 
 
@@ -35,7 +41,17 @@ class LipsyncServicer(pb_grpc.LipsyncServicer):
         self.service = service
         self.settings = service.settings
         self.live_limit = live_stream_limit(self.settings.grpc_threads)
-        self._live = threading.BoundedSemaphore(self.live_limit)
+        self.streams = Slots("streaming calls", self.live_limit,
+                             f"LIPSYNC_GRPC_THREADS - {FREE_THREADS}", self.settings.retry_after)
+
+    def _paced(self, context: grpc.ServicerContext, messages: Iterator[T], method: str) -> Iterator[T]:
+        """``messages`` of the streaming call ``method`` in one of the server's stream slots, each
+        taken by the client within ``send_timeout`` (:func:`.flow.paced`)."""
+        slot = self.streams.take(method)
+        try:
+            yield from paced(context, messages, self.settings.send_timeout)
+        finally:
+            slot.release()
 
     def _check_size(self, request: Any) -> None:
         limit = self.settings.max_body_bytes
@@ -71,11 +87,12 @@ class LipsyncServicer(pb_grpc.LipsyncServicer):
     def Trajectories(self, request: pb.TrajectoryRequest, context: grpc.ServicerContext) -> pb.Trajectory:
         self._check_size(request)
         t0 = time.perf_counter()
-        t = self.service.trajectories(
-            TrajectoryRequest(
-                **utterance_fields(request.utterance), target=request.target or "parameters"
+        with budget_scope(self._deadline(context, self.settings.request_timeout)):
+            t = self.service.trajectories(
+                TrajectoryRequest(
+                    **utterance_fields(request.utterance), target=request.target or "parameters"
+                )
             )
-        )
         self._after(context, t0, self.settings.request_timeout)
         return pb.Trajectory(
             target=t.target,
@@ -99,7 +116,11 @@ class LipsyncServicer(pb_grpc.LipsyncServicer):
         )
         first = True
         t0 = time.perf_counter()
-        for chunk in self.service.trajectory_chunks(req, request.chunk_frames):
+        chunks = self._paced(context, self.service.trajectory_chunks(req, request.chunk_frames),
+                             "StreamTrajectories")
+        with budget_scope(self._deadline(context, self.settings.request_timeout)):
+            head = next(chunks, None)  # the whole synthesis (under the deadline) before the first
+        for chunk in itertools.chain([head] if head is not None else [], chunks):
             if first:  # the whole synthesis ran before the first chunk: the unary call's time limit
                 self._after(context, t0, self.settings.request_timeout)
             msg = pb.TrajectoryChunk(
@@ -126,28 +147,17 @@ class LipsyncServicer(pb_grpc.LipsyncServicer):
     def StreamUtterance(
         self, request_iterator: Iterator[Any], context: grpc.ServicerContext
     ) -> Iterator[pb.TrajectoryChunk]:
-        if not self._live.acquire(blocking=False):
-            raise Overloaded(
-                f"this server already has its {self.live_limit} live streams open",
-                self.settings.retry_after,
-                [
-                    FieldError(
-                        "StreamUtterance",
-                        f"at most {self.live_limit} live streams at once "
-                        f"(LIPSYNC_GRPC_THREADS - {FREE_THREADS})",
-                    )
-                ],
-            )
-        try:
-            yield from stream_utterance(self.service, map(decoded, request_iterator))
-        finally:
-            self._live.release()
+        s = self.settings
+        requests = within_limits(map(decoded, request_iterator), s.stream_idle_timeout, s.stream_timeout,
+                                 lambda: self.service.draining)
+        yield from self._paced(context, stream_utterance(self.service, requests), "StreamUtterance")
 
     @handled("Boundaries")
     def Boundaries(self, request: pb.BoundaryRequest, context: grpc.ServicerContext) -> pb.BoundaryResponse:
         self._check_size(request)
         t0 = time.perf_counter()
-        b = self.service.boundaries(BoundaryRequest(**utterance_fields(request.utterance)))
+        with budget_scope(self._deadline(context, self.settings.request_timeout)):
+            b = self.service.boundaries(BoundaryRequest(**utterance_fields(request.utterance)))
         self._after(context, t0, self.settings.request_timeout)
         return pb.BoundaryResponse(
             speaker=b.speaker,
@@ -175,10 +185,11 @@ class LipsyncServicer(pb_grpc.LipsyncServicer):
         self, request: pb.RenderRequest, context: grpc.ServicerContext
     ) -> Iterator[pb.VideoChunk]:
         req = self._render_request(request)
-        for data in self.service.render_chunks(
+        chunks = self.service.render_chunks(
             req,
             request.chunk_bytes or 64 * 1024,
             timeout=self._deadline(context, self.settings.render_timeout),
-        ):
+        )
+        for data in self._paced(context, chunks, "StreamRender"):
             yield pb.VideoChunk(data=data)
 
