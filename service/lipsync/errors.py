@@ -144,6 +144,24 @@ class DeadlineExceeded(LipsyncError):
     type_slug = "deadline-exceeded"
 
 
+class RequestTimeout(LipsyncError):
+    """The client did not send its request body in time (``LIPSYNC_BODY_TIMEOUT``)."""
+
+    status = 408
+    grpc_code = "DEADLINE_EXCEEDED"
+    title = "Request timeout"
+    type_slug = "request-timeout"
+
+
+class InsufficientStorage(LipsyncError):
+    """The server's temporary directory is full or unwritable: a render cannot be written."""
+
+    status = 507
+    grpc_code = "UNAVAILABLE"
+    title = "Insufficient storage"
+    type_slug = "insufficient-storage"
+
+
 class Unavailable(LipsyncError):
     """Not ready (clone still loading, renderer not started) or shutting down."""
 
@@ -200,7 +218,9 @@ STATUS_TABLE: dict[str, tuple[int, str]] = {
         Unauthenticated,
         Overloaded,
         DeadlineExceeded,
+        RequestTimeout,
         Unavailable,
+        InsufficientStorage,
         Disabled,
         DataError,
         CorpusError,

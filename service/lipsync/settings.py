@@ -140,7 +140,7 @@ class Settings(BaseSettings):
     )
     keep_alive_timeout: float = Field(default=5.0, gt=0, description="idle keep-alive closed after (s)")
     max_connections: int = Field(
-        default=900, gt=0, description="HTTP connections + requests at once; beyond, new requests get 503"
+        default=4096, ge=0, description="HTTP connections + requests at once, beyond: 503 (0 = no limit)"
     )
     grpc_keepalive_time: float = Field(default=60.0, gt=0, description="gRPC: ping after this long idle (s)")
     grpc_keepalive_timeout: float = Field(default=20.0, gt=0, description="gRPC: no ping answer -> close (s)")

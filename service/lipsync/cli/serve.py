@@ -88,6 +88,7 @@ def run(settings: Any, log_level: str = "info", options: Collection[str] = ()) -
 
     from ..api.grpc import GrpcServer
     from ..api.http import create_app
+    from ..api.http.edge import raise_open_file_limit, uvicorn_options
     from ..core import LipsyncService
 
     # The server's linear algebra is per request and small (a sentence's MLPG); OpenBLAS threads only
@@ -105,6 +106,7 @@ def run(settings: Any, log_level: str = "info", options: Collection[str] = ()) -
             raise _cannot_bind("grpc_port", options, address, f"gRPC cannot bind {address}: the port is "
                                f"in use or the host is not this machine's ({exc})") from None
         print(f"lipsync: gRPC on {settings.host}:{grpc_server.port}", file=sys.stderr, flush=True)
+    raise_open_file_limit(settings.max_connections + 1024)
     config = uvicorn.Config(
         create_app(service),
         host=settings.host,
@@ -112,6 +114,7 @@ def run(settings: Any, log_level: str = "info", options: Collection[str] = ()) -
         log_level=log_level,
         timeout_graceful_shutdown=max(1, int(settings.drain_timeout)),
         access_log=False,
+        **uvicorn_options(settings),  # the edge's timeouts and limits (lipsync.api.http.edge)
     )
     server = uvicorn.Server(config)
 

@@ -34,6 +34,7 @@ from .docs import (
     install_openapi,
     request_body,
 )
+from .edge import EdgeTimeouts
 from .middleware import LimitsAndMetrics
 from .problems import install_handlers
 
@@ -154,6 +155,7 @@ ROUTES: list[Route] = [
 def create_app(source: LipsyncService | Settings | None = None) -> FastAPI:
     service = LipsyncService(source) if isinstance(source, Settings) else source
     settings = service.settings if service is not None else Settings()
+    # live-stream feeds and render submissions (large requests have a lane of their own: Context.heavy)
     executor = ThreadPoolExecutor(max_workers=8, thread_name_prefix="lipsync-rest")
     app = FastAPI(
         title="lipsync",
@@ -170,6 +172,9 @@ def create_app(source: LipsyncService | Settings | None = None) -> FastAPI:
         LimitsAndMetrics, service_ref=lambda: app.state.service, max_body=settings.max_body_bytes,
         routes=lambda: app.routes,
     )
+    # outermost: the body-read and send timeouts hold for every route, the errors' answers too
+    app.add_middleware(EdgeTimeouts, send_timeout=settings.send_timeout, body_timeout=settings.body_timeout,
+                       exempt=("/v1/trajectories/stream",))
     if settings.cors_origins:
         app.add_middleware(
             CORSMiddleware,
