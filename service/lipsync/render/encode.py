@@ -50,50 +50,18 @@ def _as_path(audio: AudioSource, workdir: Path) -> Path:
     return path
 
 
-#: WAVE format tags accepted: integer PCM, IEEE float, and WAVE_FORMAT_EXTENSIBLE (ffmpeg decodes all
-#: three; Python's ``wave`` module before 3.12 reads only the first).
-_WAV_FORMATS = {1: "PCM", 3: "float", 0xFFFE: "extensible"}
-
-
 def _wav_header(path: Path) -> tuple[int, int, int]:
-    """(sample frames, sample rate, channels) from a RIFF/WAVE file's ``fmt `` and ``data`` chunks
-    (Microsoft RIFF WAVE format); ValueError when it is not one."""
-    import struct
+    """(sample frames, sample rate, channels) of a WAV file (:func:`lipsync.render.wav.read_header`:
+    PCM, float or extensible, accepted or refused by name, declared and actual lengths agreeing);
+    ValueError when it is not one."""
+    from .wav import read_header
 
     try:
-        with wave.open(str(path), "rb") as w:
-            return w.getnframes(), w.getframerate(), w.getnchannels()
-    except (wave.Error, EOFError) as exc:
-        first = str(exc)
+        data = path.read_bytes()
     except OSError as exc:
         raise ValueError(str(exc)) from exc
-    with open(path, "rb") as f:
-        head = f.read(12)
-        if len(head) < 12 or head[:4] != b"RIFF" or head[8:12] != b"WAVE":
-            # the wave module's own message is often empty (an EOFError on a short file)
-            raise ValueError(first or f"no RIFF/WAVE header (the first bytes are {head[:12]!r})")
-        fmt: tuple[int, ...] | None = None
-        while True:
-            hdr = f.read(8)
-            if len(hdr) < 8:
-                raise ValueError("no data chunk")
-            cid, size = hdr[:4], struct.unpack("<I", hdr[4:])[0]
-            if cid == b"fmt ":
-                body = f.read(size + (size & 1))
-                if len(body) < 16:
-                    raise ValueError("truncated fmt chunk")
-                fmt = struct.unpack("<HHIIHH", body[:16])
-            elif cid == b"data":
-                if fmt is None:
-                    raise ValueError("data chunk before fmt chunk")
-                tag, channels, rate, _, block_align, _ = fmt
-                if tag not in _WAV_FORMATS:
-                    raise ValueError(f"unsupported WAVE format tag {tag}")
-                if block_align == 0 or rate == 0:
-                    raise ValueError("zero block size or sample rate")
-                return size // block_align, rate, channels
-            else:
-                f.seek(size + (size & 1), 1)
+    h = read_header(data)
+    return h.frames, h.rate, h.channels
 
 
 def check_wav(audio: AudioSource, expected: float, workdir: Path, *, field: str = "audio",
