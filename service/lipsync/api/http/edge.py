@@ -30,6 +30,8 @@ log = logging.getLogger("lipsync.api.http")
 #: answers smaller than this, sent whole, never wait for the client (uvicorn writes them into the
 #: transport's buffer): they skip the send timer, which keeps it off the small requests' path
 _SMALL_BODY = 16 * 1024
+#: larger answers are sent in pieces of this many bytes, each within the send timeout
+_PIECE = 256 * 1024
 
 
 class SendTimeout(Exception):
@@ -53,21 +55,34 @@ class EdgeTimeouts:
             return
         limit = self.send_timeout
 
+        async def send_within(message: Message) -> None:
+            try:
+                async with asyncio.timeout(limit):
+                    await send(message)
+            except TimeoutError:
+                raise SendTimeout(f"the client took no part of the answer for {limit} s; "
+                                  "the connection is dropped") from None
+
         async def timed_send(message: Message) -> None:
-            if message["type"] == "http.response.body" and (
-                message.get("more_body") or len(message.get("body", b"")) > _SMALL_BODY
-            ):
-                try:
-                    async with asyncio.timeout(limit):
-                        await send(message)
-                except TimeoutError:
-                    raise SendTimeout(f"the client took no part of the answer for {limit} s; "
-                                      "the connection is dropped") from None
+            if message["type"] != "http.response.body":
+                await send(message)
                 return
-            await send(message)
+            body = message.get("body", b"")
+            more = message.get("more_body", False)
+            if len(body) > _PIECE:
+                # uvicorn writes a whole body into the transport's buffer at once and waits for the
+                # client only before its next piece: sent in pieces, each wait is timed
+                for i in range(0, len(body), _PIECE):
+                    last = i + _PIECE >= len(body)
+                    await send_within({"type": "http.response.body", "body": body[i:i + _PIECE],
+                                       "more_body": more or not last})
+            elif more or len(body) > _SMALL_BODY:
+                await send_within(message)
+            else:
+                await send(message)
 
         if scope.get("method") not in ("POST", "PUT", "PATCH") or scope.get("path", "") in self.exempt:
-            await self.app(scope, receive, timed_send)
+            await self._run(scope, receive, timed_send)
             return
         body_limit = self.body_timeout
         done = False
@@ -89,7 +104,13 @@ class EdgeTimeouts:
                 done = True
             return message
 
-        await self.app(scope, timed_receive, timed_send)
+        await self._run(scope, timed_receive, timed_send)
+
+    async def _run(self, scope: Scope, receive: Receive, send: Send) -> None:
+        try:
+            await self.app(scope, receive, send)
+        except SendTimeout as exc:  # uvicorn closes the connection of an unfinished answer
+            log.warning("%s %s: %s", scope.get("method"), scope.get("path"), exc)
 
 
 _LATE_HEADERS = b"HTTP/1.1 408 Request Timeout\r\ncontent-length: 0\r\nconnection: close\r\n\r\n"
