@@ -344,20 +344,25 @@ def a5_slow_headers(srv: Server, sockets: int) -> Outcome:
 
 
 def a6_error_bodies(srv: Server, bad_lines: int, string_mb: int) -> Outcome:
-    """6. A label of ``bad_lines`` bad lines (REST and gRPC) and a ``string_mb``-MB string field."""
+    """6. A label of ``bad_lines`` bad lines; one of 20,000 (within the line limit: every line
+    parsed, REST and gRPC answers compared); a ``string_mb``-MB string field."""
     import grpc
     from lipsync.api.proto.lipsync.v1 import lipsync_pb2 as pb
     from lipsync.api.proto.lipsync.v1 import lipsync_pb2_grpc as pb_grpc
 
     out = Outcome("6 error bodies")
-    text = "".join(f"x y z{i}\n" for i in range(bad_lines))
-    t0 = time.perf_counter()
-    r = srv.client.post("/v1/trajectories", content=text.encode(), headers={"Content-Type": "text/x-htk-label"})
-    out.statuses[f"labels {r.status_code}"] += 1
-    out.largest_body = max(out.largest_body, len(r.content))
-    rest = r.json()
-    out.notes.append(f"{bad_lines} bad lines: {len(r.content)} B in {time.perf_counter() - t0:.1f} s, last entry "
-                     f"{rest['errors'][-1]['reason']!r}")
+    rest: dict[str, Any] = {}
+    for n in (bad_lines, 20_000):
+        text = "".join(f"x y z{i}\n" for i in range(n))
+        t0 = time.perf_counter()
+        r = srv.client.post("/v1/trajectories", content=text.encode(),
+                            headers={"Content-Type": "text/x-htk-label"})
+        out.statuses[f"{n} bad lines {r.status_code}"] += 1
+        out.largest_body = max(out.largest_body, len(r.content))
+        rest = r.json()
+        last = (rest.get("errors") or [{}])[-1].get("reason", "")
+        out.notes.append(f"{n} bad lines: {len(r.content)} B in {time.perf_counter() - t0:.1f} s, last entry "
+                         f"{last[:90]!r}")
     ch = srv.channel()
     try:
         pb_grpc.LipsyncStub(ch).Trajectories(pb.TrajectoryRequest(

@@ -125,11 +125,12 @@ def test_5b_a_slow_body_is_a_408(srv: Server) -> None:
 
 
 def test_6_error_bodies_are_capped_alike(srv: Server) -> None:
-    # before: 10^5 bad lines gave an 8-MB answer on REST (gRPC was capped)
+    # before: 10^5 bad lines were all parsed and gave an 8-MB answer on REST (gRPC was capped)
     with Probe(srv.url) as p:
         out = a6_error_bodies(srv, 100_000, 2)
     healthy(p)
-    assert out.statuses["labels 400"] == 1 and out.statuses["grpc INVALID_ARGUMENT"] == 1, out.line()
+    assert out.statuses["100000 bad lines 422"] == 1, out.line()  # more lines than max_phones need
+    assert out.statuses["20000 bad lines 400"] == 1 and out.statuses["grpc INVALID_ARGUMENT"] == 1, out.line()
     assert out.statuses["same problem on both"] == 1, out.line()
     assert "more fault(s) left out" in out.line() and out.largest_body <= 4096, out.line()
     no_500(out.statuses)

@@ -80,6 +80,26 @@ def check_cost(p: Prepared, limit: int) -> None:
         )
 
 
+#: label lines allowed per phone of ``max_phones``: a TextGrid interval takes 4 lines, its tiers and
+#: header a few dozen more; HTK, MBROLA and Festival one line per phone
+LINES_PER_PHONE = 8
+_LINE_SLACK = 1000
+
+
+def check_label_lines(text: str, max_phones: int) -> None:
+    """:class:`InvalidInput` (422) for label text of more lines than ``max_phones`` phones need, counted
+    (in C, no parsing) before the parser spends ~10 µs a line on them: a 12-MB label of 10^6 bad
+    lines is refused at once rather than parsed for 10 s into a million faults."""
+    limit = LINES_PER_PHONE * max_phones + _LINE_SLACK
+    n = text.count("\n")
+    if n > limit:
+        raise InvalidInput(
+            f"the labels have {n} lines, more than {max_phones} phones need",
+            [FieldError("labels", f"at most {limit} lines ({LINES_PER_PHONE} per phone of "
+                        "LIPSYNC_MAX_PHONES, and a header)")],
+        )
+
+
 # ---------------------------------------------------------------------------------------------------
 # deadlines
 

@@ -23,6 +23,7 @@ from ..errors import FieldError, InvalidInput, LabelParseError, LipsyncError, No
 from ..labels import registry as label_formats
 from ..segments import Segment, from_durations, validate_segments
 from ..settings import Settings
+from . import budget
 from .types import LabelText, PhoneLike, Prepared, TimedPhones, Utterance
 
 
@@ -240,6 +241,7 @@ class Normaliser:
     def _from_labels(self, labels: LabelText) -> list[Any]:
         """The label text's segments with their source lines (:class:`lipsync.labels.LabelLine`)."""
         label_formats.get(labels.format, "labels/format")  # InvalidInput naming the valid ones
+        budget.check_label_lines(labels.text, self.settings.max_phones)  # before parsing them all
         from ..labels import parse_label_lines
 
         try:  # a byte-order mark copied with the text into a JSON string is no label

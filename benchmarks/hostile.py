@@ -1,0 +1,99 @@
+"""Soak benchmark of the hostile clients of issue 19, at the issue's full scale:
+
+    python3 benchmarks/hostile.py [--models DIR] [--only 1,2,...] [--timeouts 5]
+
+Starts ``lipsync serve`` (models/jd3, else a tiny synthetic clone; render workers off) on loopback
+and runs each attack in turn (``tests/hostile_support.py``, the code ``tests/test_hostile.py`` runs
+small), printing what the service did (statuses, the largest error answer, cut streams) and the
+latency of ``/healthz`` and of a small trajectory request (4 phones) measured meanwhile on their own
+connections. Attack 12 (SIGTERM) runs last and stops the server. Every attack is bounded in count
+and time; the whole run takes about two minutes. The idle, send and header timeouts are shortened
+to ``--timeouts`` seconds (their defaults are 30, 30 and 10 s: docs/service.md) so that the waits
+for them stay short; every other limit is the default.
+
+Attacks 10 and 11 (render-pool health, temp dir) are not run: they need render workers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+
+from hostile_support import (  # noqa: E402
+    Probe,
+    Server,
+    a1_cost,
+    a2_grpc_unread,
+    a3_live_streams,
+    a4_unread_answers,
+    a5_slow_headers,
+    a6_error_bodies,
+    a7_large_body,
+    a8_decode_faults,
+    a9_wav,
+    a12_sigterm,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--models", type=Path, default=None)
+    ap.add_argument("--only", default="1,2,3,4,5,6,7,8,9,12", help="attacks to run (issue 19's numbers)")
+    ap.add_argument("--timeouts", type=float, default=5.0, help="idle, send and header timeouts (s)")
+    args = ap.parse_args()
+    only = {int(x) for x in args.only.split(",")}
+    with tempfile.TemporaryDirectory() as tmp:
+        models = args.models
+        if models is None:
+            default = ROOT / "models"
+            if (default / "jd3" / "manifest.json").is_file():
+                models = default
+            else:
+                from service_support import build_tiny_clone
+
+                models = Path(tmp) / "models"
+                build_tiny_clone(models / "tiny")
+        t = f"{args.timeouts:g}"
+        env = {"LIPSYNC_SEND_TIMEOUT": t, "LIPSYNC_STREAM_IDLE_TIMEOUT": t, "LIPSYNC_HEADER_TIMEOUT": t,
+               "LIPSYNC_BODY_TIMEOUT": t}
+        srv = Server(models, env)
+        print(f"lipsync serve --models {models} (workers 0), limits: defaults but {env}", flush=True)
+        wait = args.timeouts + 2
+        attacks = {
+            1: lambda: a1_cost(srv, 5000, 8, over_target="arkit"),
+            2: lambda: a2_grpc_unread(srv, 16, wait=wait),
+            3: lambda: a3_live_streams(srv, 80),
+            4: lambda: a4_unread_answers(srv, 40, 120.0, wait=wait),
+            5: lambda: a5_slow_headers(srv, 1100),
+            6: lambda: a6_error_bodies(srv, 1_000_000, 10),
+            7: lambda: a7_large_body(srv, 1_000_000),
+            8: lambda: a8_decode_faults(srv, 5000),
+            9: lambda: a9_wav(srv),
+        }
+        try:
+            with Probe(srv.url) as idle:
+                time.sleep(2)
+            print(f"idle:  {idle.summary()}", flush=True)
+            for n, attack in attacks.items():
+                if n not in only:
+                    continue
+                t0 = time.monotonic()
+                with Probe(srv.url) as p:
+                    out = attack()
+                print(f"{out.line()}  [{time.monotonic() - t0:.1f} s]\n   meanwhile: {p.summary()}", flush=True)
+            if 12 in only:
+                out = a12_sigterm(srv)
+                print(out.line(), flush=True)
+        finally:
+            srv.stop(wait=40)
+
+
+if __name__ == "__main__":
+    main()
