@@ -172,3 +172,12 @@ def test_12_sigterm_ends_live_streams_with_their_error(service_models: Path) -> 
     assert out.statuses["http 200 last=error 503"] == 1 and out.cut_streams == 0, out.line()
     assert out.statuses["grpc UNAVAILABLE retry-after=1"] == 1, out.line()
     assert srv.proc.returncode == 0 and "s after SIGTERM" in out.line(), out.line()
+
+
+def test_every_setting_is_documented() -> None:
+    """Every limit and timeout of :class:`lipsync.settings.Settings` has its row in docs/service.md."""
+    from lipsync.settings import Settings
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "service.md").read_text()
+    missing = [f"LIPSYNC_{name.upper()}" for name in Settings.model_fields if f"LIPSYNC_{name.upper()}`" not in text]
+    assert not missing, f"not in docs/service.md: {missing}"
