@@ -61,8 +61,12 @@ def main() -> None:
                 models = Path(tmp) / "models"
                 build_tiny_clone(models / "tiny")
         t = f"{args.timeouts:g}"
-        env = {"LIPSYNC_SEND_TIMEOUT": t, "LIPSYNC_STREAM_IDLE_TIMEOUT": t, "LIPSYNC_HEADER_TIMEOUT": t,
-               "LIPSYNC_BODY_TIMEOUT": t}
+        env = {
+            "LIPSYNC_SEND_TIMEOUT": t,
+            "LIPSYNC_STREAM_IDLE_TIMEOUT": t,
+            "LIPSYNC_HEADER_TIMEOUT": t,
+            "LIPSYNC_BODY_TIMEOUT": t,
+        }
         srv = Server(models, env)
         print(f"lipsync serve --models {models} (workers 0), limits: defaults but {env}", flush=True)
         wait = args.timeouts + 2
@@ -87,7 +91,9 @@ def main() -> None:
                 t0 = time.monotonic()
                 with Probe(srv.url) as p:
                     out = attack()
-                print(f"{out.line()}  [{time.monotonic() - t0:.1f} s]\n   meanwhile: {p.summary()}", flush=True)
+                print(
+                    f"{out.line()}  [{time.monotonic() - t0:.1f} s]\n   meanwhile: {p.summary()}", flush=True
+                )
             if 12 in only:
                 out = a12_sigterm(srv)
                 print(out.line(), flush=True)

@@ -27,7 +27,6 @@ from pathlib import Path
 from typing import Any
 
 import httpx
-
 from service_support import PHONES, free_port
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -37,8 +36,10 @@ SMALL_BODY = {"phones": PHONES}
 def phones(n: int, step: float = 0.024) -> list[dict[str, Any]]:
     """``n`` timed phones of ``step`` seconds (a pause at both ends)."""
     names = ["pau"] + [("p", "aa", "m", "iy", "s")[i % 5] for i in range(n - 2)] + ["pau"]
-    return [{"phone": p, "start": round(i * step, 6), "end": round((i + 1) * step, 6)}
-            for i, p in enumerate(names)]
+    return [
+        {"phone": p, "start": round(i * step, 6), "end": round((i + 1) * step, 6)}
+        for i, p in enumerate(names)
+    ]
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -52,9 +53,26 @@ class Server:
         self.port = free_port()
         full = {**os.environ, "PYTHONPATH": f"{ROOT / 'service'}:{ROOT / 'clients'}", **(env or {})}
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "lipsync.cli", "serve", "--models", str(models), "--port", str(self.port),
-             "--grpc-port", "0", "--workers", str(workers), "--log-level", "warning"],
-            env=full, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+            [
+                sys.executable,
+                "-m",
+                "lipsync.cli",
+                "serve",
+                "--models",
+                str(models),
+                "--port",
+                str(self.port),
+                "--grpc-port",
+                "0",
+                "--workers",
+                str(workers),
+                "--log-level",
+                "warning",
+            ],
+            env=full,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
         )
         self.url = f"http://127.0.0.1:{self.port}"
         self.log: list[str] = []
@@ -125,8 +143,9 @@ class Probe:
 
     def __post_init__(self) -> None:
         self._stop = threading.Event()
-        self._threads = [threading.Thread(target=self._loop, args=(kind,), daemon=True)
-                         for kind in ("health", "small")]
+        self._threads = [
+            threading.Thread(target=self._loop, args=(kind,), daemon=True) for kind in ("health", "small")
+        ]
 
     def _loop(self, kind: str) -> None:
         with httpx.Client(base_url=self.url, timeout=10) as c:
@@ -161,10 +180,12 @@ class Probe:
         return s[min(len(s) - 1, int(q * len(s)))]
 
     def summary(self) -> str:
-        return (f"healthz p50 {self._pct(self.health_ms, .5):.1f} p99 {self._pct(self.health_ms, .99):.1f} "
-                f"max {max(self.health_ms, default=float('nan')):.0f} ms (n={len(self.health_ms)}); small "
-                f"trajectory p50 {self._pct(self.small_ms, .5):.1f} p99 {self._pct(self.small_ms, .99):.1f} ms"
-                f" (n={len(self.small_ms)}); statuses {dict(self.statuses)}")
+        return (
+            f"healthz p50 {self._pct(self.health_ms, 0.5):.1f} p99 {self._pct(self.health_ms, 0.99):.1f} "
+            f"max {max(self.health_ms, default=float('nan')):.0f} ms (n={len(self.health_ms)}); small "
+            f"trajectory p50 {self._pct(self.small_ms, 0.5):.1f} p99 {self._pct(self.small_ms, 0.99):.1f} ms"
+            f" (n={len(self.small_ms)}); statuses {dict(self.statuses)}"
+        )
 
 
 @dataclass
@@ -178,8 +199,10 @@ class Outcome:
     notes: list[str] = field(default_factory=list)
 
     def line(self) -> str:
-        return (f"{self.name}: statuses {dict(self.statuses)}, largest answer {self.largest_body} B, "
-                f"cut streams {self.cut_streams}; " + "; ".join(self.notes))
+        return (
+            f"{self.name}: statuses {dict(self.statuses)}, largest answer {self.largest_body} B, "
+            f"cut streams {self.cut_streams}; " + "; ".join(self.notes)
+        )
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -224,8 +247,12 @@ def a2_grpc_unread(srv: Server, calls: int, wait: float) -> Outcome:
     out = Outcome("2 grpc unread streams")
     ch = srv.channel(small_window=True)
     stub = pb_grpc.LipsyncStub(ch)
-    req = pb.TrajectoryRequest(utterance=pb.Utterance(
-        frame_rate=1000.0, phones=pb.PhoneList(phones=[pb.Phone(**p) for p in phones(2500)])), chunk_frames=50)
+    req = pb.TrajectoryRequest(
+        utterance=pb.Utterance(
+            frame_rate=1000.0, phones=pb.PhoneList(phones=[pb.Phone(**p) for p in phones(2500)])
+        ),
+        chunk_frames=50,
+    )
     opened = [stub.StreamTrajectories(req, timeout=120) for _ in range(calls)]
     time.sleep(1.0)
     t0 = time.perf_counter()
@@ -261,8 +288,10 @@ def a3_live_streams(srv: Server, http_streams: int) -> Outcome:
     socks = []
     for _ in range(http_streams):
         s = socket.create_connection(("127.0.0.1", srv.port), timeout=60)
-        s.sendall(b"POST /v1/trajectories/stream HTTP/1.1\r\nHost: x\r\nContent-Type: application/x-ndjson\r\n"
-                  b"Transfer-Encoding: chunked\r\n\r\n" + _chunk(b'{"phones": []}\n'))
+        s.sendall(
+            b"POST /v1/trajectories/stream HTTP/1.1\r\nHost: x\r\nContent-Type: application/x-ndjson\r\n"
+            b"Transfer-Encoding: chunked\r\n\r\n" + _chunk(b'{"phones": []}\n')
+        )
         socks.append(s)
     t0 = time.monotonic()
     for s in socks:
@@ -295,15 +324,19 @@ def a4_unread_answers(srv: Server, clients: int, seconds: float, wait: float) ->
     """4. ``clients`` that ask for a large answer (``seconds`` at 1,000 Hz, Oculus) and never read it;
     after the send timeout, whether each connection was dropped, and the server's RSS."""
     out = Outcome("4 unread answers")
-    body = json.dumps({"phones": phones(int(seconds / 0.024)), "frame_rate": 1000.0, "target": "oculus"}).encode()
+    body = json.dumps(
+        {"phones": phones(int(seconds / 0.024)), "frame_rate": 1000.0, "target": "oculus"}
+    ).encode()
     rss0 = srv.rss_mb()
     socks = []
     for _ in range(clients):
         s = socket.socket()
         s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)  # the kernel must not absorb the answer
         s.connect(("127.0.0.1", srv.port))
-        s.sendall(b"POST /v1/trajectories HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n"
-                  b"Content-Length: %d\r\n\r\n" % len(body) + body)
+        s.sendall(
+            b"POST /v1/trajectories HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n"
+            b"Content-Length: %d\r\n\r\n" % len(body) + body
+        )
         socks.append(s)
     time.sleep(wait)  # the server's send timeout and a margin
     out.notes.append(f"server RSS {rss0:.0f} -> {srv.rss_mb():.0f} MB while held")
@@ -355,18 +388,22 @@ def a6_error_bodies(srv: Server, bad_lines: int, string_mb: int) -> Outcome:
     for n in (bad_lines, 20_000):
         text = "".join(f"x y z{i}\n" for i in range(n))
         t0 = time.perf_counter()
-        r = srv.client.post("/v1/trajectories", content=text.encode(),
-                            headers={"Content-Type": "text/x-htk-label"})
+        r = srv.client.post(
+            "/v1/trajectories", content=text.encode(), headers={"Content-Type": "text/x-htk-label"}
+        )
         out.statuses[f"{n} bad lines {r.status_code}"] += 1
         out.largest_body = max(out.largest_body, len(r.content))
         rest = r.json()
         last = (rest.get("errors") or [{}])[-1].get("reason", "")
-        out.notes.append(f"{n} bad lines: {len(r.content)} B in {time.perf_counter() - t0:.1f} s, last entry "
-                         f"{last[:90]!r}")
+        out.notes.append(
+            f"{n} bad lines: {len(r.content)} B in {time.perf_counter() - t0:.1f} s, last entry {last[:90]!r}"
+        )
     ch = srv.channel()
     try:
-        pb_grpc.LipsyncStub(ch).Trajectories(pb.TrajectoryRequest(
-            utterance=pb.Utterance(labels=pb.Labels(format="htk", text=text))), timeout=60)
+        pb_grpc.LipsyncStub(ch).Trajectories(
+            pb.TrajectoryRequest(utterance=pb.Utterance(labels=pb.Labels(format="htk", text=text))),
+            timeout=60,
+        )
     except grpc.RpcError as exc:
         got = json.loads(dict(exc.trailing_metadata() or ())["lipsync-problem-bin"])
         out.statuses[f"grpc {exc.code().name}"] += 1
@@ -387,8 +424,10 @@ def a7_large_body(srv: Server, n_phones: int) -> Outcome:
     r = srv.client.post("/v1/trajectories", content=body, headers={"Content-Type": "application/json"})
     out.statuses[r.status_code] += 1
     out.largest_body = len(r.content)
-    out.notes.append(f"{len(body) / 1e6:.1f} MB body: {r.status_code} in {time.perf_counter() - t0:.1f} s; "
-                     f"RSS {rss0:.0f} -> {srv.rss_mb():.0f} MB")
+    out.notes.append(
+        f"{len(body) / 1e6:.1f} MB body: {r.status_code} in {time.perf_counter() - t0:.1f} s; "
+        f"RSS {rss0:.0f} -> {srv.rss_mb():.0f} MB"
+    )
     return out
 
 
@@ -398,18 +437,26 @@ def a8_decode_faults(srv: Server, depth: int) -> Outcome:
     out = Outcome("8 decode faults")
     deep = b"[" * depth + b"]" * depth
     big = b'{"phones": [{"phone": "aa", "start": 0, "end": ' + b"1" * 5000 + b"}]}"
-    for name, body in (("espeak deep", deep), ("espeak int", b'[{"phone": "a", "start": 0, "end": 1' + b"1" * 5000
-                                                                 + b"}]")):
-        r = srv.client.post("/v1/trajectories", content=body,
-                            headers={"Content-Type": "application/x-espeak-events+json"})
+    for name, body in (
+        ("espeak deep", deep),
+        ("espeak int", b'[{"phone": "a", "start": 0, "end": 1' + b"1" * 5000 + b"}]"),
+    ):
+        r = srv.client.post(
+            "/v1/trajectories", content=body, headers={"Content-Type": "application/x-espeak-events+json"}
+        )
         out.statuses[f"{name} {r.status_code}"] += 1
         out.largest_body = max(out.largest_body, len(r.content))
-    for name, lines in (("stream first deep", [deep]), ("stream later deep", [b'{"phones": []}', deep]),
-                        ("stream later int", [b'{"phones": []}', big])):
+    for name, lines in (
+        ("stream first deep", [deep]),
+        ("stream later deep", [b'{"phones": []}', deep]),
+        ("stream later int", [b'{"phones": []}', big]),
+    ):
         s = socket.create_connection(("127.0.0.1", srv.port), timeout=30)
         payload = b"".join(_chunk(line + b"\n") for line in lines) + b"0\r\n\r\n"
-        s.sendall(b"POST /v1/trajectories/stream HTTP/1.1\r\nHost: x\r\nContent-Type: application/x-ndjson\r\n"
-                  b"Transfer-Encoding: chunked\r\n\r\n" + payload)
+        s.sendall(
+            b"POST /v1/trajectories/stream HTTP/1.1\r\nHost: x\r\nContent-Type: application/x-ndjson\r\n"
+            b"Transfer-Encoding: chunked\r\n\r\n" + payload
+        )
         status, body, complete = read_http(s)
         s.close()
         out.cut_streams += not complete
@@ -426,8 +473,12 @@ def a9_wav(srv: Server) -> Outcome:
     import base64
 
     out = Outcome("9 wav")
-    cases = {"lying length": wav_bytes(1, 16, 160, declared=32000), "extensible A-law": wav_bytes(6, 8, 8000, ext=True),
-             "float ok": wav_bytes(3, 32, 16000 * 4 // 2), "unknown length": wav_bytes(3, 32, 64, declared=0xFFFFFFFF)}
+    cases = {
+        "lying length": wav_bytes(1, 16, 160, declared=32000),
+        "extensible A-law": wav_bytes(6, 8, 8000, ext=True),
+        "float ok": wav_bytes(3, 32, 16000 * 4 // 2),
+        "unknown length": wav_bytes(3, 32, 64, declared=0xFFFFFFFF),
+    }
     for name, data in cases.items():
         r = srv.client.post("/v1/render", json={"phones": PHONES, "audio": base64.b64encode(data).decode()})
         reason = (r.json().get("errors") or [{}])[0].get("reason", "")[:70] if r.status_code != 200 else ""
@@ -445,13 +496,17 @@ def a12_sigterm(srv: Server) -> Outcome:
 
     out = Outcome("12 SIGTERM")
     s = socket.create_connection(("127.0.0.1", srv.port), timeout=60)
-    s.sendall(b"POST /v1/trajectories/stream HTTP/1.1\r\nHost: x\r\nContent-Type: application/x-ndjson\r\n"
-              b"Transfer-Encoding: chunked\r\n\r\n" + _chunk(b'{"phones": []}\n'))
+    s.sendall(
+        b"POST /v1/trajectories/stream HTTP/1.1\r\nHost: x\r\nContent-Type: application/x-ndjson\r\n"
+        b"Transfer-Encoding: chunked\r\n\r\n" + _chunk(b'{"phones": []}\n')
+    )
     ch = srv.channel()
     gate = threading.Event()
 
     def slow() -> Iterator[Any]:  # phones in the first message: the header chunk comes back at once
-        yield pb.StreamUtteranceRequest(options=pb.StreamOptions(), phones=[pb.Phone(**p) for p in PHONES[:2]])
+        yield pb.StreamUtteranceRequest(
+            options=pb.StreamOptions(), phones=[pb.Phone(**p) for p in PHONES[:2]]
+        )
         gate.wait(60)
 
     call = pb_grpc.LipsyncStub(ch).StreamUtterance(slow(), timeout=60)
@@ -501,7 +556,9 @@ def read_http(s: socket.socket, limit: float = 60.0) -> tuple[int, bytes, bool]:
             buf += got
         head, _, rest = buf.partition(b"\r\n\r\n")
         status = int(head.split(b" ", 2)[1])
-        headers = {k.strip().lower(): v.strip() for k, _, v in (ln.partition(b":") for ln in head.split(b"\r\n")[1:])}
+        headers = {
+            k.strip().lower(): v.strip() for k, _, v in (ln.partition(b":") for ln in head.split(b"\r\n")[1:])
+        }
         if b"content-length" in headers:
             n = int(headers[b"content-length"])
             while len(rest) < n:
@@ -527,22 +584,35 @@ def read_http(s: socket.socket, limit: float = 60.0) -> tuple[int, bytes, bool]:
             if size == 0:
                 return status, body, True
             body += rest[:size]
-            rest = rest[size + 2:]
+            rest = rest[size + 2 :]
     except (TimeoutError, OSError):
         return (0, buf, False)
 
 
-def wav_bytes(tag: int, bits: int, nbytes: int, *, declared: int | None = None, ext: bool = False,
-              rate: int = 16000) -> bytes:
+def wav_bytes(
+    tag: int, bits: int, nbytes: int, *, declared: int | None = None, ext: bool = False, rate: int = 16000
+) -> bytes:
     """A mono RIFF/WAVE file of ``nbytes`` zero bytes of samples (``declared`` in its data chunk)."""
     import struct
 
     block = bits // 8
     if ext:
-        fmt = (struct.pack("<HHIIHH", 0xFFFE, 1, rate, rate * block, block, bits) + struct.pack("<HHI", 22, bits, 0)
-               + struct.pack("<H", tag) + bytes.fromhex("000000001000800000aa00389b71"))
+        fmt = (
+            struct.pack("<HHIIHH", 0xFFFE, 1, rate, rate * block, block, bits)
+            + struct.pack("<HHI", 22, bits, 0)
+            + struct.pack("<H", tag)
+            + bytes.fromhex("000000001000800000aa00389b71")
+        )
     else:
         fmt = struct.pack("<HHIIHH", tag, 1, rate, rate * block, block, bits)
     size = nbytes if declared is None else declared
-    body = b"WAVE" + b"fmt " + struct.pack("<I", len(fmt)) + fmt + b"data" + struct.pack("<I", size) + b"\0" * nbytes
+    body = (
+        b"WAVE"
+        + b"fmt "
+        + struct.pack("<I", len(fmt))
+        + fmt
+        + b"data"
+        + struct.pack("<I", size)
+        + b"\0" * nbytes
+    )
     return b"RIFF" + struct.pack("<I", len(body)) + body

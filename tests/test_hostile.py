@@ -15,7 +15,6 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-
 from hostile_support import (
     Probe,
     Server,
@@ -97,7 +96,8 @@ def test_3_idle_live_streams_are_bounded_and_ended(srv: Server) -> None:
 
 
 def test_4_answers_nobody_reads_are_dropped(srv: Server) -> None:
-    # before: held for good (40 x 50 MB = 2.1 GB); here 3 x 60 s at 1,000 Hz as Oculus visemes (10 MB each, more than loopback buffers hold)
+    # before: held for good (40 x 50 MB = 2.1 GB); here 3 x 60 s at 1,000 Hz as Oculus visemes
+    # (10 MB each, more than the loopback buffers hold)
     with Probe(srv.url) as p:
         out = a4_unread_answers(srv, 3, 60.0, wait=3.0)
     healthy(p)
@@ -116,8 +116,10 @@ def test_5_unfinished_headers_are_closed(srv: Server) -> None:
 
 def test_5b_a_slow_body_is_a_408(srv: Server) -> None:
     with socket.create_connection(("127.0.0.1", srv.port), timeout=10) as s:
-        s.sendall(b"POST /v1/trajectories HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n"
-                  b"Content-Length: 100\r\n\r\n{\"ph")
+        s.sendall(
+            b"POST /v1/trajectories HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n"
+            b'Content-Length: 100\r\n\r\n{"ph'
+        )
         from hostile_support import read_http
 
         status, body, complete = read_http(s, 10)
@@ -159,12 +161,16 @@ def test_9_wav_headers_are_checked_against_their_bytes(srv: Server) -> None:
     out = a9_wav(srv)
     assert out.statuses["lying length 422"] == 1 and out.statuses["unknown length 422"] == 1, out.line()
     assert out.statuses["extensible A-law 422"] == 1 and "A-law" in out.line(), out.line()
-    assert not out.statuses["float ok 422"] and not out.statuses["float ok 500"], out.line()  # 501: no workers
+    assert not out.statuses["float ok 422"] and not out.statuses["float ok 500"], (
+        out.line()
+    )  # 501: no workers
 
 
 def test_12_sigterm_ends_live_streams_with_their_error(service_models: Path) -> None:
     # before: the HTTP stream was cut without an error line
-    srv = Server(service_models, {**LIMITS, "LIPSYNC_STREAM_IDLE_TIMEOUT": "30", "LIPSYNC_STREAM_TIMEOUT": "60"})
+    srv = Server(
+        service_models, {**LIMITS, "LIPSYNC_STREAM_IDLE_TIMEOUT": "30", "LIPSYNC_STREAM_TIMEOUT": "60"}
+    )
     try:
         out = a12_sigterm(srv)
     finally:
@@ -179,5 +185,7 @@ def test_every_setting_is_documented() -> None:
     from lipsync.settings import Settings
 
     text = (Path(__file__).resolve().parents[1] / "docs" / "service.md").read_text()
-    missing = [f"LIPSYNC_{name.upper()}" for name in Settings.model_fields if f"LIPSYNC_{name.upper()}`" not in text]
+    missing = [
+        f"LIPSYNC_{name.upper()}" for name in Settings.model_fields if f"LIPSYNC_{name.upper()}`" not in text
+    ]
     assert not missing, f"not in docs/service.md: {missing}"
