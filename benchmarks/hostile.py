@@ -11,7 +11,8 @@ and time; the whole run takes about two minutes. The idle, send and header timeo
 to ``--timeouts`` seconds (their defaults are 30, 30 and 10 s: docs/service.md) so that the waits
 for them stay short; every other limit is the default.
 
-Attacks 10 and 11 (render-pool health, temp dir) are not run: they need render workers.
+Attacks 10 and 11 (render-pool health, temp dir) are not run here (workers off): they are tests
+(``tests/test_hostile.py::test_10_...``, ``tests/test_limits.py``).
 """
 
 from __future__ import annotations

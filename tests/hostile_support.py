@@ -4,7 +4,9 @@ code had before), ``benchmarks/hostile.py`` at the issue's full scale. Each atta
 :class:`Outcome` (what the service did) while a :class:`Probe` measures ``/healthz`` and a small
 trajectory request meanwhile. Loopback only; every wait is bounded.
 
-Not addressed here: attacks 10 and 11 (render-pool health, temp dir), which need render workers.
+Attacks 10 and 11 (render-pool health, temp dir) are in-process tests: ``tests/test_hostile.py::test_10_...``
+(a real render worker) and ``tests/test_limits.py`` (the temp dir; root ignores permissions, so it is
+simulated by a missing directory).
 """
 
 from __future__ import annotations

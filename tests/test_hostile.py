@@ -1,8 +1,8 @@
 """Hostile clients (issue 19), rerun small against a real ``lipsync serve`` on loopback: each attack
 gets a 4xx/503 (or its answer) with a bounded body, never a 500 or a cut stream, while ``/healthz``
 keeps answering. The scale of each is the smallest that still showed the fault before the fix
-(noted per test); the full scale and the latencies are ``benchmarks/hostile.py``'s. Attacks 10 and
-11 (render-pool health, temp dir) are not covered: they need render workers.
+(noted per test); the full scale and the latencies are ``benchmarks/hostile.py``'s. Attack 10 runs
+in process with one real render worker; attack 11 (the temp dir) is ``tests/test_limits.py``'s.
 
 The server runs with short limits (1-3 s) so that the whole module takes well under a minute and a
 half on the shared 2-core machine."""
@@ -189,3 +189,39 @@ def test_every_setting_is_documented() -> None:
         f"LIPSYNC_{name.upper()}" for name in Settings.model_fields if f"LIPSYNC_{name.upper()}`" not in text
     ]
     assert not missing, f"not in docs/service.md: {missing}"
+
+
+def test_10_an_idle_worker_killed_is_noticed_and_replaced_once(service_models: Path) -> None:
+    # before: /readyz stayed 200 after an idle worker was killed and the next render was a 503;
+    # a busy worker's death restarted the pool once per failed caller
+    from lipsync.core import LipsyncService, PhoneSpec, RenderRequest
+    from lipsync.settings import Settings
+    from service_support import PHONES
+
+    svc = LipsyncService(Settings(models=service_models, workers=1))
+    try:
+        deadline = time.monotonic() + 120
+        while svc.pool.state != "ready" and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert svc.pool.state == "ready", svc.pool.error
+        executor = svc.pool._executor
+        assert executor is not None
+        for proc in list(executor._processes.values()):  # type: ignore[attr-defined]
+            proc.kill()
+        t0 = time.monotonic()
+        while svc.readiness()["ready"] and time.monotonic() - t0 < 5:
+            time.sleep(0.02)
+        noticed = time.monotonic() - t0
+        assert noticed < 2.0 and not svc.readiness()["ready"], svc.readiness()
+        for _ in range(3):  # callers that fail with the same dead worker do not restart it again
+            svc.pool.replace_broken()
+        while svc.pool.state != "ready" and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert svc.readiness()["ready"], svc.readiness()
+        restarts = svc.metrics.registry.get_sample_value("lipsync_render_pool_restarts_total",
+                                                         {"reason": "worker died"})
+        assert restarts == 1 and svc.metrics.registry.get_sample_value("lipsync_render_workers_alive") == 1
+        specs = [PhoneSpec(p["phone"], start=p["start"], end=p["end"]) for p in PHONES]
+        assert svc.render(RenderRequest(phones=specs, size=256)).mp4[4:8] == b"ftyp"
+    finally:
+        svc.close()

@@ -222,3 +222,32 @@ def test_rest_and_grpc_answer_the_same_capped_problem() -> None:
 
     assert len(body) <= PROBLEM_BYTES and json.loads(body) == wire_problem(exc)
     assert json.loads(body)["errors"][-1]["reason"].endswith("more fault(s) left out")
+
+
+def test_an_unwritable_temp_dir_fails_the_pool_with_its_cause(
+    tmp_path: Any, monkeypatch: pytest.MonkeyPatch, service: Any
+) -> None:
+    import tempfile
+
+    from lipsync.core.metrics import Metrics
+    from lipsync.core.pool import RenderPool, _Frames, storage_fault
+    from lipsync.errors import InsufficientStorage
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "gone"))
+    assert storage_fault() is not None and "gone" in str(storage_fault())
+    pool = RenderPool({}, 1, 1, Metrics(), {}, 1.0)
+    restarted: list[bool] = []
+    monkeypatch.setattr(pool, "restart", lambda: restarted.append(True))
+    try:
+        pool.start()
+        assert pool.state == "failed" and pool.error and "not writable" in pool.error
+        with pytest.raises(InsufficientStorage) as err:
+            pool.submit("tiny", _Frames(np.zeros((3, 2)), 50.0), 256, 25, None)
+        assert err.value.status == 507
+        pool._tick()  # still unwritable: no restart
+        assert not restarted
+        monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+        pool._tick()  # writable again: started once
+        assert restarted == [True] and pool.storage_error is None
+    finally:
+        pool.close(wait=False)

@@ -1,13 +1,26 @@
 """The render pool: a bounded pool of *spawned* worker processes, each of which loads the clones and
 creates its own GL context once (forking after a GL context exists hangs the child:
 docs/service.md). Everything above ``RenderPool`` runs in the workers, never in the parent.
+
+Its health tells the truth (issue 19, attacks 10 and 11): a supervisor thread notices a dead worker
+within :data:`SUPERVISE_S` (idle or busy) and replaces the pool once, however many callers fail with
+it (:meth:`RenderPool.replace_broken` is idempotent); ``state`` (``/readyz``) and the metrics
+``lipsync_render_workers_alive`` / ``lipsync_render_pool_restarts_total`` show it; a pool left
+``failed`` is started again every :data:`RETRY_FAILED_S`. The temporary directory the workers write
+into is checked at start, after a render's storage fault and then every tick until it works again:
+while it is full or unwritable the pool is ``failed`` with the cause and renders get
+:class:`~lipsync.errors.InsufficientStorage` (507).
 """
 
 from __future__ import annotations
 
+import errno
+import logging
 import multiprocessing
+import os
 import tempfile
 import threading
+import time
 from collections.abc import Mapping
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -18,11 +31,33 @@ from typing import Any
 import numpy as np
 
 from ..clone import load_clone
-from ..errors import Disabled, FieldError, LipsyncError, Overloaded, Unavailable
+from ..errors import Disabled, FieldError, InsufficientStorage, LipsyncError, Overloaded, Unavailable
 from .metrics import Metrics
 from .types import RenderResult
 
 _WORKER: dict[str, Any] = {}
+log = logging.getLogger("lipsync.render")
+
+#: how often (s) the supervisor looks at the workers and, after a fault, the temporary directory
+SUPERVISE_S = 0.25
+#: how long (s) a pool stays ``failed`` before it is started again
+RETRY_FAILED_S = 30.0
+#: what a full or read-only file system, or a directory without permission, raises
+_STORAGE_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM})
+
+
+def storage_fault() -> str | None:
+    """Why a render cannot write into the temporary directory (None when it can): a file of 64 KiB
+    is created, written, flushed and removed there."""
+    where = tempfile.gettempdir()
+    try:
+        with tempfile.TemporaryFile(prefix="lipsync-check-", dir=where) as f:
+            f.write(b"\0" * 65536)
+            f.flush()
+            os.fsync(f.fileno())
+    except OSError as exc:
+        return f"the temporary directory {where} is not writable: {exc.strerror or exc}"
+    return None
 
 
 @dataclass(frozen=True)
@@ -112,6 +147,11 @@ def _worker_render(
         return _Failure(
             type(exc).__name__, exc.detail, tuple((e.field, e.reason, e.line) for e in exc.errors)
         )
+    except OSError as exc:
+        if exc.errno not in _STORAGE_ERRNOS:
+            raise
+        why = f"the render could not be written in {tempfile.gettempdir()}: {exc.strerror or exc}"
+        return _Failure("InsufficientStorage", why, (("storage", why, None),))
     return RenderResult(mp4=data, frames=int(result.frames))
 
 
@@ -141,9 +181,28 @@ class RenderPool:
         self._executor: ProcessPoolExecutor | None = None
         self.state = "disabled" if workers == 0 else "starting"
         self.error: str | None = None
+        #: the temporary directory's fault while it lasts (the pool is then ``failed``)
+        self.storage_error: str | None = None
+        self._closed = False
+        self._failed_at = 0.0
+        self._restart_lock = threading.Lock()
+        from prometheus_client import Counter, Gauge
+
+        self._alive = Gauge("lipsync_render_workers_alive", "Render worker processes alive",
+                            registry=metrics.registry)
+        self._restarts = Counter("lipsync_render_pool_restarts_total",
+                                 "Render pool restarts after a worker died, or a failed start", ["reason"],
+                                 registry=metrics.registry)
 
     def start(self) -> None:
         if self.workers == 0:
+            return
+        first = not hasattr(self, "_supervisor")  # the supervisor is started once, by the first start
+        self.storage_error = storage_fault()
+        if self.storage_error:
+            self._fail(self.storage_error)
+            if first:
+                self._start_supervisor()
             return
         ctx = multiprocessing.get_context("spawn")
         self._stop = ctx.Event()
@@ -156,15 +215,103 @@ class RenderPool:
         # One ping per worker makes every worker start and create its GL context now, not on the
         # first render; readiness waits for them.
         pings = [self._executor.submit(_worker_ping) for _ in range(self.workers)]
-        threading.Thread(target=self._await_ready, args=(pings,), daemon=True, name="render-warmup").start()
+        executor = self._executor
+        threading.Thread(target=self._await_ready, args=(pings, executor), daemon=True,
+                         name="render-warmup").start()
+        if first:
+            self._start_supervisor()
 
-    def _await_ready(self, pings: list[Future[str | None]]) -> None:
+    def _await_ready(self, pings: list[Future[str | None]], executor: ProcessPoolExecutor) -> None:
         try:
             errors = [e for e in (p.result() for p in pings) if e]
         except Exception as exc:
             errors = [f"{type(exc).__name__}: {exc}"]
-        self.error = errors[0] if errors else None
-        self.state = "failed" if errors else "ready"
+        if executor is not self._executor:  # replaced meanwhile: the new one reports for itself
+            return
+        if errors:
+            self._fail(errors[0])
+        else:
+            self.error = None
+            self.state = "ready"
+
+    def _fail(self, why: str) -> None:
+        self.error = why
+        self.state = "failed"
+        self._failed_at = time.monotonic()
+
+    # -- supervision -------------------------------------------------------------------------------
+
+    def _start_supervisor(self) -> None:
+        self._supervisor = threading.Thread(target=self._supervise, daemon=True, name="render-supervisor")
+        self._supervisor.start()
+
+    def _dead_worker(self) -> str | None:
+        """Why the current executor cannot render any more (a worker died), or None."""
+        ex = self._executor
+        if ex is None:
+            return None
+        procs = dict(getattr(ex, "_processes", None) or {})
+        dead = [(pid, p.exitcode) for pid, p in procs.items() if p.exitcode is not None]
+        if dead:
+            pid, code = dead[0]
+            return f"render worker {pid} died (exit code {code})"
+        if getattr(ex, "_broken", False):
+            return f"the render pool broke: {ex._broken}"  # type: ignore[attr-defined]
+        return None
+
+    def _supervise(self) -> None:
+        """The supervisor's loop (module docstring)."""
+        while not self._closed:
+            try:
+                self._tick()
+            except Exception:  # the supervisor must outlive whatever one look at the pool raises
+                log.exception("render supervisor")
+            time.sleep(SUPERVISE_S)
+
+    def _tick(self) -> None:
+        alive = 0
+        ex = self._executor
+        if ex is not None:
+            alive = sum(p.exitcode is None for p in dict(getattr(ex, "_processes", None) or {}).values())
+        self._alive.set(alive)
+        if self.storage_error is not None:
+            self.storage_error = storage_fault()
+            if self.storage_error is None:
+                log.warning("render pool: the temporary directory is writable again; restarting")
+                self._replace("storage")
+            return
+        why = self._dead_worker() if self.state in ("ready", "starting") else None
+        if why:
+            log.warning("render pool: %s; replacing the pool", why)
+            self.error = why
+            self.replace_broken()
+        elif self.state == "failed" and time.monotonic() - self._failed_at > RETRY_FAILED_S:
+            log.warning("render pool: failed (%s); starting it again", self.error)
+            self._replace("failed")
+
+    def replace_broken(self) -> bool:
+        """Replace the pool if its current executor has a dead worker; True when this call did.
+        Idempotent: every caller that failed with the same dead worker may call it, only the first
+        restarts (the replacement has no dead worker)."""
+        with self._restart_lock:
+            if self._dead_worker() is None:
+                return False
+            self._replace("worker died", locked=True)
+            return True
+
+    def _replace(self, reason: str, locked: bool = False) -> None:
+        if not locked:
+            with self._restart_lock:
+                self._replace(reason, locked=True)
+            return
+        self._restarts.labels(reason).inc()
+        self.restart()
+
+    def storage_failed(self, why: str) -> None:
+        """A render could not write its file: the pool is ``failed`` until the supervisor finds the
+        temporary directory writable again."""
+        self.storage_error = why
+        self._fail(why)
 
     @property
     def in_flight(self) -> int:
@@ -173,10 +320,12 @@ class RenderPool:
     def submit(
         self, speaker: str, synthesis: _Frames, size: int, fps: int, audio: bytes | None
     ) -> Future[RenderResult | _Failure]:
-        if self._executor is None:
+        if self.workers == 0 or (self._executor is None and self.storage_error is None):
             raise Disabled("rendering is disabled on this server (workers = 0)",
                            [FieldError("workers", "the server was started with no render workers")])
-        if self.state == "failed":
+        if self.storage_error is not None:
+            raise InsufficientStorage(self.storage_error, [FieldError("storage", self.storage_error)])
+        if self.state == "failed" or self._executor is None:
             raise Unavailable(f"the renderer failed to start: {self.error}")
         with self._lock:
             if self._admitted >= self.capacity:
@@ -190,7 +339,7 @@ class RenderPool:
             fut = self._executor.submit(_worker_render, speaker, synthesis, size, fps, audio)
         except (BrokenProcessPool, RuntimeError) as exc:
             self._release(None)
-            self.restart()
+            self.replace_broken()
             raise Unavailable(f"the render pool is restarting: {exc}") from exc
         with self._lock:
             self._futures.add(fut)
@@ -217,6 +366,8 @@ class RenderPool:
             result = fut.result()
             if isinstance(result, RenderResult):
                 self.metrics.frames_rendered.inc(result.frames)
+            elif isinstance(result, _Failure) and result.cls == "InsufficientStorage":
+                self.storage_failed(result.detail)
 
     def restart(self) -> None:
         old = self._executor
@@ -226,6 +377,7 @@ class RenderPool:
         self.start()
 
     def close(self, wait: bool = True) -> None:
+        self._closed = True
         if self._executor is not None:
             # renders still queued are not started (their callers are gone or told to retry);
             # with ``wait`` the running ones finish

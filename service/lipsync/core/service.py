@@ -377,7 +377,7 @@ class LipsyncService:
             fut.cancel()
             raise DeadlineExceeded(f"the render took longer than {limit:.1f} s") from None
         except BrokenProcessPool as exc:
-            self.pool.restart()
+            self.pool.replace_broken()  # once, whoever else failed with the same worker
             raise Unavailable("a render worker died; the pool is restarting") from exc
 
     async def render_async(self, req: RenderRequest, executor: Executor | None = None) -> RenderResult:
@@ -397,7 +397,7 @@ class LipsyncService:
             fut.cancel()
             raise DeadlineExceeded(f"the render took longer than {limit:.1f} s") from None
         except BrokenProcessPool as exc:
-            self.pool.restart()
+            self.pool.replace_broken()  # once, whoever else failed with the same worker
             raise Unavailable("a render worker died; the pool is restarting") from exc
 
     def render_chunks(
