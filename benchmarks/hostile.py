@@ -78,7 +78,7 @@ def main() -> None:
             4: lambda: a4_unread_answers(srv, 40, 120.0, wait=wait),
             5: lambda: a5_slow_headers(srv, 1100),
             6: lambda: a6_error_bodies(srv, 1_000_000, 10),
-            7: lambda: a7_large_body(srv, 1_000_000),
+            7: lambda: a7_large_body(srv, 580_000),  # 29 MB, under the 32-MB body limit
             8: lambda: a8_decode_faults(srv, 5000),
             9: lambda: a9_wav(srv),
         }

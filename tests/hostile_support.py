@@ -135,7 +135,9 @@ class Server:
 @dataclass
 class Probe:
     """``/healthz`` and a small trajectory request, each every ``every`` s, on their own
-    connections, while an attack runs; latencies in ms, statuses counted (0: no answer)."""
+    connections, while an attack runs; latencies in ms, statuses counted (0: no answer). The probes
+    run in a process of their own, so that the attacker's work (building and reading megabytes of
+    JSON in this process) does not hold them back behind its GIL."""
 
     url: str
     every: float = 0.05
@@ -144,35 +146,31 @@ class Probe:
     statuses: Counter[int] = field(default_factory=Counter)
 
     def __post_init__(self) -> None:
-        self._stop = threading.Event()
-        self._threads = [
-            threading.Thread(target=self._loop, args=(kind,), daemon=True) for kind in ("health", "small")
-        ]
+        import multiprocessing
 
-    def _loop(self, kind: str) -> None:
-        with httpx.Client(base_url=self.url, timeout=10) as c:
-            while not self._stop.is_set():
-                t0 = time.perf_counter()
-                try:
-                    r = c.get("/healthz") if kind == "health" else c.post("/v1/trajectories", json=SMALL_BODY)
-                    code = r.status_code
-                except httpx.HTTPError:
-                    code = 0
-                ms = (time.perf_counter() - t0) * 1000
-                (self.health_ms if kind == "health" else self.small_ms).append(ms)
-                self.statuses[code] += 1
-                self._stop.wait(self.every)
+        ctx = multiprocessing.get_context("spawn")
+        self._stop = ctx.Event()
+        self._results: Any = ctx.Queue()
+        self._proc = ctx.Process(
+            target=_probe_loop, args=(self.url, self.every, self._stop, self._results), daemon=True
+        )
 
     def __enter__(self) -> Probe:
-        for t in self._threads:
-            t.start()
-        time.sleep(self.every)
+        self._proc.start()
+        kind, _, _ = self._results.get(timeout=60)  # the probe process is up and has answered once
+        assert kind == "ready"
         return self
 
     def __exit__(self, *exc: object) -> None:
         self._stop.set()
-        for t in self._threads:
-            t.join(15)
+        _, health, small = self._results.get(timeout=30)
+        self._proc.join(15)
+        for ms, code in health:
+            self.health_ms.append(ms)
+            self.statuses[code] += 1
+        for ms, code in small:
+            self.small_ms.append(ms)
+            self.statuses[code] += 1
 
     @staticmethod
     def _pct(xs: list[float], q: float) -> float:
@@ -188,6 +186,33 @@ class Probe:
             f"trajectory p50 {self._pct(self.small_ms, 0.5):.1f} p99 {self._pct(self.small_ms, 0.99):.1f} ms"
             f" (n={len(self.small_ms)}); statuses {dict(self.statuses)}"
         )
+
+
+def _probe_loop(url: str, every: float, stop: Any, results: Any) -> None:
+    """The probe process: two threads (``/healthz``, a small trajectory) until ``stop``."""
+    got: dict[str, list[tuple[float, int]]] = {"health": [], "small": []}
+
+    def loop(kind: str) -> None:
+        with httpx.Client(base_url=url, timeout=10) as c:
+            while not stop.is_set():
+                t0 = time.perf_counter()
+                try:
+                    r = c.get("/healthz") if kind == "health" else c.post("/v1/trajectories", json=SMALL_BODY)
+                    code = r.status_code
+                except httpx.HTTPError:
+                    code = 0
+                got[kind].append(((time.perf_counter() - t0) * 1000, code))
+                stop.wait(every)
+
+    with httpx.Client(base_url=url, timeout=10) as c:  # warm: connections and the first answer
+        c.get("/healthz")
+    results.put(("ready", [], []))
+    threads = [threading.Thread(target=loop, args=(k,)) for k in got]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    results.put(("done", got["health"], got["small"]))
 
 
 @dataclass
