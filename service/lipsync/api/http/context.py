@@ -15,12 +15,15 @@ from fastapi import Request
 from fastapi.responses import Response
 
 from ...core import LipsyncService, Utterance
-from ...core.budget import Lane, Slots
+from ...core.budget import Lane, Slots, request_cost
 from ...errors import DeadlineExceeded, FieldError, Unauthenticated, Unavailable
 from ...settings import Settings
 from ..wire import bearer_ok
 
 T = TypeVar("T")
+#: the most cost (lipsync.core.budget) computed on the event loop: a sentence at the clone's rate is
+#: ~2,000; 20 s at 1,000 Hz as Oculus visemes (300,000) would hold the loop for ~0.1 s
+INLINE_COST = 50_000
 
 
 class Context:
@@ -77,7 +80,7 @@ class Context:
         )
         if small:
             p = self.service().prepare(req)
-            if p.duration <= self.settings.inline_max_duration:
+            if p.duration <= self.settings.inline_max_duration and request_cost(p) <= INLINE_COST:
                 return fn(p)
             return await self.limited(fn, p)
         return await self.limited(fn, req)
