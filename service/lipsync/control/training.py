@@ -6,6 +6,11 @@ written ``"p+q"``; ``"p+#"`` at the end of an utterance) with one diagonal Gauss
 the training data holds at least ``min_context_count`` samples; otherwise the context-independent model
 of the phone serves (model ids ``0..P-1`` are the context-independent models, ``P..`` the others).
 
+With left context (carry-over), a phone also has ``"l-p+q"`` (triphone) and ``"l-p"`` (left biphone)
+models, and the back-off is HTS's order of decreasing specificity where a context is too rare:
+``l-p+q`` → ``p+q`` → (``p+@class``) → ``l-p`` → ``p`` (:func:`context_keys`). Every model is trained
+on every occurrence it matches, so a back-off model is a proper pooled model of its contexts.
+
 Estimation is segmental k-means (Viterbi training, Juang & Rabiner 1990) inside each segment: uniform
 initial state split, Gaussian re-estimation, Viterbi re-segmentation of all segments at once.
 """
@@ -18,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from .hmm import left_to_right_viterbi
+from .hmm import gaussian_loglik, left_to_right_viterbi
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -29,6 +34,29 @@ END = "#"  # the "following phone" of an utterance's last phone
 def context_key(phone: str, following: str | None) -> str:
     """The key of a context-dependent model: ``"phone+following"`` (figure 6 of the paper)."""
     return f"{phone}+{following if following is not None else END}"
+
+
+def left_key(preceding: str | None, phone: str) -> str:
+    """The key of a left-context model: ``"preceding-phone"`` (``"#-p"`` at the start)."""
+    return f"{preceding if preceding is not None else END}-{phone}"
+
+
+def triphone_key(preceding: str | None, phone: str, following: str | None) -> str:
+    """The key of a triphone model: ``"preceding-phone+following"`` (HTS's ``l-c+r``)."""
+    return f"{preceding if preceding is not None else END}-{context_key(phone, following)}"
+
+
+def context_keys(preceding: str | None, phone: str, following: str | None, *, left: bool,
+                 classes: bool) -> list[str]:
+    """The context-dependent keys of a phone in context, most specific first (the back-off order):
+    ``l-p+q``, ``p+q``, ``p+@class`` (with ``classes``), ``l-p`` (the left ones only with ``left``)."""
+    keys = [triphone_key(preceding, phone, following)] if left else []
+    keys.append(context_key(phone, following))
+    if classes:
+        keys.append(class_key(phone, following))
+    if left:
+        keys.append(left_key(preceding, phone))
+    return keys
 
 
 @dataclass
@@ -105,9 +133,14 @@ def estimate(obs: FloatArray, frame_idx: IntArray, model_of_frame: IntArray, sta
     x = obs[frame_idx]
     MS = n_models * n_states
     cnt, s, ss = _stats(model_of_frame * n_states + state_of_frame, x, MS)
-    mcnt, ms, mss = _stats(model_of_frame, x, n_models)
-    g_mean = x.mean(0)
-    g_var = x.var(0)
+    F = x.shape[1]
+    # a model's pooled statistics are the sums of its states': no second pass over the frames
+    mcnt = cnt.reshape(n_models, n_states).sum(1)
+    ms = s.reshape(n_models, n_states, F).sum(1)
+    mss = ss.reshape(n_models, n_states, F).sum(1)
+    n_all = max(float(cnt.sum()), 1.0)
+    g_mean = s.sum(0) / n_all
+    g_var = np.maximum(ss.sum(0) / n_all - g_mean**2, 0.0)
     with np.errstate(invalid="ignore", divide="ignore"):
         m_mean = np.where(mcnt[:, None] > 0, ms / mcnt[:, None], g_mean)
         m_var = np.where(mcnt[:, None] > 1, mss / np.maximum(mcnt, 1)[:, None] - m_mean**2, g_var)
@@ -146,6 +179,27 @@ def transition_logprobs(dur_mean: FloatArray, skip: float = 0.0) -> tuple[FloatA
             stay, -np.inf)
 
 
+def _segment_logliks(obs: FloatArray, seg_start: IntArray, seg_len: IntArray, seg_model: IntArray,
+                     models: ModelSet) -> FloatArray:
+    """Log densities (Σ seg_len, S) of every frame of every segment under each state of the segment's
+    model, in segment order. Frames are grouped by model so that each group is two matrix products
+    (:func:`lipsync.control.hmm.gaussian_loglik`), with no (frames, S, F) gather."""
+    S = models.n_states
+    n = int(seg_len.sum())
+    out = np.empty((n, S))
+    if n == 0:
+        return out
+    first = np.repeat(seg_start - (np.cumsum(seg_len) - seg_len), seg_len)
+    fidx = first + np.arange(n)
+    rmodel = np.repeat(seg_model, seg_len)
+    order = np.argsort(rmodel, kind="stable")
+    cuts = np.flatnonzero(np.diff(rmodel[order])) + 1
+    for blk in np.split(order, cuts):
+        m = int(rmodel[blk[0]])
+        out[blk] = gaussian_loglik(obs[fidx[blk]], models.means[m], models.variances[m])
+    return out
+
+
 def realign_segments(obs: FloatArray, seg_start: IntArray, seg_len: IntArray, seg_model: IntArray,
                      models: ModelSet) -> IntArray:
     """Viterbi state segmentation inside every segment at once (E-step of segmental k-means).
@@ -158,8 +212,7 @@ def realign_segments(obs: FloatArray, seg_start: IntArray, seg_len: IntArray, se
     seg, k, state = _initial_states(seg_len, S)
     offsets = np.concatenate([[0], np.cumsum(seg_len)[:-1]])
     log_stay, log_next, _ = transition_logprobs(models.dur_mean)
-    prec = 1.0 / models.variances
-    lognorm = -0.5 * np.log(2 * np.pi * models.variances).sum(2)  # (M, S)
+    ll = _segment_logliks(obs, seg_start, seg_len, seg_model, models)
     # bucket segments by length so that padding stays small
     edges = [S, 8, 16, 32, 64, 128, 256, 1 << 30]
     for lo, hi in zip(edges[:-1], edges[1:], strict=True):
@@ -170,16 +223,12 @@ def realign_segments(obs: FloatArray, seg_start: IntArray, seg_len: IntArray, se
         G = len(sel)
         emit = np.full((G, Lmax, S), -np.inf)
         rows = np.repeat(np.arange(G), seg_len[sel])
-        cols = np.concatenate([np.arange(n) for n in seg_len[sel]])
-        fidx = np.repeat(seg_start[sel], seg_len[sel]) + cols
-        m = np.repeat(seg_model[sel], seg_len[sel])
-        x = obs[fidx]  # (n, F)
-        d = x[:, None, :] - models.means[m]
-        emit[rows, cols] = -0.5 * (d * d * prec[m]).sum(2) + lognorm[m]
+        cols = np.arange(len(rows)) - np.repeat(np.cumsum(seg_len[sel]) - seg_len[sel], seg_len[sel])
+        pos = np.repeat(offsets[sel], seg_len[sel]) + cols
+        emit[rows, cols] = ll[pos]
         _, path = left_to_right_viterbi(emit, seg_len[sel], np.full(G, S), log_stay[seg_model[sel]],
                                         log_next[seg_model[sel]])
         good = path[rows, cols] >= 0
-        pos = np.repeat(offsets[sel], seg_len[sel]) + cols
         state[pos[good]] = path[rows, cols][good]
     return state
 
@@ -228,15 +277,24 @@ def class_key(phone: str, following: str | None) -> str:
     return f"{phone}+@{phone_class(following)}"
 
 
-def assign_models(phones: Sequence[str], following: Sequence[str | None], phone_ids: dict[str, int],
-                  context_ids: dict[str, int]) -> IntArray:
-    """Model id of each phone in context: its context-dependent model where one exists, else its
-    class-context model where one exists (only with ``class_backoff``), else the context-independent
-    one (ids from ``context_ids`` / ``phone_ids``)."""
+def neighbours(phones: Sequence[str]) -> tuple[list[str | None], list[str | None]]:
+    """The preceding and following phone (``None`` at the edges) of each of ``phones`` (N,)."""
+    prev: list[str | None] = [None, *phones[:-1]]
+    nxt: list[str | None] = [*phones[1:], None]
+    return prev, nxt
+
+
+def assign_models(phones: Sequence[str], phone_ids: dict[str, int], context_ids: dict[str, int], *,
+                  left: bool = False, classes: bool = False) -> tuple[IntArray, list[list[int]]]:
+    """The model of each phone in context (N,): its most specific context model that exists
+    (:func:`context_keys`), else the context-independent one; and, per phone, the ids of every
+    context model it matches (the models it trains and whose lag it informs), most specific first."""
+    prev, nxt = neighbours(phones)
     out = np.empty(len(phones), dtype=np.int64)
-    for i, (p, q) in enumerate(zip(phones, following, strict=True)):
-        cd = context_ids.get(context_key(p, q))
-        if cd is None:
-            cd = context_ids.get(class_key(p, q))
-        out[i] = cd if cd is not None else phone_ids[p]
-    return out
+    members: list[list[int]] = []
+    for i, p in enumerate(phones):
+        ids = [c for c in (context_ids.get(k) for k in context_keys(prev[i], p, nxt[i], left=left,
+                                                                   classes=classes)) if c is not None]
+        members.append(ids)
+        out[i] = ids[0] if ids else phone_ids[p]
+    return out, members

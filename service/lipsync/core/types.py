@@ -77,7 +77,8 @@ class Utterance:
     phones: Sequence[PhoneLike] | TimedPhones | None = None
     labels: LabelText | None = None
     speaker: str | None = None
-    system: str = "phmm"
+    #: ``None``: the clone's default system (its manifest's ``default_system``, else ``phmm``)
+    system: str | None = None
     phone_set: str | None = None
     frame_rate: float | None = None
 
@@ -88,6 +89,9 @@ class TrajectoryRequest(Utterance):
 
     #: parameters (the clone's own) | arkit | oculus | azure (docs/avatars.md)
     target: str = "parameters"
+    #: arkit: idle blinks and gaze in the eye shapes and a ``head`` rotation (on unless False), seeded
+    idle: bool | None = None
+    seed: int | None = None
 
 
 @dataclass
@@ -97,6 +101,12 @@ class BoundaryRequest(Utterance):
 
 @dataclass
 class RenderRequest(Utterance):
+    #: the caller's GLB bytes (``avatar``) or a server-side avatar's id (``avatar_id``), or neither
+    avatar: bytes | None = None
+    avatar_id: str | None = None
+    #: idle behaviour (blinks, gaze, head motion; on unless False) and its seed
+    idle: bool | None = None
+    seed: int | None = None
     size: int | None = None
     fps: float | None = None
     #: WAV bytes to mux, or ``None`` for a silent video.
@@ -154,6 +164,8 @@ class Trajectory:
     target: str = "parameters"
     #: Azure viseme events (``lipsync.rigs.VisemeEvent``) of the ``azure`` target
     events: list[Any] = field(default_factory=list)
+    #: arkit with idle behaviour: head rotation (T, 3) (yaw, pitch, roll) in radians, per frame
+    head: np.ndarray | None = None
 
 
 @dataclass(frozen=True)

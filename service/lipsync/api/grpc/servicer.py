@@ -90,7 +90,9 @@ class LipsyncServicer(pb_grpc.LipsyncServicer):
         with budget_scope(self._deadline(context, self.settings.request_timeout)):
             t = self.service.trajectories(
                 TrajectoryRequest(
-                    **utterance_fields(request.utterance), target=request.target or "parameters"
+                    **utterance_fields(request.utterance), target=request.target or "parameters",
+                    idle=request.idle if request.HasField("idle") else None,
+                    seed=request.seed if request.HasField("seed") else None,
                 )
             )
         self._after(context, t0, self.settings.request_timeout)
@@ -104,6 +106,7 @@ class LipsyncServicer(pb_grpc.LipsyncServicer):
             start=t.start,
             num_frames=t.frames.shape[0],
             values=t.frames.ravel().tolist(),
+            head=[] if t.head is None else t.head.ravel().tolist(),
         )
 
     @handled("StreamTrajectories", streaming=True)
@@ -112,7 +115,9 @@ class LipsyncServicer(pb_grpc.LipsyncServicer):
     ) -> Iterator[pb.TrajectoryChunk]:
         self._check_size(request)
         req = TrajectoryRequest(
-            **utterance_fields(request.utterance), target=request.target or "parameters"
+            **utterance_fields(request.utterance), target=request.target or "parameters",
+            idle=request.idle if request.HasField("idle") else None,
+            seed=request.seed if request.HasField("seed") else None,
         )
         first = True
         t0 = time.perf_counter()
@@ -172,6 +177,10 @@ class LipsyncServicer(pb_grpc.LipsyncServicer):
             size=request.size or None,
             fps=request.fps or None,
             audio=request.audio_wav or None,
+            avatar=request.avatar_glb or None,
+            avatar_id=request.avatar_id or None,
+            idle=request.idle if request.HasField("idle") else None,
+            seed=request.seed if request.HasField("seed") else None,
         )
 
     @handled("Render")

@@ -2,6 +2,6 @@
 :mod:`.stream`, request parsing in :mod:`.requests`, errors in :mod:`.problems`, the OpenAPI
 documentation in :mod:`.docs`. Handlers only convert wire <-> :mod:`lipsync.core` objects."""
 
-from .app import ROUTES, create_app, openapi_document
+from .app import create_app, openapi_document, routes
 
-__all__ = ["ROUTES", "create_app", "openapi_document"]
+__all__ = ["routes", "create_app", "openapi_document"]
