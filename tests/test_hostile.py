@@ -1,8 +1,9 @@
 """Hostile clients (issue 19), rerun small against a real ``lipsync serve`` on loopback: each attack
 gets a 4xx/503 (or its answer) with a bounded body, never a 500 or a cut stream, while ``/healthz``
-keeps answering. The scale of each is the smallest that still showed the fault before the fix
-(noted per test); the full scale and the latencies are ``benchmarks/hostile.py``'s. Attack 10 runs
-in process with one real render worker; attack 11 (the temp dir) is ``tests/test_limits.py``'s.
+keeps answering. The scale of each is small but still shows the fault of the code before the fix
+(noted per test; run against the split branch, every test but attack 7's and the docs' failed);
+the full scale and the latencies are ``benchmarks/hostile.py``'s. Attack 10 runs in process with one
+real render worker; attack 11 (the temp dir) is ``tests/test_limits.py``'s.
 
 The server runs with short limits (1-3 s) so that the whole module takes well under a minute and a
 half on the shared 2-core machine."""
@@ -66,7 +67,7 @@ def no_500(statuses: object) -> None:
 
 
 def test_1_cost_is_linear_and_budgeted(srv: Server) -> None:
-    # before: 1,000 Oculus phones at 1,000 Hz were ~2 s of O(frames x phones), 3 at once ~6 s
+    # before (split branch): O(frames x phones); a /healthz probe waited 2.6 s meanwhile
     with Probe(srv.url) as p:
         out = a1_cost(srv, 1000, 3, over_target="oculus")
     healthy(p)
@@ -76,7 +77,7 @@ def test_1_cost_is_linear_and_budgeted(srv: Server) -> None:
 
 
 def test_2_grpc_clients_that_do_not_read(srv: Server) -> None:
-    # before: 2 unread StreamTrajectories on 6 threads ... 6 held every thread (health timed out)
+    # before (split branch): all 4 admitted, none ever ended by the server
     with Probe(srv.url) as p:
         out = a2_grpc_unread(srv, 4, wait=2.5)
     healthy(p)
@@ -86,7 +87,7 @@ def test_2_grpc_clients_that_do_not_read(srv: Server) -> None:
 
 
 def test_3_idle_live_streams_are_bounded_and_ended(srv: Server) -> None:
-    # before: gRPC idle streams were never ended; HTTP live streams had no bound
+    # before (split branch): no HTTP bound (4 of 3 admitted), the gRPC idle stream lasted 60 s
     with Probe(srv.url) as p:
         out = a3_live_streams(srv, 4)
     healthy(p)
@@ -192,7 +193,7 @@ def test_every_setting_is_documented() -> None:
 
 
 def test_10_an_idle_worker_killed_is_noticed_and_replaced_once(service_models: Path) -> None:
-    # before: /readyz stayed 200 after an idle worker was killed and the next render was a 503;
+    # before (split branch): readiness stayed true 5 s after an idle worker was killed;
     # a busy worker's death restarted the pool once per failed caller
     from lipsync.core import LipsyncService, PhoneSpec, RenderRequest
     from lipsync.settings import Settings
