@@ -106,13 +106,27 @@ paths:
         required: false
         schema:
           type: string
-        description: phone set of the symbols (raw label bodies; fills an unset JSON field)
+        description: phone set of the symbols, or auto (raw label bodies; fills an unset JSON field)
       - name: frame_rate
         in: query
         required: false
         schema:
           type: number
         description: output frame rate (Hz) (raw label bodies; fills an unset JSON field)
+      - name: language
+        in: query
+        required: false
+        schema:
+          type: string
+        description: BCP-47 tag the symbols are read in (default English) (raw label bodies; fills an unset JSON
+          field)
+      - name: approximate
+        in: query
+        required: false
+        schema:
+          type: boolean
+        description: map symbols outside the phone table by articulatory features (default true); false refuses
+          them (raw label bodies; fills an unset JSON field)
       - name: target
         in: query
         required: false
@@ -123,8 +137,10 @@ paths:
           - arkit
           - oculus
           - azure
-        description: 'output: parameters (default), arkit, oculus or azure (raw label bodies; fills an unset JSON
-          field)'
+          - mouth
+          - landmarks
+        description: 'output: parameters (default), arkit, oculus, azure, mouth or landmarks (raw label bodies;
+          fills an unset JSON field)'
       requestBody:
         required: true
         content:
@@ -189,6 +205,48 @@ paths:
             schema:
               type: string
             example: '[{"phone":"D","start":0.22,"end":0.257},{"phone":"_:","start":0.5,"end":0.5}]'
+          text/x-ctm:
+            schema:
+              type: string
+            example: 'utt1 1 0.22 0.037 DH
+
+              utt1 1 0.257 0.073 AH0
+
+              '
+          application/x-gentle+json:
+            schema:
+              type: string
+            example: '{"words":[{"case":"success","start":0.22,"end":0.33,"word":"the","phones":[{"phone":"dh_B","duration":0.037},{"phone":"ah_E","duration":0.073}]}]}'
+          application/x-polly-speechmarks+jsonl:
+            schema:
+              type: string
+            example: '{"time":0,"type":"viseme","value":"sil"}
+
+              {"time":220,"type":"viseme","value":"T"}
+
+              {"time":257,"type":"viseme","value":"@"}
+
+              {"time":330,"type":"viseme","value":"sil"}
+
+              '
+          application/x-azure-visemes+json:
+            schema:
+              type: string
+            example: '[{"visemeId":0,"audioOffset":0},{"visemeId":17,"audioOffset":2200000},{"visemeId":1,"audioOffset":2570000},{"visemeId":0,"audioOffset":3300000}]'
+          text/x-marytts-durations:
+            schema:
+              type: string
+            example: '#
+
+              0.22 125 _
+
+              0.257 125 D
+
+              0.33 125 @
+
+              0.5 125 _
+
+              '
   /v1/boundaries:
     post:
       tags:
@@ -275,13 +333,27 @@ paths:
         required: false
         schema:
           type: string
-        description: phone set of the symbols (raw label bodies; fills an unset JSON field)
+        description: phone set of the symbols, or auto (raw label bodies; fills an unset JSON field)
       - name: frame_rate
         in: query
         required: false
         schema:
           type: number
         description: output frame rate (Hz) (raw label bodies; fills an unset JSON field)
+      - name: language
+        in: query
+        required: false
+        schema:
+          type: string
+        description: BCP-47 tag the symbols are read in (default English) (raw label bodies; fills an unset JSON
+          field)
+      - name: approximate
+        in: query
+        required: false
+        schema:
+          type: boolean
+        description: map symbols outside the phone table by articulatory features (default true); false refuses
+          them (raw label bodies; fills an unset JSON field)
       requestBody:
         required: true
         content:
@@ -346,6 +418,48 @@ paths:
             schema:
               type: string
             example: '[{"phone":"D","start":0.22,"end":0.257},{"phone":"_:","start":0.5,"end":0.5}]'
+          text/x-ctm:
+            schema:
+              type: string
+            example: 'utt1 1 0.22 0.037 DH
+
+              utt1 1 0.257 0.073 AH0
+
+              '
+          application/x-gentle+json:
+            schema:
+              type: string
+            example: '{"words":[{"case":"success","start":0.22,"end":0.33,"word":"the","phones":[{"phone":"dh_B","duration":0.037},{"phone":"ah_E","duration":0.073}]}]}'
+          application/x-polly-speechmarks+jsonl:
+            schema:
+              type: string
+            example: '{"time":0,"type":"viseme","value":"sil"}
+
+              {"time":220,"type":"viseme","value":"T"}
+
+              {"time":257,"type":"viseme","value":"@"}
+
+              {"time":330,"type":"viseme","value":"sil"}
+
+              '
+          application/x-azure-visemes+json:
+            schema:
+              type: string
+            example: '[{"visemeId":0,"audioOffset":0},{"visemeId":17,"audioOffset":2200000},{"visemeId":1,"audioOffset":2570000},{"visemeId":0,"audioOffset":3300000}]'
+          text/x-marytts-durations:
+            schema:
+              type: string
+            example: '#
+
+              0.22 125 _
+
+              0.257 125 D
+
+              0.33 125 @
+
+              0.5 125 _
+
+              '
   /v1/render:
     post:
       tags:
@@ -439,13 +553,27 @@ paths:
         required: false
         schema:
           type: string
-        description: phone set of the symbols (raw label bodies; fills an unset JSON field)
+        description: phone set of the symbols, or auto (raw label bodies; fills an unset JSON field)
       - name: frame_rate
         in: query
         required: false
         schema:
           type: number
         description: output frame rate (Hz) (raw label bodies; fills an unset JSON field)
+      - name: language
+        in: query
+        required: false
+        schema:
+          type: string
+        description: BCP-47 tag the symbols are read in (default English) (raw label bodies; fills an unset JSON
+          field)
+      - name: approximate
+        in: query
+        required: false
+        schema:
+          type: boolean
+        description: map symbols outside the phone table by articulatory features (default true); false refuses
+          them (raw label bodies; fills an unset JSON field)
       - name: size
         in: query
         required: false
@@ -541,6 +669,48 @@ paths:
             schema:
               type: string
             example: '[{"phone":"D","start":0.22,"end":0.257},{"phone":"_:","start":0.5,"end":0.5}]'
+          text/x-ctm:
+            schema:
+              type: string
+            example: 'utt1 1 0.22 0.037 DH
+
+              utt1 1 0.257 0.073 AH0
+
+              '
+          application/x-gentle+json:
+            schema:
+              type: string
+            example: '{"words":[{"case":"success","start":0.22,"end":0.33,"word":"the","phones":[{"phone":"dh_B","duration":0.037},{"phone":"ah_E","duration":0.073}]}]}'
+          application/x-polly-speechmarks+jsonl:
+            schema:
+              type: string
+            example: '{"time":0,"type":"viseme","value":"sil"}
+
+              {"time":220,"type":"viseme","value":"T"}
+
+              {"time":257,"type":"viseme","value":"@"}
+
+              {"time":330,"type":"viseme","value":"sil"}
+
+              '
+          application/x-azure-visemes+json:
+            schema:
+              type: string
+            example: '[{"visemeId":0,"audioOffset":0},{"visemeId":17,"audioOffset":2200000},{"visemeId":1,"audioOffset":2570000},{"visemeId":0,"audioOffset":3300000}]'
+          text/x-marytts-durations:
+            schema:
+              type: string
+            example: '#
+
+              0.22 125 _
+
+              0.257 125 D
+
+              0.33 125 @
+
+              0.5 125 _
+
+              '
           multipart/form-data:
             schema:
               type: object
@@ -768,8 +938,14 @@ paths:
                   - arkit
                   - oculus
                   - azure
+                  - mouth
+                  - landmarks
                 lookahead_s:
                   type: number
+                language:
+                  type: string
+                approximate:
+                  type: boolean
                 phones:
                   items:
                     properties:
@@ -956,13 +1132,27 @@ paths:
         required: false
         schema:
           type: string
-        description: phone set of the symbols (raw label bodies; fills an unset JSON field)
+        description: phone set of the symbols, or auto (raw label bodies; fills an unset JSON field)
       - name: frame_rate
         in: query
         required: false
         schema:
           type: number
         description: output frame rate (Hz) (raw label bodies; fills an unset JSON field)
+      - name: language
+        in: query
+        required: false
+        schema:
+          type: string
+        description: BCP-47 tag the symbols are read in (default English) (raw label bodies; fills an unset JSON
+          field)
+      - name: approximate
+        in: query
+        required: false
+        schema:
+          type: boolean
+        description: map symbols outside the phone table by articulatory features (default true); false refuses
+          them (raw label bodies; fills an unset JSON field)
       - name: format
         in: query
         required: false
@@ -1036,6 +1226,48 @@ paths:
             schema:
               type: string
             example: '[{"phone":"D","start":0.22,"end":0.257},{"phone":"_:","start":0.5,"end":0.5}]'
+          text/x-ctm:
+            schema:
+              type: string
+            example: 'utt1 1 0.22 0.037 DH
+
+              utt1 1 0.257 0.073 AH0
+
+              '
+          application/x-gentle+json:
+            schema:
+              type: string
+            example: '{"words":[{"case":"success","start":0.22,"end":0.33,"word":"the","phones":[{"phone":"dh_B","duration":0.037},{"phone":"ah_E","duration":0.073}]}]}'
+          application/x-polly-speechmarks+jsonl:
+            schema:
+              type: string
+            example: '{"time":0,"type":"viseme","value":"sil"}
+
+              {"time":220,"type":"viseme","value":"T"}
+
+              {"time":257,"type":"viseme","value":"@"}
+
+              {"time":330,"type":"viseme","value":"sil"}
+
+              '
+          application/x-azure-visemes+json:
+            schema:
+              type: string
+            example: '[{"visemeId":0,"audioOffset":0},{"visemeId":17,"audioOffset":2200000},{"visemeId":1,"audioOffset":2570000},{"visemeId":0,"audioOffset":3300000}]'
+          text/x-marytts-durations:
+            schema:
+              type: string
+            example: '#
+
+              0.22 125 _
+
+              0.257 125 D
+
+              0.33 125 @
+
+              0.5 125 _
+
+              '
 components:
   schemas:
     AvatarOut:
@@ -1110,6 +1342,12 @@ components:
             $ref: '#/components/schemas/PhoneBoundaryOut'
           type: array
           title: Phones
+        warnings:
+          items:
+            $ref: '#/components/schemas/PhoneWarningOut'
+          type: array
+          title: Warnings
+          description: input symbols approximated by articulatory features
       type: object
       required:
       - speaker
@@ -1189,6 +1427,49 @@ components:
       - gesture_end
       - lag
       title: PhoneBoundaryOut
+    PhoneWarningOut:
+      properties:
+        field:
+          type: string
+          title: Field
+          description: 'where the symbol is: phones/<i>, labels (with line) or labels/<item>'
+        line:
+          anyOf:
+          - type: integer
+          - type: 'null'
+          title: Line
+          description: 1-based line of a label text
+        symbol:
+          type: string
+          title: Symbol
+          description: the input symbol
+        phones:
+          items:
+            type: string
+          type: array
+          title: Phones
+          description: the internal phones it became
+        ipa:
+          type: string
+          title: Ipa
+          description: the symbol as IPA
+        distance:
+          type: number
+          title: Distance
+          description: weighted articulatory-feature distance (docs/formats.md)
+        reason:
+          type: string
+          title: Reason
+          description: 'per segment: the phone chosen and the features that differ'
+      type: object
+      required:
+      - field
+      - symbol
+      - phones
+      - ipa
+      - distance
+      - reason
+      title: PhoneWarningOut
     Problem:
       properties:
         type:
@@ -1407,6 +1688,12 @@ components:
           type: array
           title: Events
           description: Azure viseme events (target azure)
+        warnings:
+          items:
+            $ref: '#/components/schemas/PhoneWarningOut'
+          type: array
+          title: Warnings
+          description: input symbols approximated by articulatory features
       type: object
       required:
       - speaker
@@ -1468,7 +1755,8 @@ components:
       properties:
         format:
           description: htk (100 ns units), hts (full-context), mbrola (.pho), textgrid (MFA phones tier), festival
-            (utt.save.segs), espeak (JSON events)
+            (utt.save.segs), espeak (JSON events), ctm (Kaldi / MFA phone CTM), gentle (Gentle alignment JSON),
+            polly (Amazon Polly speech marks), azure (Azure viseme events), marytts (MaryTTS REALISED_DURATIONS)
           enum:
           - htk
           - hts
@@ -1476,6 +1764,11 @@ components:
           - textgrid
           - festival
           - espeak
+          - ctm
+          - gentle
+          - polly
+          - azure
+          - marytts
           title: Format
           type: string
         text:
@@ -1579,9 +1872,25 @@ components:
             type: string
           - type: 'null'
           default: null
-          description: phone set of the symbols (internal, arpabet, festival, xsampa, espeak, ipa); default depends
-            on the input
+          description: 'phone set of the symbols (internal, arpabet, festival, xsampa, espeak, ipa, or auto: detected
+            where unambiguous); default depends on the input'
           title: Phone Set
+        language:
+          anyOf:
+          - maxLength: 64
+            minLength: 1
+            type: string
+          - type: 'null'
+          default: null
+          description: BCP-47 tag of the language the symbols are read in (espeak-ng mnemonics per voice; English
+            readings of IPA and X-SAMPA only for en); default English
+          title: Language
+        approximate:
+          default: true
+          description: map IPA, X-SAMPA and espeak-ng symbols outside the phone table to the nearest phone by articulatory
+            features, each listed in the response's warnings; false refuses them
+          title: Approximate
+          type: boolean
         frame_rate:
           anyOf:
           - type: number
@@ -1607,12 +1916,15 @@ components:
         target:
           default: parameters
           description: parameters (the clone's own) | arkit (52 blendshape weights) | oculus (15 viseme weights)
-            | azure (viseme id events); docs/avatars.md
+            | azure (viseme id events) | mouth (aperture, width, protrusion, jaw opening in mm) | landmarks (MPEG-4
+            feature points, x y z in mm, mesh frame); docs/avatars.md
           enum:
           - parameters
           - arkit
           - oculus
           - azure
+          - mouth
+          - landmarks
           title: Target
           type: string
         idle:
@@ -1675,9 +1987,25 @@ components:
             type: string
           - type: 'null'
           default: null
-          description: phone set of the symbols (internal, arpabet, festival, xsampa, espeak, ipa); default depends
-            on the input
+          description: 'phone set of the symbols (internal, arpabet, festival, xsampa, espeak, ipa, or auto: detected
+            where unambiguous); default depends on the input'
           title: Phone Set
+        language:
+          anyOf:
+          - maxLength: 64
+            minLength: 1
+            type: string
+          - type: 'null'
+          default: null
+          description: BCP-47 tag of the language the symbols are read in (espeak-ng mnemonics per voice; English
+            readings of IPA and X-SAMPA only for en); default English
+          title: Language
+        approximate:
+          default: true
+          description: map IPA, X-SAMPA and espeak-ng symbols outside the phone table to the nearest phone by articulatory
+            features, each listed in the response's warnings; false refuses them
+          title: Approximate
+          type: boolean
         frame_rate:
           anyOf:
           - type: number
@@ -1746,9 +2074,25 @@ components:
             type: string
           - type: 'null'
           default: null
-          description: phone set of the symbols (internal, arpabet, festival, xsampa, espeak, ipa); default depends
-            on the input
+          description: 'phone set of the symbols (internal, arpabet, festival, xsampa, espeak, ipa, or auto: detected
+            where unambiguous); default depends on the input'
           title: Phone Set
+        language:
+          anyOf:
+          - maxLength: 64
+            minLength: 1
+            type: string
+          - type: 'null'
+          default: null
+          description: BCP-47 tag of the language the symbols are read in (espeak-ng mnemonics per voice; English
+            readings of IPA and X-SAMPA only for en); default English
+          title: Language
+        approximate:
+          default: true
+          description: map IPA, X-SAMPA and espeak-ng symbols outside the phone table to the nearest phone by articulatory
+            features, each listed in the response's warnings; false refuses them
+          title: Approximate
+          type: boolean
         frame_rate:
           anyOf:
           - type: number

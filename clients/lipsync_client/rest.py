@@ -184,26 +184,31 @@ class _RestBase(ClientBase):
         return self._call("GET", speaker_path(speaker_id), _json_as(Speaker.from_json))
 
     def _trajectories(self, phones: Sequence[PhoneLike] | None, labels: Labels | None, speaker: str | None,
-                      system: str, phone_set: str | None, frame_rate: float | None, target: str,
-                      csv: bool = False) -> Call[Any]:
+                      system: str, phone_set: str | None, language: str | None, approximate: bool | None,
+                      frame_rate: float | None, target: str, csv: bool = False) -> Call[Any]:
         """``POST /v1/trajectories``, read as :class:`Trajectories` or, with ``csv``, as the CSV text."""
         body = utterance_body(phones, labels, speaker=speaker, system=system, phone_set=phone_set,
-                              frame_rate=frame_rate, target=target)
+                              frame_rate=frame_rate, target=target, language=language,
+                              approximate=approximate)
         if csv:
             return self._call("POST", "/v1/trajectories", _text, json=body, headers={"Accept": "text/csv"})
         return self._call("POST", "/v1/trajectories", _json_as(Trajectories.from_json), json=body)
 
     def _boundaries(self, phones: Sequence[PhoneLike] | None, labels: Labels | None, speaker: str | None,
-                    system: str, phone_set: str | None) -> Call[Boundaries]:
-        body = utterance_body(phones, labels, speaker=speaker, system=system, phone_set=phone_set)
+                    system: str, phone_set: str | None, language: str | None,
+                    approximate: bool | None) -> Call[Boundaries]:
+        body = utterance_body(phones, labels, speaker=speaker, system=system, phone_set=phone_set,
+                              language=language, approximate=approximate)
         return self._call("POST", "/v1/boundaries", _json_as(Boundaries.from_json), json=body)
 
     def _render(self, phones: Sequence[PhoneLike] | None, labels: Labels | None, audio: AudioLike,
                 size: int | None, fps: float | None, speaker: str | None, system: str,
-                phone_set: str | None, multipart: bool) -> Call[Video]:
+                phone_set: str | None, language: str | None, approximate: bool | None,
+                multipart: bool) -> Call[Video]:
         """``POST /v1/render``: multipart (a ``request`` JSON part and the ``audio`` WAV part, no base64
         inflation) when there is audio and ``multipart``, else one JSON body with the audio in base64."""
-        body = utterance_body(phones, labels, speaker=speaker, system=system, phone_set=phone_set)
+        body = utterance_body(phones, labels, speaker=speaker, system=system, phone_set=phone_set,
+                              language=language, approximate=approximate)
         if size is not None:
             body["size"] = int(size)
         if fps is not None:
@@ -278,14 +283,17 @@ class LipsyncClient(_RestBase, Blocking):
         speaker: str | None = None,
         system: str = "phmm",
         phone_set: str | None = None,
+        language: str | None = None,
+        approximate: bool | None = None,
         frame_rate: float | None = None,
         target: str = "parameters",
     ) -> Trajectories:
         """Trajectories of ``target`` (docs/avatars.md): ``parameters`` (the clone's), ``arkit`` (52
-        blendshape weights), ``oculus`` (15 viseme weights) or ``azure`` (viseme ``events``, no
-        columns); ``frame_rate`` resamples (1-1000 Hz, the server's limits)."""
+        blendshape weights), ``oculus`` (15 viseme weights), ``azure`` (viseme ``events``, no
+        columns), ``mouth`` (four distances in mm) or ``landmarks`` (3D points in mm); ``frame_rate``
+        resamples (1-1000 Hz, the server's limits)."""
         call: Call[Trajectories] = self._trajectories(
-            phones, labels, speaker, system, phone_set, frame_rate, target
+            phones, labels, speaker, system, phone_set, language, approximate, frame_rate, target
         )
         return self._run(call)
 
@@ -297,6 +305,8 @@ class LipsyncClient(_RestBase, Blocking):
         speaker: str | None = None,
         system: str = "phmm",
         phone_set: str | None = None,
+        language: str | None = None,
+        approximate: bool | None = None,
         frame_rate: float | None = None,
         target: str = "parameters",
     ) -> str:
@@ -304,7 +314,7 @@ class LipsyncClient(_RestBase, Blocking):
         ``time,<column names of the target>``; ``azure`` has no columns (its events are only in
         :meth:`trajectories`)."""
         call: Call[str] = self._trajectories(
-            phones, labels, speaker, system, phone_set, frame_rate, target, csv=True
+            phones, labels, speaker, system, phone_set, language, approximate, frame_rate, target, csv=True
         )
         return self._run(call)
 
@@ -316,8 +326,10 @@ class LipsyncClient(_RestBase, Blocking):
         speaker: str | None = None,
         system: str = "phmm",
         phone_set: str | None = None,
+        language: str | None = None,
+        approximate: bool | None = None,
     ) -> Boundaries:
-        return self._run(self._boundaries(phones, labels, speaker, system, phone_set))
+        return self._run(self._boundaries(phones, labels, speaker, system, phone_set, language, approximate))
 
     def render(
         self,
@@ -330,12 +342,15 @@ class LipsyncClient(_RestBase, Blocking):
         speaker: str | None = None,
         system: str = "phmm",
         phone_set: str | None = None,
+        language: str | None = None,
+        approximate: bool | None = None,
         multipart: bool = True,
     ) -> Video:
         """An MP4 of the speaker articulating the phones; ``audio`` (WAV bytes or a path) is muxed in,
         sent as a multipart part (or in base64 inside the JSON body when not ``multipart``)."""
         return self._run(
-            self._render(phones, labels, audio, size, fps, speaker, system, phone_set, multipart)
+            self._render(phones, labels, audio, size, fps, speaker, system, phone_set, language, approximate,
+                         multipart)
         )
 
 
@@ -394,11 +409,13 @@ class AsyncLipsyncClient(_RestBase, Awaiting):
         speaker: str | None = None,
         system: str = "phmm",
         phone_set: str | None = None,
+        language: str | None = None,
+        approximate: bool | None = None,
         frame_rate: float | None = None,
         target: str = "parameters",
     ) -> Trajectories:
         call: Call[Trajectories] = self._trajectories(
-            phones, labels, speaker, system, phone_set, frame_rate, target
+            phones, labels, speaker, system, phone_set, language, approximate, frame_rate, target
         )
         return await self._run(call)
 
@@ -410,11 +427,13 @@ class AsyncLipsyncClient(_RestBase, Awaiting):
         speaker: str | None = None,
         system: str = "phmm",
         phone_set: str | None = None,
+        language: str | None = None,
+        approximate: bool | None = None,
         frame_rate: float | None = None,
         target: str = "parameters",
     ) -> str:
         call: Call[str] = self._trajectories(
-            phones, labels, speaker, system, phone_set, frame_rate, target, csv=True
+            phones, labels, speaker, system, phone_set, language, approximate, frame_rate, target, csv=True
         )
         return await self._run(call)
 
@@ -426,8 +445,11 @@ class AsyncLipsyncClient(_RestBase, Awaiting):
         speaker: str | None = None,
         system: str = "phmm",
         phone_set: str | None = None,
+        language: str | None = None,
+        approximate: bool | None = None,
     ) -> Boundaries:
-        return await self._run(self._boundaries(phones, labels, speaker, system, phone_set))
+        call = self._boundaries(phones, labels, speaker, system, phone_set, language, approximate)
+        return await self._run(call)
 
     async def render(
         self,
@@ -440,8 +462,11 @@ class AsyncLipsyncClient(_RestBase, Awaiting):
         speaker: str | None = None,
         system: str = "phmm",
         phone_set: str | None = None,
+        language: str | None = None,
+        approximate: bool | None = None,
         multipart: bool = True,
     ) -> Video:
         return await self._run(
-            self._render(phones, labels, audio, size, fps, speaker, system, phone_set, multipart)
+            self._render(phones, labels, audio, size, fps, speaker, system, phone_set, language, approximate,
+                         multipart)
         )

@@ -218,7 +218,7 @@ def _discover(directory: Path) -> list[str]:
 
 
 def _read_labels(
-    path: Path, phone_set: str, fallback: bool, errors: list[FieldError], *, contiguous: bool = True
+    path: Path, phone_set: str, approximate: bool, errors: list[FieldError], *, contiguous: bool = True
 ) -> list[Segment] | None:
     """Internal-phone segments of an HTK label file, or None after appending its faults."""
     fname = path.name
@@ -234,7 +234,7 @@ def _read_labels(
     out: list[Segment] = []
     for ll in lines:
         try:
-            out += _phones.normalize_segments([ll.segment], phone_set, fallback)
+            out += _phones.normalize_segments([ll.segment], phone_set, approximate)
         except UnknownPhone:
             errs.append(FieldError(fname, f"unknown {phone_set} phone {ll.segment.phone!r}", ll.line))
     if errs:
@@ -243,8 +243,8 @@ def _read_labels(
     return out
 
 
-def _read_onsets(path: Path, phone_set: str, fallback: bool, errors: list[FieldError], utt_end: float | None
-                 ) -> list[Segment] | None:
+def _read_onsets(path: Path, phone_set: str, approximate: bool, errors: list[FieldError],
+                 utt_end: float | None) -> list[Segment] | None:
     """Reference gesture onsets (``<id>.gestures.lab``): one line per phone, ``onset [end] phone
     [ignored columns]`` in 100 ns units, onsets in any order and overlapping or leaving gaps. Faults
     (appended to ``errors``; returns None): not UTF-8, a line without an onset and a phone, an onset
@@ -287,7 +287,7 @@ def _read_onsets(path: Path, phone_set: str, fallback: bool, errors: list[FieldE
         nxt = rows[i + 1][1] if i + 1 < len(rows) else (utt_end if utt_end is not None else t0)
         e = t1 if t1 is not None and t1 > t0 else max(nxt, t0)
         try:
-            out += _phones.normalize_segments([Segment(phone, t0, e)], phone_set, fallback)
+            out += _phones.normalize_segments([Segment(phone, t0, e)], phone_set, approximate)
         except UnknownPhone:
             errors.append(FieldError(fname, f"unknown {phone_set} phone {phone!r}", lineno))
     return None if len(errors) > n0 else out
@@ -369,10 +369,11 @@ def _check_markers(path: Path, meta: _Meta, n_frames: int | None, errors: list[F
         errors.append(FieldError(path.name, f"{arr.shape[0]} frames but the .csv has {n_frames}"))
 
 
-def load_corpus(directory: str | os.PathLike[str], *, fallback: bool = False) -> Corpus:
+def load_corpus(directory: str | os.PathLike[str], *, approximate: bool = False) -> Corpus:
     """Read and check a ``lipsync-corpus/1`` directory. Phones are normalised from the corpus's
-    ``phone_set`` (``fallback`` as in :func:`lipsync.phones.normalize`). Raises :class:`CorpusError`
-    listing every fault found, each naming its file and line."""
+    ``phone_set`` (``approximate`` as in
+    :func:`lipsync.phones.map_segments`; off by default: training labels should be exact). Raises
+    :class:`CorpusError` listing every fault found, each naming its file and line."""
     root = Path(directory)
     errors: list[FieldError] = []
     if not root.is_dir():
@@ -392,7 +393,7 @@ def load_corpus(directory: str | os.PathLike[str], *, fallback: bool = False) ->
         if not lab.is_file():
             errors.append(FieldError(lab.name, "missing file"))
         else:
-            segs = _read_labels(lab, meta.phone_set, fallback, errors)
+            segs = _read_labels(lab, meta.phone_set, approximate, errors)
         if not csv.is_file():
             errors.append(FieldError(csv.name, "missing file"))
         else:
@@ -410,7 +411,7 @@ def load_corpus(directory: str | os.PathLike[str], *, fallback: bool = False) ->
         gestures: list[Segment] | None = None
         glab = root / f"{uid}.gestures.lab"
         if glab.is_file():
-            gestures = _read_onsets(glab, meta.phone_set, fallback, errors,
+            gestures = _read_onsets(glab, meta.phone_set, approximate, errors,
                                     None if segs is None else segs[-1].end)
             if gestures is not None and segs is not None:
                 if [s.phone for s in gestures] != [s.phone for s in segs]:

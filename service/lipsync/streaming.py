@@ -36,6 +36,7 @@ the control model's.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
@@ -417,6 +418,8 @@ class StreamChunk:
     first_frame: int
     output: Any  # lipsync.rigs.TargetOutput
     final: bool
+    #: input symbols of the phones just fed that were approximated (lipsync.phones.Approximation)
+    warnings: tuple[Any, ...] = ()
 
     def __len__(self) -> int:
         return int(self.output.frames.shape[0])
@@ -473,7 +476,8 @@ class StreamSession:
                     self.parameters)), f2], axis=0)
         frames = np.asarray(frames, dtype=np.float64).reshape(-1, len(self.parameters))
         gestures = list(self.engine.gestures)
-        out = target_output(self.target, frames, times, gestures, self.parameters, self.rigs)
+        out = target_output(self.target, frames, times, gestures, self.parameters, self.rigs,
+                            self.engine.segments)
         if self._target.events:
             events = out.events
             if not final:
@@ -521,7 +525,9 @@ class LiveStream:
         chunk = self.session.feed(segs)
         self._n_raw += len(phones)
         self._end = end
-        return self._with_idle(chunk)
+        chunk = self._with_idle(chunk)
+        warnings = tuple(getattr(self.normalise, "last_warnings", ()))
+        return dataclasses.replace(chunk, warnings=warnings) if warnings else chunk
 
     def finish(self) -> StreamChunk:
         return self._with_idle(self.session.finish())
@@ -556,15 +562,19 @@ class StreamOptions:
     frame_rate: float | None = None
     target: str = "parameters"
     lookahead_s: float | None = None
+    #: BCP-47 tag for reading the symbols (as an offline request's ``language``)
+    language: str | None = None
+    #: map symbols outside the phone table by features (each chunk lists them in ``warnings``)
+    approximate: bool = True
 
 
 def open_live_stream(clone: Any, opts: StreamOptions, *, speaker: str, frame_rate: float,
-                     phones: Callable[[str | None], Any]) -> LiveStream:
+                     phones: Callable[..., Any]) -> LiveStream:
     """A :class:`LiveStream` on ``clone`` (a :class:`lipsync.clone.Clone`) for validated
     ``speaker`` and output ``frame_rate``; checks the system (an HMM system: ``hmm``, ``phmm``,
     ``phmm_iterK``), the target and the look-ahead, raising :class:`lipsync.errors.InvalidInput`
-    naming the field; ``phones(phone_set)`` gives the stream's phone normaliser (and checks the set:
-    :meth:`lipsync.core.prepare.Normaliser.stream_phones`)."""
+    naming the field; ``phones(phone_set, language, approximate)`` gives the stream's phone
+    normaliser (and checks the set: :meth:`lipsync.core.prepare.Normaliser.stream_phones`)."""
     from .control import systems as control_systems
     from .rigs import registry as targets
     from .rigs import rigs_for
@@ -582,7 +592,7 @@ def open_live_stream(clone: Any, opts: StreamOptions, *, speaker: str, frame_rat
     lookahead = 0.2 if opts.lookahead_s is None else float(opts.lookahead_s)
     if not (math.isfinite(lookahead) and 0.0 <= lookahead <= 2.0):
         raise InvalidInput("bad look-ahead", [FieldError("lookahead_s", "must lie in [0, 2] seconds")])
-    normalise = phones(opts.phone_set)
+    normalise = phones(opts.phone_set, opts.language, opts.approximate)
     rigs = rigs_for(clone) if target.rigs != "none" else None
     targets.check_rigs(target, rigs)
     session = StreamSession(clone.control, opts.system, target=target.name, fps=frame_rate, rigs=rigs,

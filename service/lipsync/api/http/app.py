@@ -59,8 +59,9 @@ _STREAM_DESCRIPTION = (
 )
 
 def routes() -> list[Route]:
-    """Every route of the app, in the order of openapi.yaml. Built for each app, since the request
-    bodies' documentation lists the label formats and targets registered when the app is made."""
+    """Every route of the app, in the order of openapi.yaml. Made per app: the documented request
+    bodies list the label formats registered when the app is made (a format registered later, e.g.
+    a test's toy, must not stay in every later app's schema)."""
     return [
         Route("POST", "/v1/trajectories", handlers.trajectories, dict(
             tags=["v1"], summary="Articulatory trajectories for timed phones", response_model=None,

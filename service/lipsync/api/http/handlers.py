@@ -10,7 +10,7 @@ from fastapi.responses import Response
 
 from ...errors import FieldError, InvalidInput, NotAcceptable
 from .. import schemas
-from ..wire import boundary_fields, trajectory_csv, trajectory_json
+from ..wire import boundary_fields, trajectory_csv, trajectory_json, warnings_json
 from .context import context, json_response
 from .requests import read_request, read_utterance, wants_csv
 
@@ -43,6 +43,7 @@ async def boundaries(request: Request) -> Response:
             "speaker": b.speaker,
             "system": b.system,
             "phones": [boundary_fields(p) for p in b.phones],
+            **({"warnings": warnings_json(b.warnings)} if b.warnings else {}),
         }
     )
 
