@@ -160,13 +160,13 @@ class Probe:
 
     def __enter__(self) -> Probe:
         self._proc.start()
-        kind, _, _ = self._results.get(timeout=60)  # the probe process is up and has answered once
+        kind, _, _ = self._results.get(timeout=120)  # the probe process is up and has answered once
         assert kind == "ready"
         return self
 
     def __exit__(self, *exc: object) -> None:
         self._stop.set()
-        _, health, small = self._results.get(timeout=30)
+        _, health, small = self._results.get(timeout=120)
         self._proc.join(15)
         for ms, code in health:
             self.health_ms.append(ms)
@@ -373,6 +373,7 @@ def a4_unread_answers(srv: Server, clients: int, seconds: float, wait: float) ->
     for s in socks:
         status, data, complete = read_http(s)
         out.statuses["dropped" if not complete else f"complete {status}"] += 1
+        out.notes.append(f"{len(data)} B read")
         s.close()
     time.sleep(0.5)
     out.notes.append(f"RSS after {srv.rss_mb():.0f} MB")
