@@ -209,16 +209,17 @@ def test_10_an_idle_worker_killed_is_noticed_and_replaced_once(service_models: P
         assert executor is not None
         for proc in list(executor._processes.values()):  # type: ignore[attr-defined]
             proc.kill()
+        both = ("clones", "renderer")  # readiness of a render pool (/readyz?require=clones,renderer)
         t0 = time.monotonic()
-        while svc.readiness()["ready"] and time.monotonic() - t0 < 5:
+        while svc.readiness(both)["ready"] and time.monotonic() - t0 < 5:
             time.sleep(0.02)
         noticed = time.monotonic() - t0
-        assert noticed < 2.0 and not svc.readiness()["ready"], svc.readiness()
+        assert noticed < 2.0 and not svc.readiness(both)["ready"], svc.readiness(both)
         for _ in range(3):  # callers that fail with the same dead worker do not restart it again
             svc.pool.replace_broken()
         while svc.pool.state != "ready" and time.monotonic() < deadline:
             time.sleep(0.1)
-        assert svc.readiness()["ready"], svc.readiness()
+        assert svc.readiness(both)["ready"], svc.readiness(both)
         restarts = svc.metrics.registry.get_sample_value("lipsync_render_pool_restarts_total",
                                                          {"reason": "worker died"})
         assert restarts == 1 and svc.metrics.registry.get_sample_value("lipsync_render_workers_alive") == 1
