@@ -72,7 +72,8 @@ def main() -> None:
         print(f"lipsync serve --models {models} (workers 0), limits: defaults but {env}", flush=True)
         wait = args.timeouts + 2
         attacks = {
-            1: lambda: a1_cost(srv, 5000, 8, over_target="arkit"),
+            # 8 x the longest utterance at the highest Oculus rate the default budget admits
+            1: lambda: a1_cost(srv, 5000, 8, rate=140.0, over_target="oculus"),
             2: lambda: a2_grpc_unread(srv, 16, wait=wait),
             3: lambda: a3_live_streams(srv, 80),
             4: lambda: a4_unread_answers(srv, 40, 120.0, wait=wait),

@@ -239,12 +239,14 @@ class Outcome:
 # the attacks (issue 19's numbering)
 
 
-def a1_cost(srv: Server, n_phones: int, concurrent: int, over_target: str = "arkit") -> Outcome:
-    """1. Oculus visemes of ``n_phones`` at 1,000 Hz (O(frames x phones) before), ``concurrent`` at
-    once, and one request over the cost budget (120 s at 1,000 Hz as ``over_target``: 52 columns
-    for ARKit)."""
+def a1_cost(
+    srv: Server, n_phones: int, concurrent: int, rate: float = 1000.0, over_target: str = "oculus"
+) -> Outcome:
+    """1. Oculus visemes of ``n_phones`` at ``rate`` Hz (O(frames x phones) before), ``concurrent``
+    at once, and the issue's request over the cost budget: 5,000 phones (120 s) at 1,000 Hz as
+    ``over_target``."""
     out = Outcome("1 cost")
-    body = {"phones": phones(n_phones), "frame_rate": 1000.0, "target": "oculus"}
+    body = {"phones": phones(n_phones), "frame_rate": rate, "target": "oculus"}
 
     def one() -> None:
         t0 = time.perf_counter()
@@ -259,7 +261,9 @@ def a1_cost(srv: Server, n_phones: int, concurrent: int, over_target: str = "ark
         t.start()
     for t in threads:
         t.join(180)
-    r = srv.client.post("/v1/trajectories", json={**body, "phones": phones(5000), "target": over_target})
+    r = srv.client.post(
+        "/v1/trajectories", json={"phones": phones(5000), "frame_rate": 1000.0, "target": over_target}
+    )
     out.statuses[f"over-budget {r.status_code}"] += 1
     out.largest_body = max(out.largest_body, len(r.content))
     out.notes.append("over-budget: " + (r.json().get("errors") or [{}])[0].get("reason", "")[:120])

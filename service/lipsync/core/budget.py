@@ -10,10 +10,14 @@ and its answer's bytes::
          + phones                         (normalisation, gestures, boundaries)
 
 with ``frames = ceil(duration x rate) + 1``, ``columns`` the target's (6 parameters, 52 ARKit
-shapes, 15 Oculus visemes; 0 for Azure events and for boundaries). A request over
-``LIPSYNC_MAX_REQUEST_COST`` is a 422 naming the limit before any work: the default (2,000,000)
-admits the longest utterance (``LIPSYNC_MAX_DURATION`` 120 s) at 1,000 Hz as Oculus visemes
-(1.8 M), about 0.5 s of CPU and 22 MB of JSON (``python3 benchmarks/hostile.py``).
+shapes, 15 Oculus visemes; 0 for Azure events and for boundaries) plus :data:`MESH_FRAME_COST` for
+a target computed from the clone's rig maps (a mesh per output frame). One unit is about 0.19 µs of
+CPU on the development machine (a plain trajectory of 120 s at 1,000 Hz, 720,000 values, took
+0.136 s with its JSON; as Oculus visemes 1.97 s, ARKit 3.38 s: in process, ``LipsyncService``
+over models/jd3, cache off). A request over ``LIPSYNC_MAX_REQUEST_COST`` is a 422 naming the limit
+before any work: the default (2,000,000, about 0.4 s) admits the longest utterance
+(``LIPSYNC_MAX_DURATION`` 120 s) at 1,000 Hz as parameters (0.73 M) and at about 140 Hz as Oculus
+visemes from rig maps.
 
 **Deadlines.** :func:`run_until` runs a job in a thread under a deadline that :func:`checkpoint`
 (called between the stages of the service's operations) enforces: a job whose caller has already
@@ -45,9 +49,16 @@ def _frames(duration: float, rate: float) -> int:
     return math.ceil(duration * rate) + 1
 
 
+#: cost of a rig target's output frame beyond its columns: the articulation reconstructs the mesh
+#: of every output frame (lipsync.rigs.geometry), 16 µs a frame for Oculus and 28 µs for ARKit on
+#: models/jd3 against 0.19 µs per value of a plain trajectory (module docstring's command)
+MESH_FRAME_COST = 100
+
+
 def columns_of(p: Prepared) -> int:
-    """Output columns of a prepared request: its target's (the clone's parameters by default); 0
-    for a request without frames in its answer (boundaries, renders)."""
+    """Output cost per frame of a prepared request: its target's columns (the clone's parameters by
+    default), plus :data:`MESH_FRAME_COST` for a target that reads the clone's rig maps (and the
+    clone has them); 0 for a request without frames in its answer (boundaries, renders)."""
     from .types import TrajectoryRequest
 
     if not isinstance(p.request, TrajectoryRequest):
@@ -56,9 +67,12 @@ def columns_of(p: Prepared) -> int:
     from ..rigs import registry
 
     try:
-        return len(registry.get(target).columns(list(p.clone.parameters)))
+        t = registry.get(target)
+        columns = len(t.columns(list(p.clone.parameters)))
     except Exception:  # an unknown target: refused by its own check, after this one
         return len(p.clone.parameters)
+    rigs = t.rigs == "required" or (t.rigs == "optional" and getattr(p.clone, "rigs", None) is not None)
+    return columns + (MESH_FRAME_COST if rigs else 0)
 
 
 def request_cost(p: Prepared) -> int:
