@@ -76,7 +76,8 @@ def main() -> None:
             1: lambda: a1_cost(srv, 5000, 8, rate=140.0, over_target="oculus"),
             2: lambda: a2_grpc_unread(srv, 16, wait=wait),
             3: lambda: a3_live_streams(srv, 80),
-            4: lambda: a4_unread_answers(srv, 40, 120.0, wait=wait),
+            # the largest answer the default budget admits: 120 s at 1,000 Hz as parameters (6 MB)
+            4: lambda: a4_unread_answers(srv, 40, 120.0, wait=wait, target="parameters"),
             5: lambda: a5_slow_headers(srv, 1100),
             6: lambda: a6_error_bodies(srv, 1_000_000, 10),
             7: lambda: a7_large_body(srv, 580_000),  # 29 MB, under the 32-MB body limit

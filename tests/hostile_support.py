@@ -354,12 +354,14 @@ def a3_live_streams(srv: Server, http_streams: int) -> Outcome:
     return out
 
 
-def a4_unread_answers(srv: Server, clients: int, seconds: float, wait: float) -> Outcome:
-    """4. ``clients`` that ask for a large answer (``seconds`` at 1,000 Hz, Oculus) and never read it;
-    after the send timeout, whether each connection was dropped, and the server's RSS."""
+def a4_unread_answers(
+    srv: Server, clients: int, seconds: float, wait: float, target: str = "oculus"
+) -> Outcome:
+    """4. ``clients`` that ask for a large answer (``seconds`` at 1,000 Hz as ``target``) and never
+    read it; after the send timeout, whether each connection was dropped, and the server's RSS."""
     out = Outcome("4 unread answers")
     body = json.dumps(
-        {"phones": phones(int(seconds / 0.024)), "frame_rate": 1000.0, "target": "oculus"}
+        {"phones": phones(int(seconds / 0.024)), "frame_rate": 1000.0, "target": target}
     ).encode()
     rss0 = srv.rss_mb()
     socks = []
