@@ -35,6 +35,7 @@ from .docs import (
     request_body,
     stream_body_schema,
 )
+from .edge import EdgeTimeouts
 from .manners import Manners, route_table
 from .middleware import LimitsAndMetrics
 from .problems import install_handlers
@@ -198,6 +199,7 @@ NO_GZIP = ("video/*", "text/event-stream", "application/x-ndjson", "application/
 def create_app(source: LipsyncService | Settings | None = None) -> FastAPI:
     service = LipsyncService(source) if isinstance(source, Settings) else source
     settings = service.settings if service is not None else Settings()
+    # live-stream feeds and render submissions (large requests have a lane of their own: Context.heavy)
     executor = ThreadPoolExecutor(max_workers=8, thread_name_prefix="lipsync-rest")
     app = FastAPI(
         title="lipsync",
@@ -219,6 +221,9 @@ def create_app(source: LipsyncService | Settings | None = None) -> FastAPI:
         LimitsAndMetrics, service_ref=lambda: app.state.service, max_body=settings.max_body_bytes,
         routes=lambda: app.routes,
     )
+    # outermost: the body-read and send timeouts hold for every route, the errors' answers too
+    app.add_middleware(EdgeTimeouts, send_timeout=settings.send_timeout, body_timeout=settings.body_timeout,
+                       exempt=("/v1/trajectories/stream",))
     if settings.cors_origins:
         app.add_middleware(
             CORSMiddleware,
