@@ -3,7 +3,7 @@
     python3 benchmarks/hostile.py [--models DIR] [--only 1,2,...] [--timeouts 5]
 
 Starts ``lipsync serve`` (models/jd3, else a tiny synthetic clone; render workers off) on loopback
-and runs each attack in turn (``tests/hostile_support.py``, the code ``tests/test_hostile.py`` runs
+and runs each attack in turn (``tests/hostile_support.py``, the code ``tests/api/test_hostile.py`` runs
 small), printing what the service did (statuses, the largest error answer, cut streams) and the
 latency of ``/healthz`` and of a small trajectory request (4 phones) measured meanwhile on their own
 connections. Attack 12 (SIGTERM) runs last and stops the server. Every attack is bounded in count
@@ -12,7 +12,7 @@ to ``--timeouts`` seconds (their defaults are 30, 30 and 10 s: docs/service.md) 
 for them stay short; every other limit is the default.
 
 Attacks 10 and 11 (render-pool health, temp dir) are not run here (workers off): they are tests
-(``tests/test_hostile.py::test_10_...``, ``tests/test_limits.py``).
+(``tests/api/test_hostile.py::test_10_...``, ``tests/core/test_limits.py``).
 """
 
 from __future__ import annotations

@@ -1,12 +1,12 @@
 """The twelve hostile-client attacks of issue 19, against a real ``lipsync serve`` on loopback, at a
-scale the caller picks: ``tests/test_hostile.py`` runs them small (each but attack 7 still fails on
+scale the caller picks: ``tests/api/test_hostile.py`` runs them small (each but attack 7 still fails on
 the code before issue 19's work), ``benchmarks/hostile.py`` at the issue's full scale. Each attack returns an
 :class:`Outcome` (what the service did) while a :class:`Probe` measures ``/healthz`` and a small
 trajectory request meanwhile. Loopback only; every wait is bounded.
 
-Attacks 10 and 11 (render-pool health, temp dir) are in-process tests: ``tests/test_hostile.py::test_10_...``
-(a real render worker) and ``tests/test_limits.py`` (the temp dir; root ignores permissions, so it is
-simulated by a missing directory).
+Attacks 10 and 11 (render-pool health, temp dir) are in-process tests:
+``tests/api/test_hostile.py::test_10_...`` (a real render worker) and ``tests/core/test_limits.py`` (the
+temp dir; root ignores permissions, so it is simulated by a missing directory).
 
 One file over 500 lines: the attacks share the server, the probe process and the raw HTTP/1.1
 reader, and read best side by side (as ``benchmarks/service.py``'s modes do).

@@ -3,7 +3,7 @@ gets a 4xx/503 (or its answer) with a bounded body, never a 500 or a cut stream,
 keeps answering. The scale of each is small but still shows the fault of the code before the fix
 (noted per test; run against the split branch, every test but attack 7's and the docs' failed);
 the full scale and the latencies are ``benchmarks/hostile.py``'s. Attack 10 runs in process with one
-real render worker; attack 11 (the temp dir) is ``tests/test_limits.py``'s.
+real render worker; attack 11 (the temp dir) is ``tests/core/test_limits.py``'s.
 
 The server runs with short limits (1-3 s) so that the whole module takes well under a minute and a
 half on the shared 2-core machine."""
@@ -185,7 +185,7 @@ def test_every_setting_is_documented() -> None:
     """Every limit and timeout of :class:`lipsync.settings.Settings` has its row in docs/service.md."""
     from lipsync.settings import Settings
 
-    text = (Path(__file__).resolve().parents[1] / "docs" / "service.md").read_text()
+    text = (Path(__file__).resolve().parents[2] / "docs" / "service.md").read_text()
     missing = [
         f"LIPSYNC_{name.upper()}" for name in Settings.model_fields if f"LIPSYNC_{name.upper()}`" not in text
     ]
