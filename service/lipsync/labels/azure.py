@@ -13,9 +13,8 @@ from functools import lru_cache
 from typing import Any
 
 from ..errors import FieldError, LabelParseError
-from ..segments import Segment
 from .common import FIELD as _FIELD
-from .common import HTK_PER_SECOND, LabelLine, check_timing, raise_errors
+from .common import HTK_PER_SECOND, LabelLine, check_timing, marks_to_lines, raise_errors
 from .registry import LabelFormat, register
 
 #: How long the last event lasts (events give a start only), seconds.
@@ -61,15 +60,7 @@ def parse_lines(text: str) -> list[LabelLine]:
             continue
         marks.append((i, off / HTK_PER_SECOND, table[vid]))
     raise_errors(errors, "Azure viseme")
-    out = [LabelLine(i, Segment(p, t, marks[k + 1][1] if k + 1 < len(marks) else t + LAST_EVENT_S))
-           for k, (i, t, p) in enumerate(marks)]
-    out = [ll for ll in out if ll.segment.end > ll.segment.start]
-    if out and out[0].segment.start > 0:  # the time before the first mark is silence
-        first = out[0]
-        if first.segment.phone in ("pau", "sil"):
-            out[0] = LabelLine(first.line, Segment(first.segment.phone, 0.0, first.segment.end))
-        else:
-            out.insert(0, LabelLine(first.line, Segment("pau", 0.0, first.segment.start)))
+    out = marks_to_lines(marks, LAST_EVENT_S)
     faults = check_timing(out, tolerance=1e-9)
     raise_errors([FieldError(f"{_FIELD}/{f.line}", f.reason) for f in faults], "Azure viseme")
     return out

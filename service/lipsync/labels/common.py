@@ -73,3 +73,19 @@ def check_timing(
                 )
         prev = s
     return errors
+
+
+def marks_to_lines(marks: Sequence[tuple[int, float, str]], last_s: float) -> list[LabelLine]:
+    """Segments of time-stamped marks ``(line, start s, symbol)`` in order (viseme or phoneme events:
+    Polly, Azure): each mark lasts until the next one, the last one ``last_s``; marks at one time
+    keep the last; the time before the first mark is a pause (a leading pause mark is stretched)."""
+    out = [LabelLine(line, Segment(sym, t, marks[k + 1][1] if k + 1 < len(marks) else t + last_s))
+           for k, (line, t, sym) in enumerate(marks)]
+    out = [ll for ll in out if ll.segment.end > ll.segment.start]
+    if out and out[0].segment.start > 0:
+        first = out[0]
+        if first.segment.phone in ("pau", "sil"):
+            out[0] = LabelLine(first.line, Segment(first.segment.phone, 0.0, first.segment.end))
+        else:
+            out.insert(0, LabelLine(first.line, Segment("pau", 0.0, first.segment.start)))
+    return out

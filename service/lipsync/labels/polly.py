@@ -13,9 +13,8 @@ import json
 import math
 
 from ..errors import FieldError
-from ..segments import Segment
 from .common import FIELD as _FIELD
-from .common import LabelLine, check_timing, raise_errors
+from .common import LabelLine, check_timing, marks_to_lines, raise_errors
 from .registry import LabelFormat, register
 
 #: Polly's viseme -> the internal phone that stands for its class (AWS's en-US phoneme/viseme table:
@@ -60,15 +59,7 @@ def parse_lines(text: str) -> list[LabelLine]:
             errors.append(FieldError(_FIELD, f"unknown speech mark type {kind!r}", lineno))
     raise_errors(errors, "Polly speech-mark")
     marks = phone_marks or visemes
-    out = [LabelLine(line, Segment(sym, t, marks[k + 1][1] if k + 1 < len(marks) else t + LAST_MARK_S))
-           for k, (line, t, sym) in enumerate(marks)]
-    out = [ll for ll in out if ll.segment.end > ll.segment.start]  # marks at one time: the last wins
-    if out and out[0].segment.start > 0:  # the time before the first mark is silence
-        first = out[0]
-        if first.segment.phone in ("pau", "sil"):
-            out[0] = LabelLine(first.line, Segment(first.segment.phone, 0.0, first.segment.end))
-        else:
-            out.insert(0, LabelLine(first.line, Segment("pau", 0.0, first.segment.start)))
+    out = marks_to_lines(marks, LAST_MARK_S)
     raise_errors(check_timing(out, tolerance=1e-9), "Polly speech-mark")
     return out
 
