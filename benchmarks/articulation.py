@@ -148,7 +148,7 @@ def main() -> None:
     print(f"  frames with lips crossing        {fig['frames_crossing']}/{fig['frames']}")
     print(f"  labiodentals within 1 mm         {fig['labiodentals_within_1mm']}/{fig['labiodental_tokens']}")
     if rig:
-        print(f"  rigs (another helper's): Oculus dominant viseme right {rig['oculus_dominant_correct']:.0%} "
+        print(f"  rigs: Oculus dominant viseme right {rig['oculus_dominant_correct']:.0%} "
               f"(rounded vowels {rig['oculus_dominant_correct_rounded']:.0%}; target >= 90 %), ARKit "
               f"mouthClose <= jawOpen in {rig['arkit_mouthclose_le_jawopen']:.0%} of frames (target 100 %)")
     print("  per class (mm; width and protrusion relative to rest; closure relative to acoustic onset):")

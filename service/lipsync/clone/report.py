@@ -141,12 +141,15 @@ def _rig_rows(r: dict[str, Any]) -> list[str]:
 
     def pct(v: Any) -> str:
         return "-" if v is None else f"{100 * v:.0f} %"
+
+    def met(v: Any, at_least: float) -> str:
+        return "-" if v is None else ("yes" if v >= at_least else "no")
+
+    dominant, closed = r.get("oculus_dominant_correct"), r.get("arkit_mouthclose_le_jawopen")
     return [
-        f"| Oculus: dominant viseme at the phone's midpoint is its own (>= 90 %) | "
-        f"{pct(r.get('oculus_dominant_correct'))} "
-        f"(rounded vowels {pct(r.get('oculus_dominant_correct_rounded'))}) | rigs: not this rebuild's |",
-        f"| ARKit: mouthClose <= jawOpen in every frame | "
-        f"{pct(r.get('arkit_mouthclose_le_jawopen'))} of frames | rigs: not this rebuild's |",
+        f"| Oculus: dominant viseme at the phone's midpoint is its own (>= 90 %) | {pct(dominant)} "
+        f"(rounded vowels {pct(r.get('oculus_dominant_correct_rounded'))}) | {met(dominant, 0.9)} |",
+        f"| ARKit: mouthClose <= jawOpen in every frame | {pct(closed)} of frames | {met(closed, 1.0)} |",
     ]
 
 
