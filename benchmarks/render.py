@@ -121,9 +121,11 @@ def avatar_rows(r, clone, params, args, preset: str, tmp: Path) -> list[tuple]:
     from glb_support import build_glb
     from lipsync.avatar import load_avatar
     from lipsync.render import render_mp4
+    from lipsync.rigs import rigs_for
     from standins import Trajectories
 
     av = load_avatar(build_glb("arkit", head_subdiv=args.avatar_subdiv), "bench")
+    rigs_for(clone)  # built once per clone (a render worker does it at start-up), not per render
     n = len(params)
     w = np.zeros((n, len(av.target_names)))
     w[:, av.arkit["jawOpen"]] = 0.5 + 0.5 * np.sin(np.arange(n) / 4.0)

@@ -181,3 +181,25 @@ def test_a_longer_idle_track_starts_with_the_shorter_one():
     n = len(a)
     assert np.array_equal(a.blink, b.blink[:n]) and np.array_equal(a.head, b.head[:n])
     assert np.array_equal(a.gaze, b.gaze[:n])
+
+
+def test_triangles_left_out_of_the_draw_face_away_from_every_framing(clone):
+    # WholeHead.front_triangles drops the back of the skull; with the head turned by up to three
+    # times the idle amplitude, no dropped triangle may face any framing's camera.
+    from lipsync.appearance.camera import FRAMINGS
+    from lipsync.idle import HEAD_AMPLITUDE, rotations
+
+    head = head_for(clone)
+    eyes = np.array([framing_camera(name, SIZE).eye for name in FRAMINGS])
+    kept = {tuple(t) for t in head.front_triangles(eyes).tolist()}
+    dropped = np.array([t for t in head.triangles.tolist() if tuple(t) not in kept])
+    assert len(dropped) > len(head.triangles) // 5  # the back of the head is not drawn
+    v = head.vertices.astype(float)
+    for yaw in (-3, 0, 3):
+        for pitch in (-3, 3):
+            rot = rotations(np.radians([[yaw * HEAD_AMPLITUDE[0], pitch * HEAD_AMPLITUDE[1], 0.0]]))[0]
+            w = (v - np.array([0.0, -95.0, -75.0])) @ rot.T + np.array([0.0, -95.0, -75.0])
+            n = np.cross(w[dropped[:, 1]] - w[dropped[:, 0]], w[dropped[:, 2]] - w[dropped[:, 0]])
+            centre = w[dropped].mean(axis=1)
+            for eye in eyes:
+                assert np.all(np.einsum("fd,fd->f", n, eye - centre) <= 0)

@@ -298,3 +298,45 @@ def test_labels_duration_sets_the_frame_count_at_60_fps(tmp_path, renderer, clon
     assert res.frames == 19 == probe(out).frames
     with pytest.raises(InvalidInput):
         render_mp4(clone, syn, out, size=SIZE, fps=60, renderer=renderer, duration=-1.0)
+
+
+def test_frames_after_the_first_are_drawn_as_pyrender_draws_them(renderer, clone):
+    # The first frame of a call goes through pyrender's forward pass, the later ones through the
+    # DrawPlan of its GL calls (lipsync.render.plan): the same parameters must give the same pixels.
+    p = _params(clone, jaw1=1.5, lips2=-1.0)
+    frames = list(renderer.frames(clone, np.stack([p, p, p])))
+    assert renderer._state is not None and renderer._state.plan is not None
+    assert np.array_equal(frames[0], frames[1]) and np.array_equal(frames[1], frames[2])
+    moved = list(renderer.frames(clone, np.stack([p, _params(clone, jaw1=-1.5)])))
+    assert np.abs(moved[0].astype(int) - moved[1].astype(int)).max() > 20  # and the plan draws anew
+
+
+def test_texture_level_follows_the_texels_per_pixel(clone):
+    from lipsync.appearance.model import texture_level
+
+    shape = clone.shape
+    neutral = shape.reconstruct(np.zeros((1, len(shape.parameters))))[0]
+
+    def level(framing: str, size: int, texture: int) -> int:
+        return texture_level(neutral, shape.triangles, shape.uv, texture, framing_camera(framing, size))
+
+    # a 1024-texel texture seen small is reduced; a 128-texel one at 720 px is not
+    assert level("head_and_shoulders", 256, 1024) == 2
+    assert level("face", 720, 128) == 0
+    assert level("head", 256, 1024) >= level("head", 720, 1024)
+    assert level("head", 512, 1024) > level("face", 512, 1024)
+
+
+def test_a_reduced_texture_is_the_box_mean_of_the_full_one(clone):
+    app = clone.appearance
+    half = app.reduced(1)
+    assert half.size == app.size // 2
+    rng = np.random.default_rng(3)
+    for _ in range(3):
+        p = app.center + rng.normal(0, 1, len(app.parameters)) * app.scale
+        full = app.texture_float(p)
+        box = full.reshape(half.size, 2, half.size, 2, 3).mean(axis=(1, 3))
+        assert np.abs(half.texture_float(p) - box).max() < 1e-3
+    assert app.reduced(0) is app
+    with pytest.raises(ValueError):
+        app.reduced(4)  # 128 / 16 texels is below the smallest texture

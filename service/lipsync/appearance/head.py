@@ -181,6 +181,27 @@ class WholeHead:
     def __post_init__(self) -> None:
         self._following = np.flatnonzero(self.follow_w.sum(axis=1) > 1e-4)
 
+    def front_triangles(self, eyes: np.ndarray, min_cosine: float = -0.25) -> np.ndarray:
+        """The triangles (G', 3) a camera at any of the points ``eyes`` (C, 3) mm can see the front
+        of, with the head turned by the idle motion (a few degrees): those whose outward normal
+        makes a cosine above ``min_cosine`` with the direction to some eye, plus every triangle of
+        the eyeballs and lids (they turn far more). The back of the skull, a third of the mesh,
+        faces away from every frontal camera; a renderer that culls back faces would discard it
+        after paying for its vertices anyway."""
+        v, t = self.vertices.astype(np.float64), self.triangles
+        n = np.cross(v[t[:, 1]] - v[t[:, 0]], v[t[:, 2]] - v[t[:, 0]])
+        n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+        centre = v[t].mean(axis=1)
+        keep = np.zeros(len(t), bool)
+        for eye in np.atleast_2d(np.asarray(eyes, np.float64)):
+            d = eye - centre
+            keep |= np.einsum("fd,fd->f", n, d) > min_cosine * np.linalg.norm(d, axis=1)
+        moving = np.zeros(len(v), bool)
+        for a, b in (*self.eyeball, self.lids):
+            moving[a:b] = True
+        keep |= moving[t].any(axis=1)
+        return t[keep]
+
     def frame_vertices(self, face: np.ndarray, blink: np.ndarray | None = None,
                        gaze: np.ndarray | None = None) -> np.ndarray:
         """Vertices (T, H, 3) float32 for deformed faces (T, V, 3), blink closure (T,) or (T, 2)

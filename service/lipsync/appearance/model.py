@@ -294,6 +294,25 @@ class AppearanceModel:
         np.copyto(out, work, casting="unsafe")
         return out
 
+    def reduced(self, level: int) -> AppearanceModel:
+        """The same model at 1/2**level of the texture resolution (box means of 2**level texels
+        squared; what a mip level holds). The renderer draws a face with about one texel per screen
+        pixel (:func:`texture_level`): a finer texture only costs per-frame work and aliases."""
+        f = 2 ** int(level)
+        if f == 1:
+            return self
+        if self.size % f or self.size // f < 16:
+            raise ValueError(f"a {self.size}-texel texture has no level {level}")
+        s = self.size // f
+        mean = self.mean.reshape(s, f, s, f, 3).mean(axis=(1, 3)).astype(np.float32)
+        if self.step % f == 0:
+            coef, step = self.coefficients, self.step // f
+        else:  # the grid is finer than the new texels: average it down to one value per texel
+            coef, step = coarsen(self.coefficients, f // self.step), 1
+        return AppearanceModel(parameters=list(self.parameters), mean=mean, coefficients=coef,
+                               center=self.center, scale=self.scale, mouth=self.mouth,
+                               report=self.report, step=step)
+
     # -- bundle ---------------------------------------------------------------------------------
     def to_bundle(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
         """(manifest section, arrays) for :mod:`lipsync.bundle` (see :mod:`lipsync.clone`)."""
@@ -347,3 +366,26 @@ def fit_appearance(parameters: Sequence[str], samples: Sequence[tuple[np.ndarray
     assert acc.center is not None
     return AppearanceModel(parameters=list(parameters), mean=fill_unseen(mean, seen), coefficients=coef,
                            center=acc.center.astype(np.float32), scale=scale.astype(np.float32), mouth=mouth)
+
+
+def texture_level(vertices: np.ndarray, triangles: np.ndarray, uv: np.ndarray, texture_size: int,
+                  camera: Camera, max_level: int = 2) -> int:
+    """The texture resolution level (0 = full, 1 = half...) at which the face drawn by ``camera``
+    has about one texel per screen pixel or more: ``floor(log2(texels / pixels) / 2)`` over the
+    mesh ``vertices`` (V, 3) mm, ``triangles`` (F, 3) and ``uv`` (V, 2), capped at ``max_level``
+    (and at 16-texel textures). The default head at 512 px shows 4.2 texels a pixel (level 1); the
+    ``face`` framing at 512 px 1.7 (level 0)."""
+    px, _ = camera.project(np.asarray(vertices, np.float64))
+    tri = np.asarray(triangles, np.int64)
+
+    def area(q: np.ndarray) -> float:
+        a, b = q[tri[:, 1]] - q[tri[:, 0]], q[tri[:, 2]] - q[tri[:, 0]]
+        return float(0.5 * np.abs(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]).sum())
+
+    pixels, texels = area(px), area(np.asarray(uv, np.float64) * texture_size)
+    if pixels <= 0 or texels <= 0:
+        return 0
+    level = int(np.floor(np.log2(texels / pixels) / 2.0))
+    while level > 0 and (texture_size % 2 ** level or texture_size // 2 ** level < 16):
+        level -= 1
+    return max(0, min(level, max_level))

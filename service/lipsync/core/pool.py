@@ -107,7 +107,10 @@ def _worker_init(clone_dirs: dict[str, str], options: dict[str, Any], stop: Any 
     _WORKER["stop"] = stop
     try:
         from ..render import render_mp4
+        from ..rigs import rigs_for
 
+        for clone in _WORKER["clones"].values():
+            rigs_for(clone)  # the rigs an avatar render needs (~0.4 s a clone), before the first one
         sid, clone = next(iter(_WORKER["clones"].items()))
         warm = _Frames(np.zeros((2, len(clone.parameters))), clone.frame_rate)
         with tempfile.TemporaryDirectory(prefix="lipsync-warmup-") as tmp:

@@ -65,7 +65,9 @@ class AvatarScene:
 
         self.avatar = avatar
         self.prims: list[Any] = []
-        self.data: list[np.ndarray] = []
+        # Two sets of vertex data: the next frame's is computed (on the filler thread) into one while
+        # the other is uploaded and drawn.
+        self.data: list[list[np.ndarray]] = [[], []]
         self.has_uv: list[bool] = []
         lo, hi = avatar.face_box
         height = max(float(hi[1] - lo[1]), 1.0)
@@ -103,13 +105,15 @@ class AvatarScene:
                                 material=mat)
             self.prims.append(prim)
             parts = [p.positions] + ([uv] if uv is not None else []) + [col]
-            self.data.append(np.ascontiguousarray(np.hstack(parts), np.float32))
+            for slot in self.data:
+                slot.append(np.ascontiguousarray(np.hstack(parts), np.float32))
             self.has_uv.append(uv is not None)
         self.mesh = pr.Mesh(self.prims)
         self.node: Any = None
 
-    def frame(self, weights: np.ndarray, rot: np.ndarray | None) -> list[np.ndarray]:
-        """Vertex data of every primitive for morph ``weights`` (K,) and head rotation (3, 3)."""
+    def frame(self, weights: np.ndarray, rot: np.ndarray | None, slot: int = 0) -> list[np.ndarray]:
+        """Vertex data of every primitive for morph ``weights`` (K,) and head rotation (3, 3),
+        written into data set ``slot`` (0 or 1); no GL, so it may run beside the GL thread."""
         out = []
         active = np.flatnonzero(weights > 1e-4)
         for i, p in enumerate(self.avatar.primitives):
@@ -121,7 +125,7 @@ class AvatarScene:
             lit = self.light0[i]
             if len(active):
                 lit = lit + np.tensordot(weights[active].astype(np.float32), self.dlight[i][active], axes=1)
-            d = self.data[i]
+            d = self.data[slot][i]
             d[:, :3] = v
             d[:, -4:-1] = p.colors[:, :3] * np.clip(lit, 0.0, 2.0)[:, None]
             out.append(d)

@@ -35,18 +35,20 @@ import os
 import queue
 import threading
 from collections.abc import Generator
-from concurrent.futures import Future
+from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Any, cast
 
 import numpy as np
 
-from ..appearance.camera import framing_camera
+from ..appearance.camera import FRAMINGS, framing_camera
 from ..appearance.head import head_for
+from ..appearance.model import texture_level
 from ..avatar import Avatar
 from ..errors import FieldError, InvalidInput
 from ..idle import IdleTrack, apply_pose, pose_weight, rotations
 from .avatar_gl import AvatarScene, avatar_camera
 from .options import DEFAULT_BACKGROUND, DEFAULT_FRAMING, DEFAULT_SIZE, RenderOptions, validate_options
+from .plan import DrawPlan
 
 _SENTINEL = object()
 #: Clones whose GL objects stay uploaded at once.
@@ -104,10 +106,13 @@ class _CloneScene:
     buffers and upload buffer. Its mesh is a node of the renderer's one pyrender scene (pyrender
     keeps only the meshes of the scene it last drew in the context)."""
 
-    def __init__(self, pr: Any, clone: Any) -> None:
+    def __init__(self, pr: Any, clone: Any, level: int = 0) -> None:
         from OpenGL import GL as gl
 
-        shape, app = clone.shape, clone.appearance
+        # The texture at the resolution level that gives about one texel per screen pixel
+        # (texture_level): the default head at 512 px computes and uploads 1/4 of the texels.
+        shape, app = clone.shape, clone.appearance.reduced(level)
+        self.level = level
         self.shape, self.app = shape, app
         k = len(shape.parameters)
         neutral = np.asarray(shape.reconstruct(np.zeros((1, k)))[0], np.float32)
@@ -132,8 +137,11 @@ class _CloneScene:
         # Every head part faces outwards (head._orient): back faces are culled, half the raster work.
         head_mat = pr.MetallicRoughnessMaterial(baseColorFactor=(1.0, 1.0, 1.0, 1.0), doubleSided=False)
         hv = self.head.frame_vertices(neutral[None].astype(np.float64))[0]
-        self.head_prim = pr.Primitive(positions=hv, color_0=self.head.colors, indices=self.head.triangles,
-                                      material=head_mat)
+        # Only the triangles some framing's camera can see the front of (WholeHead.front_triangles):
+        # llvmpipe's cost here is per vertex and triangle, not per pixel.
+        eyes = np.array([framing_camera(name, DEFAULT_SIZE).eye for name in FRAMINGS])
+        self.head_prim = pr.Primitive(positions=hv, color_0=self.head.colors,
+                                      indices=self.head.front_triangles(eyes), material=head_mat)
         self.face_data = np.ascontiguousarray(np.hstack([neutral, uv]), np.float32)
         self.mouth_data = np.ascontiguousarray(np.hstack([mv, mouth.colors]), np.float32)
         self.head_data = np.ascontiguousarray(np.hstack([hv, self.head.colors]), np.float32)
@@ -146,20 +154,23 @@ class _CloneScene:
         self.box = app.patch_box()
         self.tex_size = app.size
         r0, r1, c0, c1 = self.box
-        self.upload_buf = np.full((max(r1 - r0, 0), max(c1 - c0, 0), 4), 255, np.uint8)
+        # Two upload buffers: the next frame's patch is computed into one (on the filler thread)
+        # while the other is uploaded and drawn.
+        self.upload_bufs = [np.full((max(r1 - r0, 0), max(c1 - c0, 0), 4), 255, np.uint8)
+                            for _ in range(2)]
         # pyrender uploaded the texture bottom row first: write the patch flipped, straight from the
         # float product (one pass: cast, flip and RGBA packing).
-        self.upload_view = self.upload_buf[::-1, :, :3]
+        self.upload_views = [buf[::-1, :, :3] for buf in self.upload_bufs]
 
-    def fill_texture(self, params: np.ndarray) -> None:
-        """Compute the texture patch for ``params`` (K,) into the upload buffer (CPU only, so it can
-        run while llvmpipe still rasterises the previous frame)."""
+    def fill_texture(self, params: np.ndarray, slot: int = 0) -> None:
+        """Compute the texture patch for ``params`` (K,) into upload buffer ``slot`` (CPU only and
+        free of GL, so it runs on another thread while the GL thread draws the previous frame)."""
         if self.box[1] > self.box[0] and self.box[3] > self.box[2]:
-            self.app.texture_patch(params, out=self.upload_view)
+            self.app.texture_patch(params, out=self.upload_views[slot])
 
-    def upload(self, face: np.ndarray, mouth: np.ndarray, head: np.ndarray) -> None:
-        """Write one frame's vertices (V, 3), (M, 3), (H, 3) and the filled texture patch into the GL
-        objects (GL copies client memory before returning, so the buffer is free again after)."""
+    def upload(self, face: np.ndarray, mouth: np.ndarray, head: np.ndarray, slot: int = 0) -> None:
+        """Write one frame's vertices (V, 3), (M, 3), (H, 3) and texture patch buffer ``slot`` into
+        the GL objects (GL copies client memory before returning, so the buffer is free again after)."""
         from OpenGL import GL as gl
 
         self.head_data[:, :3] = head
@@ -180,7 +191,7 @@ class _CloneScene:
             gl.glPixelStorei(gl.GL_UNPACK_ALIGNMENT, 1)
             # PyOpenGL converts numpy arrays at run time through its array handlers, but its
             # annotations (4.0) list only sequences, buffers and ctypes data: the cast says so once.
-            pixels = cast(Any, self.upload_buf)
+            pixels = cast(Any, self.upload_bufs[slot])
             gl.glTexSubImage2D(gl.GL_TEXTURE_2D, 0, c0, self.tex_size - r1, c1 - c0, r1 - r0,
                                gl.GL_RGBA, gl.GL_UNSIGNED_BYTE, pixels)
             gl.glBindTexture(gl.GL_TEXTURE_2D, 0)
@@ -199,7 +210,11 @@ class _GLState:
         if not self.osmesa:
             self.renderer._read_main_framebuffer = self._read_rgba
         self.size = options.size
-        self.scenes: dict[int, tuple[Any, Any]] = {}
+        # The active scene's draw calls once pyrender has drawn it (plan.py), and that scene.
+        self.plan: DrawPlan | None = None
+        self.plan_scene: Any = None
+        self.scenes: dict[Any, tuple[Any, Any]] = {}
+        self.levels: dict[tuple[int, str, int], int] = {}
         self.scene = self.pr.Scene(bg_color=(0, 0, 0, 1.0), ambient_light=(0, 0, 0))
         self.camera = self.pr.PerspectiveCamera(yfov=1.0, znear=100.0, zfar=3000.0, aspectRatio=1.0)
         self.cam_node = self.scene.add(self.camera)
@@ -211,6 +226,7 @@ class _GLState:
         self.camera.znear, self.camera.zfar = cam.znear, cam.zfar
         self.scene.set_pose(self.cam_node, cam.pose())
         self.scene.bg_color = np.array([*(c / 255.0 for c in options.background), 1.0])
+        self.plan = None  # the camera's uniforms change: the next frame is drawn by pyrender
 
     def _activate(self, cs: Any, options: RenderOptions, camera: Any = None) -> Any:
         for _, other in self.scenes.values():
@@ -257,6 +273,7 @@ class _GLState:
             # OSMesa can rebind the same context to a new buffer: shaders and textures survive.
             plat._buffer = arrays.GLubyteArray.zeros((size, size, 4))
         plat.viewport_width = plat.viewport_height = size
+        self.plan = None
         self.offscreen.viewport_width = self.offscreen.viewport_height = size
         self.renderer.viewport_width = self.renderer.viewport_height = size
         self.size = size
@@ -277,7 +294,8 @@ class _GLState:
     def scene_for(self, clone: Any, options: RenderOptions) -> _CloneScene:
         """The clone's GL objects, uploaded on first use; the :data:`MAX_SCENES` most recently
         used clones stay uploaded (a service renders a few speakers in turn)."""
-        key = id(clone)
+        level = self._level(clone, options)
+        key = (id(clone), level)
         hit = self.scenes.pop(key, None)
         if hit is not None and hit[0] is clone.appearance:
             self.scenes[key] = hit  # most recent last
@@ -285,28 +303,41 @@ class _GLState:
         if hit is not None:
             self.scene.remove_node(hit[1].node)
         self._evict()
-        cs = _CloneScene(self.pr, clone)
+        cs = _CloneScene(self.pr, clone, level)
         cs.node = self.scene.add(cs.mesh)
         # Uploads the new clone's objects and frees those of the clones removed above.
         self.renderer._update_context(self.scene, self.pr.RenderFlags.FLAT)
         self.scenes[key] = (clone.appearance, cs)
         return self._activate(cs, options)
 
-    def draw(self, cs: Any, meanwhile: Any = None) -> np.ndarray:
-        """Draw the scene and return the (S, S, 4) RGBA frame. ``meanwhile()`` runs between
-        issuing the draw and waiting for it: llvmpipe rasterises on its own threads after the flush."""
-        from OpenGL import GL as gl
+    def _level(self, clone: Any, options: RenderOptions) -> int:
+        """The clone's texture level for this framing and size (at its neutral shape)."""
+        key = (id(clone.appearance), options.framing, options.size)
+        level = self.levels.get(key)
+        if level is None:
+            shape = clone.shape
+            neutral = np.asarray(shape.reconstruct(np.zeros((1, len(shape.parameters))))[0])
+            level = texture_level(neutral, shape.triangles, shape.uv, clone.appearance.size,
+                                  framing_camera(options.framing, options.size))
+            self.levels[key] = level
+        return level
 
+    def draw(self, cs: Any) -> np.ndarray:
+        """Draw the scene and return the (S, S, 4) RGBA frame. (Under OSMesa the final ``glFlush``
+        already waits for llvmpipe, so CPU work to overlap with a draw must run on another thread.)"""
         flags = self.pr.RenderFlags.FLAT
         if self.osmesa:
-            self.renderer._forward_pass(self.scene, flags)
-            if meanwhile is not None:
-                meanwhile()
+            from OpenGL import GL as gl
+
+            if self.plan is not None and self.plan_scene is cs:
+                self.plan.draw(self.scene.bg_color)
+            else:
+                # pyrender sets every uniform of the scene's programs; later frames reuse them.
+                self.renderer._forward_pass(self.scene, flags)
+                self.plan, self.plan_scene = DrawPlan(self.renderer, cs.mesh, flags), cs
             gl.glFinish()
             return np.array(self.offscreen._platform._buffer, dtype=np.uint8, copy=True)
         out: np.ndarray = self.renderer._forward_pass(self.scene, flags | self.pr.RenderFlags.OFFSCREEN)
-        if meanwhile is not None:
-            meanwhile()
         return out
 
     def close(self) -> None:
@@ -390,6 +421,13 @@ class Renderer:
         self._state: _GLState | None = None
         self._lock = threading.Lock()
         self._closed = False
+        self._fill_pool: ThreadPoolExecutor | None = None
+
+    def _filler(self) -> ThreadPoolExecutor:
+        """The thread that computes texture patches (no GL) beside the GL thread."""
+        if self._fill_pool is None:
+            self._fill_pool = ThreadPoolExecutor(1, thread_name_prefix="lipsync-texture")
+        return self._fill_pool
 
     @property
     def options(self) -> RenderOptions:
@@ -438,7 +476,9 @@ class Renderer:
             st = self._gl(options)
             cs = st.scene_for(clone, options)
             mouth = clone.appearance.mouth
-            cs.fill_texture(params[0])
+            # The next frame's texture patch is computed on the filler thread while this one is
+            # drawn (numpy and ctypes release the GIL): 2.2 ms a frame at 512 px off the GL thread.
+            pending = self._filler().submit(cs.fill_texture, params[0], 0)
             for start in range(0, len(params), chunk):
                 p = params[start:start + chunk]
                 face = np.asarray(clone.shape.reconstruct(p), np.float64)
@@ -454,10 +494,12 @@ class Renderer:
                 face32 = face.astype(np.float32)
                 for j in range(len(p)):
                     i = start + j
-                    cs.upload(face32[j], mv[j], hv[j])
-                    nxt = None if i + 1 == len(params) else params[i + 1]
-                    frame = st.draw(cs, None if nxt is None else (lambda q=nxt: cs.fill_texture(q)))
-                    if not put(frame):
+                    pending.result()
+                    if i + 1 < len(params):
+                        pending = self._filler().submit(cs.fill_texture, params[i + 1], (i + 1) % 2)
+                    cs.upload(face32[j], mv[j], hv[j], i % 2)
+                    if not put(st.draw(cs)):
+                        pending.result()  # the filler must not write into a scene being dropped
                         return
 
         return self._stream(body, depth)
@@ -482,9 +524,18 @@ class Renderer:
         def body(put: Any) -> None:
             st = self._gl(options)
             sc = st.avatar_scene_for(avatar, options)
+            def pose(i: int) -> Any:
+                return None if rot is None else rot[i]
+
+            # Morphs, pose and lighting of the next frame on the filler thread while this one draws.
+            pending = self._filler().submit(sc.frame, w[0], pose(0), 0)
             for i in range(len(w)):
-                sc.upload(sc.frame(w[i], None if rot is None else rot[i]))
+                data = pending.result()
+                if i + 1 < len(w):
+                    pending = self._filler().submit(sc.frame, w[i + 1], pose(i + 1), (i + 1) % 2)
+                sc.upload(data)
                 if not put(st.draw(sc)):
+                    pending.result()
                     return
 
         return self._stream(body, depth)
@@ -568,6 +619,8 @@ class Renderer:
             self._pool.submit(shut).result()
             self._state = None
         self._pool.shutdown()
+        if self._fill_pool is not None:
+            self._fill_pool.shutdown()
 
     def __enter__(self) -> Renderer:
         return self
