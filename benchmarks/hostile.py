@@ -6,10 +6,13 @@ Starts ``lipsync serve`` (models/jd3, else a tiny synthetic clone; render worker
 and runs each attack in turn (``tests/hostile_support.py``, the code ``tests/api/test_hostile.py`` runs
 small), printing what the service did (statuses, the largest error answer, cut streams) and the
 latency of ``/healthz`` and of a small trajectory request (4 phones) measured meanwhile on their own
-connections. Attack 12 (SIGTERM) runs last and stops the server. Every attack is bounded in count
-and time; the whole run takes about two minutes. The idle, send and header timeouts are shortened
-to ``--timeouts`` seconds (their defaults are 30, 30 and 10 s: docs/service.md) so that the waits
-for them stay short; every other limit is the default.
+connections. Attack 12 (SIGTERM) runs last and stops the server. The attacks run in a thread at
+nice ``--attacker-nice`` (10): they stand for clients on other machines, whose CPU (building
+and reading tens of MB of JSON, gunzipping answers) would otherwise be counted, on these 2 shared
+cores, as the server's latency; ``--attacker-nice 0`` measures the machine with both on it.
+Every attack is bounded in count and time; the whole run takes about two minutes. The idle, send
+and header timeouts are shortened to ``--timeouts`` seconds (their defaults are 30, 30 and 10 s:
+docs/service.md) so that the waits for them stay short; every other limit is the default.
 
 Attacks 10 and 11 (render-pool health, temp dir) are not run here (workers off): they are tests
 (``tests/api/test_hostile.py::test_10_...``, ``tests/core/test_limits.py``).
@@ -21,11 +24,13 @@ import argparse
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 from hostile_support import (  # noqa: E402
+    Outcome,
     Probe,
     Server,
     a1_cost,
@@ -48,6 +53,7 @@ def main() -> None:
     ap.add_argument("--models", type=Path, default=None)
     ap.add_argument("--only", default="1,2,3,4,5,6,7,8,9,12", help="attacks to run (issue 19's numbers)")
     ap.add_argument("--timeouts", type=float, default=5.0, help="idle, send and header timeouts (s)")
+    ap.add_argument("--attacker-nice", type=int, default=10, help="CPU priority of the attacks (0-19)")
     args = ap.parse_args()
     only = {int(x) for x in args.only.split(",")}
     with tempfile.TemporaryDirectory() as tmp:
@@ -80,7 +86,7 @@ def main() -> None:
             4: lambda: a4_unread_answers(srv, 40, 120.0, wait=wait, target="parameters"),
             5: lambda: a5_slow_headers(srv, 1100),
             6: lambda: a6_error_bodies(srv, 1_000_000, 10),
-            7: lambda: a7_large_body(srv, 580_000),  # 29 MB, under the 32-MB body limit
+            7: lambda: a7_large_body(srv, 580_000),  # 29 MB: under the 32-MB body limit, over the text limit
             8: lambda: a8_decode_faults(srv, 5000),
             9: lambda: a9_wav(srv),
         }
@@ -93,7 +99,7 @@ def main() -> None:
                     continue
                 t0 = time.monotonic()
                 with Probe(srv.url) as p:
-                    out = attack()
+                    out = attacking(attack, args.attacker_nice)
                 print(
                     f"{out.line()}  [{time.monotonic() - t0:.1f} s]\n   meanwhile: {p.summary()}", flush=True
                 )
@@ -102,6 +108,20 @@ def main() -> None:
                 print(out.line(), flush=True)
         finally:
             srv.stop(wait=40)
+
+
+def attacking(attack: Callable[[], Outcome], nice: int) -> Outcome:
+    """``attack()`` in a thread at CPU priority ``nice`` (Linux: the threads it starts inherit it)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from lipsync.core.budget import lower_priority
+
+    def run() -> Outcome:
+        lower_priority(nice)
+        return attack()
+
+    with ThreadPoolExecutor(1, thread_name_prefix="attacker") as ex:
+        return ex.submit(run).result()
 
 
 if __name__ == "__main__":

@@ -66,6 +66,11 @@ def _render_fault(**option: Any) -> str | None:
     return None
 
 
+#: Bytes of request text per phone that ``max_text_bytes`` allows by default: about 3x the most
+#: verbose label format (a TextGrid with phone and word tiers, ~150 B a phone) and 5x phones as JSON.
+TEXT_BYTES_PER_PHONE = 512
+
+
 class Settings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix=ENV_PREFIX, extra="ignore", allow_inf_nan=False)
 
@@ -83,7 +88,13 @@ class Settings(BaseSettings):
     # request limits
     max_duration: float = Field(default=120.0, gt=0, description="longest utterance (s)")
     max_phones: int = Field(default=5000, gt=0)
-    max_body_bytes: int = Field(default=32 * 1024 * 1024, gt=0)
+    max_body_bytes: int = Field(default=32 * 1024 * 1024, gt=0, description="largest body (a render's "
+                                "multipart with its WAV and avatar)")
+    max_text_bytes: int | None = Field(
+        default=None, gt=0,
+        description="largest request without media (JSON, labels; the JSON part of a render); default "
+                    "TEXT_BYTES_PER_PHONE x max_phones + 64 KiB",
+    )
     min_frame_rate: float = Field(default=1.0, gt=0)
     max_frame_rate: float = Field(default=1000.0, gt=0)
     min_size: int = 256
@@ -125,6 +136,10 @@ class Settings(BaseSettings):
     )
     heavy_threads: int = Field(
         default=2, gt=0, description="threads for requests too large for the event loop (REST)"
+    )
+    heavy_nice: int = Field(
+        default=10, ge=0, le=19,
+        description="CPU priority (nice) of the large-request threads: below the event loop's (Linux)",
     )
     heavy_queue: int = Field(
         default=8, ge=0, description="large requests waiting beyond those running; one more is a 503"
@@ -261,6 +276,15 @@ class Settings(BaseSettings):
         if value is not None and (why := _render_fault(background=value)):
             raise ValueError(why)
         return value
+
+    @property
+    def text_limit(self) -> int:
+        """Bytes a request without media may have (``max_text_bytes``, else derived from
+        ``max_phones``): anything larger is a 413 before it is read to the end or decoded, so that
+        no body costs the decoder more than the largest valid request does."""
+        if self.max_text_bytes is not None:
+            return min(self.max_text_bytes, self.max_body_bytes)
+        return min(TEXT_BYTES_PER_PHONE * self.max_phones + 64 * 1024, self.max_body_bytes)
 
 
 def setting_name(field: str, options: Collection[str] = ()) -> str:

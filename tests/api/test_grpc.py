@@ -159,6 +159,7 @@ def test_size_limit_and_auth(service_models: Path) -> None:
             )
             code, problem = code_of(lambda: stub.Trajectories(big, metadata=auth))
             assert code.name == STATUS_TABLE["PayloadTooLarge"][1] and problem["status"] == 413
+            assert str(svc.settings.text_limit) in problem["errors"][0]["reason"]
             # health stays open without a token
             h = health_pb2_grpc.HealthStub(ch).Check(health_pb2.HealthCheckRequest(service=""))
             assert h.status == health_pb2.HealthCheckResponse.SERVING

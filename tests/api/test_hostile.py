@@ -139,12 +139,16 @@ def test_6_error_bodies_are_capped_alike(srv: Server) -> None:
     no_500(out.statuses)
 
 
-def test_7_a_large_body_is_parsed_off_the_loop(srv: Server) -> None:
-    # before: parsed on the event loop (10^6 phones stalled every request for 4.4 s)
+def test_7_a_large_body_is_refused_unread_or_parsed_off_the_loop(srv: Server) -> None:
+    # before: parsed on the event loop (10^6 phones stalled every request for 4.4 s); now a body over
+    # the text limit (derived from LIPSYNC_MAX_PHONES) is a 413 before it is decoded, and one under
+    # it with too many phones a 422 decoded in the lane of large requests
     with Probe(srv.url) as p:
-        out = a7_large_body(srv, 100_000)
+        over = a7_large_body(srv, 100_000)  # ~5 MB
+        under = a7_large_body(srv, 20_000)  # ~1 MB, over the 5,000 phones
     healthy(p)
-    assert out.statuses[422] == 1 and out.largest_body <= 4096, out.line()
+    assert over.statuses[413] == 1 and over.largest_body <= 4096, over.line()
+    assert under.statuses[422] == 1 and under.largest_body <= 4096, under.line()
 
 
 def test_8_decode_faults_are_4xx_and_streams_end_with_their_error_line(srv: Server) -> None:

@@ -262,3 +262,25 @@ def test_reflection_v1_and_v1alpha_and_their_calls_counted(service: LipsyncServi
                      ("/grpc.reflection.v1alpha.ServerReflection/ServerReflectionInfo", "OK")):
         line = f'lipsync_requests_total{{endpoint="{ep}",protocol="grpc",status="{code}"}}'
         assert line in text, (ep, code)
+
+
+def test_answers_over_128_kib_are_gzipped_in_the_low_priority_threads(service: LipsyncService) -> None:
+    app = create_app(service)
+    with TestClient(app) as c:
+        big = {"phones": _long_phones(60.0), "frame_rate": 400.0}
+        r = c.post("/v1/trajectories", json=big, headers={"accept-encoding": "gzip"})
+        plain = c.post("/v1/trajectories", json=big, headers={"accept-encoding": "identity"})
+    assert r.status_code == 200 and r.headers.get("content-encoding") == "gzip"
+    assert len(plain.content) > 128 * 1024 and r.content == plain.content
+    gz = app.middleware_stack
+    while gz is not None and type(gz).__name__ != "GZip":  # the GZip middleware, inside Manners
+        gz = getattr(gz, "compressed", None) or getattr(gz, "app", None)
+    assert gz is not None and gz.pool._threads, "the body was not compressed in the gzip pool"
+    import os
+    import sys
+
+    if sys.platform.startswith("linux"):
+        base = os.getpriority(os.PRIO_PROCESS, 0)
+        tids = [t.native_id for t in gz.pool._threads]
+        assert all(os.getpriority(os.PRIO_PROCESS, tid) == min(base + service.settings.heavy_nice, 19)
+                   for tid in tids)

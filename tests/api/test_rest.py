@@ -522,3 +522,36 @@ def test_every_kind_of_fault_is_listed_at_once(client: TestClient) -> None:
     body = {"phones": [{"phone": "xx", "start": 0.0, "end": 0.3}], "size": 255}
     problem = assert_problem(client.post("/v1/render", json=body), 422)
     assert {"size", "phones/0"} <= {e["field"] for e in problem["errors"]}
+
+
+def test_text_limit_is_derived_from_the_phones_limit_and_leaves_media_their_own(service_models: Path) -> None:
+    s = Settings(models=service_models, workers=0, max_phones=100)
+    assert s.text_limit == 512 * 100 + 64 * 1024 < s.max_body_bytes
+    assert Settings(models=service_models, max_text_bytes=10**9).text_limit == s.max_body_bytes
+    svc = LipsyncService(Settings(models=service_models, workers=0, max_text_bytes=4096),
+                         start_renderer=False)
+    c = TestClient(create_app(svc))
+    over = {"phones": [{"phone": "aa", "duration": 0.01}] * 200}  # ~6 kB: under the body limit
+    problem = assert_problem(c.post("/v1/trajectories", json=over), 413)
+    assert "4096" in problem["errors"][0]["reason"]
+    labels = "".join(f"{i} {i + 1} aa\n" for i in range(0, 4000, 1))
+    assert_problem(c.post("/v1/boundaries", content=labels.encode(),
+                          headers={"content-type": "text/x-htk-label"}), 413)
+    ok = c.post("/v1/trajectories", json={"phones": [{"phone": "aa", "duration": 0.1}] * 3})
+    assert ok.status_code == 200
+    # a render's audio may be far larger than the text limit; its JSON part may not
+    boundary = "xyzzy"
+    big_request = json.dumps({"phones": [{"phone": "aa", "duration": 0.01}] * 200})
+    body = (f"--{boundary}\r\ncontent-disposition: form-data; name=request\r\n\r\n{big_request}\r\n"
+            f"--{boundary}--\r\n").encode()
+    assert_problem(c.post("/v1/render", content=body,
+                          headers={"content-type": f"multipart/form-data; boundary={boundary}"}), 413,
+                   "request")
+    wav = b"RIFF" + b"\0" * 20_000
+    body = (f"--{boundary}\r\ncontent-disposition: form-data; name=request\r\n\r\n"
+            '{"phones": [{"phone": "aa", "duration": 0.5}]}\r\n'
+            f"--{boundary}\r\ncontent-disposition: form-data; name=audio; filename=a.wav\r\n"
+            "content-type: audio/wav\r\n\r\n").encode() + wav + f"\r\n--{boundary}--\r\n".encode()
+    multipart = {"content-type": f"multipart/form-data; boundary={boundary}"}
+    r = c.post("/v1/render", content=body, headers=multipart)
+    assert r.status_code != 413, r.text  # refused for what the audio is (or no renderer), not its size

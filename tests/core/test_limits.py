@@ -5,6 +5,8 @@ all-pieces definition, and the error cap shared by both protocols."""
 from __future__ import annotations
 
 import math
+import os
+import sys
 import threading
 import time
 from concurrent.futures import Future
@@ -75,6 +77,15 @@ def test_a_lane_refuses_beyond_its_threads_and_queue() -> None:
     assert all(f.result(5) for f in futures)
     time.sleep(0.05)
     assert lane.admitted == 0 and lane.submit(None, lambda: 1).result(5) == 1
+    lane.shutdown()
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="per-thread priority is Linux's")
+def test_a_lane_with_nice_runs_below_the_callers_priority() -> None:
+    base = os.getpriority(os.PRIO_PROCESS, 0)
+    lane = budget.Lane("test", threads=1, queue=0, retry_after=1.0, nice=5)
+    theirs = lane.submit(None, lambda: os.getpriority(os.PRIO_PROCESS, threading.get_native_id())).result(5)
+    assert theirs == min(base + 5, 19) and os.getpriority(os.PRIO_PROCESS, 0) == base  # ours unchanged
     lane.shutdown()
 
 

@@ -33,6 +33,8 @@ from __future__ import annotations
 
 import contextlib
 import math
+import os
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -153,14 +155,28 @@ def deadline_in(seconds: float | None) -> Iterator[None]:
         _local.deadline = before
 
 
-class Lane:
-    """A bounded thread pool for one class of work (module docstring)."""
+def lower_priority(nice: int) -> None:
+    """Lower the calling thread's scheduling priority by ``nice`` steps (its nice value + ``nice``,
+    at most 19). Linux applies ``setpriority`` to one thread when given its id; elsewhere this does
+    nothing."""
+    if nice > 0 and sys.platform.startswith("linux"):
+        tid = threading.get_native_id()
+        with contextlib.suppress(OSError):
+            os.setpriority(os.PRIO_PROCESS, tid, min(19, os.getpriority(os.PRIO_PROCESS, tid) + nice))
 
-    def __init__(self, name: str, threads: int, queue: int, retry_after: float) -> None:
+
+class Lane:
+    """A bounded thread pool for one class of work (module docstring). ``nice`` > 0 runs its
+    threads at a lower CPU priority than the event loop's: on 2 cores, seconds of numba/NumPy work
+    in them (which hold no GIL) would otherwise take the cores from the loop that answers the
+    probes and the small requests, and the kernel's scheduler, not the GIL, would decide."""
+
+    def __init__(self, name: str, threads: int, queue: int, retry_after: float, nice: int = 0) -> None:
         self.name = name
         self.capacity = threads + queue
         self.retry_after = retry_after
-        self._executor = ThreadPoolExecutor(max_workers=threads, thread_name_prefix=f"lipsync-{name}")
+        self._executor = ThreadPoolExecutor(max_workers=threads, thread_name_prefix=f"lipsync-{name}",
+                                            initializer=lower_priority, initargs=(nice,))
         self._admitted = 0
         self._lock = threading.Lock()
 

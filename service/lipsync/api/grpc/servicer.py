@@ -53,8 +53,10 @@ class LipsyncServicer(pb_grpc.LipsyncServicer):
         finally:
             slot.release()
 
-    def _check_size(self, request: Any) -> None:
-        limit = self.settings.max_body_bytes
+    def _check_size(self, request: Any, media: bool = False) -> None:
+        """The REST limits: ``max_body_bytes`` for a request with media (a render's audio and
+        avatar), the settings' ``text_limit`` for one without."""
+        limit = self.settings.max_body_bytes if media else self.settings.text_limit
         if request.ByteSize() > limit:
             raise too_large("request", limit)
 
@@ -174,7 +176,7 @@ class LipsyncServicer(pb_grpc.LipsyncServicer):
         )
 
     def _render_request(self, request: pb.RenderRequest) -> RenderRequest:
-        self._check_size(request)
+        self._check_size(request, media=True)
         return RenderRequest(
             **utterance_fields(request.utterance),
             size=request.size or None,

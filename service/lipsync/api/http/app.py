@@ -18,7 +18,6 @@ from typing import Any
 from fastapi import FastAPI
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.responses import Response
-from starlette.middleware.gzip import GZipMiddleware
 
 from ...core import LipsyncService
 from ...settings import Settings
@@ -36,6 +35,7 @@ from .docs import (
     stream_body_schema,
 )
 from .edge import EdgeTimeouts
+from .gzip import GZip
 from .manners import Manners, route_table
 from .middleware import LimitsAndMetrics
 from .problems import install_handlers
@@ -215,8 +215,9 @@ def create_app(source: LipsyncService | Settings | None = None) -> FastAPI:
     # the manners (HEAD, 415, 406, Vary, and gzip where the client accepts it), then outside them
     # the limits and metrics, which so count every answer, 406 and 415 included
     app.add_middleware(Manners, produces=route_table(lambda: app.routes, PRODUCES),
-                       compress=lambda inner: GZipMiddleware(inner, minimum_size=settings.gzip_min_bytes,
-                                                             compresslevel=5, exclude_content_types=NO_GZIP))
+                       compress=lambda inner: GZip(inner, minimum_size=settings.gzip_min_bytes,
+                                                   compresslevel=5, exclude_content_types=NO_GZIP,
+                                                   nice=settings.heavy_nice))
     app.add_middleware(
         LimitsAndMetrics, service_ref=lambda: app.state.service, max_body=settings.max_body_bytes,
         routes=lambda: app.routes,

@@ -37,7 +37,8 @@ class Context:
         self.keys = [k.encode() for k in settings.api_keys]
         #: large requests (parsing, synthesis, encoding) in a lane of their own, bounded: they can
         #: neither take the threads of the live streams and renders nor queue without end
-        self.heavy = Lane("large", settings.heavy_threads, settings.heavy_queue, settings.retry_after)
+        self.heavy = Lane("large", settings.heavy_threads, settings.heavy_queue, settings.retry_after,
+                          settings.heavy_nice)
         self.live_streams = Slots("live streams", settings.max_live_streams, "LIPSYNC_MAX_LIVE_STREAMS",
                                   settings.retry_after)
 

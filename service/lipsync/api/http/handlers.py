@@ -23,7 +23,7 @@ async def trajectories(request: Request) -> Response:
     ctx.auth(request)
     service = ctx.service()
     csv = wants_csv(request)
-    req = await read_request(request, schemas.TrajectoryIn, ctx.settings.max_body_bytes)
+    req = await read_request(request, schemas.TrajectoryIn, ctx.settings.text_limit)
     t = await ctx.run(service.trajectories, req)
     encode = trajectory_csv if csv else trajectory_json
     # a long utterance at a high rate (up to tens of MB) is encoded off the event loop, which
@@ -36,7 +36,7 @@ async def boundaries(request: Request) -> Response:
     ctx = context(request)
     ctx.auth(request)
     service = ctx.service()
-    req = await read_request(request, schemas.BoundaryIn, ctx.settings.max_body_bytes)
+    req = await read_request(request, schemas.BoundaryIn, ctx.settings.text_limit)
     b = await ctx.run(service.boundaries, req)
     return json_response(
         {
@@ -52,7 +52,8 @@ async def render(request: Request) -> Response:
     ctx = context(request)
     ctx.auth(request)
     service = ctx.service()
-    body, audio, avatar = await read_utterance(request, schemas.RenderIn, ctx.settings.max_body_bytes)
+    body, audio, avatar = await read_utterance(request, schemas.RenderIn, ctx.settings.max_body_bytes,
+                                               text_limit=ctx.settings.text_limit)
     result = await service.render_async(body.to_domain(audio, avatar), ctx.executor)
     return Response(
         result.mp4,
@@ -75,7 +76,7 @@ async def export(request: Request) -> Response:
                           for a in accept.split(",")):
         raise NotAcceptable("the export is model/gltf-binary",
                             [FieldError("accept", "model/gltf-binary")])
-    req = await read_request(request, schemas.TrajectoryIn, ctx.settings.max_body_bytes, ("format",))
+    req = await read_request(request, schemas.TrajectoryIn, ctx.settings.text_limit, ("format",))
     if getattr(req, "target", "parameters") != "parameters":
         # the glTF animates the clone's own morph targets; a rig's weights have no mesh here
         raise InvalidInput("the export animates the clone's own parameters",

@@ -17,7 +17,7 @@ from ...core import BoundaryRequest, TrajectoryRequest
 from ...errors import FieldError, InvalidInput, LipsyncError, NotAcceptable, UnsupportedMediaType
 from ...labels import registry as label_formats
 from .. import schemas
-from ..wire import read_limited
+from ..wire import read_limited, too_large
 from .context import context
 from .problems import validation_error
 
@@ -141,12 +141,14 @@ def _merge_query(obj: M, query: dict[str, Any]) -> M:
         raise validation_error(exc.errors(include_url=False, include_context=False)) from None
 
 
-async def read_utterance(request: Request, model: type[M], limit: int, own_query: tuple[str, ...] = ()
-                         ) -> tuple[M, bytes | None, bytes | None]:
+async def read_utterance(request: Request, model: type[M], limit: int, own_query: tuple[str, ...] = (),
+                         text_limit: int | None = None) -> tuple[M, bytes | None, bytes | None]:
     """The request model from a JSON body, a raw label body, or (render) multipart, with the query
     parameters; plus the uploaded audio and avatar bytes of a multipart body. Parsed here rather
-    than by FastAPI's parameter machinery, which cost about as much as a no-op request."""
+    than by FastAPI's parameter machinery, which cost about as much as a no-op request. ``limit``
+    bounds the whole body, ``text_limit`` (default ``limit``) a body or part without media."""
     mtype = _media_type(request)
+    media_limit, limit = limit, min(limit, text_limit or limit)
     query = _query(request, model, own_query)
     label_types = label_formats.by_media_type()
     if mtype in ("application/json", "") or mtype.endswith("+json") and mtype not in label_types:
@@ -161,7 +163,7 @@ async def read_utterance(request: Request, model: type[M], limit: int, own_query
         ), None, None
     if mtype == "multipart/form-data" and model is schemas.RenderIn:
         # two files at most: curl -F request=@req.json sends the request part as a file too
-        form = await request.form(max_files=3, max_fields=5, max_part_size=limit)
+        form = await request.form(max_files=3, max_fields=5, max_part_size=media_limit)
         try:
             raw = form.get("request")
             if raw is None:
@@ -170,6 +172,8 @@ async def read_utterance(request: Request, model: type[M], limit: int, own_query
                     [FieldError("request", "required: the JSON render request")],
                 )
             text = raw if isinstance(raw, str) else (await raw.read()).decode("utf-8", "replace")
+            if len(text) > limit:
+                raise too_large("request", limit)
             obj = _merge_query(parse_json_model(model, text, "request"), query)
             parts: list[bytes | None] = []
             for name in ("audio", "avatar"):
