@@ -119,6 +119,27 @@ def check_label_lines(text: str, max_phones: int) -> None:
 # ---------------------------------------------------------------------------------------------------
 # deadlines
 
+#: the largest cost (:func:`request_cost`) a request may have and still count as small: run where it
+#: arrives (REST's event loop, a gRPC handler thread) rather than in a lane of large requests. A
+#: sentence at the clone's rate is ~2,000; 20 s at 1,000 Hz as Oculus visemes (300,000) would hold
+#: the event loop for ~0.1 s
+SMALL_COST = 50_000
+
+
+def by_size(service: Any, req: Any, small_duration: float) -> tuple[Any, bool]:
+    """(what to run, whether it is small) for an utterance request ``req`` of ``service``: a
+    request of up to 500 phones or 32 KiB of labels is prepared here (cheap) and is small when it
+    lasts at most ``small_duration`` s and costs at most :data:`SMALL_COST`; a larger one is
+    returned unprepared (its normalisation is work for the lane too)."""
+    cheap = (req.phones is not None and len(req.phones) <= 500) or (
+        req.labels is not None and len(req.labels.text) <= 32 * 1024
+    )
+    if not cheap:
+        return req, False
+    p = service.prepare(req)
+    return p, p.duration <= small_duration and request_cost(p) <= SMALL_COST
+
+
 _local = threading.local()
 
 

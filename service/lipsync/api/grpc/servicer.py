@@ -12,7 +12,7 @@ from typing import Any, TypeVar
 import grpc
 
 from ...core import BoundaryRequest, LipsyncService, RenderRequest, TrajectoryRequest
-from ...core.budget import Slots
+from ...core.budget import Lane, Slots, by_size
 from ...core.budget import deadline_in as budget_scope
 from ...errors import DeadlineExceeded, FieldError, NotFound
 from ..proto.lipsync.v1 import lipsync_pb2 as pb
@@ -43,6 +43,10 @@ class LipsyncServicer(pb_grpc.LipsyncServicer):
         self.live_limit = live_stream_limit(self.settings.grpc_threads)
         self.streams = Slots("streaming calls", self.live_limit,
                              f"LIPSYNC_GRPC_THREADS - {FREE_THREADS}", self.settings.retry_after)
+        #: large requests run in a lane of their own at a lower CPU priority (REST's Context.heavy):
+        #: the handler threads stay free for health checks and small calls
+        self.heavy = Lane("large gRPC", self.settings.heavy_threads, self.settings.heavy_queue,
+                          self.settings.retry_after, self.settings.heavy_nice)
 
     def _paced(self, context: grpc.ServicerContext, messages: Iterator[T], method: str) -> Iterator[T]:
         """``messages`` of the streaming call ``method`` in one of the server's stream slots, each
@@ -59,6 +63,16 @@ class LipsyncServicer(pb_grpc.LipsyncServicer):
         limit = self.settings.max_body_bytes if media else self.settings.text_limit
         if request.ByteSize() > limit:
             raise too_large("request", limit)
+
+    def _work(self, context: grpc.ServicerContext, fn: Any, req: Any) -> Any:
+        """``fn(req)`` under the request time limit: in this handler thread when the request is
+        small, else in the lane of large requests (RESOURCE_EXHAUSTED when it is full)."""
+        seconds = self._deadline(context, self.settings.request_timeout)
+        work, small = by_size(self.service, req, self.settings.inline_max_duration)
+        if small:
+            with budget_scope(seconds):
+                return fn(work)
+        return self.heavy.submit(time.monotonic() + seconds, fn, work).result()
 
     def _deadline(self, context: grpc.ServicerContext, limit: float) -> float:
         remaining = context.time_remaining()
@@ -89,14 +103,11 @@ class LipsyncServicer(pb_grpc.LipsyncServicer):
     def Trajectories(self, request: pb.TrajectoryRequest, context: grpc.ServicerContext) -> pb.Trajectory:
         self._check_size(request)
         t0 = time.perf_counter()
-        with budget_scope(self._deadline(context, self.settings.request_timeout)):
-            t = self.service.trajectories(
-                TrajectoryRequest(
-                    **utterance_fields(request.utterance), target=request.target or "parameters",
-                    idle=request.idle if request.HasField("idle") else None,
-                    seed=request.seed if request.HasField("seed") else None,
-                )
-            )
+        t = self._work(context, self.service.trajectories, TrajectoryRequest(
+            **utterance_fields(request.utterance), target=request.target or "parameters",
+            idle=request.idle if request.HasField("idle") else None,
+            seed=request.seed if request.HasField("seed") else None,
+        ))
         self._after(context, t0, self.settings.request_timeout)
         return pb.Trajectory(
             target=t.target,
@@ -126,8 +137,8 @@ class LipsyncServicer(pb_grpc.LipsyncServicer):
         t0 = time.perf_counter()
         chunks = self._paced(context, self.service.trajectory_chunks(req, request.chunk_frames),
                              "StreamTrajectories")
-        with budget_scope(self._deadline(context, self.settings.request_timeout)):
-            head = next(chunks, None)  # the whole synthesis (under the deadline) before the first
+        # the whole synthesis (under the deadline; a large one in the lane) before the first chunk
+        head = self._work(context, lambda _: next(chunks, None), req)
         for chunk in itertools.chain([head] if head is not None else [], chunks):
             if first:  # the whole synthesis ran before the first chunk: the unary call's time limit
                 self._after(context, t0, self.settings.request_timeout)
@@ -165,8 +176,8 @@ class LipsyncServicer(pb_grpc.LipsyncServicer):
     def Boundaries(self, request: pb.BoundaryRequest, context: grpc.ServicerContext) -> pb.BoundaryResponse:
         self._check_size(request)
         t0 = time.perf_counter()
-        with budget_scope(self._deadline(context, self.settings.request_timeout)):
-            b = self.service.boundaries(BoundaryRequest(**utterance_fields(request.utterance)))
+        req = BoundaryRequest(**utterance_fields(request.utterance))
+        b = self._work(context, self.service.boundaries, req)
         self._after(context, t0, self.settings.request_timeout)
         return pb.BoundaryResponse(
             speaker=b.speaker,

@@ -15,15 +15,12 @@ from fastapi import Request
 from fastapi.responses import Response
 
 from ...core import LipsyncService, Utterance
-from ...core.budget import Lane, Slots, request_cost
+from ...core.budget import Lane, Slots, by_size
 from ...errors import DeadlineExceeded, FieldError, Unauthenticated, Unavailable
 from ...settings import Settings
 from ..wire import bearer_ok
 
 T = TypeVar("T")
-#: the most cost (lipsync.core.budget) computed on the event loop: a sentence at the clone's rate is
-#: ~2,000; 20 s at 1,000 Hz as Oculus visemes (300,000) would hold the loop for ~0.1 s
-INLINE_COST = 50_000
 
 
 class Context:
@@ -75,16 +72,9 @@ class Context:
     async def run(self, fn: Callable[[Any], T], req: Utterance) -> T:
         """Small requests (the usual case: a sentence, a few ms of work) run on the event loop, which
         saves a thread hop and GIL hand-offs per request; large ones run off the loop under the time
-        limit."""
-        small = (req.phones is not None and len(req.phones) <= 500) or (
-            req.labels is not None and len(req.labels.text) <= 32 * 1024
-        )
-        if small:
-            p = self.service().prepare(req)
-            if p.duration <= self.settings.inline_max_duration and request_cost(p) <= INLINE_COST:
-                return fn(p)
-            return await self.limited(fn, p)
-        return await self.limited(fn, req)
+        limit (:func:`lipsync.core.budget.by_size`)."""
+        work, small = by_size(self.service(), req, self.settings.inline_max_duration)
+        return fn(work) if small else await self.limited(fn, work)
 
 
 def context(request: Request) -> Context:
