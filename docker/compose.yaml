@@ -6,7 +6,9 @@
 #   lipsync-client --grpc localhost:50051 say "Hello there." -o hello.mp4
 #
 # The clone is mounted read-only from ../models/jd3 at /models/jd3 (LIPSYNC_CLONE_DIR overrides the
-# host path), over the copy baked into the image.
+# host path), over the copy baked into the image. LIPSYNC_IMAGE and LIPSYNC_LB_IMAGE name other
+# images (a registry's tag; where nginx:1.27-alpine cannot be pulled, one built from
+# docker/nginx.Dockerfile, as .ci/image does).
 name: lipsync
 
 services:
@@ -14,7 +16,7 @@ services:
     build:
       context: ..
       dockerfile: docker/Dockerfile
-    image: lipsync:0.1.0
+    image: ${LIPSYNC_IMAGE:-lipsync:0.1.0}
     # No published ports: clients go through the balancer, and replicas would clash on host ports.
     expose:
       - "8000"
@@ -57,7 +59,7 @@ services:
     restart: unless-stopped
 
   lb:
-    image: nginx:1.27-alpine
+    image: ${LIPSYNC_LB_IMAGE:-nginx:1.27-alpine}
     depends_on:
       lipsync:
         condition: service_healthy
