@@ -63,7 +63,8 @@ RUN apt-get update \
  && apt-get install -y --no-install-recommends \
       libosmesa6 libegl1 libegl-mesa0 libgl1-mesa-dri libgles2 libgl1 libglu1-mesa \
  && if ! command -v python3 >/dev/null; then apt-get install -y --no-install-recommends python3; fi \
- && rm -rf /var/lib/apt/lists/*
+ && apt-get clean \
+ && rm -rf /var/lib/apt/lists/* /var/cache/apt/archives/*.deb
 RUN groupadd --system --gid 10001 lipsync \
  && useradd --system --uid 10001 --gid lipsync --home-dir /home/lipsync --create-home \
       --shell /usr/sbin/nologin lipsync
