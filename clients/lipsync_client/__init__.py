@@ -4,6 +4,7 @@
     with LipsyncClient("http://localhost:8000") as c:
         video = c.render(labels=read_labels("hello.lab"), audio="hello.wav")
         video.save("hello.mp4")
+        c.render(labels=read_labels("hello.lab"), audio="hello.wav", avatar="me.glb").save("me.mp4")
 
 ``GrpcClient`` / ``AsyncGrpcClient`` (``lipsync_client.grpc``) have the same methods. The gRPC
 modules are imported on first use, so the REST client costs no grpc import.
@@ -15,6 +16,7 @@ from typing import Any
 
 __version__ = "0.1.0"
 
+from .avatars import Avatar, AvatarLike, InputError  # noqa: E402
 from .models import (  # noqa: E402
     LABEL_FORMATS,
     SYSTEMS,
@@ -53,9 +55,9 @@ def __getattr__(name: str) -> Any:
 
 
 __all__ = [
-    "LABEL_FORMATS", "NO_RETRY", "SYSTEMS", "TARGETS", "AsyncGrpcClient", "AsyncLipsyncClient", "Boundaries",
-    "FieldProblem", "GrpcClient", "Labels", "LipsyncClient", "LipsyncClientError", "Phone", "PhoneBoundary",
-    "PhoneDuration", "PhoneWarning",
+    "LABEL_FORMATS", "NO_RETRY", "SYSTEMS", "TARGETS", "AsyncGrpcClient", "AsyncLipsyncClient", "Avatar",
+    "AvatarLike", "Boundaries", "FieldProblem", "GrpcClient", "InputError", "Labels", "LipsyncClient",
+    "LipsyncClientError", "Phone", "PhoneBoundary", "PhoneDuration", "PhoneWarning",
     "ProblemError", "RetryPolicy", "Speaker", "Speakers", "Trajectories", "TrajectoryChunk", "TransportError",
     "Video", "VisemeEvent",
     "guess_format", "parse_retry_after", "read_labels",

@@ -4,6 +4,8 @@
     lipsync-client --url http://localhost:8000 say "Hello, I am your talking head." -o out.mp4
     lipsync-client --grpc localhost:50051 say "Hello." -o hello.csv        # trajectories as CSV
     lipsync-client render labels.lab --audio speech.wav -o out.mp4
+    lipsync-client say "Hello." --avatar me.glb -o me.mp4                   # your GLB avatar
+    lipsync-client avatars                                                  # the server's avatars
     lipsync-client trajectories labels.TextGrid -o traj.json
     lipsync-client trajectories labels.lab --target arkit --frame-rate 60 -o arkit.csv
     lipsync-client boundaries labels.pho
@@ -32,6 +34,7 @@ from pathlib import Path
 from typing import Any
 
 from . import __version__
+from .avatars import InputError, avatar_input
 from .models import (
     LABEL_FORMATS,
     SYSTEMS,
@@ -54,6 +57,12 @@ TARGET_HELP = (
     "columns: parameters (the clone's), arkit (52 blendshapes), oculus (15 visemes), "
     "azure (viseme events; CSV: one row per event), mouth (aperture, width, protrusion, jaw in mm), "
     "landmarks (3D feature points in mm: <name>.x, .y, .z)"
+)
+
+
+AVATAR_HELP = (
+    "render this avatar instead of the speaker's face: your GLB file (ARKit or viseme_* morph targets) "
+    "or the id of a server-side avatar (lipsync-client avatars)"
 )
 
 
@@ -118,6 +127,8 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("speakers", help="list the speakers, or show one")
     s.add_argument("id", nargs="?")
 
+    sub.add_parser("avatars", help="list the server-side avatars (ids for --avatar)")
+
     sub.add_parser("health", help="liveness and readiness of the server")
 
     t = sub.add_parser("trajectories", help="articulatory trajectories of timed phones (JSON or CSV)")
@@ -135,6 +146,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--audio", help="PCM WAV file to put in the video")
     r.add_argument("--size", type=int, help="pixels, 256-1080 (default 512)")
     r.add_argument("--fps", type=float, help="video frame rate (default 25)")
+    r.add_argument("--avatar", metavar="PATH|ID", help=AVATAR_HELP)
     r.add_argument("-o", "--output", required=True, help="the .mp4 to write")
 
     y = sub.add_parser("say", help="text -> local TTS (phones + audio) -> the service -> MP4 / CSV / JSON")
@@ -149,6 +161,7 @@ def build_parser() -> argparse.ArgumentParser:
     y.add_argument("--voice", help="TTS voice (festival: kal_diphone; espeak: en-us)")
     y.add_argument("--size", type=int, help="pixels, 256-1080 (default 512; .mp4 only)")
     y.add_argument("--fps", type=float, help="video frame rate (default 25; .mp4 only)")
+    y.add_argument("--avatar", metavar="PATH|ID", help=AVATAR_HELP + " (.mp4 only)")
     y.add_argument("--frame-rate", type=float, help="trajectory frame rate (Hz; .csv / .json only)")
     y.add_argument(
         "--target", choices=TARGETS, default="parameters", help=TARGET_HELP + " (.csv / .json only)"
@@ -286,13 +299,13 @@ def _say_kind(args: argparse.Namespace) -> str:
             if used:
                 raise UsageError(f"{option} applies to trajectories (-o .csv or .json), not {_NOUNS[kind]}")
     if kind != "video":
-        for option, value in (("--size", args.size), ("--fps", args.fps)):
+        for option, value in (("--size", args.size), ("--fps", args.fps), ("--avatar", args.avatar)):
             if value is not None:
                 raise UsageError(f"{option} applies to videos (-o .mp4), not {_NOUNS[kind]}")
     return kind
 
 
-def cmd_say(client: Any, args: argparse.Namespace, kind: str) -> None:
+def cmd_say(client: Any, args: argparse.Namespace, kind: str, avatar: bytes | str | None = None) -> None:
     with tempfile.TemporaryDirectory(prefix="lipsync-say-") as tmp:
         wav = Path(args.wav) if args.wav else Path(tmp) / "say.wav"
         speech = speak(args.text, args.tts, args.voice, wav)
@@ -305,7 +318,8 @@ def cmd_say(client: Any, args: argparse.Namespace, kind: str) -> None:
             "phone_set": "internal",
         }
         if kind == "video":
-            video = client.render(audio=wav.read_bytes(), size=args.size, fps=args.fps, **common)
+            video = client.render(audio=wav.read_bytes(), size=args.size, fps=args.fps, avatar=avatar,
+                                  **common)
             _save("-o", args.output, video.save)
             print(f"wrote {args.output} ({len(video)} bytes)", file=sys.stderr)
         elif kind == "boundaries":
@@ -336,7 +350,20 @@ def _prepare(args: argparse.Namespace) -> dict[str, Any]:
             raise UsageError(f"--audio {args.audio}: {exc.strerror or exc}") from None
     if args.command == "say":
         ready["kind"] = _say_kind(args)
+    if args.command in ("render", "say") and args.avatar is not None:
+        ready["avatar"] = _avatar(args.avatar)
     return ready
+
+
+def _avatar(given: str) -> bytes | str:
+    """``--avatar``: the GLB file's bytes (read and checked now, before any TTS or call), or the
+    server-side id as given."""
+    try:
+        chosen = avatar_input(given)
+    except InputError as exc:
+        raise UsageError(f"--avatar: {exc.errors[0].reason}") from None
+    assert chosen is not None
+    return chosen.glb if chosen.glb is not None else str(chosen.id)
 
 
 def run(args: argparse.Namespace) -> None:
@@ -354,6 +381,8 @@ def run(args: argparse.Namespace) -> None:
                 _emit(
                     json.dumps({"default": got.default, "speakers": [asdict(s) for s in got]}, indent=2), None
                 )
+        elif args.command == "avatars":
+            _emit(json.dumps({"avatars": [asdict(a) for a in client.avatars()]}, indent=2), None)
         elif args.command == "health":
             _emit(json.dumps({**client.health(), **client.ready()}), None)
         elif args.command == "trajectories":
@@ -390,12 +419,13 @@ def run(args: argparse.Namespace) -> None:
                 audio=ready.get("audio"),
                 size=args.size,
                 fps=args.fps,
+                avatar=ready.get("avatar"),
                 **ready["input"],
             )
             _save("-o", args.output, video.save)
             print(f"wrote {args.output} ({len(video)} bytes)", file=sys.stderr)
         elif args.command == "say":
-            cmd_say(client, args, ready["kind"])
+            cmd_say(client, args, ready["kind"], ready.get("avatar"))
     finally:
         client.close()
 

@@ -38,6 +38,7 @@ from grpc_health.v1 import health_pb2, health_pb2_grpc
 from lipsync.api.proto.lipsync.v1 import lipsync_pb2 as pb
 from lipsync.api.proto.lipsync.v1 import lipsync_pb2_grpc as pb_grpc
 
+from .avatars import Avatar, AvatarLike
 from .base import Awaiting, Blocking, Call, ClientBase
 from .grpc_codec import (
     HTTP_STATUS,
@@ -45,12 +46,14 @@ from .grpc_codec import (
     SERVICE,
     AudioLike,
     _audio,
+    _avatar,
     _boundaries,
     _ChunkReader,
     _speaker,
     _stream_options,
     _trajectories,
     _utterance,
+    avatar_fields,
     problem_from_rpc,
     status_code,
     trailing,
@@ -108,6 +111,10 @@ def _ready(r: health_pb2.HealthCheckResponse) -> dict[str, Any]:
 
 def _speakers(r: pb.ListSpeakersResponse) -> Speakers:
     return Speakers(r.default_speaker, [_speaker(s) for s in r.speakers])
+
+
+def _avatars(r: pb.ListAvatarsResponse) -> list[Avatar]:
+    return [_avatar(a) for a in r.avatars]
 
 
 def _video(r: pb.Video) -> Video:
@@ -213,6 +220,7 @@ class _GrpcBase(ClientBase):
         phone_set: str | None,
         language: str | None,
         approximate: bool | None,
+        avatar: AvatarLike = None,
         chunk_bytes: int = 0,
     ) -> pb.RenderRequest:
         return pb.RenderRequest(
@@ -221,6 +229,7 @@ class _GrpcBase(ClientBase):
             fps=float(fps or 0.0),
             audio_wav=_audio(audio),
             chunk_bytes=chunk_bytes,
+            **avatar_fields(avatar),
         )
 
 
@@ -354,10 +363,12 @@ class GrpcClient(_GrpcBase, Blocking):
         language: str | None = None,
         approximate: bool | None = None,
         chunk_bytes: int = 0,
+        avatar: AvatarLike = None,
     ) -> Iterator[bytes]:
-        """The MP4 in pieces (concatenate them in order); no message-size limit applies."""
+        """The MP4 in pieces (concatenate them in order); no message-size limit applies. ``avatar``
+        as in :meth:`render`."""
         req = self._render_request(phones, labels, audio, size, fps, speaker, system, phone_set, language,
-                                   approximate, chunk_bytes)
+                                   approximate, avatar, chunk_bytes)
         for m in self.stream("StreamRender", req, timeout=self.render_timeout):
             yield m.data
 
@@ -374,6 +385,10 @@ class GrpcClient(_GrpcBase, Blocking):
 
     def speaker(self, speaker_id: str) -> Speaker:
         return self._run(self._speaker_call(speaker_id))
+
+    def avatars(self) -> list[Avatar]:
+        """The server-side avatars (``ListAvatars``); pass an ``id`` as ``render(avatar=...)``."""
+        return self._run(self._call("ListAvatars", pb.ListAvatarsRequest(), _avatars))
 
     def trajectories(
         self,
@@ -419,9 +434,14 @@ class GrpcClient(_GrpcBase, Blocking):
         phone_set: str | None = None,
         language: str | None = None,
         approximate: bool | None = None,
+        avatar: AvatarLike = None,
     ) -> Video:
+        """An MP4 of the speaker articulating the phones; ``audio`` (WAV bytes or a path) is muxed in.
+        ``avatar``: your GLB (bytes or a path: ``avatar_glb``) or a server-side avatar's id
+        (:meth:`avatars`: ``avatar_id``), rendered instead of the speaker's face; a local file that is
+        missing or not a GLB raises :class:`~lipsync_client.avatars.InputError` before sending."""
         req = self._render_request(phones, labels, audio, size, fps, speaker, system, phone_set, language,
-                                   approximate)
+                                   approximate, avatar)
         return self._run(self._call("Render", req, _video, self.render_timeout))
 
 
@@ -551,9 +571,10 @@ class AsyncGrpcClient(_GrpcBase, Awaiting):
         language: str | None = None,
         approximate: bool | None = None,
         chunk_bytes: int = 0,
+        avatar: AvatarLike = None,
     ) -> AsyncIterator[bytes]:
         req = self._render_request(phones, labels, audio, size, fps, speaker, system, phone_set, language,
-                                   approximate, chunk_bytes)
+                                   approximate, avatar, chunk_bytes)
         async for m in self.stream("StreamRender", req, timeout=self.render_timeout):
             yield m.data
 
@@ -568,6 +589,9 @@ class AsyncGrpcClient(_GrpcBase, Awaiting):
 
     async def speaker(self, speaker_id: str) -> Speaker:
         return await self._run(self._speaker_call(speaker_id))
+
+    async def avatars(self) -> list[Avatar]:
+        return await self._run(self._call("ListAvatars", pb.ListAvatarsRequest(), _avatars))
 
     async def trajectories(
         self,
@@ -613,7 +637,8 @@ class AsyncGrpcClient(_GrpcBase, Awaiting):
         phone_set: str | None = None,
         language: str | None = None,
         approximate: bool | None = None,
+        avatar: AvatarLike = None,
     ) -> Video:
         req = self._render_request(phones, labels, audio, size, fps, speaker, system, phone_set, language,
-                                   approximate)
+                                   approximate, avatar)
         return await self._run(self._call("Render", req, _video, self.render_timeout))

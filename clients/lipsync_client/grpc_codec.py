@@ -15,6 +15,7 @@ from typing import Any
 import grpc
 from lipsync.api.proto.lipsync.v1 import lipsync_pb2 as pb
 
+from .avatars import Avatar, AvatarLike, avatar_input
 from .models import (
     Boundaries,
     Labels,
@@ -187,6 +188,24 @@ def _speaker(s: pb.Speaker) -> Speaker:
         s.can_render,
         report if isinstance(report, dict) else {"summary": report},
     )
+
+
+def _avatar(a: pb.Avatar) -> Avatar:
+    """A ``ListAvatars`` entry; its unset optional fields are ``None``, as absent JSON keys are."""
+    def opt(name: str) -> Any:
+        return getattr(a, name) if a.HasField(name) else None
+
+    return Avatar(a.id, opt("name"), opt("triangles"), opt("targets"), list(a.arkit), list(a.oculus),
+                  opt("drives"), opt("error"))
+
+
+def avatar_fields(avatar: AvatarLike) -> dict[str, Any]:
+    """``RenderRequest``'s ``avatar_glb`` or ``avatar_id`` for ``render(avatar=...)``
+    (:func:`~lipsync_client.avatars.avatar_input` checks it); none for the speaker's own face."""
+    chosen = avatar_input(avatar)
+    if chosen is None:
+        return {}
+    return {"avatar_glb": chosen.glb} if chosen.glb is not None else {"avatar_id": chosen.id}
 
 
 def _audio(audio: AudioLike) -> bytes:

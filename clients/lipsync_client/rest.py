@@ -1,8 +1,8 @@
 """REST client (httpx), synchronous :class:`LipsyncClient` and asynchronous :class:`AsyncLipsyncClient`,
-with the same methods as the gRPC clients: ``speakers``, ``speaker``, ``trajectories``, ``boundaries``,
-``render`` (and ``trajectories_csv``, ``health``, ``ready``). :class:`_RestBase` owns everything but the
-I/O (request bodies, answers, faults), shared by both; each client adds its ``httpx`` client and one
-``_send``.
+with the same methods as the gRPC clients: ``speakers``, ``speaker``, ``avatars``, ``trajectories``,
+``boundaries``, ``render`` (and ``trajectories_csv``, ``health``, ``ready``). :class:`_RestBase` owns
+everything but the I/O (request bodies, answers, faults), shared by both; each client adds its
+``httpx`` client and one ``_send``.
 
 Faults come back as :class:`~lipsync_client.models.ProblemError` (the RFC 7807 body the service sends),
 unreachable servers as :class:`~lipsync_client.models.TransportError`; 503s and the like are retried as
@@ -24,6 +24,7 @@ from urllib.parse import quote
 import httpx
 
 from . import __version__
+from .avatars import GLB_MEDIA_TYPE, Avatar, AvatarLike, avatar_input, avatars_from_json
 from .base import Awaiting, Blocking, Call, ClientBase
 from .models import (
     Boundaries,
@@ -183,6 +184,9 @@ class _RestBase(ClientBase):
     def _speaker(self, speaker_id: str) -> Call[Speaker]:
         return self._call("GET", speaker_path(speaker_id), _json_as(Speaker.from_json))
 
+    def _avatars(self) -> Call[list[Avatar]]:
+        return self._call("GET", "/v1/avatars", _json_as(avatars_from_json))
+
     def _trajectories(self, phones: Sequence[PhoneLike] | None, labels: Labels | None, speaker: str | None,
                       system: str, phone_set: str | None, language: str | None, approximate: bool | None,
                       frame_rate: float | None, target: str, csv: bool = False) -> Call[Any]:
@@ -204,19 +208,30 @@ class _RestBase(ClientBase):
     def _render(self, phones: Sequence[PhoneLike] | None, labels: Labels | None, audio: AudioLike,
                 size: int | None, fps: float | None, speaker: str | None, system: str,
                 phone_set: str | None, language: str | None, approximate: bool | None,
-                multipart: bool) -> Call[Video]:
-        """``POST /v1/render``: multipart (a ``request`` JSON part and the ``audio`` WAV part, no base64
-        inflation) when there is audio and ``multipart``, else one JSON body with the audio in base64."""
+                multipart: bool, avatar: AvatarLike = None) -> Call[Video]:
+        """``POST /v1/render``: multipart (a ``request`` JSON part, the ``audio`` WAV part and the
+        ``avatar`` GLB part, no base64 inflation) when there is audio and ``multipart``, or a GLB
+        avatar (which has no JSON field); else one JSON body with the audio in base64. A server-side
+        avatar's id is the JSON field ``avatar``."""
         body = utterance_body(phones, labels, speaker=speaker, system=system, phone_set=phone_set,
                               language=language, approximate=approximate)
         if size is not None:
             body["size"] = int(size)
         if fps is not None:
             body["fps"] = float(fps)
+        chosen = avatar_input(avatar)
+        glb = chosen.glb if chosen is not None else None
+        if chosen is not None and chosen.id is not None:
+            body["avatar"] = chosen.id
         wav = _audio_bytes(audio)
         kw: dict[str, Any] = {"json": body}
-        if wav is not None and multipart:
-            kw = {"data": {"request": json.dumps(body)}, "files": {"audio": ("audio.wav", wav, "audio/wav")}}
+        if (wav is not None and multipart) or glb is not None:
+            files: dict[str, tuple[str, bytes, str]] = {}
+            if wav is not None:
+                files["audio"] = ("audio.wav", wav, "audio/wav")
+            if glb is not None:
+                files["avatar"] = ("avatar.glb", glb, GLB_MEDIA_TYPE)
+            kw = {"data": {"request": json.dumps(body)}, "files": files}
         elif wav is not None:
             body["audio"] = base64.b64encode(wav).decode("ascii")
         headers = {"Accept": "video/mp4"}
@@ -274,6 +289,10 @@ class LipsyncClient(_RestBase, Blocking):
 
     def speaker(self, speaker_id: str) -> Speaker:
         return self._run(self._speaker(speaker_id))
+
+    def avatars(self) -> list[Avatar]:
+        """The server-side avatars (``GET /v1/avatars``); pass an ``id`` as ``render(avatar=...)``."""
+        return self._run(self._avatars())
 
     def trajectories(
         self,
@@ -345,12 +364,16 @@ class LipsyncClient(_RestBase, Blocking):
         language: str | None = None,
         approximate: bool | None = None,
         multipart: bool = True,
+        avatar: AvatarLike = None,
     ) -> Video:
         """An MP4 of the speaker articulating the phones; ``audio`` (WAV bytes or a path) is muxed in,
-        sent as a multipart part (or in base64 inside the JSON body when not ``multipart``)."""
+        sent as a multipart part (or in base64 inside the JSON body when not ``multipart``).
+        ``avatar``: your GLB (bytes or a path; always sent as a multipart part) or a server-side
+        avatar's id (:meth:`avatars`), rendered instead of the speaker's face; a local file that is
+        missing or not a GLB raises :class:`~lipsync_client.avatars.InputError` before sending."""
         return self._run(
             self._render(phones, labels, audio, size, fps, speaker, system, phone_set, language, approximate,
-                         multipart)
+                         multipart, avatar)
         )
 
 
@@ -400,6 +423,9 @@ class AsyncLipsyncClient(_RestBase, Awaiting):
 
     async def speaker(self, speaker_id: str) -> Speaker:
         return await self._run(self._speaker(speaker_id))
+
+    async def avatars(self) -> list[Avatar]:
+        return await self._run(self._avatars())
 
     async def trajectories(
         self,
@@ -465,8 +491,9 @@ class AsyncLipsyncClient(_RestBase, Awaiting):
         language: str | None = None,
         approximate: bool | None = None,
         multipart: bool = True,
+        avatar: AvatarLike = None,
     ) -> Video:
         return await self._run(
             self._render(phones, labels, audio, size, fps, speaker, system, phone_set, language, approximate,
-                         multipart)
+                         multipart, avatar)
         )

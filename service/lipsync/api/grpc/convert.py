@@ -1,5 +1,5 @@
-"""gRPC messages <-> domain objects (:mod:`lipsync.core`): the utterance of a request, a speaker,
-viseme events."""
+"""gRPC messages <-> domain objects (:mod:`lipsync.core`): the utterance of a request, a speaker, a
+server-side avatar, viseme events."""
 
 from __future__ import annotations
 
@@ -66,4 +66,10 @@ def speaker_pb(s: SpeakerInfo) -> pb.Speaker:
     fields = speaker_fields(s)
     report = fields.pop("report")
     return pb.Speaker(**fields, report_json=json.dumps(report))
+
+
+def avatar_pb(a: dict[str, Any]) -> pb.Avatar:
+    """One entry of ``LipsyncService.avatars()`` (the fields of REST's ``AvatarOut``); an absent
+    value stays unset."""
+    return pb.Avatar(**{k: v for k, v in a.items() if v is not None})
 

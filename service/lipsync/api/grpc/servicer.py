@@ -18,7 +18,7 @@ from ...errors import DeadlineExceeded, FieldError, NotFound
 from ..proto.lipsync.v1 import lipsync_pb2 as pb
 from ..proto.lipsync.v1 import lipsync_pb2_grpc as pb_grpc
 from ..wire import boundary_fields, too_large
-from .convert import events_pb, speaker_pb, utterance_fields, warnings_pb
+from .convert import avatar_pb, events_pb, speaker_pb, utterance_fields, warnings_pb
 from .flow import paced, within_limits
 from .status import decoded, handled
 from .stream import stream_utterance
@@ -76,6 +76,12 @@ class LipsyncServicer(pb_grpc.LipsyncServicer):
             default_speaker=self.service.default_speaker,
             speakers=[speaker_pb(s) for s in self.service.speakers()],
         )
+
+    @handled("ListAvatars")
+    def ListAvatars(
+        self, request: pb.ListAvatarsRequest, context: grpc.ServicerContext
+    ) -> pb.ListAvatarsResponse:
+        return pb.ListAvatarsResponse(avatars=[avatar_pb(a) for a in self.service.avatars()])
 
     @handled("GetSpeaker")
     def GetSpeaker(self, request: pb.GetSpeakerRequest, context: grpc.ServicerContext) -> pb.Speaker:

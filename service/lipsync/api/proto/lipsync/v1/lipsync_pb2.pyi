@@ -262,6 +262,36 @@ class ListSpeakersResponse(_message.Message):
     speakers: _containers.RepeatedCompositeFieldContainer[Speaker]
     def __init__(self, default_speaker: _Optional[str] = ..., speakers: _Optional[_Iterable[_Union[Speaker, _Mapping]]] = ...) -> None: ...
 
+class ListAvatarsRequest(_message.Message):
+    __slots__ = ()
+    def __init__(self) -> None: ...
+
+class ListAvatarsResponse(_message.Message):
+    __slots__ = ("avatars",)
+    AVATARS_FIELD_NUMBER: _ClassVar[int]
+    avatars: _containers.RepeatedCompositeFieldContainer[Avatar]
+    def __init__(self, avatars: _Optional[_Iterable[_Union[Avatar, _Mapping]]] = ...) -> None: ...
+
+class Avatar(_message.Message):
+    __slots__ = ("id", "name", "triangles", "targets", "arkit", "oculus", "drives", "error")
+    ID_FIELD_NUMBER: _ClassVar[int]
+    NAME_FIELD_NUMBER: _ClassVar[int]
+    TRIANGLES_FIELD_NUMBER: _ClassVar[int]
+    TARGETS_FIELD_NUMBER: _ClassVar[int]
+    ARKIT_FIELD_NUMBER: _ClassVar[int]
+    OCULUS_FIELD_NUMBER: _ClassVar[int]
+    DRIVES_FIELD_NUMBER: _ClassVar[int]
+    ERROR_FIELD_NUMBER: _ClassVar[int]
+    id: str
+    name: str
+    triangles: int
+    targets: int
+    arkit: _containers.RepeatedScalarFieldContainer[str]
+    oculus: _containers.RepeatedScalarFieldContainer[str]
+    drives: str
+    error: str
+    def __init__(self, id: _Optional[str] = ..., name: _Optional[str] = ..., triangles: _Optional[int] = ..., targets: _Optional[int] = ..., arkit: _Optional[_Iterable[str]] = ..., oculus: _Optional[_Iterable[str]] = ..., drives: _Optional[str] = ..., error: _Optional[str] = ...) -> None: ...
+
 class GetSpeakerRequest(_message.Message):
     __slots__ = ("id",)
     ID_FIELD_NUMBER: _ClassVar[int]

@@ -44,6 +44,11 @@ class LipsyncStub:
                 request_serializer=lipsync_dot_v1_dot_lipsync__pb2.GetSpeakerRequest.SerializeToString,
                 response_deserializer=lipsync_dot_v1_dot_lipsync__pb2.Speaker.FromString,
                 _registered_method=True)
+        self.ListAvatars = channel.unary_unary(
+                '/lipsync.v1.Lipsync/ListAvatars',
+                request_serializer=lipsync_dot_v1_dot_lipsync__pb2.ListAvatarsRequest.SerializeToString,
+                response_deserializer=lipsync_dot_v1_dot_lipsync__pb2.ListAvatarsResponse.FromString,
+                _registered_method=True)
         self.Trajectories = channel.unary_unary(
                 '/lipsync.v1.Lipsync/Trajectories',
                 request_serializer=lipsync_dot_v1_dot_lipsync__pb2.TrajectoryRequest.SerializeToString,
@@ -87,6 +92,13 @@ class LipsyncServicer:
 
     def GetSpeaker(self, request, context):
         """Missing associated documentation comment in .proto file."""
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
+    def ListAvatars(self, request, context):
+        """The server-side avatars (REST GET /v1/avatars), each usable as RenderRequest.avatar_id.
+        """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
@@ -143,6 +155,11 @@ def add_LipsyncServicer_to_server(servicer, server):
                     servicer.GetSpeaker,
                     request_deserializer=lipsync_dot_v1_dot_lipsync__pb2.GetSpeakerRequest.FromString,
                     response_serializer=lipsync_dot_v1_dot_lipsync__pb2.Speaker.SerializeToString,
+            ),
+            'ListAvatars': grpc.unary_unary_rpc_method_handler(
+                    servicer.ListAvatars,
+                    request_deserializer=lipsync_dot_v1_dot_lipsync__pb2.ListAvatarsRequest.FromString,
+                    response_serializer=lipsync_dot_v1_dot_lipsync__pb2.ListAvatarsResponse.SerializeToString,
             ),
             'Trajectories': grpc.unary_unary_rpc_method_handler(
                     servicer.Trajectories,
@@ -229,6 +246,33 @@ class Lipsync:
             '/lipsync.v1.Lipsync/GetSpeaker',
             lipsync_dot_v1_dot_lipsync__pb2.GetSpeakerRequest.SerializeToString,
             lipsync_dot_v1_dot_lipsync__pb2.Speaker.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def ListAvatars(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/lipsync.v1.Lipsync/ListAvatars',
+            lipsync_dot_v1_dot_lipsync__pb2.ListAvatarsRequest.SerializeToString,
+            lipsync_dot_v1_dot_lipsync__pb2.ListAvatarsResponse.FromString,
             options,
             channel_credentials,
             insecure,
