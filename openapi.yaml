@@ -1198,6 +1198,15 @@ paths:
                   type: string
                 approximate:
                   type: boolean
+                idle:
+                  type: boolean
+                  description: 'target arkit: idle blinks, gaze and a head rotation (each frames message''s head;
+                    default true)'
+                seed:
+                  type: integer
+                  maximum: 2147483647.0
+                  minimum: 0.0
+                  description: seed of the idle behaviour (default 0), as offline
                 phones:
                   items:
                     properties:

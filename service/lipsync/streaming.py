@@ -420,6 +420,9 @@ class StreamChunk:
     final: bool
     #: input symbols of the phones just fed that were approximated (lipsync.phones.Approximation)
     warnings: tuple[Any, ...] = ()
+    #: arkit with idle behaviour: the head rotation (n, 3) (yaw, pitch, roll) in radians of these
+    #: frames, as the offline ``Trajectory.head`` rows ``first_frame ..``; ``None`` otherwise
+    head: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.output.frames.shape[0])
@@ -506,7 +509,8 @@ class LiveStream:
         self.normalise = phones
         self.speaker = speaker
         self.system = system
-        #: arkit: the idle blinks and gaze of :mod:`lipsync.idle` (as the offline output, same seed)
+        #: arkit: the idle blinks, gaze and head rotation of :mod:`lipsync.idle` (as the offline
+        #: output, same seed)
         self.idle = idle and session.target == "arkit"
         self.seed = seed
         self._n_raw = 0
@@ -533,12 +537,15 @@ class LiveStream:
         return self._with_idle(self.session.finish())
 
     def _with_idle(self, chunk: StreamChunk) -> StreamChunk:
-        """The chunk's ARKit frames with the idle track's blinks and gaze: a longer track starts
-        with the shorter one, so frame i gets what the whole utterance's output gives it."""
+        """The chunk's ARKit frames with the idle track's blinks and gaze, and its ``head``
+        rotation: a longer track starts with the shorter one, so frame i gets what the whole
+        utterance's output gives it."""
         out = chunk.output
         n = len(out.frames)
-        if not self.idle or n == 0:
+        if not self.idle:
             return chunk
+        if n == 0:
+            return dataclasses.replace(chunk, head=np.zeros((0, 3)))
         from .idle import arkit_idle, idle_track
 
         rate = self.session.fps
@@ -547,8 +554,8 @@ class LiveStream:
         part = type(track)(track.rate, track.blink[chunk.first_frame:], track.head[chunk.first_frame:],
                            track.gaze[chunk.first_frame:], track.blinks)
         frames = arkit_idle(out.names, out.frames, part)
-        return type(chunk)(chunk.first_frame, type(out)(out.target, out.names, out.times, frames, out.events),
-                           chunk.final)
+        output = type(out)(out.target, out.names, out.times, frames, out.events)
+        return dataclasses.replace(chunk, output=output, head=part.head)
 
 
 @dataclass(frozen=True)
@@ -566,6 +573,10 @@ class StreamOptions:
     language: str | None = None
     #: map symbols outside the phone table by features (each chunk lists them in ``warnings``)
     approximate: bool = True
+    #: arkit: idle blinks, gaze and head rotation (on unless False) and their seed, as an offline
+    #: request's ``idle`` and ``seed`` (the service checks the seed)
+    idle: bool = True
+    seed: int | None = None
 
 
 def open_live_stream(clone: Any, opts: StreamOptions, *, speaker: str, frame_rate: float,
@@ -597,4 +608,5 @@ def open_live_stream(clone: Any, opts: StreamOptions, *, speaker: str, frame_rat
     targets.check_rigs(target, rigs)
     session = StreamSession(clone.control, opts.system, target=target.name, fps=frame_rate, rigs=rigs,
                             lookahead_s=lookahead)
-    return LiveStream(session, normalise, speaker=speaker, system=opts.system)
+    return LiveStream(session, normalise, speaker=speaker, system=opts.system, idle=opts.idle is not False,
+                      seed=int(opts.seed or 0))

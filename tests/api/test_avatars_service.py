@@ -13,7 +13,6 @@ from typing import Any
 
 import numpy as np
 import pytest
-from avatar_support import build_face_clone
 from lipsync.core import LipsyncService
 from lipsync.settings import Settings
 from service_support import PHONES, running_uvicorn
@@ -30,22 +29,10 @@ PHONES2 = [
 ]
 
 
-@pytest.fixture(scope="module")
-def face_service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LipsyncService]:
-    root = tmp_path_factory.mktemp("face-models")
-    build_face_clone(root / "face")
-    svc = LipsyncService(Settings(models=root, workers=0), start_renderer=False)
-    yield svc
-    svc.close()
-
-
-@pytest.fixture(scope="module")
-def client(face_service: LipsyncService) -> Any:
-    from fastapi.testclient import TestClient
-    from lipsync.api.http import create_app
-
-    with TestClient(create_app(face_service)) as c:
-        yield c
+@pytest.fixture
+def client(face_client: Any) -> Any:
+    """The TestClient on ``face_service`` (tests/conftest.py)."""
+    return face_client
 
 
 def _lines(text: str) -> list[dict[str, Any]]:

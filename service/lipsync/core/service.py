@@ -11,6 +11,7 @@ normaliser), :mod:`.cache` memoises syntheses, :mod:`.pool` renders in spawned p
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import threading
 from collections.abc import Iterator, Mapping, Sequence
 from concurrent.futures import CancelledError, Executor, Future
@@ -309,6 +310,7 @@ class LipsyncService:
         speaker = opts.speaker or self.default_speaker
         clone = self.normaliser.clone(speaker)
         rate = self.normaliser.frame_rate(clone, opts.frame_rate)
+        opts = dataclasses.replace(opts, seed=_check_seed(opts.seed))
         return open_live_stream(clone, opts, speaker=speaker, frame_rate=rate,
                                 phones=self.normaliser.stream_phones)
 

@@ -27,6 +27,8 @@ def stream_options(o: pb.StreamOptions) -> StreamOptions:
         lookahead_s=o.lookahead_s if o.HasField("lookahead_s") else None,
         language=o.language or None,
         approximate=o.approximate if o.HasField("approximate") else True,
+        idle=o.idle if o.HasField("idle") else True,
+        seed=o.seed if o.HasField("seed") else None,
     )
 
 
@@ -64,6 +66,7 @@ def stream_utterance(service: LipsyncService, requests: Iterable[Any]) -> Iterat
             target=out.target,
             visemes=events_pb(out.events),
             warnings=warnings_pb(chunk.warnings),
+            head=[] if chunk.head is None else chunk.head.ravel().tolist(),
         )
         if not sent_header:
             h = stream_header(live)

@@ -163,6 +163,10 @@ def stream_body_schema() -> dict[str, Any]:
             "lookahead_s": {"type": "number"},
             "language": {"type": "string"},
             "approximate": {"type": "boolean"},
+            "idle": {"type": "boolean", "description": "target arkit: idle blinks, gaze and a head rotation "
+                     "(each frames message's head; default true)"},
+            "seed": {"type": "integer", "minimum": 0, "maximum": 2**31 - 1,
+                     "description": "seed of the idle behaviour (default 0), as offline"},
             "phones": {"type": "array", "items": _PHONE_SCHEMA},
             "end": {"type": "boolean"},
         },

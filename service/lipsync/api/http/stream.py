@@ -4,13 +4,15 @@ service's normaliser checks the phones (:class:`lipsync.core.prepare.StreamPhone
 
 HTTP stream protocol (``POST /v1/trajectories/stream``). The request body is JSON lines
 (``application/x-ndjson``), sent as the TTS front end produces phones: the first line holds the
-options (``speaker system phone_set frame_rate target lookahead_s``, and optionally ``phones``),
+options (``speaker system phone_set frame_rate target lookahead_s language approximate idle seed``,
+and optionally ``phones``),
 each further line either ``{"phones": [...]}`` or one phone object, and ``{"end": true}`` (or the end
 of the body) ends the utterance. An ``application/json`` body (one object with options and every
 phone) is accepted too. The response (``text/event-stream`` when the ``Accept`` header asks for it,
 else ``application/x-ndjson``) starts with a ``header`` message, then one ``frames`` message per
 batch of fixed frames (``first_frame``, ``times`` s on the audio clock, ``frames``, Azure ``events``,
-``final``), or an ``error`` message (``problem``: RFC 7807) after which the stream ends.
+``final``; target ``arkit`` with idle behaviour: ``head``, the frames' (yaw, pitch, roll) in radians
+as the offline response's), or an ``error`` message (``problem``: RFC 7807) after which the stream ends.
 """
 
 from __future__ import annotations
@@ -58,6 +60,8 @@ def chunk_json(chunk: Any) -> dict[str, Any]:
         "events": events_json(out.events),
         "final": chunk.final,
     }
+    if chunk.head is not None:  # the offline response's "head" rows for these frames, as it writes them
+        doc["head"] = chunk.head.round(5).tolist()
     if chunk.warnings:  # the approximated symbols of the phones just sent
         doc["warnings"] = warnings_json(chunk.warnings)
     return doc
@@ -94,7 +98,7 @@ def phone_specs(items: Any, offset: int = 0) -> list[Any]:
 
 
 _OPTION_KEYS = ("speaker", "system", "phone_set", "frame_rate", "target", "lookahead_s", "language",
-                "approximate")
+                "approximate", "idle", "seed")
 
 
 def stream_options(obj: Any) -> Any:
@@ -111,9 +115,9 @@ def stream_options(obj: Any) -> Any:
             raise InvalidInput(f"{k} must be a string", [FieldError(k, "must be a string")])
         if obj.get(k) == "" and k in ("speaker", "phone_set", "language"):  # as offline: "" is no default
             raise InvalidInput(f"{k} is empty", [FieldError(k, "a non-empty string, or leave it out")])
-    if "approximate" in obj and not isinstance(obj["approximate"], bool):
-        raise InvalidInput("approximate must be true or false",
-                           [FieldError("approximate", "must be a boolean")])
+    for k in ("approximate", "idle"):
+        if k in obj and not isinstance(obj[k], bool):
+            raise InvalidInput(f"{k} must be true or false", [FieldError(k, "must be a boolean")])
     for k in ("frame_rate", "lookahead_s"):
         v = obj.get(k)
         if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))):
@@ -127,6 +131,8 @@ def stream_options(obj: Any) -> Any:
         lookahead_s=obj.get("lookahead_s"),
         language=obj.get("language"),
         approximate=obj.get("approximate", True),
+        idle=obj.get("idle", True),
+        seed=obj.get("seed"),  # checked by the service, as an offline request's
     )
 
 

@@ -111,7 +111,7 @@ class Trajectory(_message.Message):
     def __init__(self, speaker: _Optional[str] = ..., system: _Optional[str] = ..., frame_rate: _Optional[float] = ..., parameters: _Optional[_Iterable[str]] = ..., start: _Optional[float] = ..., num_frames: _Optional[int] = ..., values: _Optional[_Iterable[float]] = ..., target: _Optional[str] = ..., visemes: _Optional[_Iterable[_Union[VisemeEvent, _Mapping]]] = ..., head: _Optional[_Iterable[float]] = ..., warnings: _Optional[_Iterable[_Union[PhoneWarning, _Mapping]]] = ...) -> None: ...
 
 class TrajectoryChunk(_message.Message):
-    __slots__ = ("speaker", "system", "frame_rate", "parameters", "start", "first_frame", "num_frames", "values", "last", "target", "visemes", "times", "warnings")
+    __slots__ = ("speaker", "system", "frame_rate", "parameters", "start", "first_frame", "num_frames", "values", "last", "target", "visemes", "times", "warnings", "head")
     SPEAKER_FIELD_NUMBER: _ClassVar[int]
     SYSTEM_FIELD_NUMBER: _ClassVar[int]
     FRAME_RATE_FIELD_NUMBER: _ClassVar[int]
@@ -125,6 +125,7 @@ class TrajectoryChunk(_message.Message):
     VISEMES_FIELD_NUMBER: _ClassVar[int]
     TIMES_FIELD_NUMBER: _ClassVar[int]
     WARNINGS_FIELD_NUMBER: _ClassVar[int]
+    HEAD_FIELD_NUMBER: _ClassVar[int]
     speaker: str
     system: str
     frame_rate: float
@@ -138,7 +139,8 @@ class TrajectoryChunk(_message.Message):
     visemes: _containers.RepeatedCompositeFieldContainer[VisemeEvent]
     times: _containers.RepeatedScalarFieldContainer[float]
     warnings: _containers.RepeatedCompositeFieldContainer[PhoneWarning]
-    def __init__(self, speaker: _Optional[str] = ..., system: _Optional[str] = ..., frame_rate: _Optional[float] = ..., parameters: _Optional[_Iterable[str]] = ..., start: _Optional[float] = ..., first_frame: _Optional[int] = ..., num_frames: _Optional[int] = ..., values: _Optional[_Iterable[float]] = ..., last: _Optional[bool] = ..., target: _Optional[str] = ..., visemes: _Optional[_Iterable[_Union[VisemeEvent, _Mapping]]] = ..., times: _Optional[_Iterable[float]] = ..., warnings: _Optional[_Iterable[_Union[PhoneWarning, _Mapping]]] = ...) -> None: ...
+    head: _containers.RepeatedScalarFieldContainer[float]
+    def __init__(self, speaker: _Optional[str] = ..., system: _Optional[str] = ..., frame_rate: _Optional[float] = ..., parameters: _Optional[_Iterable[str]] = ..., start: _Optional[float] = ..., first_frame: _Optional[int] = ..., num_frames: _Optional[int] = ..., values: _Optional[_Iterable[float]] = ..., last: _Optional[bool] = ..., target: _Optional[str] = ..., visemes: _Optional[_Iterable[_Union[VisemeEvent, _Mapping]]] = ..., times: _Optional[_Iterable[float]] = ..., warnings: _Optional[_Iterable[_Union[PhoneWarning, _Mapping]]] = ..., head: _Optional[_Iterable[float]] = ...) -> None: ...
 
 class VisemeEvent(_message.Message):
     __slots__ = ("viseme_id", "offset", "audio_offset_ticks")
@@ -151,7 +153,7 @@ class VisemeEvent(_message.Message):
     def __init__(self, viseme_id: _Optional[int] = ..., offset: _Optional[float] = ..., audio_offset_ticks: _Optional[int] = ...) -> None: ...
 
 class StreamOptions(_message.Message):
-    __slots__ = ("speaker", "system", "phone_set", "frame_rate", "target", "lookahead_s", "language", "approximate")
+    __slots__ = ("speaker", "system", "phone_set", "frame_rate", "target", "lookahead_s", "language", "approximate", "idle", "seed")
     SPEAKER_FIELD_NUMBER: _ClassVar[int]
     SYSTEM_FIELD_NUMBER: _ClassVar[int]
     PHONE_SET_FIELD_NUMBER: _ClassVar[int]
@@ -160,6 +162,8 @@ class StreamOptions(_message.Message):
     LOOKAHEAD_S_FIELD_NUMBER: _ClassVar[int]
     LANGUAGE_FIELD_NUMBER: _ClassVar[int]
     APPROXIMATE_FIELD_NUMBER: _ClassVar[int]
+    IDLE_FIELD_NUMBER: _ClassVar[int]
+    SEED_FIELD_NUMBER: _ClassVar[int]
     speaker: str
     system: str
     phone_set: str
@@ -168,7 +172,9 @@ class StreamOptions(_message.Message):
     lookahead_s: float
     language: str
     approximate: bool
-    def __init__(self, speaker: _Optional[str] = ..., system: _Optional[str] = ..., phone_set: _Optional[str] = ..., frame_rate: _Optional[float] = ..., target: _Optional[str] = ..., lookahead_s: _Optional[float] = ..., language: _Optional[str] = ..., approximate: _Optional[bool] = ...) -> None: ...
+    idle: bool
+    seed: int
+    def __init__(self, speaker: _Optional[str] = ..., system: _Optional[str] = ..., phone_set: _Optional[str] = ..., frame_rate: _Optional[float] = ..., target: _Optional[str] = ..., lookahead_s: _Optional[float] = ..., language: _Optional[str] = ..., approximate: _Optional[bool] = ..., idle: _Optional[bool] = ..., seed: _Optional[int] = ...) -> None: ...
 
 class StreamUtteranceRequest(_message.Message):
     __slots__ = ("options", "phones", "end")
