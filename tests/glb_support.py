@@ -82,11 +82,16 @@ def _png(rgb: tuple[int, int, int]) -> bytes:
 
 
 def build_glb(kind: str = "arkit", *, head_subdiv: int = 3, texture: bytes | None = None,
-              sparse: bool = False) -> bytes:
+              sparse: bool = False, double_sided: bool | None = None, mirrored: bool = False) -> bytes:
     """A GLB avatar (see the module docstring). ``texture``: PNG (or deliberately broken) bytes
-    used as the base colour texture; ``sparse``: store the morph deltas as sparse accessors."""
+    used as the base colour texture; ``sparse``: store the morph deltas as sparse accessors;
+    ``double_sided``: the material's flag (None: no material unless textured); ``mirrored``: the
+    mesh stored mirrored in x, under a node scaled by (-1, 1, 1), so that it looks the same."""
     v, f, c, idx = avatar_parts(head_subdiv)
     targets = targets_for(v, idx, kind)
+    if mirrored:  # the node's mirror undoes this; the stored triangles are then wound clockwise
+        v = v * np.array([-1.0, 1.0, 1.0])
+        targets = {k: d * np.array([-1.0, 1.0, 1.0]) for k, d in targets.items()}
     blob = bytearray()
     views: list[g.BufferView] = []
     accessors: list[g.Accessor] = []
@@ -138,10 +143,15 @@ def build_glb(kind: str = "arkit", *, head_subdiv: int = 3, texture: bytes | Non
         textures.append(g.Texture(source=0))
         materials.append(g.Material(pbrMetallicRoughness=g.PbrMetallicRoughness(
             baseColorTexture=g.TextureInfo(index=0))))
+    if double_sided is not None:
+        if not materials:
+            materials.append(g.Material())
+        materials[0].doubleSided = double_sided
     prim = g.Primitive(attributes=attrs, indices=ind, targets=tgt, material=0 if materials else None)
     mesh = g.Mesh(primitives=[prim], extras={"targetNames": list(targets)})
+    node = g.Node(mesh=0, name="Avatar", scale=[-1.0, 1.0, 1.0] if mirrored else None)
     gltf = g.GLTF2(asset=g.Asset(version="2.0"), scene=0, scenes=[g.Scene(nodes=[0])],
-                   nodes=[g.Node(mesh=0, name="Avatar")], meshes=[mesh], accessors=accessors,
+                   nodes=[node], meshes=[mesh], accessors=accessors,
                    bufferViews=views, buffers=[g.Buffer(byteLength=len(blob))], materials=materials,
                    textures=textures, images=images)
     gltf.set_binary_blob(bytes(blob))

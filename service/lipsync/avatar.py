@@ -64,6 +64,10 @@ class AvatarPrimitive:
     targets: np.ndarray
     #: the material's alphaMode: OPAQUE, MASK or BLEND (hair cards, lashes)
     alpha_mode: str = "OPAQUE"
+    #: the material's doubleSided (glTF's default: false, back faces culled). Positions are in world
+    #: space, where glTF's front faces are always the counter-clockwise ones: its rule (clockwise in
+    #: local space under a mirroring node, glTF 2.0 section 3.7.4) is that transform's effect
+    double_sided: bool = False
 
 
 @dataclass
@@ -341,8 +345,10 @@ def load_avatar(data: bytes, name: str = "avatar", *, max_bytes: int = MAX_BYTES
             colors[:, : c.shape[1]] = c[:, :4]
         texture = None
         alpha_mode = "OPAQUE"
+        double_sided = False
         mat_i = prim.get("material")
         if isinstance(mat_i, int) and 0 <= mat_i < len(materials):
+            double_sided = bool(materials[mat_i].get("doubleSided", False))
             alpha_mode = str(materials[mat_i].get("alphaMode", "OPAQUE")).upper()
             alpha_mode = alpha_mode if alpha_mode in ("OPAQUE", "MASK", "BLEND") else "OPAQUE"
             pbr = materials[mat_i].get("pbrMetallicRoughness", {})
@@ -361,7 +367,7 @@ def load_avatar(data: bytes, name: str = "avatar", *, max_bytes: int = MAX_BYTES
         prims.append(AvatarPrimitive(positions=positions.astype(np.float32),
                                      triangles=idx.reshape(-1, 3).astype(np.int32), uv=uv,
                                      colors=np.clip(colors, 0, 1), texture=texture, targets=targets,
-                                     alpha_mode=alpha_mode))
+                                     alpha_mode=alpha_mode, double_sided=double_sided))
     arkit: dict[str, int] = {}
     oculus: dict[str, int] = {}
     for k, nm in enumerate(names):

@@ -132,6 +132,26 @@ def test_targets_move_the_mouth_and_close_the_eyes(avatar, renderer):
     assert g[1] > g[0] + 40 and g[1] > g[2] + 40
 
 
+def test_back_faces_are_culled_as_gltf_says_and_mirrored_nodes_keep_their_fronts(renderer):
+    # glTF materials are single-sided unless they say doubleSided: culling the back faces of a
+    # closed mesh must change no pixel, and under a mirroring node the front faces are the ones
+    # wound clockwise in the mesh's own space (counter-clockwise once placed).
+    def frame(**kw):
+        av = load_avatar(build_glb("arkit", **kw))
+        w = np.zeros((1, len(av.target_names)))
+        w[0, av.arkit["jawOpen"]] = 0.6
+        return av, next(iter(renderer.avatar_frames(av, w)))[..., :3].astype(int)
+
+    culled, a = frame()
+    both, b = frame(double_sided=True)
+    mirrored, c = frame(mirrored=True)
+    assert not culled.primitives[0].double_sided and both.primitives[0].double_sided
+    assert np.abs(a - b).max() <= 1
+    assert np.abs(a - c).mean() < 0.5  # the same picture (culling the mirrored mesh's fronts would
+    _, d = frame(mirrored=True, double_sided=False)  # leave holes: the background shows through)
+    assert np.array_equal(c, d)
+
+
 @pytest.mark.skipif(not (JD3 / "manifest.json").is_file(), reason="models/jd3 is not in this checkout")
 @pytest.mark.parametrize("kind", ["arkit", "oculus"])
 def test_an_avatar_mp4_says_m_and_aa_and_blinks(tmp_path, renderer, kind):

@@ -92,9 +92,11 @@ class AvatarScene:
             self.dlight.append(dl)
         for p in avatar.primitives:
             sampler = pr.Sampler(magFilter=gl.GL_LINEAR, minFilter=gl.GL_LINEAR)
-            # pyrender's flat shader has no alpha cutoff: MASK is drawn blended as BLEND is.
+            # pyrender's flat shader has no alpha cutoff: MASK is drawn blended as BLEND is. Back
+            # faces are culled unless the material is double-sided (glTF's default: culled), which
+            # halves llvmpipe's raster work on a closed mesh.
             mat = pr.MetallicRoughnessMaterial(
-                baseColorFactor=(1.0, 1.0, 1.0, 1.0), doubleSided=True,
+                baseColorFactor=(1.0, 1.0, 1.0, 1.0), doubleSided=p.double_sided,
                 alphaMode="OPAQUE" if p.alpha_mode == "OPAQUE" else "BLEND",
                 baseColorTexture=None if p.texture is None else pr.Texture(
                     source=p.texture, source_channels="RGBA", sampler=sampler))
