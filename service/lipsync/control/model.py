@@ -266,6 +266,9 @@ class ControlModel:
         self._kernel_args: dict[str, tuple[Any, ...]] = {}  # timed_trajectory's model arguments per system
         self._has_classes = any("+@" in c for c in self.contexts)
         self._has_left = any("-" in c for c in self.contexts)
+        # (preceding, phone, following) -> model id: the back-off walk builds up to four key strings
+        # per phone, 0.05 ms of a 5-s utterance's 0.125 ms (cProfile); the triples seen are few
+        self._ids: dict[tuple[str | None, str, str | None], int] = {}
         self._S = S
         self._store64 = None if self.store is None else np.asarray(self.store, dtype=np.float64)
         self._system_of: dict[str, _systems.System] = {}  # served name -> system object
@@ -393,11 +396,15 @@ class ControlModel:
         """The model of phone ``p`` after ``a`` and before ``q`` (``None``: an utterance edge): its most
         specific context model (:func:`~lipsync.control.training.context_keys`), else its phone's
         (:meth:`phone_id`, with back-off)."""
-        for k in context_keys(a, p, q, left=self._has_left, classes=self._has_classes):
-            cd = self.context_ids.get(k)
-            if cd is not None:
-                return cd
-        return self.phone_id(p)
+        hit = self._ids.get((a, p, q))
+        if hit is not None:
+            return hit
+        found = next((cd for k in context_keys(a, p, q, left=self._has_left, classes=self._has_classes)
+                      if (cd := self.context_ids.get(k)) is not None), None)
+        mid = self.phone_id(p) if found is None else found
+        if len(self._ids) < 1 << 16:  # bounded: unseen phone strings from requests must not grow it
+            self._ids[(a, p, q)] = mid
+        return mid
 
     def model_ids(self, phones: Sequence[str]) -> IntArray:
         """Model id (N,) of each phone in its context (figure 6: the phone and its following phone;
