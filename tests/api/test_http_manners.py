@@ -284,3 +284,28 @@ def test_answers_over_128_kib_are_gzipped_in_the_low_priority_threads(service: L
         tids = [t.native_id for t in gz.pool._threads]
         assert all(os.getpriority(os.PRIO_PROCESS, tid) == min(base + service.settings.heavy_nice, 19)
                    for tid in tids)
+
+
+def test_trajectories_take_the_hot_path_and_keep_the_contract(service: LipsyncService) -> None:
+    # lipsync.api.http.hot: POST /v1/trajectories goes to its endpoint without the router; the
+    # metrics still count it under its path, faults are the same problems, gzip and Vary still apply
+    app = create_app(service)
+    route = next(r for r in app.routes if getattr(r, "path", "") == "/v1/trajectories")
+
+    def routed(*args: Any) -> None:
+        raise AssertionError("the router handled POST /v1/trajectories")
+
+    route.handle = routed  # type: ignore[method-assign]
+    with TestClient(app) as c:
+        ok = c.post("/v1/trajectories", json={"phones": PHONES})
+        bad = c.post("/v1/trajectories", json={"phones": [{"phone": "aa", "start": 1.0, "end": 0.5}]})
+        big = c.post("/v1/trajectories", json={"phones": _long_phones(30.0)},
+                     headers={"accept-encoding": "gzip"})
+        csv = c.post("/v1/trajectories", json={"phones": PHONES}, headers={"accept": "text/csv"})
+        metrics = c.get("/metrics").text
+    assert ok.status_code == 200 and ok.json()["frames"]
+    assert bad.status_code == 422 and bad.headers["content-type"] == "application/problem+json"
+    assert big.headers.get("content-encoding") == "gzip" and "accept" in big.headers["vary"].lower()
+    assert csv.status_code == 200 and csv.headers["content-type"].startswith("text/csv")
+    for status in (200, 422):
+        assert f'endpoint="/v1/trajectories",protocol="http",status="{status}"' in metrics

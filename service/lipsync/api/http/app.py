@@ -36,6 +36,7 @@ from .docs import (
 )
 from .edge import EdgeTimeouts
 from .gzip import GZip
+from .hot import HotPath
 from .manners import Manners, route_table
 from .middleware import LimitsAndMetrics
 from .problems import install_handlers
@@ -212,8 +213,10 @@ def create_app(source: LipsyncService | Settings | None = None) -> FastAPI:
     app.state.service = service
     app.state.executor = executor
     app.state.ctx = Context(lambda: app.state.service, settings, executor)
-    # the manners (HEAD, 415, 406, Vary, and gzip where the client accepts it), then outside them
-    # the limits and metrics, which so count every answer, 406 and 415 included
+    # innermost, the hot path (POST /v1/trajectories past the router: hot.py); then the manners
+    # (HEAD, 415, 406, Vary, and gzip where the client accepts it), then outside them the limits and
+    # metrics, which so count every answer, 406 and 415 included
+    app.add_middleware(HotPath, routes=lambda: app.routes)
     app.add_middleware(Manners, produces=route_table(lambda: app.routes, PRODUCES),
                        compress=lambda inner: GZip(inner, minimum_size=settings.gzip_min_bytes,
                                                    compresslevel=5, exclude_content_types=NO_GZIP,
