@@ -68,3 +68,16 @@ def test_byte_limits_and_json_lines() -> None:
     with pytest.raises(InvalidInput) as bad:
         asyncio.run(lines(b'{"a":1}\nnope\n'))
     assert bad.value.errors[0].line == 2
+
+
+def test_warm_up_compiles_the_formatter_for_read_only_frames_too() -> None:
+    # numba specialises on the writeable flag: the synthesis cache's read-only frames would have
+    # loaded a second version on the event loop at the first cached answer (~0.1 s held)
+    from lipsync.api import wire
+
+    wire.warm_up()
+    before = len(wire.fixed_json.signatures)
+    frames = np.arange(12.0).reshape(4, 3) / 7
+    frames.flags.writeable = False
+    assert wire.frames_json(frames) == wire.frames_json(frames.copy())
+    assert len(wire.fixed_json.signatures) == before >= 2

@@ -203,8 +203,13 @@ def frames_json(frames: np.ndarray) -> bytes:
 
 
 def warm_up() -> None:
-    """Compile (or load from numba's cache) :func:`fixed_json` before the first request."""
-    fixed_json(np.zeros((2, 2)), 5)
+    """Compile (or load from numba's cache) :func:`fixed_json` before the first request, for
+    writeable frames and for read-only ones (the synthesis cache's): numba specialises on the
+    flag, and loading that second version held the event loop ~0.1 s on the first cached answer."""
+    frames = np.zeros((2, 2))
+    fixed_json(frames, 5)
+    frames.flags.writeable = False
+    fixed_json(frames, 5)
 
 
 def events_json(events: Iterable[Any]) -> list[dict[str, Any]]:

@@ -25,6 +25,7 @@ from ..avatar import Avatar, avatar_ids, load_avatar, read_avatar_file
 from ..clone import Clone
 from ..clone.discovery import load_checked_clones
 from ..errors import CloneError, DeadlineExceeded, FieldError, InvalidInput, LipsyncError, Unavailable
+from ..rigs import rigs_for
 from ..segments import Segment
 from ..settings import Settings
 from . import budget
@@ -154,6 +155,8 @@ class LipsyncService:
             warm = getattr(clone.control, "warm_up", None)
             if warm is not None:
                 warm()
+            # the rig maps' mesh geometry (0.1-0.4 s a clone), else built by the first rig request
+            rigs_for(clone)
         if start_renderer:
             self.pool.start()
 
