@@ -233,6 +233,15 @@ def test_rest_and_grpc_answer_the_same_capped_problem() -> None:
 
     assert len(body) <= PROBLEM_BYTES and json.loads(body) == wire_problem(exc)
     assert json.loads(body)["errors"][-1]["reason"].endswith("more fault(s) left out")
+    # only the faults that can fit are converted; the count of those left out stays exact
+    for n in (3, 150, 100_000):
+        many = LabelParseError("many", [FieldError("labels", f"bad {i}", i) for i in range(n)])
+        doc = wire_problem(many)
+        shown = [e for e in doc["errors"] if e["field"] != "errors"]
+        left = [e for e in doc["errors"] if e["field"] == "errors"]
+        assert shown == [e.as_dict() for e in many.errors[: len(shown)]]
+        assert len(shown) + (int(left[0]["reason"].split()[0]) if left else 0) == n
+        assert len(json.dumps(doc)) <= PROBLEM_BYTES
 
 
 def test_an_unwritable_temp_dir_fails_the_pool_with_its_cause(

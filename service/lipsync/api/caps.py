@@ -8,6 +8,7 @@ a gRPC status detail of at most ``DETAILS_BYTES`` as sent (:func:`wire_details`)
 
 from __future__ import annotations
 
+import copy
 import json
 from collections.abc import Callable
 
@@ -58,30 +59,40 @@ def _left_out(n: int) -> FieldError:
     return FieldError("errors", f"{n} more fault(s) left out")
 
 
+#: the most ``errors`` entries a capped problem can hold (each is at least this many bytes of JSON):
+#: only these are converted, so 20,000 faults cost as little as 100 (issue 19, attack 6: converting
+#: all of them held the event loop for 0.1 s)
+_MIN_ENTRY_BYTES = 24
+_MAX_ENTRIES = PROBLEM_BYTES // _MIN_ENTRY_BYTES + 1
+
+
 def wire_problem(exc: LipsyncError) -> dict[str, object]:
     """``exc.problem()`` within ``PROBLEM_BYTES`` of JSON: long texts cut (ending in ``...``), as
     many ``errors`` entries as fit, then one entry (field ``errors``) counting those left out."""
-    p = exc.problem()
+    total = len(exc.errors)
+    if total > _MAX_ENTRIES:  # the subclass's problem() of the faults that could fit, not of all
+        short = copy.copy(exc)
+        short.errors = exc.errors[:_MAX_ENTRIES]
+        p = short.problem()
+    else:
+        p = exc.problem()
     p["detail"] = _fit(str(p.get("detail", "")), _DETAIL_BYTES, _json_len)
-    entries = [
-        FieldError(
-            _fit(e.field, _FIELD_BYTES, _json_len), _fit(e.reason, _REASON_BYTES, _json_len), e.line
-        ).as_dict()
-        for e in exc.errors
-    ]
     kept: list[dict[str, object]] = []
     p["errors"] = kept
     used = _json_len(p)
-    for i, e in enumerate(entries):
-        n = _json_len(e) + 2  # and the ", " before it
-        if used + n + (_LEFT_OUT_BYTES if i < len(entries) - 1 else 0) > PROBLEM_BYTES:
-            kept.append(_left_out(len(entries) - i).as_dict())
+    for i, e in enumerate(exc.errors[:_MAX_ENTRIES]):
+        entry = FieldError(
+            _fit(e.field, _FIELD_BYTES, _json_len), _fit(e.reason, _REASON_BYTES, _json_len), e.line
+        ).as_dict()
+        n = _json_len(entry) + 2  # and the ", " before it
+        if used + n + (_LEFT_OUT_BYTES if i < total - 1 else 0) > PROBLEM_BYTES:
+            kept.append(_left_out(total - i).as_dict())
             break
-        kept.append(e)
+        kept.append(entry)
         used += n
     if _json_len(p) > PROBLEM_BYTES:  # a subclass's own long member: keep the standard ones only
         p = {k: p[k] for k in ("type", "title", "status", "detail") if k in p}
-        p["errors"] = [_left_out(len(entries)).as_dict()] if entries else []
+        p["errors"] = [_left_out(total).as_dict()] if total else []
     return p
 
 
