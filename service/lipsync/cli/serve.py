@@ -7,6 +7,7 @@ exits 0.
 
 from __future__ import annotations
 
+import gc
 import os
 import signal
 import sys
@@ -143,6 +144,11 @@ def run(settings: Any, log_level: str = "info", options: Collection[str] = ()) -
         **uvicorn_options(settings),  # the edge's timeouts and limits (lipsync.api.http.edge)
     )
     server = uvicorn.Server(config)
+    # Everything loaded so far (clones, PanPhon's tables, the frameworks) lives as long as the
+    # process: frozen out of the collector, a full collection during a large request no longer
+    # walks it (it held the GIL 0.2 s, every request waiting: issue 19, attack 1).
+    gc.collect()
+    gc.freeze()
 
     # uvicorn replays a captured signal after it stops; these handlers absorb that replay so the
     # process can still drain gRPC and the render pool and exit 0.
