@@ -87,8 +87,9 @@ def main() -> None:
             5: lambda: a5_slow_headers(srv, 1100),
             6: lambda: a6_error_bodies(srv, 1_000_000, 10),
             7: lambda: a7_large_body(srv, 580_000),  # 29 MB: under the 32-MB body limit, over the text limit
-            8: lambda: a8_decode_faults(srv, 5000),
-            9: lambda: a9_wav(srv),
+            # over in milliseconds: repeated for 2 s, so that the probes measure something meanwhile
+            8: lambda: repeated(lambda: a8_decode_faults(srv, 5000), 2.0),
+            9: lambda: repeated(lambda: a9_wav(srv), 2.0),
         }
         try:
             with Probe(srv.url) as idle:
@@ -108,6 +109,22 @@ def main() -> None:
                 print(out.line(), flush=True)
         finally:
             srv.stop(wait=40)
+
+
+def repeated(attack: Callable[[], Outcome], seconds: float) -> Outcome:
+    """``attack()`` again and again for ``seconds``: statuses summed, the largest answer, the notes
+    of the first run."""
+    t0 = time.monotonic()
+    total = attack()
+    runs = 1
+    while time.monotonic() - t0 < seconds:
+        more = attack()
+        total.statuses.update(more.statuses)
+        total.largest_body = max(total.largest_body, more.largest_body)
+        total.cut_streams += more.cut_streams
+        runs += 1
+    total.notes.append(f"{runs} runs in {time.monotonic() - t0:.1f} s")
+    return total
 
 
 def attacking(attack: Callable[[], Outcome], nice: int) -> Outcome:
