@@ -564,7 +564,8 @@ class StreamOptions:
     without the phones; ``lookahead_s`` ``None`` = the engine's default."""
 
     speaker: str | None = None
-    system: str = "phmm"
+    #: None: the clone's ``default_system`` where it can stream, else ``phmm`` (offline's rule)
+    system: str | None = None
     phone_set: str | None = None
     frame_rate: float | None = None
     target: str = "parameters"
@@ -592,8 +593,12 @@ def open_live_stream(clone: Any, opts: StreamOptions, *, speaker: str, frame_rat
 
     systems = [s for s in getattr(clone.control, "systems", ["phmm"])
                if (cls := control_systems.find(s)) is not None and cls.streaming]
-    if opts.system not in systems:
-        raise InvalidInput(f"system {opts.system!r} cannot stream for speaker {speaker!r}",
+    system = opts.system
+    if system is None:
+        default = str(getattr(clone, "meta", {}).get("default_system") or "phmm")
+        system = default if default in systems else "phmm"
+    if system not in systems:
+        raise InvalidInput(f"system {system!r} cannot stream for speaker {speaker!r}",
                            [FieldError("system", f"streaming needs one of {', '.join(systems)}")])
     target = targets.get(opts.target)
     if not target.streaming:
@@ -606,7 +611,7 @@ def open_live_stream(clone: Any, opts: StreamOptions, *, speaker: str, frame_rat
     normalise = phones(opts.phone_set, opts.language, opts.approximate)
     rigs = rigs_for(clone) if target.rigs != "none" else None
     targets.check_rigs(target, rigs)
-    session = StreamSession(clone.control, opts.system, target=target.name, fps=frame_rate, rigs=rigs,
+    session = StreamSession(clone.control, system, target=target.name, fps=frame_rate, rigs=rigs,
                             lookahead_s=lookahead)
-    return LiveStream(session, normalise, speaker=speaker, system=opts.system, idle=opts.idle is not False,
+    return LiveStream(session, normalise, speaker=speaker, system=system, idle=opts.idle is not False,
                       seed=int(opts.seed or 0))

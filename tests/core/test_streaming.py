@@ -461,3 +461,23 @@ def test_two_short_phones_at_the_end_move_no_emitted_frame(jd3_service: Any) -> 
     frames, offline = _live_and_offline(jd3_service, phones, one_by_one=True)
     assert frames.shape == offline.shape
     assert np.abs(frames - offline).max() < 2e-2
+
+
+def test_a_live_stream_without_a_system_takes_the_clones_default(jd3_service: Any) -> None:
+    # the stream defaulted to phmm whatever the clone's default_system said (offline requests
+    # follow it); a default that cannot stream falls back to phmm, an explicit system wins
+    from lipsync.streaming import StreamOptions
+
+    clone = jd3_service.clones[jd3_service.default_speaker]
+    saved = clone.meta.get("default_system")
+    try:
+        clone.meta["default_system"] = "hmm"
+        assert jd3_service.open_stream(StreamOptions()).system == "hmm"
+        assert jd3_service.open_stream(StreamOptions(system="phmm")).system == "phmm"
+        clone.meta["default_system"] = "conc"  # a concatenative system cannot stream
+        assert jd3_service.open_stream(StreamOptions()).system == "phmm"
+    finally:
+        if saved is None:
+            clone.meta.pop("default_system", None)
+        else:
+            clone.meta["default_system"] = saved

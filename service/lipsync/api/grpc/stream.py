@@ -19,7 +19,7 @@ from .convert import events_pb, warnings_pb
 def stream_options(o: pb.StreamOptions) -> StreamOptions:
     return StreamOptions(
         speaker=o.speaker or None,
-        system=o.system or "phmm",
+        system=o.system or None,
         phone_set=o.phone_set or None,
         # unset: the clone's rate; a value (0 included) is checked by the core, as over REST
         frame_rate=o.frame_rate if o.HasField("frame_rate") else None,

@@ -124,7 +124,7 @@ def stream_options(obj: Any) -> Any:
             raise InvalidInput(f"{k} must be a number", [FieldError(k, "must be a number")])
     return StreamOptions(
         speaker=obj.get("speaker"),
-        system=obj.get("system") or "phmm",
+        system=obj.get("system") or None,
         phone_set=obj.get("phone_set"),
         frame_rate=obj.get("frame_rate"),
         target=obj.get("target") or "parameters",
