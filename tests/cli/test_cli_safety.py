@@ -277,7 +277,7 @@ def test_library_errors_are_exit_2_with_their_fields(work: Path, tmp_path: Path)
 @pytest.fixture
 def mocap_inputs(tmp_path: Path) -> Path:
     pytest.importorskip("c3d")
-    from test_clone_mocap import write_mocap_inputs
+    from mocap_support import write_mocap_inputs
 
     return write_mocap_inputs(tmp_path)
 

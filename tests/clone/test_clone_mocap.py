@@ -11,102 +11,15 @@ import pytest
 from lipsync.clone import mocap
 from lipsync.corpus import load_corpus
 from lipsync.errors import CorpusError
+from mocap_support import NAMES, REGIONS, SPEC, labels, motion, write_c3d, write_csv, write_mocap_inputs
 
 c3d = pytest.importorskip("c3d")
 pytestmark = pytest.mark.filterwarnings("ignore:No analog data found")
 
-NAMES = ["CHIN", "JAWL", "JAWR", "ULIP", "LLIP", "LCOR", "RCOR", "LARX", "NOSE", "FHD", "LTMP", "RTMP"]
-REST = np.array(
-    [
-        [0, -45, 5],
-        [-50, -30, -30],
-        [50, -30, -30],
-        [0, 9, 12],
-        [0, -10, 11],
-        [-24, 0, 5],
-        [24, 0, 5],
-        [0, -90, -30],
-        [0, 34, 24],
-        [0, 60, 12],
-        [-70, 20, -30],
-        [70, 20, -30],
-    ],
-    dtype=float,
-)
-REGIONS = {
-    "chin": ["CHIN"],
-    "jaw_line": ["JAWL", "JAWR", "CHIN"],
-    "lips": ["ULIP", "LLIP", "LCOR", "RCOR"],
-    "upper_lip": ["ULIP"],
-    "lower_lip": ["LLIP"],
-    "larynx": ["LARX"],
-    "head": ["NOSE", "FHD", "LTMP", "RTMP"],
-}
-SPEC = [
-    {"name": "jaw1", "regions": ["chin", "jaw_line"], "axes": "xyz", "sign": {"axis": "y", "direction": -1}},
-    {"name": "lips1", "regions": ["lips"], "axes": "xyz", "sign": {"axis": "z", "direction": 1}},
-    {"name": "lar1", "regions": ["larynx"], "axes": "xyz", "sign": {"axis": "y", "direction": 1}},
-]
-
-
-def _motion(n: int, rate: float, seed: int) -> np.ndarray:
-    """(n, 12, 3): jaw opening, lip protrusion and larynx movement, slow sinusoids, plus a small
-    head rotation (which the import removes with the head markers)."""
-    t = np.arange(n) / rate
-    rng = np.random.default_rng(seed)
-    ph = rng.uniform(0, 6, 3)
-    jaw = 4 * (1 + np.sin(2 * np.pi * 2.1 * t + ph[0]))
-    pro = 3 * np.sin(2 * np.pi * 1.3 * t + ph[1])
-    lar = 5 * np.sin(2 * np.pi * 0.7 * t + ph[2])
-    pts = np.repeat(REST[None], n, axis=0)
-    pts[:, [0, 1, 2], 1] -= jaw[:, None] * np.array([1.0, 0.5, 0.5])
-    pts[:, 4, 1] -= 0.7 * jaw
-    pts[:, [3, 4], 2] += pro[:, None]
-    pts[:, [5, 6], 0] += pro[:, None] * np.array([0.5, -0.5])
-    pts[:, 7, 1] += lar
-    a = np.deg2rad(2.0) * np.sin(2 * np.pi * 0.3 * t)  # head nod about x
-    c, s = np.cos(a), np.sin(a)
-    y, z = pts[..., 1].copy(), pts[..., 2].copy()
-    pts[..., 1] = c[:, None] * y - s[:, None] * z
-    pts[..., 2] = s[:, None] * y + c[:, None] * z
-    return pts
-
-
-def _labels(duration: float) -> str:
-    phones = ["pau", "m", "aa", "p", "uw", "l", "iy", "pau"]
-    edges = np.linspace(0, duration, len(phones) + 1)
-    return "".join(
-        f"{round(a * 1e7)} {round(b * 1e7)} {p}\n"
-        for p, a, b in zip(phones, edges[:-1], edges[1:], strict=True)
-    )
-
-
-def _write_c3d(path: Path, pts: np.ndarray, rate: float, invalid: tuple[int, int] | None = None) -> None:
-    w = c3d.Writer(point_rate=rate)
-    w.set_point_labels(NAMES)
-    frames = []
-    for k, frame in enumerate(pts):
-        arr = np.zeros((len(NAMES), 5), dtype=np.float32)
-        arr[:, :3] = frame
-        if invalid is not None and k == invalid[0]:
-            arr[invalid[1], 3] = -1.0
-        frames.append((arr, np.zeros((0, 0), dtype=np.float32)))
-    w.add_frames(frames)
-    with open(path, "wb") as f:
-        w.write(f)
-
-
-def _write_csv(path: Path, pts: np.ndarray, rate: float) -> None:
-    cols = ["time"] + [f"{n}_{a}" for n in NAMES for a in "xyz"]
-    rows = [",".join(cols)]
-    for k, frame in enumerate(pts):
-        rows.append(",".join([f"{k / rate:.6f}"] + [f"{v:.5f}" for v in frame.ravel()]))
-    path.write_text("\n".join(rows) + "\n")
-
 
 def test_read_c3d_round_trip(tmp_path: Path) -> None:
-    pts = _motion(120, 100.0, 0)
-    _write_c3d(tmp_path / "a.c3d", pts, 100.0, invalid=(10, 3))
+    pts = motion(120, 100.0, 0)
+    write_c3d(tmp_path / "a.c3d", pts, 100.0, invalid=(10, 3))
     md = mocap.read_c3d(tmp_path / "a.c3d")
     assert md.names == NAMES and md.rate == pytest.approx(100.0)
     assert md.points.shape == (120, len(NAMES), 3)
@@ -123,8 +36,8 @@ def test_import_c3d_and_textgrid(tmp_path: Path) -> None:
     src.mkdir()
     for k in range(4):
         n = 200 + 20 * k
-        pts = _motion(n, 100.0, k)
-        _write_c3d(src / f"u{k}.c3d", pts, 100.0)
+        pts = motion(n, 100.0, k)
+        write_c3d(src / f"u{k}.c3d", pts, 100.0)
         dur = n / 100.0
         if k == 3:  # one utterance labelled as a TextGrid
             edges = np.linspace(0, dur, 5)
@@ -136,7 +49,7 @@ def test_import_c3d_and_textgrid(tmp_path: Path) -> None:
             tg.addTier(textgrid.IntervalTier("phones", entries, 0, dur))
             tg.save(str(src / f"u{k}.TextGrid"), format="long_textgrid", includeBlankSpaces=True)
         else:
-            (src / f"u{k}.lab").write_text(_labels(dur))
+            (src / f"u{k}.lab").write_text(labels(dur))
     pairs = mocap.pair_inputs(src)
     assert [p[0].stem for p in pairs] == ["u0", "u1", "u2", "u3"]
     report = mocap.import_mocap(pairs, tmp_path / "corpus", REGIONS, spec=SPEC, test_ids=["u3"])
@@ -160,8 +73,8 @@ def test_import_csv(tmp_path: Path) -> None:
     src = tmp_path / "in"
     src.mkdir()
     for k in range(3):
-        _write_csv(src / f"c{k}.csv", _motion(150, 60.0, k), 60.0)
-        (src / f"c{k}.lab").write_text(_labels(2.5))
+        write_csv(src / f"c{k}.csv", motion(150, 60.0, k), 60.0)
+        (src / f"c{k}.lab").write_text(labels(2.5))
     report = mocap.import_mocap(mocap.pair_inputs(src), tmp_path / "out", REGIONS, spec=SPEC)
     assert report["variance_explained_total"] > 0.99
     assert len(load_corpus(tmp_path / "out").utterances) == 3
@@ -178,24 +91,12 @@ def test_csv_errors_name_line_and_column(tmp_path: Path) -> None:
 
 
 def test_unknown_marker_in_regions(tmp_path: Path) -> None:
-    _write_csv(tmp_path / "c.csv", _motion(50, 50.0, 0), 50.0)
-    (tmp_path / "c.lab").write_text(_labels(1.0))
+    write_csv(tmp_path / "c.csv", motion(50, 50.0, 0), 50.0)
+    (tmp_path / "c.lab").write_text(labels(1.0))
     bad = {**REGIONS, "chin": ["CHIN", "NOPE"]}
     with pytest.raises(CorpusError) as err:
         mocap.import_mocap(mocap.pair_inputs(tmp_path), tmp_path / "o", bad, spec=SPEC)
     assert any("NOPE" in e.reason for e in err.value.errors)
-
-
-def write_mocap_inputs(root: Path) -> Path:
-    """Two 1-s C3D captures with their labels in ``root/in`` and ``root/regions.json``; returns
-    ``root/in`` (the CLI tests' import-mocap input)."""
-    src = root / "in"
-    src.mkdir()
-    for k in range(2):
-        _write_c3d(src / f"u{k}.c3d", _motion(100, 100.0, k), 100.0)
-        (src / f"u{k}.lab").write_text(_labels(1.0))
-    (root / "regions.json").write_text(json.dumps(REGIONS))
-    return src
 
 
 def test_cli_import_mocap(tmp_path: Path) -> None:
