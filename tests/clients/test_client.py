@@ -21,7 +21,7 @@ import time
 import wave
 from collections.abc import Callable, Iterator
 from concurrent.futures import Future
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -42,6 +42,7 @@ from lipsync_client import (
     RetryPolicy,
     TransportError,
 )
+from standins import standin_shape_model
 
 RATE = 100.0
 PARAMS = ["jaw", "lips"]
@@ -109,10 +110,20 @@ class Servers:
     renderer: FakeRenderer
 
 
+def _stub_shape() -> Any:
+    """A linear shape model of the stub's two parameters (the stand-in's first two directions, on
+    the default face mesh): the service fits the clone's rig maps from it at start-up."""
+    full = standin_shape_model()
+    shape = replace(full, parameters=list(PARAMS), basis=full.basis[: len(PARAMS)])
+    shape.regions = full.mesh.regions  # type: ignore[attr-defined]
+    return shape
+
+
 def _stub_clone() -> Clone:
     meta = {"name": "stub", "frame_rate": RATE, "parameters": PARAMS, "units": ["mm", "mm"],
             "phone_set": "arpabet", "report": {"rmse": 0.5}}
-    return Clone(meta=meta, control=StubControl(), shape=object(), appearance=object())
+    # an appearance so that the service offers renders (the FakeRenderer below makes them)
+    return Clone(meta=meta, control=StubControl(), shape=_stub_shape(), appearance=object())
 
 
 @pytest.fixture(scope="module")
