@@ -355,15 +355,19 @@ def a3_live_streams(srv: Server, http_streams: int) -> Outcome:
 
 
 def a4_unread_answers(
-    srv: Server, clients: int, seconds: float, wait: float, target: str = "oculus"
+    srv: Server, clients: int, seconds: float, wait: float, target: str = "oculus",
+    drops: int | None = None,
 ) -> Outcome:
     """4. ``clients`` that ask for a large answer (``seconds`` at 1,000 Hz as ``target``) and never
-    read it; after the send timeout, whether each connection was dropped, and the server's RSS."""
+    read it; after the send timeout, whether each connection was dropped, and the server's RSS.
+    They read after ``wait`` seconds, or as soon as the server has logged ``drops`` dropped answers
+    (the answers are computed one after another, so how long that takes depends on the machine)."""
     out = Outcome("4 unread answers")
     body = json.dumps(
         {"phones": phones(int(seconds / 0.024)), "frame_rate": 1000.0, "target": target}
     ).encode()
     rss0 = srv.rss_mb()
+    logged = len(srv.log)
     socks = []
     for _ in range(clients):
         s = socket.socket()
@@ -374,7 +378,11 @@ def a4_unread_answers(
             b"Content-Length: %d\r\n\r\n" % len(body) + body
         )
         socks.append(s)
-    time.sleep(wait)  # the server's send timeout and a margin
+    deadline = time.monotonic() + wait  # the server's send timeout and a margin
+    while time.monotonic() < deadline and (
+        drops is None or sum(_DROPPED in line for line in srv.log[logged:]) < drops
+    ):
+        time.sleep(0.1)
     out.notes.append(f"server RSS {rss0:.0f} -> {srv.rss_mb():.0f} MB while held")
     for s in socks:
         status, data, complete = read_http(s)
@@ -384,6 +392,10 @@ def a4_unread_answers(
     time.sleep(0.5)
     out.notes.append(f"RSS after {srv.rss_mb():.0f} MB")
     return out
+
+
+#: what the server logs when it drops an answer at the send timeout (api/http/edge.py)
+_DROPPED = "took no part of the answer"
 
 
 def a5_slow_headers(srv: Server, sockets: int) -> Outcome:

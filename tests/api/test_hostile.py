@@ -100,7 +100,9 @@ def test_4_answers_nobody_reads_are_dropped(srv: Server) -> None:
     # before: held for good (40 x 50 MB = 2.1 GB); here 3 x 60 s at 1,000 Hz as Oculus visemes
     # (10 MB each, more than the loopback buffers hold)
     with Probe(srv.url) as p:
-        out = a4_unread_answers(srv, 3, 60.0, wait=8.0)  # 3 answers computed one after another, then 1 s
+        # 3 answers computed one after another, each dropped 1 s after it stalls: read once the
+        # server has logged the 3 drops (a slow machine took over 8 s), at most 30 s
+        out = a4_unread_answers(srv, 3, 60.0, wait=30.0, drops=3)
     healthy(p)
     assert out.statuses["dropped"] == 3, out.line()
 
