@@ -30,7 +30,7 @@ RUN python3 -m venv /opt/venv
 ENV PATH=/opt/venv/bin:$PATH
 WORKDIR /src
 # build-ca.crt* matches nothing in a plain checkout: then pip uses the base's own CA store.
-COPY pyproject.toml README.md constraints.txt build-ca.crt* ./
+COPY pyproject.toml README.md LICENSE constraints.txt build-ca.crt* ./
 COPY service/ service/
 COPY clients/ clients/
 # A non-editable install of the locked versions (constraints.txt: what the test suite passed with; README,
