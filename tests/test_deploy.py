@@ -186,6 +186,17 @@ def test_dockerfile_copies_only_what_exists() -> None:
         # a glob (build-ca.crt*: the optional CA bundle .ci/image adds) may match nothing
         if src != "models/jd3" and "*" not in src:
             assert (ROOT / src).exists(), f"COPY {src}: not in the repository"
+    # ... and reaches the build: Dockerfile.dockerignore lets it through ("**", then "!path" lines),
+    # and .ci/image copies it into the context it builds from
+    ignore = (DOCKER / "Dockerfile.dockerignore").read_text().splitlines()
+    let_through = {line[1:].rstrip("/") for line in ignore if line.startswith("!")}
+    staged = (ROOT / ".ci" / "image").read_text()
+    for src in sources:
+        name = src.rstrip("/*")
+        assert name in let_through, f"COPY {src}: docker/Dockerfile.dockerignore keeps it out"
+        if "*" not in src:  # the CA bundle is optional
+            staging = re.search(rf"cp .*\b{re.escape(name)}\b", staged)
+            assert staging, f"COPY {src}: .ci/image does not stage it"
 
 
 def test_the_default_clone_is_there_to_copy() -> None:
