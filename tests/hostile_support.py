@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import Any
 
 import httpx
+from lipsync.api.http.edge import DROPPED
 from service_support import PHONES, free_port
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -380,7 +381,7 @@ def a4_unread_answers(
         socks.append(s)
     deadline = time.monotonic() + wait  # the server's send timeout and a margin
     while time.monotonic() < deadline and (
-        drops is None or sum(_DROPPED in line for line in srv.log[logged:]) < drops
+        drops is None or sum(DROPPED in line for line in srv.log[logged:]) < drops
     ):
         time.sleep(0.1)
     out.notes.append(f"server RSS {rss0:.0f} -> {srv.rss_mb():.0f} MB while held")
@@ -392,10 +393,6 @@ def a4_unread_answers(
     time.sleep(0.5)
     out.notes.append(f"RSS after {srv.rss_mb():.0f} MB")
     return out
-
-
-#: what the server logs when it drops an answer at the send timeout (api/http/edge.py)
-_DROPPED = "took no part of the answer"
 
 
 def a5_slow_headers(srv: Server, sockets: int) -> Outcome:

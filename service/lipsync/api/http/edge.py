@@ -34,6 +34,10 @@ _SMALL_BODY = 16 * 1024
 _PIECE = 256 * 1024
 
 
+#: the start of the warning logged when an answer is dropped at the send timeout (tests wait for it)
+DROPPED = "the client took no part of the answer"
+
+
 class SendTimeout(Exception):
     """The client took no part of the answer for ``LIPSYNC_SEND_TIMEOUT`` seconds."""
 
@@ -60,8 +64,7 @@ class EdgeTimeouts:
                 async with asyncio.timeout(limit):
                     await send(message)
             except TimeoutError:
-                raise SendTimeout(f"the client took no part of the answer for {limit} s; "
-                                  "the connection is dropped") from None
+                raise SendTimeout(f"{DROPPED} for {limit} s; the connection is dropped") from None
 
         async def timed_send(message: Message) -> None:
             if message["type"] != "http.response.body":
