@@ -17,8 +17,8 @@ streams, so the load generator costs little of the shared CPUs):
 2. ``POST /v1/trajectories`` of a 5-second utterance, same closed loop; the ratio to each of 1.
    (issue 18's target: >= 45 % of /healthz);
 3. the trajectories open loop at half the /healthz and the no-op throughput: p50 / p99 (target p99 <
-   20 ms), latency
-   measured from each request's scheduled send time (no coordinated omission);
+   20 ms), latency measured from each request's scheduled send time (no coordinated omission),
+   each after the yardstick itself at that rate (the host's and the load generator's share);
 4. ``POST /v1/render`` of the same utterance at 512 px, 25 fps, one at a time.
 
 ``ab`` -- server CPU per request of two (or more) versions of the service, loaded in alternation
@@ -193,25 +193,33 @@ async def closed_loop(
 
 
 async def open_loop(port: int, raws: list[bytes], rate: float, n: int, pool: int = 32) -> np.ndarray:
-    """``n`` requests sent at ``rate`` per second on schedule; latency from the scheduled time."""
+    """``n`` requests sent at ``rate`` per second on schedule; latency from the scheduled time.
+
+    One dispatcher starts each request's task at its time. Starting all ``n`` tasks at once (each
+    sleeping until its time), as this did until 2026-12-25, cost the load generator ~0.5 s of CPU
+    at the start on a slow host, so the first few hundred requests left late and their lateness
+    counted as the server's latency: /healthz at half its own rate showed p99 312 ms for 4.1 ms."""
     free: asyncio.Queue[Conn] = asyncio.Queue()
     for _ in range(pool):
         free.put_nowait(await Conn.open(port))
     lat: list[float] = []
-    t0 = time.perf_counter()
 
-    async def one(i: int) -> None:
-        scheduled = t0 + i / rate
-        delay = scheduled - time.perf_counter()
-        if delay > 0:
-            await asyncio.sleep(delay)
+    async def one(i: int, scheduled: float) -> None:
         c = await free.get()
         status, _ = await c.request(raws[i % len(raws)])
         lat.append(time.perf_counter() - scheduled)
         free.put_nowait(c)
         assert status == 200, status
 
-    await asyncio.gather(*(one(i) for i in range(n)))
+    tasks = []
+    t0 = time.perf_counter()
+    for i in range(n):
+        scheduled = t0 + i / rate
+        delay = scheduled - time.perf_counter()
+        if delay > 0:
+            await asyncio.sleep(delay)
+        tasks.append(asyncio.ensure_future(one(i, scheduled)))
+    await asyncio.gather(*tasks)
     while not free.empty():
         free.get_nowait().close()
     return np.array(lat)
@@ -352,7 +360,10 @@ def load(args: argparse.Namespace) -> None:
         for base in ("healthz", "noop"):
             rate = rps[base] / 2
             count = min(n, int(rate * 5))
-            for k, raws in (("distinct", distinct(count)), ("repeated", repeated)):
+            # the yardstick itself at half its own rate first: what the host and this load
+            # generator add to any route's tail at that utilisation
+            control = {"healthz": [healthz], "noop": [noop]}[base]
+            for k, raws in ((base, control), ("distinct", distinct(count)), ("repeated", repeated)):
                 lo = asyncio.run(open_loop(port, raws, rate, count))
                 print(
                     f"open loop at {rate:.0f} req/s (half {labels[base]}), {k}: p50 {ms(lo, 50):7.2f} ms  "
