@@ -42,7 +42,7 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Any, TypeVar
 
 from ..errors import DeadlineExceeded, FieldError, InvalidInput, Overloaded
-from .types import Prepared
+from .types import Prepared, TrajectoryRequest
 
 T = TypeVar("T")
 
@@ -61,19 +61,30 @@ def columns_of(p: Prepared) -> int:
     """Output cost per frame of a prepared request: its target's columns (the clone's parameters by
     default), plus :data:`MESH_FRAME_COST` for a target that reads the clone's rig maps (and the
     clone has them); 0 for a request without frames in its answer (boundaries, renders)."""
-    from .types import TrajectoryRequest
-
     if not isinstance(p.request, TrajectoryRequest):
         return 0
     target = getattr(p.request, "target", None) or "parameters"
+    key = (target, tuple(p.clone.parameters), getattr(p.clone, "rigs", None) is not None)
+    columns = _COLUMNS.get(key)
+    if columns is None:  # once per (target, clone): every request asks it twice (size, then limit)
+        columns = _columns(*key)
+        if len(_COLUMNS) < 256:  # bounded against made-up target names
+            _COLUMNS[key] = columns
+    return columns
+
+
+_COLUMNS: dict[tuple[str, tuple[str, ...], bool], int] = {}
+
+
+def _columns(target: str, parameters: tuple[str, ...], has_rigs: bool) -> int:
     from ..rigs import registry
 
     try:
         t = registry.get(target)
-        columns = len(t.columns(list(p.clone.parameters)))
+        columns = len(t.columns(list(parameters)))
     except Exception:  # an unknown target: refused by its own check, after this one
-        return len(p.clone.parameters)
-    rigs = t.rigs == "required" or (t.rigs == "optional" and getattr(p.clone, "rigs", None) is not None)
+        return len(parameters)
+    rigs = t.rigs == "required" or (t.rigs == "optional" and has_rigs)
     return columns + (MESH_FRAME_COST if rigs else 0)
 
 

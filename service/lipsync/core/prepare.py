@@ -134,9 +134,10 @@ class Normaliser:
                 [FieldError("system", f"must be one of {', '.join(systems)}")],
             )
         rate = self.frame_rate(clone, req.frame_rate)
-        from ..phones import check_language
+        if req.language is not None:  # the phone tables (and PanPhon) load on first use only
+            from ..phones import check_language
 
-        check_language(req.language)
+            check_language(req.language)
         language = req.language or None
         if req.phone_set:
             _check_phone_set(req.phone_set)
