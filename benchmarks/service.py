@@ -226,15 +226,22 @@ async def open_loop(port: int, raws: list[bytes], rate: float, n: int, pool: int
 
 
 def wait_ready(port: int, timeout: float = 120.0) -> str:
-    """Wait until the server on ``port`` answers ``/readyz`` with 200; its default speaker."""
+    """Wait until the server on ``port`` serves its clones and its renderer has settled (ready,
+    failed or disabled); its default speaker.
+
+    Plain ``/readyz`` is ready while the render workers still start: they share the server's CPU
+    (its affinity is theirs) and took ~0.9 s of it during the first 2,000 /healthz requests, which
+    then ran at half the rate of the next rounds."""
     import httpx
 
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         try:
-            if httpx.get(f"http://127.0.0.1:{port}/readyz", timeout=2).status_code == 200:
+            r = httpx.get(f"http://127.0.0.1:{port}/readyz", timeout=2)
+            renderer = r.json().get("capabilities", {}).get("renderer", {}).get("state")
+            if r.status_code == 200 and renderer != "starting":
                 return str(httpx.get(f"http://127.0.0.1:{port}/v1/speakers").json()["default"])
-        except httpx.HTTPError:
+        except (httpx.HTTPError, ValueError):
             pass
         time.sleep(0.2)
     raise SystemExit(f"the server on port {port} did not become ready")
