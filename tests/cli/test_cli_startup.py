@@ -84,3 +84,22 @@ def test_the_numba_cache_is_seeded_only_when_empty(tmp_path: Path, monkeypatch: 
     assert seed_numba_cache() is True and (cache / "sub" / "k.nbi").read_bytes() == b"index"
     (cache / "sub" / "k.nbi").write_bytes(b"newer")
     assert seed_numba_cache() is False and (cache / "sub" / "k.nbi").read_bytes() == b"newer"
+
+
+def test_phonology_loads_beside_the_listener_and_a_broken_one_is_said(
+        monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    from lipsync import phonology
+    from lipsync.cli import serve
+
+    frozen: list[int] = []
+    monkeypatch.setattr(serve.gc, "freeze", lambda: frozen.append(1))
+    serve.warm_phonology()
+    assert phonology._references.cache_info().currsize == 1 and frozen == [1]
+
+    def broken() -> None:
+        raise RuntimeError("no features for 'a'")
+
+    monkeypatch.setattr(phonology, "warm_up", broken)
+    serve.warm_phonology()  # a thread's target: it says what failed and returns, it does not raise
+    assert "PanPhon's tables did not load (RuntimeError: no features for 'a')" in capsys.readouterr().err
+    assert frozen == [1]

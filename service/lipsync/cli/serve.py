@@ -101,6 +101,23 @@ def seed_numba_cache() -> bool:
     return True
 
 
+def warm_phonology() -> None:
+    """Load PanPhon's tables (:func:`lipsync.phonology.warm_up`) beside the listener, then freeze
+    them out of the collector as the start-up objects are. Before the listener, as until
+    2026-12-25, they held back readiness by 3.1-3.4 s on 2 slow cores (pandas' import and the
+    feature table), which trajectories never need; a non-English request that arrives first loads
+    them itself (the loaders are ``lru_cache``'d: at worst both threads build them once)."""
+    from ..phonology import warm_up
+
+    try:
+        warm_up()
+    except Exception as exc:  # a broken PanPhon install: said once here, and by each request it fails
+        print(f"lipsync: PanPhon's tables did not load ({type(exc).__name__}: {exc})", file=sys.stderr,
+              flush=True)
+        return
+    gc.freeze()
+
+
 def run(settings: Any, log_level: str = "info", options: Collection[str] = ()) -> None:
     """Build the service (refusing clones that fail their check), start gRPC, run uvicorn until a
     signal, then drain both and stop the render pool. ``options``: the settings given on the command
@@ -120,9 +137,6 @@ def run(settings: Any, log_level: str = "info", options: Collection[str] = ()) -
     threadpool_limits(limits=1, user_api="blas")
     seed_numba_cache()
     service = LipsyncService(settings)
-    from ..phonology import warm_up
-
-    warm_up()  # PanPhon's tables (about a second) load now, not on the first non-English request
     grpc_server = None
     if settings.grpc_port >= 0:
         address = f"{settings.host}:{settings.grpc_port}"
@@ -149,6 +163,7 @@ def run(settings: Any, log_level: str = "info", options: Collection[str] = ()) -
     # walks it (it held the GIL 0.2 s, every request waiting: issue 19, attack 1).
     gc.collect()
     gc.freeze()
+    threading.Thread(target=warm_phonology, name="lipsync-phonology", daemon=True).start()
 
     # uvicorn replays a captured signal after it stops; these handlers absorb that replay so the
     # process can still drain gRPC and the render pool and exit 0.
