@@ -195,10 +195,10 @@ async def closed_loop(
 async def open_loop(port: int, raws: list[bytes], rate: float, n: int, pool: int = 32) -> np.ndarray:
     """``n`` requests sent at ``rate`` per second on schedule; latency from the scheduled time.
 
-    One dispatcher starts each request's task at its time. Starting all ``n`` tasks at once (each
-    sleeping until its time), as this did until 2026-12-25, cost the load generator ~0.5 s of CPU
-    at the start on a slow host, so the first few hundred requests left late and their lateness
-    counted as the server's latency: /healthz at half its own rate showed p99 312 ms for 4.1 ms."""
+    One dispatcher starts each request's task at its time, rather than all ``n`` tasks at once each
+    sleeping until its time: starting thousands of tasks takes the load generator ~0.5 s of CPU on
+    a slow host, during which the first requests would leave late and their lateness would count
+    as the server's latency (/healthz at half its own rate: p99 312 ms that way, 4.1 ms this way)."""
     free: asyncio.Queue[Conn] = asyncio.Queue()
     for _ in range(pool):
         free.put_nowait(await Conn.open(port))

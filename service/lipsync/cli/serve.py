@@ -103,10 +103,10 @@ def seed_numba_cache() -> bool:
 
 def warm_phonology() -> None:
     """Load PanPhon's tables (:func:`lipsync.phonology.warm_up`) beside the listener, then freeze
-    them out of the collector as the start-up objects are. Before the listener, as until
-    2026-12-25, they held back readiness by 3.1-3.4 s on 2 slow cores (pandas' import and the
-    feature table), which trajectories never need; a non-English request that arrives first loads
-    them itself (the loaders are ``lru_cache``'d: at worst both threads build them once)."""
+    them out of the collector as the start-up objects are. Not before the listener: they take
+    3.1-3.4 s on 2 slow cores (pandas' import and the feature table) and trajectories never need
+    them; a non-English request that arrives first loads them itself (the loaders are
+    ``lru_cache``'d: at worst both threads build them once)."""
     from ..phonology import warm_up
 
     try:

@@ -57,6 +57,10 @@ def _frames(duration: float, rate: float) -> int:
 MESH_FRAME_COST = 100
 
 
+#: columns_of's answers by (target, clone parameters, whether the clone has rig maps)
+_COLUMNS: dict[tuple[str, tuple[str, ...], bool], int] = {}
+
+
 def columns_of(p: Prepared) -> int:
     """Output cost per frame of a prepared request: its target's columns (the clone's parameters by
     default), plus :data:`MESH_FRAME_COST` for a target that reads the clone's rig maps (and the
@@ -71,9 +75,6 @@ def columns_of(p: Prepared) -> int:
         if len(_COLUMNS) < 256:  # bounded against made-up target names
             _COLUMNS[key] = columns
     return columns
-
-
-_COLUMNS: dict[tuple[str, tuple[str, ...], bool], int] = {}
 
 
 def _columns(target: str, parameters: tuple[str, ...], has_rigs: bool) -> int:
