@@ -66,6 +66,9 @@ def import_pyrender() -> Any:
     if "infty" not in np.__dict__:
         # pyrender 0.1.45 used np.infty, removed in numpy 2.0; np.inf is the same value.
         setattr(np, "infty", np.inf)  # noqa: B010
+    from .lazy import defer_heavy_imports
+
+    defer_heavy_imports()  # trimesh's package and pyrender's viewer: a second here (lazy.py)
     import pyrender
 
     return pyrender
