@@ -51,6 +51,12 @@ def test_an_unknown_system_is_refused_by_the_model(control) -> None:  # type: ig
         _synthesize(control, SEGS, "phmm_iter99")
 
 
+#: Modules a render never runs, with their import time on the 2-core host (2026-12-25): numba (and
+#: its compilation), scipy.signal 0.7 s, scipy.ndimage 0.16 s (the baselines' smoothing), trimesh's
+#: package (scipy.spatial and more, 0.7 s) and pyglet (pyrender's viewer, 0.3 s): lipsync.render.lazy.
+SLOW = ("numba", "scipy.signal", "scipy.ndimage", "scipy.spatial", "trimesh.base", "pyglet")
+
+
 def test_the_render_path_imports_nothing_slow() -> None:
     if not (default_model() / "manifest.json").is_file():
         pytest.skip("models/jd3 is not built here")
@@ -60,10 +66,11 @@ def test_the_render_path_imports_nothing_slow() -> None:
         "from lipsync.clone import load_clone\n"
         "from lipsync.segments import Segment\n"
         "import lipsync.render, lipsync.render.gl\n"
+        "lipsync.render.gl.import_pyrender()\n"
         "c = load_clone(default_model())\n"
         "segs = [Segment('pau', 0, .2), Segment('m', .2, .3), Segment('pau', .3, .5)]\n"
         "_synthesize(c.control, segs, 'phmm')\n"
-        "print(' '.join(m for m in ('numba', 'scipy.signal') if m in sys.modules))\n"
+        f"print(' '.join(m for m in {SLOW!r} if m in sys.modules))\n"
     )
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT / "service"), str(ROOT / "clients")])}
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
@@ -103,3 +110,4 @@ def test_phonology_loads_beside_the_listener_and_a_broken_one_is_said(
     serve.warm_phonology()  # a thread's target: it says what failed and returns, it does not raise
     assert "PanPhon's tables did not load (RuntimeError: no features for 'a')" in capsys.readouterr().err
     assert frozen == [1]
+

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.ndimage import gaussian_filter1d
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -29,6 +28,10 @@ def smooth(x: FloatArray, sigma_frames: float) -> FloatArray:
     """Gaussian smoothing along time of ``x`` (T, D), edges held (``mode="nearest"``)."""
     if sigma_frames <= 0 or len(x) == 0:
         return x
+    # Imported here: scipy.ndimage takes 0.16 s to import, and `lipsync render` loads this module
+    # with the control model but synthesizes without smoothing (the CONC/TDA baselines use it).
+    from scipy.ndimage import gaussian_filter1d
+
     return np.asarray(gaussian_filter1d(x, sigma_frames, axis=0, mode="nearest"))
 
 
