@@ -126,8 +126,12 @@ class _CloneScene:
         sampler = pr.Sampler(magFilter=gl.GL_LINEAR, minFilter=gl.GL_LINEAR,
                              wrapS=gl.GL_CLAMP_TO_EDGE, wrapT=gl.GL_CLAMP_TO_EDGE)
         # RGBA, not RGB: llvmpipe takes RGBA sub-image uploads ~4x faster (0.14 vs 0.64 ms at 512 px).
-        self.texture = pr.Texture(source=app.static_texture(alpha=True), source_channels="RGBA",
-                                  sampler=sampler)
+        # Allocated empty and filled by upload_static(): given its source, pyrender would also build
+        # mipmaps, which the GL_LINEAR sampler never reads, and llvmpipe's first glGenerateMipmap
+        # compiles shaders for 0.15 s, on the first frame's path of every one-shot render.
+        self.static = app.static_texture(alpha=True)
+        self.texture = pr.Texture(source_channels="RGBA", width=self.static.shape[1],
+                                  height=self.static.shape[0], sampler=sampler)
         face_mat = pr.MetallicRoughnessMaterial(baseColorTexture=self.texture,
                                                 baseColorFactor=(1.0, 1.0, 1.0, 1.0),
                                                 doubleSided=False)
@@ -170,6 +174,18 @@ class _CloneScene:
         free of GL, so it runs on another thread while the GL thread draws the previous frame)."""
         if self.box[1] > self.box[0] and self.box[3] > self.box[2]:
             self.app.texture_patch(params, out=self.upload_views[slot])
+
+    def upload_static(self) -> None:
+        """Fill the texture with the clone's static texture (once its GL object exists), bottom
+        row first as pyrender uploads a source."""
+        from OpenGL import GL as gl
+
+        gl.glBindTexture(gl.GL_TEXTURE_2D, self.texture._texid)
+        gl.glPixelStorei(gl.GL_UNPACK_ALIGNMENT, 1)
+        h, w = self.static.shape[:2]
+        gl.glTexSubImage2D(gl.GL_TEXTURE_2D, 0, 0, 0, w, h, gl.GL_RGBA, gl.GL_UNSIGNED_BYTE,
+                           cast(Any, np.ascontiguousarray(self.static[::-1])))
+        gl.glBindTexture(gl.GL_TEXTURE_2D, 0)
 
     def upload(self, face: np.ndarray, mouth: np.ndarray, head: np.ndarray, slot: int = 0) -> None:
         """Write one frame's vertices (V, 3), (M, 3), (H, 3) and texture patch buffer ``slot`` into
@@ -310,6 +326,7 @@ class _GLState:
         cs.node = self.scene.add(cs.mesh)
         # Uploads the new clone's objects and frees those of the clones removed above.
         self.renderer._update_context(self.scene, self.pr.RenderFlags.FLAT)
+        cs.upload_static()
         self.scenes[key] = (clone.appearance, cs)
         return self._activate(cs, options)
 
