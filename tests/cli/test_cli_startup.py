@@ -111,3 +111,35 @@ def test_phonology_loads_beside_the_listener_and_a_broken_one_is_said(
     assert "PanPhon's tables did not load (RuntimeError: no features for 'a')" in capsys.readouterr().err
     assert frozen == [1]
 
+
+@pytest.mark.parametrize("preset, status", [("ultrafast", 0), ("nope", 2)])
+def test_a_finished_render_leaves_without_teardown_and_a_failed_one_with_it(
+        tmp_path: Path, preset: str, status: int) -> None:
+    """``lipsync render`` exits as soon as its MP4 is in place (lipsync.cli.main: 0.4-0.5 s of
+    interpreter and GL teardown skipped), with its message and every frame written; a command that
+    fails ends as usual. An ``atexit`` handler shows which way the process left."""
+    from lipsync.labels import write_htk
+    from lipsync.render import probe
+    from lipsync.segments import from_durations
+
+    if not (default_model() / "manifest.json").is_file():
+        pytest.skip("models/jd3 is not built here")
+    lab, out = tmp_path / "u.lab", tmp_path / "u.mp4"
+    lab.write_text(write_htk(from_durations([("pau", 0.2), ("m", 0.1), ("aa", 0.2), ("pau", 0.3)])))
+    argv = ["lipsync", "render", str(lab), "-o", str(out), "--size", "256", "--fps", "25",
+            "--preset", preset]
+    code = ("import atexit, sys\n"
+            "atexit.register(lambda: print('teardown ran'))\n"
+            "from lipsync.cli import main\n"
+            f"sys.argv = {argv!r}\n"
+            "print('started', end=' ')\n"  # buffered: main() must flush it before leaving
+            "main()\n")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT / "service"), str(ROOT / "clients")]),
+           "PYTHONUNBUFFERED": ""}
+    res = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+    assert res.returncode == status, res.stderr[-2000:]
+    if status == 0:
+        assert res.stdout == "started ", res.stdout
+        assert "wrote" in res.stderr and probe(out).frames == 20
+    else:
+        assert res.stdout == "started teardown ran\n" and "preset" in res.stderr and not out.exists()

@@ -5,10 +5,13 @@ in one place, :class:`._common.LipsyncGroup` (statuses: :mod:`._common`)."""
 
 from __future__ import annotations
 
+import os
+import sys
+
 import typer
 
 from . import clone, control, render, serve
-from ._common import LipsyncGroup
+from ._common import LipsyncGroup, teardown_skipped
 
 app = typer.Typer(no_args_is_help=True, add_completion=False, cls=LipsyncGroup,
                   help="Lip-sync from timed phonemes: train, synthesize, evaluate, render and serve.")
@@ -19,4 +22,15 @@ serve.register(app)
 
 
 def main() -> None:
-    app()
+    try:
+        app()
+    except SystemExit as exc:
+        if exc.code in (0, None) and teardown_skipped():
+            # The command's files are closed and renamed into place; only buffered text is left.
+            try:
+                sys.stdout.flush()
+                sys.stderr.flush()
+            except (OSError, ValueError):
+                raise exc from None  # a closed stream: the usual exit reports it
+            os._exit(0)
+        raise

@@ -31,6 +31,24 @@ X264_PRESETS = ("ultrafast", "superfast", "veryfast", "faster", "fast", "medium"
                 "veryslow", "placebo")
 
 
+#: Set by :func:`skip_teardown`; read by :func:`lipsync.cli.main`.
+_skip_teardown = False
+
+
+def skip_teardown() -> None:
+    """Let the process leave without the interpreter's teardown if its command succeeds: call it
+    once the command's output is complete. After a render, freeing the GL context, llvmpipe's and
+    LLVM's state and a few hundred modules took 0.4-0.5 s (2-core host, 2026-12-25) of a one-shot
+    command whose budget is the utterance's duration. Only :func:`lipsync.cli.main` acts on it, so
+    commands run in-process (tests, ``CliRunner``) end as usual."""
+    global _skip_teardown
+    _skip_teardown = True
+
+
+def teardown_skipped() -> bool:
+    return _skip_teardown
+
+
 class LipsyncGroup(TyperGroup):
     """The command group that turns a :class:`LipsyncError` (or a file's ``OSError``) raised by any
     command into ``error: <detail and every field:line>`` on stderr and exit status 2."""

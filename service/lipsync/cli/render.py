@@ -109,7 +109,7 @@ def _render(model: Path | None, segments: Any, out: Path, *, audio: Path | None,
     from .. import phones as _phones
     from ..clone import load_clone
     from ..render import render_mp4
-    from ._common import honour_umask
+    from ._common import honour_umask, skip_teardown
 
     if renderer is None:
         renderer = _start_renderer(size, fps, framing, background)  # fails before loading anything
@@ -136,6 +136,7 @@ def _render(model: Path | None, segments: Any, out: Path, *, audio: Path | None,
     typer.echo(f"wrote {out}: {res.frames} frames at {res.fps} fps ({res.duration:.2f} s, {res.size} px"
                f"{', with audio' if res.audio else ''}); synthesis {t1 - t0:.2f} s, render+encode "
                f"{res.seconds:.2f} s ({res.duration / max(res.seconds, 1e-9):.1f}x real time)", err=True)
+    skip_teardown()  # the MP4 is in place: the process need not free the GL context on its way out
 
 
 def _check_usage(out: Path, inputs: list[Path], preset: str, max_duration: float | None) -> float:
