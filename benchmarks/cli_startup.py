@@ -5,7 +5,8 @@ utterance's duration (the target: under 1x real time for a 5-s utterance at 512 
 
 Each command runs ``--runs`` times with the numba cache the commands share (NUMBA_CACHE_DIR, a fresh
 folder: the first run compiles the synthesis kernels into it and the later ones load them, as an
-installed package's second and later runs do). The utterance is made once by Festival; `render` gets
+installed package's second and later runs do), and Python's bytecode cache on (the first run
+writes what a wheel's install would have compiled). The utterance is made once by Festival; `render` gets
 its labels (HTK) and WAV, `say` its text. Prints the machine's load average: 2 shared cores. The CPU
 seconds (user + sys of the command and its children) bound what the wall would be on an idle
 machine: the work runs on up to two cores at once (GL thread, main thread, ffmpeg).
@@ -57,6 +58,10 @@ def main() -> None:
         (work / "utt.lab").write_text(labels.write_htk(speech.segments))
         dur = speech.duration
         env = {**os.environ, "NUMBA_CACHE_DIR": str(work / "numba")}
+        # Bytecode as an installed package has it (pip compiles it at install): with
+        # PYTHONDONTWRITEBYTECODE set, as on these machines, every run of a source checkout compiled
+        # lipsync's modules again (~0.2-0.3 s CPU on the 2-core host). The first run writes it.
+        env.pop("PYTHONDONTWRITEBYTECODE", None)
         lipsync = [sys.executable, "-m", "lipsync.cli"]
         model = ["--model", str(args.model)] if args.model else []
         common = ["--size", str(args.size), *model]
