@@ -52,6 +52,7 @@ def one_run(models: Path, workers: int, cache: Path, timeout: float = 180.0) -> 
     env = {**os.environ, "NUMBA_CACHE_DIR": str(cache), "LIPSYNC_MODELS": str(models),
            "LIPSYNC_PORT": str(port), "LIPSYNC_GRPC_PORT": str(_free_port()), "LIPSYNC_HOST": "127.0.0.1",
            "LIPSYNC_WORKERS": str(workers)}
+    env.pop("PYTHONDONTWRITEBYTECODE", None)  # bytecode cached, as an install has it (cli_startup.py)
     t0 = time.perf_counter()
     proc = subprocess.Popen([sys.executable, "-m", "lipsync.cli", "serve"], env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
