@@ -53,3 +53,24 @@ def test_an_already_imported_trimesh_is_left_alone() -> None:
         "print(json.dumps({'same': sys.modules['trimesh'] is real,\n"
         "                  'stand_in': type(real).__name__ != 'module'}))\n")
     assert got == {"same": True, "stand_in": False}
+
+
+def test_a_package_whose_init_fails_says_so_at_each_use(tmp_path: Path) -> None:
+    pkg = tmp_path / "brokenpkg"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("raise ImportError('broken on purpose')\n")
+    (pkg / "part.py").write_text("VALUE = 7\n")
+    got = _run(
+        "import json, sys\n"
+        f"sys.path.insert(0, {str(tmp_path)!r})\n"
+        "from lipsync.render.lazy import _defer_package\n"
+        "_defer_package('brokenpkg')\n"
+        "import brokenpkg.part\n"
+        "errors = []\n"
+        "for _ in range(2):\n"
+        "    try:\n"
+        "        brokenpkg.anything\n"
+        "    except ImportError as exc:\n"
+        "        errors.append(str(exc))\n"
+        "print(json.dumps({'part': brokenpkg.part.VALUE, 'errors': errors}))\n")
+    assert got == {"part": 7, "errors": ["broken on purpose"] * 2}

@@ -44,9 +44,11 @@ class _DeferredPackage(types.ModuleType):
                 self.__dict__["_lipsync_loading"] = True
                 spec = self.__spec__
                 assert spec is not None and spec.loader is not None
-                spec.loader.exec_module(self)
+                try:
+                    spec.loader.exec_module(self)
+                finally:  # a failed __init__ raises here, and the next lookup tries it again
+                    del self.__dict__["_lipsync_loading"]
                 object.__setattr__(self, "__class__", types.ModuleType)  # a plain module from now
-                del self.__dict__["_lipsync_loading"]
         return types.ModuleType.__getattribute__(self, name)
 
 
