@@ -20,6 +20,13 @@ SEGS = [Segment("pau", 0.0, 0.2), Segment("m", 0.2, 0.28), Segment("aa", 0.28, 0
         Segment("s", 0.45, 0.6), Segment("iy", 0.6, 0.8), Segment("pau", 0.8, 1.0)]
 
 
+def _python(code: str, **env: str) -> subprocess.CompletedProcess[str]:
+    """``code`` run by a fresh interpreter on this checkout's sources, with ``env`` added."""
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT / "service"), str(ROOT / "clients")]),
+           **env}
+    return subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+
+
 @pytest.fixture(scope="module")
 def control():  # type: ignore[no-untyped-def]
     from lipsync.clone import load_clone
@@ -72,8 +79,7 @@ def test_the_render_path_imports_nothing_slow() -> None:
         "_synthesize(c.control, segs, 'phmm')\n"
         f"print(' '.join(m for m in {SLOW!r} if m in sys.modules))\n"
     )
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT / "service"), str(ROOT / "clients")])}
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+    out = _python(code)
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.strip() == "", f"imported on the CLI's render path: {out.stdout.strip()}"
 
@@ -134,9 +140,7 @@ def test_a_finished_render_leaves_without_teardown_and_a_failed_one_with_it(
             f"sys.argv = {argv!r}\n"
             "print('started', end=' ')\n"  # buffered: main() must flush it before leaving
             "main()\n")
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT / "service"), str(ROOT / "clients")]),
-           "PYTHONUNBUFFERED": ""}
-    res = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+    res = _python(code, PYTHONUNBUFFERED="")
     assert res.returncode == status, res.stderr[-2000:]
     if status == 0:
         assert res.stdout == "started ", res.stdout
